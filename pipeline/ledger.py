@@ -1,0 +1,122 @@
+"""The ledger of published numbers (data/published.toml) and its comparison
+with what the stages reproduced."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from pathlib import Path
+
+import tmd
+
+from .stage import BUILD, ROOT
+
+LEDGER = ROOT / "data" / "published.toml"
+STATUSES = ("reproduced", "deviates", "input", "open", "not-reproducible")
+_REQUIRED = ("id", "section", "where", "quantity", "value", "unit")
+
+
+class LedgerError(ValueError):
+    """The ledger file breaks its schema."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Entry:
+    id: str
+    section: str
+    where: str
+    quantity: str
+    value: float
+    unit: str
+    output: str | None = None
+    param: str | None = None
+    rtol: float | None = None
+    status: str | None = None
+    expect: str = "reproduced"
+    reason: str = ""
+    note: str = ""
+
+    @property
+    def kind(self) -> str:
+        return "output" if self.output else "param" if self.param else self.status
+
+
+def load_ledger(path: Path = LEDGER) -> list[Entry]:
+    """Read and validate the ledger; raises LedgerError naming the entry."""
+    with open(path, "rb") as f:
+        raw = tomllib.load(f)
+    entries, seen = [], set()
+    fields = {f.name for f in dataclasses.fields(Entry)}
+    for i, item in enumerate(raw.get("entry", [])):
+        where = f"{path}: entry {i} ({item.get('id', '?')})"
+        missing = [k for k in _REQUIRED if k not in item]
+        if missing:
+            raise LedgerError(f"{where}: missing {missing}")
+        unknown = set(item) - fields
+        if unknown:
+            raise LedgerError(f"{where}: unknown fields {sorted(unknown)}")
+        e = Entry(**item)
+        if e.id in seen:
+            raise LedgerError(f"{where}: duplicate id")
+        seen.add(e.id)
+        if not isinstance(e.value, (int, float)) or not math.isfinite(e.value):
+            raise LedgerError(f"{where}: value must be a finite number")
+        if not e.unit or not e.section:
+            raise LedgerError(f"{where}: empty unit or section")
+        kinds = [k for k in (e.output, e.param, e.status) if k]
+        if len(kinds) != 1:
+            raise LedgerError(f"{where}: needs exactly one of output, param, status")
+        if (e.output or e.param) and not (e.rtol and e.rtol > 0):
+            raise LedgerError(f"{where}: output and param entries need a positive rtol")
+        if e.status and e.status not in ("open", "not-reproducible"):
+            raise LedgerError(f"{where}: status must be open or not-reproducible")
+        if e.status == "not-reproducible" and not e.reason:
+            raise LedgerError(f"{where}: not-reproducible needs a reason")
+        if e.expect != "reproduced" and not e.reason:
+            raise LedgerError(f"{where}: an expected deviation needs a reason")
+        entries.append(e)
+    return entries
+
+
+def _stage_number(key: str, cache: dict):
+    stage, _, name = key.partition(".")
+    if stage not in cache:
+        path = BUILD / "numbers" / f"{stage}.json"
+        try:
+            cache[stage] = json.loads(path.read_text())["numbers"]
+        except FileNotFoundError:
+            raise LedgerError(f"stage {stage} has not run: {path} is missing") from None
+    try:
+        return cache[stage][name]
+    except KeyError:
+        raise LedgerError(f"stage {stage} wrote no number {name!r}") from None
+
+
+def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
+    """One record per entry: published, reproduced, rel_error, tolerance, status."""
+    cache: dict = {}
+    records = []
+    for e in entries:
+        rec = {"id": e.id, "section": e.section, "where": e.where, "quantity": e.quantity,
+               "unit": e.unit, "published": e.value, "reproduced": None, "rel_error": None,
+               "tolerance": e.rtol, "status": e.status, "expected": None,
+               "source": e.output or e.param, "note": e.reason or e.note}
+        if e.output or e.param:
+            if e.output:
+                value = _stage_number(e.output, cache)
+            else:
+                group, _, key = e.param.partition(".")
+                value = getattr(params, group)[key].value
+            rel = abs(value - e.value) / abs(e.value)
+            ok = rel <= e.rtol
+            rec.update(reproduced=value, rel_error=rel)
+            if e.param:
+                rec["status"] = "input" if ok else "deviates"
+                rec["expected"] = "input"
+            else:
+                rec["status"] = "reproduced" if ok else "deviates"
+                rec["expected"] = e.expect
+        records.append(rec)
+    return records

@@ -1,0 +1,57 @@
+"""Compare the ledger with the stages' numbers: build/numbers.json and a table.
+
+    python -m pipeline.numbers           write build/numbers.json
+    python -m pipeline.numbers --table   print the table (from build/numbers.json)
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+import sys
+
+import tmd
+
+from .ledger import STATUSES, compare, load_ledger
+from .stage import BUILD, atomic_write
+
+NUMBERS = BUILD / "numbers.json"
+
+
+def _fmt(x) -> str:
+    return "" if x is None else f"{x:.4g}"
+
+
+def table(records: list[dict], out=sys.stdout) -> None:
+    width = max(len(r["id"]) for r in records)
+    print(f"{'id':<{width}}  {'section':<7} {'published':>10} {'reproduced':>11} "
+          f"{'rel.err':>8} {'tol':>7}  status", file=out)
+    for r in records:
+        flag = "" if r["expected"] in (None, r["status"]) else f"  (expected {r['expected']})"
+        print(f"{r['id']:<{width}}  {r['section']:<7} {_fmt(r['published']):>10} "
+              f"{_fmt(r['reproduced']):>11} {_fmt(r['rel_error']):>8} {_fmt(r['tolerance']):>7}  "
+              f"{r['status']}{flag}", file=out)
+    counts = collections.Counter(r["status"] for r in records)
+    print(", ".join(f"{counts.get(s, 0)} {s}" for s in STATUSES) + f" of {len(records)}", file=out)
+    unexpected = [r["id"] for r in records if r["expected"] not in (None, r["status"])]
+    if unexpected:
+        print(f"UNEXPECTED: {', '.join(unexpected)}", file=out)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--table", action="store_true", help="print the table of build/numbers.json")
+    args = parser.parse_args(argv)
+    if args.table:
+        table(json.loads(NUMBERS.read_text())["entries"])
+        return 0
+    records = compare(load_ledger(), tmd.load_params())
+    atomic_write(NUMBERS, json.dumps({"entries": records}, indent=1) + "\n")
+    unexpected = [r["id"] for r in records if r["expected"] not in (None, r["status"])]
+    print(f"numbers: {len(records)} ledger entries, {len(unexpected)} unexpected -> {NUMBERS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

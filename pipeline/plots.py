@@ -1,0 +1,33 @@
+"""Figure layouts shared by the stages (thesis-style Bode diagrams)."""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+
+def bode_axes(title: str):
+    """A figure with magnitude [dB] and phase [deg] axes over frequency [Hz]."""
+    fig, (ax_mag, ax_ph) = plt.subplots(2, 1, sharex=True, figsize=(6.4, 5.2))
+    ax_mag.set_title(title)
+    ax_mag.set_ylabel("magnitude [dB]")
+    ax_ph.set_ylabel("phase [deg]")
+    ax_ph.set_xlabel("frequency [Hz]")
+    ax_mag.set_xscale("log")
+    return fig, ax_mag, ax_ph
+
+
+def bode_curve(ax_mag, ax_ph, f_hz, H, **style) -> None:
+    """Draw the complex response `H` at `f_hz` (phase unwrapped, in degrees)."""
+    ax_mag.plot(f_hz, 20 * np.log10(np.abs(H)), **style)
+    ax_ph.plot(f_hz, np.degrees(np.unwrap(np.angle(H))), **style)
+
+
+def mark_frequencies(axes, marks: dict[str, float]) -> None:
+    """Dashed vertical lines at named frequencies, labelled on the first axis."""
+    for i, (label, f) in enumerate(marks.items()):
+        for ax in axes:
+            ax.axvline(f, color="0.4", ls="--", lw=0.8)
+        axes[0].annotate(f"{label} {f:.1f} Hz", xy=(f, 1.0), xycoords=("data", "axes fraction"),
+                         xytext=(3, -10 - 10 * i), textcoords="offset points", fontsize=7,
+                         color="0.3")

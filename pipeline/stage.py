@@ -1,0 +1,156 @@
+"""What every pipeline stage shares: outputs, numbers and exact dependencies.
+
+A stage is a module ``pipeline/<name>.py`` with a ``main(ctx)`` function and
+the two lines::
+
+    if __name__ == "__main__":
+        run_stage("<name>", main)
+
+``make`` runs it as ``python -m pipeline.<name>``. The stage writes figures with
+:meth:`Context.savefig` and numbers with :meth:`Context.number`. When it
+finishes, :func:`run_stage` writes
+
+- ``build/numbers/<name>.json``: the numbers, written last (the stage's stamp);
+- ``build/deps/<name>.d``: a make rule listing the stage's outputs and every
+  project module it imported and file it opened (seen through Python's audit
+  hook), the way a C compiler's ``-MD`` does. The ``Makefile`` includes it.
+
+Every file is written to a temporary name and renamed, so an interrupted stage
+leaves no half-written output.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+BUILD = ROOT / "build"
+FIGURES = BUILD / "figures"
+
+#: Fixed salt so that SVG element ids are the same from run to run.
+SVG_HASHSALT = "tmd-repro"
+
+
+def atomic_write(path: Path, data: bytes | str) -> None:
+    """Write `data` to `path` through a temporary file in the same folder."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    mode = "wb" if isinstance(data, bytes) else "w"
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, mode) as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class Context:
+    """Handed to a stage's ``main``: collects its outputs and numbers."""
+
+    def __init__(self, name: str):
+        self.name = name
+        self.outputs: list[Path] = []
+        self.numbers: dict[str, float | list | dict] = {}
+
+    def number(self, key: str, value) -> None:
+        """Record a reproduced number under ``<stage>.<key>``."""
+        if key in self.numbers:
+            raise ValueError(f"stage {self.name}: number {key!r} recorded twice")
+        self.numbers[key] = value.item() if hasattr(value, "item") else value
+
+    def savefig(self, fig, stem: str) -> None:
+        """Save `fig` as ``build/figures/<stem>.png`` and ``.svg``, byte-reproducibly."""
+        import matplotlib.pyplot as plt
+
+        for ext, metadata in (("png", {"Software": None}), ("svg", {"Date": None, "Creator": None})):
+            path = FIGURES / f"{stem}.{ext}"
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".{ext}")
+            os.close(fd)
+            try:
+                fig.savefig(tmp, format=ext, metadata=metadata, dpi=150)
+                os.replace(tmp, path)
+            except BaseException:
+                Path(tmp).unlink(missing_ok=True)
+                raise
+            self.outputs.append(path)
+        plt.close(fig)
+
+
+def _configure_matplotlib() -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update(
+        {
+            "svg.hashsalt": SVG_HASHSALT,
+            "figure.figsize": (6.4, 4.8),
+            "axes.grid": True,
+            "grid.alpha": 0.3,
+            "font.size": 9,
+            "legend.fontsize": 8,
+        }
+    )
+
+
+def _rel(path: Path) -> str:
+    return path.resolve().relative_to(ROOT).as_posix()
+
+
+def _is_input(path: Path) -> bool:
+    """A project file (not a venv, cache or build-temporary file)."""
+    try:
+        rel = path.resolve().relative_to(ROOT)
+    except ValueError:
+        return False
+    parts = rel.parts
+    if not parts or parts[0] in (".venv", ".git") or "__pycache__" in parts:
+        return False
+    return path.is_file() and not path.name.endswith(".tmp")
+
+
+def run_stage(name: str, main: Callable[[Context], None]) -> None:
+    """Run a stage's `main`, then write its numbers and its dependency file."""
+    opened: set[Path] = set()
+
+    def audit(event: str, args: tuple) -> None:
+        if event == "open" and isinstance(args[0], (str, os.PathLike)):
+            mode = args[1] if len(args) > 1 and isinstance(args[1], str) else "r"
+            if "r" in mode and not any(c in mode for c in "wax+"):
+                opened.add(Path(args[0]))
+
+    sys.addaudithook(audit)
+    _configure_matplotlib()
+    ctx = Context(name)
+    t0 = time.perf_counter()
+    main(ctx)
+
+    numbers_path = BUILD / "numbers" / f"{name}.json"
+    outputs = {p.resolve() for p in ctx.outputs} | {numbers_path.resolve()}
+    inputs = {Path(m.__file__) for m in list(sys.modules.values())
+              if getattr(m, "__file__", None)}
+    inputs |= opened
+    deps = sorted({_rel(p) for p in inputs if _is_input(p) and p.resolve() not in outputs})
+
+    targets = " ".join(sorted(_rel(p) for p in outputs))
+    lines = [
+        f"# Written by pipeline/stage.py when stage {name} ran; included by the Makefile.",
+        f"{targets} &: {' '.join(deps)}",
+        f"\t$(RUN_STAGE) {name}",
+        f"STAGE_OUTPUTS += {targets}",
+    ]
+    lines += [f"{d}:" for d in deps]  # like gcc -MP: a removed file is no error
+    atomic_write(BUILD / "deps" / f"{name}.d", "\n".join(lines) + "\n")
+    record = {"stage": name, "numbers": ctx.numbers}
+    atomic_write(numbers_path, json.dumps(record, indent=2, sort_keys=True) + "\n")
+    print(f"stage {name}: {len(ctx.outputs)} files, {len(ctx.numbers)} numbers "
+          f"in {time.perf_counter() - t0:.1f} s")

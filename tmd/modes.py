@@ -1,0 +1,104 @@
+"""Poles, zeros, resonances and anti-resonances of a SISO system, in Hz."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import control as ct
+import numpy as np
+
+from . import models
+from .params import RigParams
+
+__all__ = ["Modes", "modes", "setup_system", "SETUPS"]
+
+#: The configurations :func:`setup_system` knows, with the transfer it returns.
+SETUPS = {
+    "pato": "PATO setup, theta1/U (2.11)",
+    "payload": "payload in closed loop with its PD controller, theta1/U (2.32)",
+    "tmd": "passive TMD configuration, theta1/U (2.42)",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Modes:
+    """Modal data of a SISO system.
+
+    Attributes
+    ----------
+    poles_hz, zeros_hz : list of float
+        Natural frequencies |p|/(2 pi) [Hz], one per real root or per
+        complex-conjugate pair, ascending.
+    damping : list of float or None
+        Damping ratio of each entry of `poles_hz`; None for a pole at the
+        origin (a rigid-body mode), where it is undefined.
+    resonance_hz, antiresonance_hz : list of float
+        Natural frequencies of the complex pole pairs and zero pairs [Hz].
+    """
+
+    poles_hz: list
+    zeros_hz: list
+    damping: list
+    resonance_hz: list
+    antiresonance_hz: list
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def _roots_by_frequency(roots: np.ndarray, origin: float):
+    """Roots at the origin (as 0) and upper-half-plane roots (one per conjugate
+    pair), sorted by |root|."""
+    at_origin = [0j for r in roots if abs(r) < origin]
+    others = [r for r in roots if abs(r) >= origin and r.imag >= -1e-12 * abs(r)]
+    return at_origin + sorted(others, key=lambda r: (abs(r), r.imag))
+
+
+def modes(sys: ct.LTI) -> Modes:
+    """Poles, zeros and modal frequencies of the SISO system `sys`.
+
+    Parameters
+    ----------
+    sys : control.LTI
+        Continuous-time SISO system.
+
+    Returns
+    -------
+    Modes
+    """
+    if not sys.issiso():
+        raise ValueError(f"modes needs a SISO system, got {sys.ninputs} inputs and {sys.noutputs} outputs")
+    poles = np.asarray(ct.poles(sys), dtype=complex)
+    zeros = np.asarray(ct.zeros(sys), dtype=complex)
+    scale = max(np.max(np.abs(poles), initial=0.0), np.max(np.abs(zeros), initial=0.0), 1.0)
+    origin = 1e-7 * scale
+    poles_hz, damping, res = [], [], []
+    for p in _roots_by_frequency(poles, origin):
+        wn = abs(p)
+        if wn < origin:
+            poles_hz.append(0.0)
+            damping.append(None)
+            continue
+        poles_hz.append(wn / (2 * math.pi))
+        damping.append(-p.real / wn)
+        if abs(p.imag) > 1e-9 * wn:
+            res.append(wn / (2 * math.pi))
+    zeros_hz, anti = [], []
+    for z in _roots_by_frequency(zeros, origin):
+        wn = abs(z)
+        zeros_hz.append(0.0 if wn < origin else wn / (2 * math.pi))
+        if wn >= origin and abs(z.imag) > 1e-9 * wn:
+            anti.append(wn / (2 * math.pi))
+    return Modes(poles_hz, zeros_hz, damping, res, anti)
+
+
+def setup_system(params: RigParams, setup: str) -> ct.LTI:
+    """The SISO transfer theta1/U of one of :data:`SETUPS`."""
+    if setup == "pato":
+        return models.pato_system(params)[0, 0]
+    if setup == "payload":
+        return models.payload_process_sensitivity(params)
+    if setup == "tmd":
+        return models.tmd_system(params)[0, 0]
+    raise ValueError(f"unknown setup {setup!r}; expected one of {', '.join(SETUPS)}")
