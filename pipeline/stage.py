@@ -144,7 +144,7 @@ def run_stage(name: str, main: Callable[[Context], None]) -> None:
     targets = " ".join(sorted(_rel(p) for p in outputs))
     lines = [
         f"# Written by pipeline/stage.py when stage {name} ran; included by the Makefile.",
-        f"{targets} &: {' '.join(deps)}",
+        f"{targets} &: {' '.join(deps)} | $(VENV_STAMP)",
         f"\t$(RUN_STAGE) {name}",
         f"STAGE_OUTPUTS += {targets}",
     ]

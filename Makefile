@@ -1,0 +1,71 @@
+# tmd-repro: `make` runs the whole pipeline, `make test` checks it.
+# Both create the virtual environment from requirements.lock on first use.
+#
+#   make            every figure (build/figures) and build/numbers.json
+#   make numbers    build/numbers.json, and print the ledger table
+#   make book       the Jupyter Book report, HTML in build/book/
+#   make test       the pipeline, then the test suite
+#   make clean      remove build/
+#
+# Each stage writes build/deps/<stage>.d listing the outputs it made and the
+# modules and files it read; those files are included below, so make knows
+# the real dependencies and a second `make` with nothing changed does nothing.
+
+SHELL := /bin/bash
+.DEFAULT_GOAL := all
+.DELETE_ON_ERROR:
+
+PYTHON ?= python3
+VENV ?= .venv
+PY := $(VENV)/bin/python
+VENV_STAMP := $(VENV)/.installed
+RUN_STAGE := $(PY) -m pipeline.run
+
+# The stages, one module each under pipeline/.
+STAGES := ch2_models conversions
+STAGE_JSONS := $(STAGES:%=build/numbers/%.json)
+STAGE_OUTPUTS :=
+PARAM_FILES := $(wildcard data/params/*.toml)
+BOOK_SOURCES := $(shell find book -type f -not -name '*.pyc' 2>/dev/null)
+
+.PHONY: all numbers book test clean help venv
+
+all: $(STAGE_JSONS) build/numbers.json
+
+$(VENV_STAMP): requirements.lock pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r requirements.lock
+	$(PY) -m pip install --quiet --disable-pip-version-check --no-deps --no-build-isolation -e .
+	@touch $@
+
+venv: $(VENV_STAMP)
+
+# A stage that has not run yet has no dependency file: run it on its script.
+build/numbers/%.json: pipeline/%.py | $(VENV_STAMP)
+	$(RUN_STAGE) $*
+
+-include $(wildcard build/deps/*.d)
+
+all: $(STAGE_OUTPUTS)
+
+build/numbers.json: $(STAGE_JSONS) data/published.toml pipeline/numbers.py pipeline/ledger.py \
+		$(PARAM_FILES) | $(VENV_STAMP)
+	$(PY) -m pipeline.numbers
+
+numbers: build/numbers.json
+	@$(PY) -m pipeline.numbers --table
+
+build/book/index.html: build/numbers.json $(STAGE_JSONS) $(STAGE_OUTPUTS) $(BOOK_SOURCES) \
+		pipeline/book.py | $(VENV_STAMP)
+	$(PY) -m pipeline.book
+
+book: build/book/index.html
+
+test: all
+	$(PY) -m pytest
+
+clean:
+	rm -rf build
+
+help:
+	@sed -n '1,/^$$/p' Makefile | sed 's/^# \{0,1\}//'
