@@ -18,9 +18,15 @@ def bode_axes(title: str):
 
 
 def bode_curve(ax_mag, ax_ph, f_hz, H, **style) -> None:
-    """Draw the complex response `H` at `f_hz` (phase unwrapped, in degrees)."""
+    """Draw the complex response `H` at `f_hz`.
+
+    The phase is unwrapped and shifted by whole turns so that it starts in
+    (-270, 90] deg, the way Bode diagrams of these plants are usually read.
+    """
+    phase = np.degrees(np.unwrap(np.angle(H)))
+    phase -= 360.0 * np.ceil((phase[0] - 90.0) / 360.0)
     ax_mag.plot(f_hz, 20 * np.log10(np.abs(H)), **style)
-    ax_ph.plot(f_hz, np.degrees(np.unwrap(np.angle(H))), **style)
+    ax_ph.plot(f_hz, phase, **style)
 
 
 def mark_frequencies(axes, marks: dict[str, float]) -> None:

@@ -1,0 +1,35 @@
+# Jupyter Book 1.x configuration. `make book` assembles these sources with the
+# pipeline's figures and tables in build/book-src and builds HTML into build/book.
+title: "tmd-repro: maximal energy dissipation in an active TMD"
+author: "tmd-repro, reproducing G. van Hattum (TU/e, 2020)"
+copyright: "2026"
+only_build_toc_files: true
+
+execute:
+  execute_notebooks: "off"
+
+html:
+  use_issues_button: false
+  use_repository_button: false
+  use_edit_page_button: false
+  use_download_button: false
+  home_page_in_navbar: true
+
+launch_buttons:
+  notebook_interface: ""
+  binderhub_url: ""
+  thebe: false
+
+parse:
+  myst_enable_extensions:
+    - amsmath
+    - dollarmath
+    - colon_fence
+
+sphinx:
+  extra_extensions:
+    - sphinx-mathjax-offline   # MathJax 3 bundled: math renders without network
+  config:
+    html_show_sourcelink: false
+    numfig: true
+    suppress_warnings: ["myst.header"]

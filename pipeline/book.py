@@ -1,0 +1,120 @@
+"""Assemble and build the Jupyter Book: ``python -m pipeline.book``.
+
+The prose in ``book/`` is copied to ``build/book-src`` together with the
+figures and with tables of ledger rows made from ``build/numbers.json``. The
+stages' numbers are offered to the prose as MyST substitutions:
+``{{ n.<stage>.<key> }}`` renders the number formatted to three significant
+digits. Jupyter Book 1 builds the HTML, which replaces ``build/book`` only once
+the build has succeeded.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from .stage import BUILD, FIGURES, ROOT, atomic_write
+
+SOURCE = ROOT / "book"
+ASSEMBLED = BUILD / "book-src"
+OUTPUT = BUILD / "book"
+
+# Which ledger rows each generated table shows: name -> predicate on a record.
+TABLES = {
+    "ledger-2": lambda r: r["section"].startswith("2."),
+    "ledger-conversions": lambda r: (r["source"] or "").startswith("conversions."),
+}
+
+
+def fmt(x) -> str:
+    """Three significant digits; powers of ten outside [1e-3, 1e4)."""
+    if x is None:
+        return ""
+    if isinstance(x, list):
+        return ", ".join(fmt(v) for v in x)
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return str(x)
+    if x == 0 or 1e-3 <= abs(x) < 1e4:
+        return f"{x:.3g}"
+    exp = math.floor(math.log10(abs(x)))
+    return f"{x / 10**exp:.3g}e{exp}"
+
+
+def ledger_table(records: list[dict], label: str) -> str:
+    lines = [
+        "| id | where | quantity | unit | published | reproduced | rel. error | status |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    notes = []
+    for r in records:
+        rel = "" if r["rel_error"] is None else f"{100 * r['rel_error']:.2g} %"
+        status = r["status"]
+        if r["status"] in ("deviates", "not-reproducible") and r["note"]:
+            notes.append(f"- **{r['id']}**: {r['note']}")
+            status += f" [^{label}-{len(notes)}]"
+        quantity = r["quantity"].replace("|", "/")
+        lines.append(f"| `{r['id']}` | {r['section']}, {r['where']} | {quantity} | {r['unit']} | "
+                     f"{fmt(r['published'])} | {fmt(r['reproduced'])} | {rel} | {status} |")
+    body = "\n".join(lines) + "\n"
+    if notes:
+        body += "\n" + "\n".join(f"[^{label}-{i}]: {n[2:]}" for i, n in enumerate(notes, 1)) + "\n"
+    return body
+
+
+def substitutions() -> dict:
+    numbers = {}
+    for path in sorted((BUILD / "numbers").glob("*.json")):
+        record = json.loads(path.read_text())
+        numbers[record["stage"]] = {k: fmt(v) for k, v in record["numbers"].items()}
+    return {"n": numbers}
+
+
+def assemble() -> None:
+    if ASSEMBLED.exists():
+        shutil.rmtree(ASSEMBLED)
+    shutil.copytree(SOURCE, ASSEMBLED)
+    shutil.copytree(FIGURES, ASSEMBLED / "figures")
+    records = json.loads((BUILD / "numbers.json").read_text())["entries"]
+    for name, keep in TABLES.items():
+        atomic_write(ASSEMBLED / "tables" / f"{name}.md", ledger_table([r for r in records if keep(r)], name))
+    config_path = ASSEMBLED / "_config.yml"
+    config = yaml.safe_load(config_path.read_text())
+    parse = config.setdefault("parse", {})
+    parse.setdefault("myst_enable_extensions", []).append("substitution")
+    parse["myst_substitutions"] = substitutions()
+    config_path.write_text(yaml.safe_dump(config, sort_keys=False))
+
+
+def build() -> None:
+    work = BUILD / ".book-build"
+    if work.exists():
+        shutil.rmtree(work)
+    cmd = [str(Path(sys.executable).parent / "jupyter-book"), "build", str(ASSEMBLED),
+           "--path-output", str(work), "--builder", "html", "-W", "-n", "--keep-going"]
+    subprocess.run(cmd, check=True)
+    html = work / "_build" / "html"
+    if OUTPUT.exists():
+        shutil.rmtree(OUTPUT)
+    html.rename(OUTPUT)
+    shutil.rmtree(work)
+    print(f"book: {OUTPUT / 'index.html'}")
+
+
+def main() -> int:
+    assemble()
+    try:
+        build()
+    except subprocess.CalledProcessError as exc:
+        print(f"book: jupyter-book failed (exit {exc.returncode})", file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
