@@ -31,5 +31,7 @@ sphinx:
     - sphinx-mathjax-offline   # MathJax 3 bundled: math renders without network
   config:
     html_show_sourcelink: false
+    html_static_path: ["_static"]
+    html_css_files: ["tables.css"]
     numfig: true
     suppress_warnings: ["myst.header"]

@@ -48,22 +48,23 @@ def fmt(x) -> str:
 
 def ledger_table(records: list[dict], label: str) -> str:
     lines = [
-        "| id | where | quantity | unit | published | reproduced | rel. error | status |",
-        "|---|---|---|---|---|---|---|---|",
+        "| id | quantity (section, where) | published | reproduced | error | status |",
+        "|---|---|--:|--:|--:|---|",
     ]
     notes = []
     for r in records:
         rel = "" if r["rel_error"] is None else f"{100 * r['rel_error']:.2g} %"
         status = r["status"]
         if r["status"] in ("deviates", "not-reproducible") and r["note"]:
-            notes.append(f"- **{r['id']}**: {r['note']}")
+            notes.append(r["note"])
             status += f" [^{label}-{len(notes)}]"
         quantity = r["quantity"].replace("|", "/")
-        lines.append(f"| `{r['id']}` | {r['section']}, {r['where']} | {quantity} | {r['unit']} | "
-                     f"{fmt(r['published'])} | {fmt(r['reproduced'])} | {rel} | {status} |")
+        unit = "" if r["unit"] == "1" else f" {r['unit']}"
+        lines.append(f"| `{r['id']}` | {quantity} ({r['section']}, {r['where']}) | "
+                     f"{r['published']:.6g}{unit} | {fmt(r['reproduced'])} | {rel} | {status} |")
     body = "\n".join(lines) + "\n"
     if notes:
-        body += "\n" + "\n".join(f"[^{label}-{i}]: {n[2:]}" for i, n in enumerate(notes, 1)) + "\n"
+        body += "\n" + "\n".join(f"[^{label}-{i}]: {n}" for i, n in enumerate(notes, 1)) + "\n"
     return body
 
 
