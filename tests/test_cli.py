@@ -1,0 +1,79 @@
+"""The `tmd` command line, on the thesis's parameters and on others."""
+
+import json
+import math
+import re
+import subprocess
+import sys
+
+import pytest
+
+from tmd.cli import main
+
+
+def run(*args):
+    proc = subprocess.run([sys.executable, "-m", "tmd", *args], capture_output=True, text=True)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def test_modes_json_keys_and_values():
+    code, out, _ = run("modes", "--setup", "tmd", "--json")
+    assert code == 0
+    m = json.loads(out)
+    assert set(m) == {"poles_hz", "zeros_hz", "damping", "resonance_hz", "antiresonance_hz"}
+    assert m["antiresonance_hz"] == pytest.approx([51.2236], rel=1e-5)
+    assert m["resonance_hz"] == pytest.approx([9.0603, 55.4677], rel=1e-4)
+    assert len(m["damping"]) == len(m["poles_hz"])
+
+
+def test_modes_pato_has_rigid_body_poles(capsys):
+    assert main(["modes", "--setup", "pato", "--json"]) == 0
+    m = json.loads(capsys.readouterr().out)
+    assert m["poles_hz"][:2] == [0.0, 0.0]
+    assert m["damping"][:2] == [None, None]
+    assert m["resonance_hz"] == pytest.approx([56.5917], rel=1e-5)
+
+
+def test_modes_table(capsys):
+    assert main(["modes", "--setup", "payload"]) == 0
+    out = capsys.readouterr().out
+    assert "payload" in out and "pole [Hz]" in out
+
+
+def _set(path, key, value):
+    text = path.read_text()
+    new = re.sub(rf"(\[{key}\]\nvalue = )[^\n]+", rf"\g<1>{value}", text)
+    assert new != text
+    path.write_text(new)
+
+
+def test_modes_follow_other_parameters(params_dir):
+    """A different rig: the numbers follow the files, nothing is hard-coded."""
+    _set(params_dir / "tmd.toml", "k_rod", "1.04")  # 4x the rod: anti-resonance x2
+    _set(params_dir / "pato.toml", "I2", "1e-5")
+    code, out, _ = run("modes", "--setup", "tmd", "--params", str(params_dir), "--json")
+    assert code == 0
+    m = json.loads(out)
+    assert m["antiresonance_hz"] == pytest.approx([2 * 51.2236], rel=1e-5)
+    code, out, _ = run("modes", "--setup", "pato", "--params", str(params_dir), "--json")
+    m = json.loads(out)
+    assert m["antiresonance_hz"] == pytest.approx([math.sqrt(0.26 / 1e-5) / (2 * math.pi)], rel=1e-9)
+    assert m["resonance_hz"] == pytest.approx(
+        [math.sqrt(0.26 * (4.71e-6 + 1e-5) / (4.71e-6 * 1e-5)) / (2 * math.pi)], rel=1e-9)
+
+
+def test_modes_bad_parameters(params_dir):
+    _set(params_dir / "tmd.toml", "I2", "-1.0")
+    code, out, err = run("modes", "--setup", "tmd", "--params", str(params_dir))
+    assert code == 2 and out == ""
+    assert "tmd.toml: key 'I2': value must be positive" in err
+
+
+def test_modes_unknown_setup():
+    code, _, err = run("modes", "--setup", "nope")
+    assert code == 2 and "invalid choice" in err
+
+
+def test_help():
+    code, out, _ = run("modes", "--help")
+    assert code == 0 and "--params DIR" in out and "--json" in out

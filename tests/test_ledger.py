@@ -1,0 +1,90 @@
+"""The ledger's schema, and every row a stage reproduces."""
+
+import collections
+import json
+
+import pytest
+
+from pipeline.ledger import LEDGER, LedgerError, load_ledger
+
+ENTRIES = load_ledger()
+
+
+def test_schema():
+    ids = [e.id for e in ENTRIES]
+    assert len(ids) == len(set(ids)), [k for k, v in collections.Counter(ids).items() if v > 1]
+    assert len(ENTRIES) > 80
+    for e in ENTRIES:
+        assert e.unit and e.section and e.quantity, e.id
+        assert e.kind in ("output", "param", "open", "not-reproducible"), e.id
+    sections = {e.section.split(".")[0] for e in ENTRIES}
+    assert {"2", "3", "4", "5", "A", "B"} <= sections
+
+
+def test_schema_errors(tmp_path):
+    bad = tmp_path / "ledger.toml"
+    good = LEDGER.read_text()
+    bad.write_text(good + '\n[[entry]]\nid = "pato.m"\nsection = "2"\nwhere = "x"\n'
+                   'quantity = "q"\nvalue = 1.0\nunit = "kg"\nstatus = "open"\n')
+    with pytest.raises(LedgerError, match="duplicate id"):
+        load_ledger(bad)
+    bad.write_text('[[entry]]\nid = "x"\nsection = "2"\nwhere = "x"\nquantity = "q"\nvalue = 1.0\n'
+                   'unit = "kg"\noutput = "s.k"\n')
+    with pytest.raises(LedgerError, match="positive rtol"):
+        load_ledger(bad)
+    bad.write_text('[[entry]]\nid = "x"\nsection = "2"\nwhere = "x"\nquantity = "q"\nvalue = 1.0\n'
+                   'status = "open"\n')
+    with pytest.raises(LedgerError, match=r"missing \['unit'\]"):
+        load_ledger(bad)
+    bad.write_text('[[entry]]\nid = "x"\nsection = "2"\nwhere = "x"\nquantity = "q"\nvalue = 1.0\n'
+                   'unit = "1"\nstatus = "not-reproducible"\n')
+    with pytest.raises(LedgerError, match="needs a reason"):
+        load_ledger(bad)
+
+
+@pytest.fixture(scope="module")
+def records(pipeline_built):
+    data = json.loads((pipeline_built / "numbers.json").read_text())["entries"]
+    return {r["id"]: r for r in data}
+
+
+def test_numbers_json_has_every_entry(records):
+    assert set(records) == {e.id for e in ENTRIES}
+    fields = {"id", "section", "quantity", "unit", "published", "reproduced", "rel_error",
+              "tolerance", "status"}
+    for r in records.values():
+        assert fields <= set(r)
+
+
+CHECKED = [e for e in ENTRIES if e.output or e.param]
+
+
+@pytest.mark.parametrize("entry", CHECKED, ids=lambda e: e.id)
+def test_row(entry, records):
+    """Each reproduced, deviating or input row has the status the ledger expects,
+    and its number is the stage's, compared with its own tolerance."""
+    r = records[entry.id]
+    assert r["reproduced"] is not None
+    rel = abs(r["reproduced"] - entry.value) / abs(entry.value)
+    assert r["rel_error"] == pytest.approx(rel, rel=1e-12, abs=1e-15)
+    if entry.param:
+        assert rel <= entry.rtol, f"{entry.id}: parameter file {entry.param} differs from the thesis"
+        assert r["status"] == "input"
+    elif entry.expect == "reproduced":
+        assert rel <= entry.rtol, f"{entry.id}: {r['reproduced']} vs published {entry.value}"
+        assert r["status"] == "reproduced"
+    else:
+        assert rel > entry.rtol, f"{entry.id}: expected to deviate but reproduces ({entry.reason})"
+        assert r["status"] == "deviates"
+
+
+def test_every_chapter2_number_is_accounted_for(records):
+    ch2 = [r for r in records.values() if r["section"].startswith("2.")]
+    assert len(ch2) >= 40
+    computable = [r for r in ch2 if r["status"] not in ("open",)]
+    # Every chapter-2 number that does not need the rig is computed or is an input.
+    assert all(r["status"] in ("reproduced", "deviates", "input") for r in computable)
+    opened = {r["id"] for r in ch2 if r["status"] == "open"}
+    for e in ENTRIES:
+        if e.id in opened:
+            assert "rig" in e.note, f"{e.id} is open but is not a rig measurement"

@@ -1,0 +1,85 @@
+"""The Makefile: exact dependencies, no-op rebuilds, deterministic figures."""
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+VENV = Path(sys.prefix)  # the virtual environment running the tests
+
+
+def _make(cwd, *args):
+    return subprocess.run(["make", f"VENV={VENV}", *args], cwd=cwd, capture_output=True, text=True)
+
+
+@pytest.fixture(scope="module")
+def tree(tmp_path_factory):
+    """A copy of the tracked sources, built once."""
+    dst = tmp_path_factory.mktemp("tree")
+    files = subprocess.run(["git", "ls-files", "-co", "--exclude-standard"], cwd=ROOT,
+                           capture_output=True, text=True, check=True).stdout.split()
+    for f in files:
+        if (ROOT / f).is_file():
+            (dst / f).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / f, dst / f)
+    proc = _make(dst, "all")
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return dst
+
+
+def _digest(folder):
+    return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(folder.iterdir())}
+
+
+def _touch(path):
+    time.sleep(0.01)  # past the outputs' timestamps, never in the future
+    os.utime(path)
+
+
+def test_second_make_does_nothing(tree):
+    assert _make(tree, "-q", "all").returncode == 0
+    proc = _make(tree, "all")
+    assert "Nothing to be done" in proc.stdout
+
+
+def test_touching_a_stage_rebuilds_only_its_outputs(tree):
+    _touch(tree / "pipeline" / "conversions.py")
+    out = _make(tree, "all").stdout
+    assert "pipeline.run conversions" in out
+    assert "pipeline.run ch2_models" not in out
+    assert "pipeline.numbers" in out
+    assert _make(tree, "-q", "all").returncode == 0
+
+
+def test_touching_a_parameter_file_rebuilds_its_readers(tree):
+    _touch(tree / "data" / "params" / "pato.toml")
+    out = _make(tree, "all").stdout
+    assert "pipeline.run ch2_models" in out and "pipeline.run conversions" in out
+
+
+def test_touching_a_library_module_rebuilds_its_importers(tree):
+    _touch(tree / "tmd" / "modes.py")  # imported by ch2_models only
+    out = _make(tree, "all").stdout
+    assert "pipeline.run ch2_models" in out
+    assert "pipeline.run conversions" not in out
+
+
+def test_a_deleted_figure_is_remade(tree):
+    (tree / "build" / "figures" / "fig-2-8.svg").unlink()
+    assert _make(tree, "-q", "all").returncode != 0
+    assert _make(tree, "all").returncode == 0
+    assert (tree / "build" / "figures" / "fig-2-8.svg").exists()
+
+
+def test_figures_are_byte_identical_on_rerun(tree):
+    before = _digest(tree / "build" / "figures")
+    assert len(before) >= 14
+    shutil.rmtree(tree / "build")
+    assert _make(tree, "all").returncode == 0
+    assert _digest(tree / "build" / "figures") == before
