@@ -21,6 +21,7 @@ leaves no half-written output.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import sys
@@ -70,16 +71,10 @@ class Context:
         import matplotlib.pyplot as plt
 
         for ext, metadata in (("png", {"Software": None}), ("svg", {"Date": None, "Creator": None})):
+            buf = io.BytesIO()
+            fig.savefig(buf, format=ext, metadata=metadata, dpi=150)
             path = FIGURES / f"{stem}.{ext}"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".{ext}")
-            os.close(fd)
-            try:
-                fig.savefig(tmp, format=ext, metadata=metadata, dpi=150)
-                os.replace(tmp, path)
-            except BaseException:
-                Path(tmp).unlink(missing_ok=True)
-                raise
+            atomic_write(path, buf.getvalue())
             self.outputs.append(path)
         plt.close(fig)
 
