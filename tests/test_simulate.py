@@ -1,0 +1,93 @@
+"""The batched simulator against python-control, and the steady state."""
+
+import control as ct
+import numpy as np
+import pytest
+from numpy.testing import assert_allclose
+
+import tmd
+from tmd import models, simulate
+
+PARAMS = tmd.load_params()
+FS = PARAMS.ebox.sample_rate
+
+
+def _random_sets(n, seed):
+    rng = np.random.default_rng(seed)
+    return dict(I1=10 ** rng.uniform(-5.5, -4.5, n), I2=10 ** rng.uniform(-6, -5, n),
+                k1=10 ** rng.uniform(-2, -1, n), d1=10 ** rng.uniform(-5, -3, n),
+                k_rod=10 ** rng.uniform(-3, 0, n), d2=10 ** rng.uniform(-7, -4, n),
+                k_act=rng.uniform(-0.1, 0.1, n) * 1e-3, d_act=10 ** rng.uniform(-7, -5, n))
+
+
+def test_batched_matches_forced_response():
+    """Random parameter sets, one batched call, each against control.forced_response."""
+    p = _random_sets(8, seed=3)
+    A, B = simulate.tmd_matrices(**p)
+    Ad, Bd = simulate.discretize(A, B, 1 / FS)
+    t = np.arange(2048) / FS
+    rng = np.random.default_rng(7)
+    u = 1e-3 * rng.standard_normal(t.size) + 2e-3 * np.sin(2 * np.pi * 30 * t)
+    x = simulate.simulate(Ad, Bd, u)
+    for i in range(8):
+        sys = ct.c2d(ct.ss(A[i], B[i], np.eye(4), np.zeros((4, 1))), 1 / FS, method="zoh")
+        ref = ct.forced_response(sys, T=t, U=u).outputs
+        scale = np.max(np.abs(ref), axis=1, keepdims=True)
+        assert_allclose(x[i].T / scale, ref / scale, rtol=0, atol=1e-9)
+
+
+def test_matches_the_active_tmd_model():
+    """The grounded actuator of tmd_matrices is the one of models.active_tmd_system."""
+    t = PARAMS.tmd
+    g = PARAMS.gain
+    Kp2, D2 = -7.927, 1.048e-3
+    A, B = simulate.tmd_matrices(t.I1, t.I2, t.k1, t.d1, t.k_rod, t.d2, Kp2 * g, D2 * g)
+    sys = models.active_tmd_system(PARAMS, Kp2, D2)
+    assert_allclose(A, sys.A, rtol=1e-14)
+    assert_allclose(B[:, 0] * g, sys.B[:, 0], rtol=1e-14)
+
+
+@pytest.mark.parametrize("f_hz", [5.0, 30.0, 70.0])
+def test_steady_state_against_long_simulation(f_hz):
+    t = PARAMS.tmd
+    A, B = simulate.tmd_matrices(t.I1, t.I2, t.k1, t.d1, t.k_rod, t.d2)
+    w = 2 * np.pi * f_hz
+    X = simulate.steady_state(A, B, w, amplitude=1e-3)
+    # Start exactly on the steady-state orbit (at t = 0) and hold it: the discrete
+    # simulation of the sampled sine must stay on it to the ZOH error only.
+    n = int(2 * FS)
+    tt = np.arange(n) / FS
+    Ad, Bd = simulate.discretize(A, B, 1 / FS)
+    # Sample the input at the midpoint of each hold interval: second-order accurate.
+    u = 1e-3 * np.sin(w * (tt + 0.5 / FS))
+    x = simulate.simulate(Ad, Bd, u, x0=np.imag(X))
+    expected = np.imag(X[None, :] * np.exp(1j * w * tt)[:, None])
+    err = np.max(np.abs(x - expected), axis=0) / np.max(np.abs(expected), axis=0)
+    assert np.all(err < (w / FS) ** 2), err
+
+
+def test_long_simulation_from_rest_settles_to_steady_state():
+    t = PARAMS.tmd
+    A, B = simulate.tmd_matrices(t.I1, t.I2, t.k1, t.d1, t.k_rod, t.d2)
+    w = 2 * np.pi * 30.0
+    X = simulate.steady_state(A, B, w)
+    fs = 20 * FS  # fine sampling: the hold error is negligible
+    n = int(3.0 * fs)  # the slowest mode decays with time constant ~0.2 s
+    tt = np.arange(n) / fs
+    Ad, Bd = simulate.discretize(A, B, 1 / fs)
+    x = simulate.simulate(Ad, Bd, np.sin(w * (tt + 0.5 / fs)))
+    last = slice(n - int(0.1 * fs), n)
+    expected = np.imag(X[None, :] * np.exp(1j * w * tt[last])[:, None])
+    scale = np.max(np.abs(expected), axis=0)
+    assert_allclose(x[last] / scale, expected / scale, atol=2e-3)
+
+
+def test_bad_input():
+    A, B = simulate.tmd_matrices(1e-5, 2e-6, 0.05, 1e-4, 0.2, 1e-5)
+    with pytest.raises(ValueError, match="sample time must be positive"):
+        simulate.discretize(A, B, 0.0)
+    with pytest.raises(ValueError, match="omega must be positive"):
+        simulate.steady_state(A, B, -1.0)
+    Ad, Bd = simulate.discretize(A, B, 1e-3)
+    with pytest.raises(ValueError, match="one-dimensional"):
+        simulate.simulate(Ad, Bd, np.zeros((2, 3)))
