@@ -9,15 +9,22 @@ call. The discretization is exact for an input held over each sample
 - :func:`tmd_matrices` -- continuous-time A and B, batched;
 - :func:`discretize` -- exact zero-order-hold Ad and Bd, batched;
 - :func:`simulate` -- the response to a sampled input, batched;
-- :func:`steady_state` -- the closed-form response to one harmonic.
+- :func:`steady_state` -- the closed-form response to one harmonic;
+- :class:`Protocol` and :func:`harmonic_moments` -- the window statistics of
+  the response to ``T = amplitude sin(omega t)`` under a stated protocol
+  (steady state, or from rest over a given run), batched and streaming.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import re
+
 import numpy as np
 import scipy.linalg
 
-__all__ = ["tmd_matrices", "discretize", "simulate", "steady_state"]
+__all__ = ["tmd_matrices", "discretize", "simulate", "steady_state", "Protocol",
+           "Moments", "harmonic_moments"]
 
 
 def tmd_matrices(I1, I2, k1, d1, k_rod, d2, k_act=0.0, d_act=0.0):
@@ -129,3 +136,188 @@ def steady_state(A, B, omega: float, amplitude: float = 1.0):
     n = A.shape[-1]
     M = 1j * omega * np.eye(n) - A
     return np.linalg.solve(M, B * amplitude)[..., 0]
+
+
+# --------------------------------------------------------------------- protocols
+
+_PROTOCOL_RE = re.compile(r"^rest-(?P<T>[0-9.]+)s(?:-last-(?P<W>[0-9.]+)s)?$")
+
+
+@dataclasses.dataclass(frozen=True)
+class Protocol:
+    """How a harmonic response is turned into numbers: stored with every result.
+
+    Attributes
+    ----------
+    name : str
+        ``"steady"``, or ``"rest-<T>s"`` / ``"rest-<T>s-last-<W>s"``.
+    start : {"steady", "rest"}
+        Already settled on the steady-state orbit (closed form), or starting
+        from rest at t = 0 with the transient kept in the means.
+    duration : float or None
+        Length of the run [s] (None for the steady state).
+    window : float or None
+        Means are taken over the last `window` seconds of the run (None: the
+        whole run; for the steady state, one period).
+    amplitude : float
+        Disturbance amplitude [N m]: T = amplitude sin(omega t).
+    sample_rate : float or None
+        Rate of the zero-order-held input [Hz]; None for the steady state.
+    """
+
+    name: str
+    start: str
+    duration: float | None = None
+    window: float | None = None
+    amplitude: float = 1.0
+    sample_rate: float | None = None
+
+    @classmethod
+    def parse(cls, name: str, *, amplitude: float = 1.0, sample_rate: float = 2048.0) -> "Protocol":
+        """A protocol from its name: ``steady``, ``rest-5s`` or ``rest-5s-last-1s``."""
+        if not (amplitude > 0 and np.isfinite(amplitude)):
+            raise ValueError(f"the disturbance amplitude must be positive, got {amplitude!r}")
+        if name == "steady":
+            return cls("steady", "steady", amplitude=amplitude)
+        m = _PROTOCOL_RE.match(name)
+        if not m:
+            raise ValueError(f"unknown protocol {name!r}; use 'steady', 'rest-<T>s' or "
+                             f"'rest-<T>s-last-<W>s' (e.g. rest-5s, rest-10s-last-2s)")
+        T = float(m["T"])
+        W = float(m["W"]) if m["W"] else None
+        if not T > 0 or (W is not None and not 0 < W <= T):
+            raise ValueError(f"protocol {name!r}: need a positive run and 0 < window <= run")
+        if not sample_rate > 0:
+            raise ValueError(f"the sample rate must be positive, got {sample_rate!r}")
+        return cls(name, "rest", T, W, amplitude, float(sample_rate))
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclasses.dataclass(frozen=True)
+class Moments:
+    """Window statistics of ``z = [theta1, theta2, omega1, omega2, T]``.
+
+    Attributes
+    ----------
+    second : ndarray, shape (..., 5, 5)
+        (1/window) * integral of z z^T over the window, exact (for the held
+        input). The mean of any quadratic form z^T Q z is ``trace(Q second)``.
+    x_start, x_end : ndarray, shape (..., 4)
+        The state at the start and the end of the window.
+    product_mean, product_rms : ndarray, shape (...)
+        Mean and rms over the window's samples of the product of the two
+        linear outputs ``c1 z`` and ``c2 z`` asked for (NaN if none).
+    window : float
+        Length of the window [s].
+    """
+
+    second: np.ndarray
+    x_start: np.ndarray
+    x_end: np.ndarray
+    product_mean: np.ndarray
+    product_rms: np.ndarray
+    window: float
+
+    def mean(self, Q) -> np.ndarray:
+        """Window mean of z^T Q z for Q of shape (..., 5, 5)."""
+        return np.einsum("...ij,...ji->...", np.asarray(Q), self.second)
+
+
+def harmonic_moments(A, B, omega: float, protocol: Protocol, product=None) -> Moments:
+    """Window statistics of the response to ``T = amplitude sin(omega t)``.
+
+    Parameters
+    ----------
+    A, B : ndarray, shapes (..., 4, 4) and (..., 4, 1)
+        From :func:`tmd_matrices`; all leading axes are simulated at once.
+    omega : float
+        Disturbance frequency [rad/s].
+    protocol : Protocol
+    product : tuple of two arrays of shape (..., 5), optional
+        ``(c1, c2)``: also return the mean and rms of (c1 z)(c2 z) over the
+        window's samples (for example the controller power, whose rms is not
+        a quadratic form).
+
+    Notes
+    -----
+    From rest, the input is held over each sample at its value in the middle
+    of the interval (second-order close to the continuous sine) and the state
+    is stepped exactly; the moments accumulate sample by sample (nothing of
+    size run length x grid is stored) and the integral over each interval is
+    made exact at the end through Van Loan's matrix exponential.
+    """
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    if not omega > 0:
+        raise ValueError(f"omega must be positive, got {omega!r}")
+    batch = A.shape[:-2]
+    a = protocol.amplitude
+    c1 = c2 = None
+    if product is not None:
+        c1, c2 = (np.broadcast_to(np.asarray(c, dtype=float), batch + (5,)) for c in product)
+
+    if protocol.start == "steady":
+        X = steady_state(A, B, omega, a)
+        Z = np.concatenate([X, np.full(batch + (1,), a, dtype=complex)], axis=-1)
+        second = 0.5 * np.real(Z[..., :, None] * np.conj(Z[..., None, :]))
+        x0 = np.imag(X)
+        if c1 is not None:
+            p, q = np.sum(c1 * Z, -1), np.sum(c2 * Z, -1)
+            pm = 0.5 * np.real(p * np.conj(q))
+            prms = np.sqrt(pm**2 + np.abs(p * q) ** 2 / 8)
+        else:
+            pm = prms = np.full(batch, np.nan)
+        return Moments(second, x0, x0, pm, prms, 2 * np.pi / omega)
+
+    fs = protocol.sample_rate
+    h = 1.0 / fs
+    n = int(round(protocol.duration * fs))
+    n_w = n if protocol.window is None else int(round(protocol.window * fs))
+    k0 = n - n_w
+    if omega * h >= np.pi:
+        raise ValueError(f"the disturbance ({omega / 2 / np.pi:g} Hz) is at or above the "
+                         f"Nyquist frequency of the protocol's rate {fs:g} Hz")
+    Ad, Bd = discretize(A, B, h)
+    ad = [[Ad[..., i, j].copy() for j in range(4)] for i in range(4)]
+    bd = [Bd[..., i, 0].copy() for i in range(4)]
+    x = [np.zeros(batch) for _ in range(4)]
+    S = np.zeros(batch + (5, 5))
+    pairs = [(i, j) for i in range(5) for j in range(i, 5)]
+    acc = {ij: np.zeros(batch) for ij in pairs}
+    psum = np.zeros(batch)
+    psq = np.zeros(batch)
+    x_start = None
+    u_all = a * np.sin(omega * (np.arange(n) + 0.5) * h)
+    for k in range(n):
+        u = u_all[k]
+        if k == k0:
+            x_start = np.stack(x, axis=-1)
+        if k >= k0:
+            z = x + [np.full(batch, u)]
+            for i, j in pairs:
+                acc[i, j] += z[i] * z[j]
+            if c1 is not None:
+                pv = sum(c1[..., i] * z[i] for i in range(5)) * sum(c2[..., i] * z[i] for i in range(5))
+                psum += pv
+                psq += pv * pv
+        x = [ad[i][0] * x[0] + ad[i][1] * x[1] + ad[i][2] * x[2] + ad[i][3] * x[3] + bd[i] * u
+             for i in range(4)]
+    for i, j in pairs:
+        S[..., i, j] = S[..., j, i] = acc[i, j]
+    # Exact integral over each held interval: sum_k int_0^h e^{Fs} z_k z_k^T e^{F^T s} ds.
+    F = np.zeros(batch + (5, 5))
+    F[..., :4, :4] = A
+    F[..., :4, 4:] = B
+    M = np.zeros(batch + (10, 10))
+    M[..., :5, :5] = -F * h
+    M[..., :5, 5:] = S
+    M[..., 5:, 5:] = np.swapaxes(F, -1, -2) * h
+    E = scipy.linalg.expm(M)
+    integral = np.swapaxes(E[..., 5:, 5:], -1, -2) @ E[..., :5, 5:] * h
+    window = n_w * h
+    if c1 is None:
+        pm = prms = np.full(batch, np.nan)
+    else:
+        pm, prms = psum / n_w, np.sqrt(psq / n_w)
+    return Moments(integral / window, x_start, np.stack(x, axis=-1), pm, prms, window)
