@@ -279,32 +279,36 @@ def harmonic_moments(A, B, omega: float, protocol: Protocol, product=None) -> Mo
         raise ValueError(f"the disturbance ({omega / 2 / np.pi:g} Hz) is at or above the "
                          f"Nyquist frequency of the protocol's rate {fs:g} Hz")
     Ad, Bd = discretize(A, B, h)
-    ad = [[Ad[..., i, j].copy() for j in range(4)] for i in range(4)]
-    bd = [Bd[..., i, 0].copy() for i in range(4)]
-    x = [np.zeros(batch) for _ in range(4)]
-    S = np.zeros(batch + (5, 5))
-    pairs = [(i, j) for i in range(5) for j in range(i, 5)]
-    acc = {ij: np.zeros(batch) for ij in pairs}
-    psum = np.zeros(batch)
-    psq = np.zeros(batch)
-    x_start = None
     u_all = a * np.sin(omega * (np.arange(n) + 0.5) * h)
-    for k in range(n):
-        u = u_all[k]
-        if k == k0:
-            x_start = np.stack(x, axis=-1)
-        if k >= k0:
-            z = x + [np.full(batch, u)]
-            for i, j in pairs:
-                acc[i, j] += z[i] * z[j]
-            if c1 is not None:
-                pv = sum(c1[..., i] * z[i] for i in range(5)) * sum(c2[..., i] * z[i] for i in range(5))
-                psum += pv
-                psq += pv * pv
-        x = [ad[i][0] * x[0] + ad[i][1] * x[1] + ad[i][2] * x[2] + ad[i][3] * x[3] + bd[i] * u
-             for i in range(4)]
-    for i, j in pairs:
-        S[..., i, j] = S[..., j, i] = acc[i, j]
+    P = int(np.prod(batch, dtype=np.int64))
+    flat = (lambda v, tail: v.reshape((P,) + tail))
+    Adf, Bdf = flat(Ad, (4, 4)), flat(Bd, (4, 1))
+    c1f = None if c1 is None else flat(c1, (5,))
+    c2f = None if c2 is None else flat(c2, (5,))
+    S = np.zeros((P, 5, 5))
+    x_start = np.zeros((P, 4))
+    x_end = np.zeros((P, 4))
+    psum = np.zeros(P)
+    psq = np.zeros(P)
+    # Closed form in modal coordinates where the eigenvectors are well conditioned and
+    # no mode is in resonance with the input; step the state elsewhere.
+    Af = A.reshape((P, 4, 4))
+    lam_c, V = np.linalg.eig(Af)
+    ok = _closed_form_ok(lam_c, V, omega)
+    idx = np.flatnonzero(ok)
+    if idx.size:
+        out = _moments_closed_form(Af[idx], Bdf[idx], lam_c[idx], V[idx], omega, h, a, n, k0,
+                                   None if c1f is None else c1f[idx],
+                                   None if c2f is None else c2f[idx])
+        S[idx], x_start[idx], x_end[idx], psum[idx], psq[idx] = out
+    idx = np.flatnonzero(~ok)
+    if idx.size:
+        out = _moments_direct(Adf[idx], Bdf[idx], u_all, k0,
+                              None if c1f is None else c1f[idx], None if c2f is None else c2f[idx])
+        S[idx], x_start[idx], x_end[idx], psum[idx], psq[idx] = out
+    S = S.reshape(batch + (5, 5))
+    x_start, x = x_start.reshape(batch + (4,)), x_end.reshape(batch + (4,))
+    psum, psq = psum.reshape(batch), psq.reshape(batch)
     # Exact integral over each held interval: sum_k int_0^h e^{Fs} z_k z_k^T e^{F^T s} ds.
     F = np.zeros(batch + (5, 5))
     F[..., :4, :4] = A
@@ -320,4 +324,125 @@ def harmonic_moments(A, B, omega: float, protocol: Protocol, product=None) -> Mo
         pm = prms = np.full(batch, np.nan)
     else:
         pm, prms = psum / n_w, np.sqrt(psq / n_w)
-    return Moments(integral / window, x_start, np.stack(x, axis=-1), pm, prms, window)
+    return Moments(integral / window, x_start, x, pm, prms, window)
+
+
+def _chunk_len(points: int) -> int:
+    """Samples per buffer: about 32 MB of complex buffer, between 16 and 512."""
+    return int(max(16, min(512, 2**21 // max(1, points))))
+
+
+class _Accumulator:
+    """Adds z z^T and the sampled product (c1 z)(c2 z) of buffered samples."""
+
+    def __init__(self, points, c1, c2):
+        self.S = np.zeros((points, 5, 5))
+        self.psum = np.zeros(points)
+        self.psq = np.zeros(points)
+        self.c1, self.c2 = c1, c2
+
+    def add(self, z):  # z: (points, 5, K)
+        self.S += z @ np.swapaxes(z, -1, -2)
+        if self.c1 is not None:
+            pv = np.einsum("pi,pik->pk", self.c1, z) * np.einsum("pi,pik->pk", self.c2, z)
+            self.psum += pv.sum(axis=-1)
+            self.psq += (pv * pv).sum(axis=-1)
+
+
+def _closed_form_ok(s, V, omega):
+    """Where the modal closed form is safe: distinct, well-conditioned modes, none
+    (nearly) undamped at the disturbance frequency."""
+    with np.errstate(all="ignore"):
+        cond = np.linalg.cond(V)
+    scale = np.maximum(np.max(np.abs(s), axis=-1), omega)
+    detune = np.min(np.minimum(np.abs(s - 1j * omega), np.abs(s + 1j * omega)), axis=-1)
+    return np.isfinite(cond) & (cond < 1e6) & (detune > 1e-9 * scale)
+
+
+def _geometric(ell, k0, count):
+    """sum_{k=k0}^{k0+count-1} exp(ell k), accurate for ell near 0."""
+    with np.errstate(all="ignore"):
+        ratio = np.expm1(ell * count) / np.expm1(ell)
+    ratio = np.where(np.abs(ell) < 1e-300, count, ratio)
+    return np.exp(ell * k0) * ratio
+
+
+def _moments_closed_form(A, Bd, s, V, omega, h, a, n, k0, c1, c2):
+    """Exact window sums of the sampled response from rest, with no time loop.
+
+    With Ad = V diag(exp(s h)) V^-1 and the held input
+    u_k = a sin(omega (k + 1/2) h), every component of z_k = [x_k, u_k] is a
+    sum of six exponentials in k: exp(+-j omega h k) (the steady state) and
+    exp(s_i h k) (the transient that starts it from rest). Sums over the
+    window of products of such terms are geometric series.
+    """
+    P = A.shape[0]
+    theta = omega * h
+    ap = a * np.exp(0.5j * theta)  # u_k = Im(ap exp(j theta k))
+    beta = np.linalg.solve(V, Bd.astype(complex))[..., 0]  # modal input, (P, 4)
+    lam = np.exp(s * h)
+    Ap = ap / 2j * beta / (np.exp(1j * theta) - lam)  # coefficient of exp(+j theta k)
+    Am = -np.conj(ap) / 2j * beta / (np.exp(-1j * theta) - lam)  # of exp(-j theta k)
+    C = -(Ap + Am)  # transient from rest: q_0 = 0
+    # z_a = sum_m Z[a, m] exp(E[m] k), m over (+j theta, -j theta, s_1 h .. s_4 h)
+    E = np.concatenate([np.full((P, 1), 1j * theta), np.full((P, 1), -1j * theta), s * h], axis=1)
+    Z = np.zeros((P, 5, 6), dtype=complex)
+    Z[:, :4, 0] = np.einsum("pij,pj->pi", V, Ap)
+    Z[:, :4, 1] = np.einsum("pij,pj->pi", V, Am)
+    Z[:, :4, 2:] = V * C[:, None, :]
+    Z[:, 4, 0] = ap / 2j
+    Z[:, 4, 1] = -np.conj(ap) / 2j
+    count = n - k0
+    G2 = _geometric(E[:, :, None] + E[:, None, :], k0, count)  # (P, 6, 6)
+    S = np.real(np.einsum("pam,pbn,pmn->pab", Z, Z, G2))
+
+    def at(k):
+        return np.real(np.einsum("pam,pm->pa", Z[:, :4], np.exp(E * k)))
+
+    psum = np.zeros(P)
+    psq = np.zeros(P)
+    if c1 is not None:
+        y1 = np.einsum("pa,pam->pm", c1, Z)  # (P, 6)
+        y2 = np.einsum("pa,pam->pm", c2, Z)
+        # The product y1 y2: 21 exponentials E_m + E_n (m <= n) ...
+        iu, ju = np.triu_indices(6)
+        yy = y1[:, :, None] * y2[:, None, :]
+        yy = np.where(iu == ju, yy[:, iu, ju], yy[:, iu, ju] + yy[:, ju, iu])
+        Ey = E[:, iu] + E[:, ju]
+        psum = np.real(np.sum(yy * _geometric(Ey, k0, count), axis=1))
+        # ... and its square: pairs of those, each unordered pair once.
+        ia, ja = np.triu_indices(Ey.shape[1])
+        weight = np.where(ia == ja, 1.0, 2.0)
+        psq = np.real(np.sum(weight * yy[:, ia] * yy[:, ja]
+                             * _geometric(Ey[:, ia] + Ey[:, ja], k0, count), axis=1))
+    return S, at(k0), at(n), psum, psq
+
+
+def _moments_direct(Ad, Bd, u_all, k0, c1, c2):
+    """Step the state itself (for systems whose eigenvectors are ill conditioned)."""
+    P, n = Ad.shape[0], u_all.size
+    ad = [[Ad[:, i, j].copy() for j in range(4)] for i in range(4)]
+    bd = [Bd[:, i, 0].copy() for i in range(4)]
+    x = [np.zeros(P) for _ in range(4)]
+    K = _chunk_len(P)
+    buf = np.empty((P, 5, K))
+    acc = _Accumulator(P, c1, c2)
+    x_start = np.zeros((P, 4))
+    filled = 0
+    for k in range(n):
+        u = u_all[k]
+        if k == k0:
+            x_start = np.stack(x, axis=-1)
+        if k >= k0:
+            for i in range(4):
+                buf[:, i, filled] = x[i]
+            buf[:, 4, filled] = u
+            filled += 1
+            if filled == K:
+                acc.add(buf)
+                filled = 0
+        x = [ad[i][0] * x[0] + ad[i][1] * x[1] + ad[i][2] * x[2] + ad[i][3] * x[3] + bd[i] * u
+             for i in range(4)]
+    if filled:
+        acc.add(buf[..., :filled])
+    return acc.S, x_start, np.stack(x, axis=-1), acc.psum, acc.psq

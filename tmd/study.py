@@ -1,0 +1,322 @@
+"""Energy studies of the TMD over grids of its parameters.
+
+Passive studies vary the rod's stiffness k_rod and damping d2; active studies
+vary the PD gains Kp2 and D2 of the TMD motor (grounded, Fig. 3.13) on a fixed
+rod. Every result carries the protocol it was computed under
+(:class:`tmd.simulate.Protocol`).
+
+The criteria (see :mod:`tmd.energy` for the normalization):
+
+``J``
+    fraction of the input energy dissipated in the damper d2 (3.2);
+``J_ctrl_mean``, ``J_ctrl_rms``
+    mean and rms of the controller power as the thesis books it,
+    tau (omega1 - omega2), over the mean input power (3.14a/b);
+``J_extracted``
+    the power the grounded motor really takes out, -tau omega2, over the
+    mean input power;
+``J_total``
+    d2 and controller together (5.2);
+``rms_theta1``
+    rms of the payload angle [rad].
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from . import models
+from .params import RigParams
+from .simulate import Protocol, harmonic_moments, tmd_matrices
+
+__all__ = [
+    "StudyError",
+    "Study",
+    "evaluate",
+    "rms_without_tmd",
+    "passive_study",
+    "active_study",
+    "default_passive_axes",
+    "default_active_axes",
+    "log_axis",
+    "lin_axis",
+    "check_frequency",
+    "white_noise_response",
+    "MAX_GRID_BYTES",
+]
+
+#: Memory a grid may take before it is refused [bytes].
+MAX_GRID_BYTES = 4 * 2**30
+_BYTES_PER_POINT = 8 * (25 + 4 * 100 + 60)  # moments, expm work space, streaming state
+
+
+class StudyError(ValueError):
+    """Bad input to a study: frequency, range or grid size."""
+
+
+def check_frequency(freq: float, protocol: Protocol) -> None:
+    """A disturbance frequency must be positive and, sampled, below Nyquist."""
+    if not (np.isfinite(freq) and freq > 0):
+        raise StudyError(f"the disturbance frequency must be positive, got {freq!r} Hz")
+    if protocol.sample_rate is not None and freq >= protocol.sample_rate / 2:
+        raise StudyError(f"the disturbance frequency {freq:g} Hz is at or above the Nyquist "
+                         f"frequency {protocol.sample_rate / 2:g} Hz of the protocol's rate")
+
+
+def log_axis(lo: float, hi: float, n: int, name: str) -> np.ndarray:
+    """n log-spaced values from lo to hi; positive bounds required."""
+    if not n >= 1:
+        raise StudyError(f"{name}: the grid needs at least one point, got {n}")
+    if not (np.isfinite(lo) and np.isfinite(hi) and lo > 0 and hi > 0):
+        raise StudyError(f"{name}: a log-spaced range needs positive bounds, got [{lo!r}, {hi!r}]")
+    if not hi > lo and n > 1:
+        raise StudyError(f"{name}: the range [{lo!r}, {hi!r}] is empty")
+    return np.geomspace(lo, hi, n)
+
+
+def lin_axis(lo: float, hi: float, n: int, name: str) -> np.ndarray:
+    """n evenly spaced values from lo to hi."""
+    if not n >= 1:
+        raise StudyError(f"{name}: the grid needs at least one point, got {n}")
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        raise StudyError(f"{name}: the range bounds must be finite, got [{lo!r}, {hi!r}]")
+    if not hi > lo and n > 1:
+        raise StudyError(f"{name}: the range [{lo!r}, {hi!r}] is empty")
+    return np.linspace(lo, hi, n)
+
+
+def _check_size(shape) -> None:
+    points = int(np.prod(shape))
+    need = points * _BYTES_PER_POINT
+    if need > MAX_GRID_BYTES:
+        raise StudyError(f"a grid of {points} points needs about {need / 2**30:.1f} GiB, more "
+                         f"than the {MAX_GRID_BYTES / 2**30:.0f} GiB allowed; use fewer points")
+
+
+def _quadratic_forms(shape, d1, d2, k_act, d_act):
+    """Q matrices over z = [theta1, theta2, omega1, omega2, T] for each power."""
+    def zeros():
+        return np.zeros(shape + (5, 5))
+
+    d1, d2, k_act, d_act = (np.broadcast_to(v, shape) for v in (d1, d2, k_act, d_act))
+    Q = {}
+    q = zeros()
+    q[..., 2, 4] = q[..., 4, 2] = 0.5
+    Q["in"] = q
+    q = zeros()
+    q[..., 2, 2] = d1
+    Q["d1"] = q
+    q = zeros()
+    q[..., 2, 2] = q[..., 3, 3] = d2
+    q[..., 2, 3] = q[..., 3, 2] = -d2
+    Q["d2"] = q
+    tau = np.zeros(shape + (5,))  # tau = k_act (th1 - th2) + d_act (w1 - w2)
+    tau[..., 0], tau[..., 1], tau[..., 2], tau[..., 3] = k_act, -k_act, d_act, -d_act
+    e = np.zeros(5)
+    e[2], e[3] = 1.0, -1.0
+    w2 = np.zeros(5)
+    w2[3] = 1.0
+
+    def sym(a, b):
+        return 0.5 * (a[..., :, None] * b[..., None, :] + b[..., :, None] * a[..., None, :])
+
+    Q["ctrl"] = sym(tau, np.broadcast_to(e, shape + (5,)))
+    Q["ext"] = -sym(tau, np.broadcast_to(w2, shape + (5,)))
+    q = zeros()
+    q[..., 0, 0] = 1.0
+    Q["theta1_sq"] = q
+    return Q, (tau, np.broadcast_to(e, shape + (5,)))
+
+
+def evaluate(params: RigParams, freq: float, protocol: Protocol, *, k_rod, d2, k_act=0.0,
+             d_act=0.0, I2=None, rms_power: bool = False) -> dict:
+    """Every criterion for each parameter set (arrays broadcast).
+
+    Parameters
+    ----------
+    params : RigParams
+        I1, k1, d1 (and I2 unless given) from ``params.tmd``.
+    freq : float
+        Disturbance frequency [Hz].
+    protocol : Protocol
+    k_rod, d2 : array_like
+        Rod stiffness [N m/rad] and damping [N m s/rad].
+    k_act, d_act : array_like, optional
+        Stiffness and damping made by the TMD motor, ``Kp2 ampl Ke`` and
+        ``D2 ampl Ke`` [N m/rad, N m s/rad].
+    rms_power : bool
+        Also compute ``J_ctrl_rms`` (rms of the sampled controller power);
+        NaN otherwise.
+
+    Returns
+    -------
+    dict of ndarray
+        ``J``, ``J_ctrl_mean``, ``J_ctrl_rms``, ``J_extracted``, ``J_total``,
+        ``rms_theta1`` [rad], ``p_in`` [W], ``balance_residual`` (relative).
+    """
+    check_frequency(freq, protocol)
+    if np.any(np.asarray(d2) < 0):
+        raise StudyError("the damping d2 must be non-negative")
+    t = params.tmd
+    I2 = t.I2 if I2 is None else I2
+    shape = np.broadcast_shapes(np.shape(k_rod), np.shape(d2), np.shape(k_act), np.shape(d_act))
+    _check_size(shape)
+    A, B = tmd_matrices(t.I1, I2, t.k1, t.d1, k_rod, d2, k_act, d_act)
+    Q, product = _quadratic_forms(shape, t.d1, d2, k_act, d_act)
+    m = harmonic_moments(A, B, 2 * np.pi * freq, protocol, product=product if rms_power else None)
+    mean = {name: m.mean(q) for name, q in Q.items()}
+    p_in = mean["in"]
+
+    def stored(x):
+        return 0.5 * (t.I1 * x[..., 2] ** 2 + I2 * x[..., 3] ** 2 + t.k1 * x[..., 0] ** 2
+                      + np.asarray(k_rod) * (x[..., 0] - x[..., 1]) ** 2)
+
+    d_stored = (stored(m.x_end) - stored(m.x_start)) / m.window
+    residual = p_in - (d_stored + mean["d1"] + mean["d2"] + mean["ext"])
+    return {
+        "J": mean["d2"] / p_in,
+        "J_ctrl_mean": mean["ctrl"] / p_in,
+        "J_ctrl_rms": m.product_rms / p_in,
+        "J_extracted": mean["ext"] / p_in,
+        "J_total": (mean["d2"] + mean["ctrl"]) / p_in,
+        "rms_theta1": np.sqrt(mean["theta1_sq"]),
+        "p_in": p_in,
+        "balance_residual": residual / p_in,
+    }
+
+
+def rms_without_tmd(params: RigParams, freq: float, protocol: Protocol) -> float:
+    """rms theta1 [rad] of the payload alone (the TMD removed: no rod)."""
+    return float(evaluate(params, freq, protocol, k_rod=0.0, d2=0.0)["rms_theta1"])
+
+
+@dataclasses.dataclass
+class Study:
+    """A grid study: axes, maps and optima."""
+
+    kind: str
+    freq: float
+    protocol: Protocol
+    axes: dict  # name -> 1-D array, in map order (first axis first)
+    maps: dict  # criterion -> 2-D array
+    criterion: str
+    rms_none: float
+
+    def _at(self, index) -> dict:
+        names = list(self.axes)
+        out = {names[0]: float(self.axes[names[0]][index[0]]),
+               names[1]: float(self.axes[names[1]][index[1]])}
+        return out
+
+    def optimum(self, criterion: str | None = None) -> dict:
+        """The grid point of maximal `criterion` (default the study's)."""
+        c = criterion or self.criterion
+        index = np.unravel_index(np.nanargmax(self.maps[c]), self.maps[c].shape)
+        out = self._at(index)
+        out.update({k: float(v[index]) for k, v in self.maps.items()})
+        return out
+
+    def min_rms(self) -> dict:
+        """The grid point of minimal rms theta1."""
+        index = np.unravel_index(np.nanargmin(self.maps["rms_theta1"]), self.maps["rms_theta1"].shape)
+        out = self._at(index)
+        out.update({k: float(v[index]) for k, v in self.maps.items()})
+        return out
+
+    def as_dict(self) -> dict:
+        return {
+            "kind": self.kind,
+            "freq_hz": self.freq,
+            "protocol": self.protocol.as_dict(),
+            "criterion": self.criterion,
+            "axes": {k: v.tolist() for k, v in self.axes.items()},
+            "maps": {k: v.tolist() for k, v in self.maps.items()},
+            "rms_theta1_without_tmd": self.rms_none,
+        }
+
+
+def default_passive_axes(params: RigParams, freq: float, n: int, I2=None):
+    """A grid centred on the tuned stiffness I2 omega^2 (+-30 %) and damping
+    from 1e-4 to 1 times I2 omega (relative damping 5e-5 to 0.5)."""
+    I2 = params.tmd.I2 if I2 is None else I2
+    w = 2 * np.pi * freq
+    k0 = I2 * w * w
+    return (log_axis(0.7 * k0, 1.3 * k0, n, "k_rod"),
+            log_axis(1e-4 * I2 * w, I2 * w, n, "d2"))
+
+
+def default_active_axes(params: RigParams, freq: float, n: int, I2=None):
+    """Kp2 for effective stiffness I2 omega^2 +-30 %, D2 for 1e-4 to 1 times I2 omega."""
+    k, d = default_passive_axes(params, freq, n, I2)
+    g = params.gain
+    kp = models.kp_for_stiffness(np.array([k[0], k[-1]]), params.tmd.k_rod, g)
+    return (lin_axis(kp[0], kp[-1], n, "Kp2"), models.d_for_damping(d, g))
+
+
+def passive_study(params: RigParams, freq: float, protocol: Protocol, k_rod, d2, *, I2=None,
+                  criterion: str = "J") -> Study:
+    """J and rms theta1 over the grid k_rod x d2 (no actuator)."""
+    k_rod, d2 = np.asarray(k_rod, dtype=float), np.asarray(d2, dtype=float)
+    if np.any(d2 < 0):
+        raise StudyError("the damping d2 must be non-negative")
+    K, D = np.meshgrid(k_rod, d2, indexing="ij")
+    maps = evaluate(params, freq, protocol, k_rod=K, d2=D, I2=I2)
+    p = params if I2 is None else params.replace("tmd", I2=I2)
+    return Study("passive", freq, protocol, {"k_rod": k_rod, "d2": d2}, maps, criterion,
+                 rms_without_tmd(p, freq, protocol))
+
+
+def active_study(params: RigParams, freq: float, protocol: Protocol, Kp2, D2, *, k_rod=None,
+                 d2=None, I2=None, criterion: str = "J_ctrl_mean") -> Study:
+    """Controller criteria and rms theta1 over the grid Kp2 x D2 on a fixed rod.
+
+    The maps also hold ``k_eff`` and ``d_eff``, the effective stiffness
+    k_rod + Kp2 ampl Ke and added damping D2 ampl Ke of each point.
+    """
+    Kp2, D2 = np.asarray(Kp2, dtype=float), np.asarray(D2, dtype=float)
+    t, g = params.tmd, params.gain
+    k_rod = t.k_rod if k_rod is None else k_rod
+    d2 = t.d2 if d2 is None else d2
+    KP, DD = np.meshgrid(Kp2, D2, indexing="ij")
+    maps = evaluate(params, freq, protocol, k_rod=k_rod, d2=d2, k_act=KP * g, d_act=DD * g, I2=I2,
+                    rms_power=True)
+    maps["k_eff"] = models.effective_stiffness(k_rod, KP, g)
+    maps["d_eff"] = models.active_damping(DD, g)
+    p = params if I2 is None else params.replace("tmd", I2=I2)
+    return Study("active", freq, protocol, {"Kp2": Kp2, "D2": D2}, maps, criterion,
+                 rms_without_tmd(p, freq, protocol))
+
+
+def white_noise_response(params: RigParams, *, k_rod, d2, k_act=0.0, d_act=0.0, I2=None,
+                         intensity: float = 1.0) -> dict:
+    """Stationary response to white-noise torque on the payload (DESIGN.md, fact 6).
+
+    Solves the Lyapunov equation ``A P + P A^T + B W B^T = 0`` for every
+    parameter set at once. The mean input power is ``W / (2 I1)`` whatever the
+    rest of the system (fact 6).
+
+    Returns
+    -------
+    dict of ndarray
+        ``J`` (share of the input power dissipated in d2), ``var_theta1``
+        [rad^2], ``var_omega1`` [rad^2/s^2], ``p_in`` [W].
+    """
+    t = params.tmd
+    I2 = t.I2 if I2 is None else I2
+    shape = np.broadcast_shapes(np.shape(k_rod), np.shape(d2), np.shape(k_act), np.shape(d_act))
+    _check_size(shape)
+    A, B = tmd_matrices(t.I1, I2, t.k1, t.d1, k_rod, d2, k_act, d_act)
+    n = 4
+    eye = np.eye(n)
+    # vec(A P + P A^T) = (I kron A + A kron I) vec(P), row-major vec
+    L = np.einsum("...ij,kl->...ikjl", A, eye).reshape(shape + (n * n, n * n)) \
+        + np.einsum("ij,...kl->...ikjl", eye, A).reshape(shape + (n * n, n * n))
+    rhs = -(intensity * B @ np.swapaxes(B, -1, -2)).reshape(shape + (n * n,))
+    P = np.linalg.solve(L, rhs[..., None])[..., 0].reshape(shape + (n, n))
+    d2b = np.broadcast_to(d2, shape)
+    var_e = P[..., 2, 2] + P[..., 3, 3] - 2 * P[..., 2, 3]
+    p_in = intensity / (2 * t.I1)
+    return {"J": d2b * var_e / p_in, "var_theta1": P[..., 0, 0], "var_omega1": P[..., 2, 2],
+            "p_in": np.full(shape, p_in)}
