@@ -159,9 +159,11 @@ class PowerBalance:
 def power_balance(t, theta1, theta2, omega1, omega2, T, tau, *, I1, I2, k1, d1, k_rod, d2):
     """Energy balance of the TMD configuration from sampled signals.
 
-    Integrates each power with the trapezoidal rule over the samples `t`, so
+    The disturbance torque `T` is taken as held over each sample (a DAC
+    output): its work is ``sum T_k (theta1_{k+1} - theta1_k)``, exact for a
+    held torque. The other powers are integrated with the trapezoidal rule, so
     the residual shrinks with the sample time squared; the simulator's exact
-    integrals close it to rounding (see :mod:`tmd.simulate`).
+    integrals close it to rounding (see :func:`tmd.study.evaluate`).
     """
     def integral(p):
         return np.trapezoid(p, t, axis=-1)
@@ -171,8 +173,9 @@ def power_balance(t, theta1, theta2, omega1, omega2, T, tau, *, I1, I2, k1, d1, 
         return 0.5 * (I1 * w1**2 + I2 * w2**2 + k1 * th1**2 + k_rod * (th1 - th2) ** 2)
 
     omega1, omega2, tau = np.asarray(omega1), np.asarray(omega2), np.asarray(tau)
+    T, theta1 = np.asarray(T), np.asarray(theta1)
     return PowerBalance(
-        E_in=integral(input_power(T, omega1)),
+        E_in=np.sum(T[..., :-1] * np.diff(theta1, axis=-1), axis=-1),
         E_d1=integral(d1 * omega1**2),
         E_d2=integral(dissipation_d2(omega1, omega2, d2)),
         E_extracted=integral(-tau * omega2),

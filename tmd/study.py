@@ -238,12 +238,12 @@ class Study:
 
 
 def default_passive_axes(params: RigParams, freq: float, n: int, I2=None):
-    """A grid centred on the tuned stiffness I2 omega^2 (+-30 %) and damping
+    """A grid centred (in log) on the tuned stiffness I2 omega^2 (/1.3 to x1.3) and damping
     from 1e-4 to 1 times I2 omega (relative damping 5e-5 to 0.5)."""
     I2 = params.tmd.I2 if I2 is None else I2
     w = 2 * np.pi * freq
     k0 = I2 * w * w
-    return (log_axis(0.7 * k0, 1.3 * k0, n, "k_rod"),
+    return (log_axis(k0 / 1.3, 1.3 * k0, n, "k_rod"),
             log_axis(1e-4 * I2 * w, I2 * w, n, "d2"))
 
 
