@@ -22,7 +22,7 @@ VENV_STAMP := $(VENV)/.installed
 RUN_STAGE := $(PY) -m pipeline.run
 
 # The stages, one module each under pipeline/.
-STAGES := ch2_models conversions
+STAGES := ch2_models conversions energy_passive energy_active
 STAGE_JSONS := $(STAGES:%=build/numbers/%.json)
 STAGE_OUTPUTS :=
 PARAM_FILES := $(wildcard data/params/*.toml)

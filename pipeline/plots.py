@@ -37,3 +37,24 @@ def mark_frequencies(axes, marks: dict[str, float]) -> None:
         axes[0].annotate(f"{label} {f:.1f} Hz", xy=(f, 1.0), xycoords=("data", "axes fraction"),
                          xytext=(3, -10 - 10 * i), textcoords="offset points", fontsize=7,
                          color="0.3")
+
+
+def map_panel(ax, x, y, Z, *, title, xlabel, ylabel, log_x=True, log_y=True, cmap="viridis",
+              label=None):
+    """A filled-contour map of Z over the grid x (rows of Z) by y (columns)."""
+    X, Y = np.meshgrid(x, y, indexing="ij")
+    cs = ax.contourf(X, Y, Z, levels=30, cmap=cmap)
+    ax.set_xscale("log" if log_x else "linear")
+    ax.set_yscale("log" if log_y else "linear")
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(False)
+    cb = ax.figure.colorbar(cs, ax=ax)
+    if label:
+        cb.set_label(label)
+    return cs
+
+
+def mark_point(ax, x, y, marker, label, color="w"):
+    ax.plot([x], [y], marker, color=color, mec="k", ms=8, label=label, ls="none")

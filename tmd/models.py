@@ -52,6 +52,7 @@ __all__ = [
     "active_damping",
     "d_for_damping",
     "kp_lower_bound",
+    "classic_tunings",
 ]
 
 _TWO_PI = 2.0 * math.pi
@@ -292,3 +293,32 @@ def d_for_damping(d, gain):
 def kp_lower_bound(k_rod, gain):
     """Kp2 [V/rad] below which the effective stiffness is negative: -k_rod/gain."""
     return -k_rod / gain
+
+
+# ------------------------------------------------------------ classic absorber tunings
+
+
+def classic_tunings(mu):
+    """Classic tunings of an absorber of mass ratio `mu` on an undamped primary.
+
+    Returns
+    -------
+    dict of (f, zeta)
+        Frequency ratio f = omega_absorber/omega_primary and damping ratio
+        zeta = d / (2 m_a omega_absorber) of:
+
+        ``den_hartog``       harmonic force, equal peaks: f = 1/(1+mu),
+                             zeta = sqrt(3 mu / (8 (1+mu)^3));
+        ``h2_displacement``  white force, least displacement variance
+                             (Warburton 1982): f = sqrt(1+mu/2)/(1+mu),
+                             zeta = sqrt(mu (1+3mu/4) / (4 (1+mu)(1+mu/2)));
+        ``h2_velocity``      white force, least velocity variance:
+                             f = 1/sqrt(1+mu), zeta = sqrt(mu)/2.
+    """
+    mu = float(mu)
+    return {
+        "den_hartog": (1 / (1 + mu), math.sqrt(3 * mu / (8 * (1 + mu) ** 3))),
+        "h2_displacement": (math.sqrt(1 + mu / 2) / (1 + mu),
+                            math.sqrt(mu * (1 + 3 * mu / 4) / (4 * (1 + mu) * (1 + mu / 2)))),
+        "h2_velocity": (1 / math.sqrt(1 + mu), math.sqrt(mu) / 2),
+    }
