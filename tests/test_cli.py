@@ -77,3 +77,55 @@ def test_modes_unknown_setup():
 def test_help():
     code, out, _ = run("modes", "--help")
     assert code == 0 and "--params DIR" in out and "--json" in out
+
+
+def test_study_passive_json(tmp_path, params_dir):
+    out = tmp_path / "s.json"
+    code, stdout, err = run("study", "passive", "--freq", "12", "--grid", "31", "--protocol",
+                            "steady", "--json", str(out))
+    assert code == 0, err
+    s = json.loads(out.read_text())
+    assert {"axes", "J", "rms_theta1", "optimum", "min_rms", "protocol"} <= set(s)
+    assert set(s["optimum"]) == {"k_rod", "d2", "J"}
+    assert set(s["min_rms"]) == {"k_rod", "d2", "J", "rms_theta1"}
+    assert s["protocol"]["name"] == "steady"
+    k0 = 2.51e-6 * (2 * math.pi * 12) ** 2
+    assert s["optimum"]["k_rod"] == pytest.approx(k0, rel=0.02)  # tuned to I2 w^2
+    assert s["optimum"]["d2"] == s["axes"]["d2"][0]  # steady state: J -> 1 as d2 -> 0
+    assert len(s["J"]) == 31 and len(s["J"][0]) == 31
+    # another rig: the grid follows its I2
+    _set(params_dir / "tmd.toml", "I2", "5e-6")
+    code, _, err = run("study", "passive", "--freq", "12", "--grid", "31", "--protocol", "steady",
+                       "--params", str(params_dir), "--json", str(out))
+    assert code == 0, err
+    s = json.loads(out.read_text())
+    assert s["optimum"]["k_rod"] == pytest.approx(5e-6 * (2 * math.pi * 12) ** 2, rel=0.02)
+
+
+def test_study_active_json(tmp_path):
+    out = tmp_path / "a.json"
+    code, _, err = run("study", "active", "--freq", "40", "--grid", "25", "--protocol", "rest-2s",
+                       "--d2", "0", "--json", str(out))
+    assert code == 0, err
+    s = json.loads(out.read_text())
+    assert set(s["optimum"]) == {"Kp2", "D2", "k_eff", "d_eff", "J"}
+    o = s["optimum"]
+    assert o["k_eff"] == pytest.approx(0.26 + o["Kp2"] * 0.02195, rel=1e-12)
+    assert o["d_eff"] == pytest.approx(o["D2"] * 0.02195, rel=1e-12)
+    assert s["protocol"] == {"name": "rest-2s", "start": "rest", "duration": 2.0, "window": None,
+                             "amplitude": 1.0, "sample_rate": 2048.0}
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--freq", "0"], "must be positive"),
+    (["--freq", "1024"], "Nyquist"),
+    (["--freq", "30", "--k-range", "0.1", "0.05"], "empty"),
+    (["--freq", "30", "--d-range", "-0.000001", "1e-4"], "positive bounds"),
+    (["--freq", "30", "--grid", "4000"], "GiB"),
+    (["--freq", "30", "--protocol", "rest-0s"], "positive run"),
+])
+def test_study_bad_input(tmp_path, args, message):
+    out = tmp_path / "x.json"
+    code, _, err = run("study", "passive", *args, "--json", str(out))
+    assert code == 2 and message in err
+    assert not out.exists() and not list(tmp_path.iterdir())

@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
+import tempfile
+from pathlib import Path
 
 from . import __version__
 from .modes import SETUPS, modes, setup_system
@@ -31,6 +34,93 @@ def _cmd_modes(args: argparse.Namespace) -> int:
     return 0
 
 
+def write_json(path: str | Path, obj) -> None:
+    """Write `obj` as JSON to `path` atomically ('-' for standard output)."""
+    text = json.dumps(obj, indent=1) + "\n"
+    if str(path) == "-":
+        sys.stdout.write(text)
+        return
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise OSError(f"cannot write {path}: folder {path.parent} does not exist")
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+_CRITERIA = {"mean": "J_ctrl_mean", "rms": "J_ctrl_rms", "extracted": "J_extracted",
+             "total": "J_total"}
+
+
+def _cmd_study(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from . import models, study
+    from .simulate import Protocol
+
+    params = load_params(args.params)
+    try:
+        proto = Protocol.parse(args.protocol, amplitude=args.amplitude,
+                               sample_rate=params.ebox.sample_rate)
+    except ValueError as exc:
+        raise study.StudyError(str(exc)) from None
+    study.check_frequency(args.freq, proto)
+    if proto.sample_rate is None and args.freq >= params.ebox.sample_rate / 2:
+        raise study.StudyError(f"the disturbance frequency {args.freq:g} Hz is at or above the "
+                               f"Nyquist frequency {params.ebox.sample_rate / 2:g} Hz of the E-box")
+    n = args.grid
+    if args.kind == "passive":
+        k_ax, d_ax = study.default_passive_axes(params, args.freq, n)
+        if args.k_range:
+            k_ax = study.log_axis(*args.k_range, n, "--k-range")
+        if args.d_range:
+            d_ax = study.log_axis(*args.d_range, n, "--d-range")
+        res = study.passive_study(params, args.freq, proto, k_ax, d_ax)
+        keys = ("k_rod", "d2", "J")
+    else:
+        kp_ax, D_ax = study.default_active_axes(params, args.freq, n)
+        if args.kp_range:
+            kp_ax = study.lin_axis(*args.kp_range, n, "--kp-range")
+        if args.D2_range:
+            D_ax = study.log_axis(*args.D2_range, n, "--D2-range")
+        res = study.active_study(params, args.freq, proto, kp_ax, D_ax, k_rod=args.k_rod,
+                                 d2=args.d2, criterion=_CRITERIA[args.criterion])
+        res.maps["J"] = res.maps[res.criterion]
+        keys = ("Kp2", "D2", "k_eff", "d_eff", "J")
+    opt, low = res.optimum("J"), res.min_rms()
+    out = {
+        "kind": args.kind,
+        "freq_hz": args.freq,
+        "params": str(params.directory),
+        "protocol": proto.as_dict(),
+        "criterion": res.criterion,
+        "axes": {k: v.tolist() for k, v in res.axes.items()},
+        "J": res.maps["J"].tolist(),
+        "rms_theta1": res.maps["rms_theta1"].tolist(),
+        "optimum": {k: opt[k] for k in keys},
+        "min_rms": {**{k: low[k] for k in keys}, "rms_theta1": low["rms_theta1"]},
+        "rms_theta1_without_tmd": res.rms_none,
+        "tuned_stiffness": params.tmd.I2 * (2 * np.pi * args.freq) ** 2,
+    }
+    if args.kind == "active":
+        out["kp_lower_bound"] = float(models.kp_lower_bound(
+            params.tmd.k_rod if args.k_rod is None else args.k_rod, params.gain))
+    write_json(args.json, out)
+    if str(args.json) != "-":
+        o = out["optimum"]
+        print(f"{args.kind} study at {args.freq:g} Hz, protocol {proto.name}, {n}x{n} grid -> "
+              f"{args.json}")
+        print("  max J:        " + ", ".join(f"{k} = {o[k]:.4g}" for k in keys))
+        m = out["min_rms"]
+        print("  min rms th1:  " + ", ".join(f"{k} = {m[k]:.4g}" for k in (*keys, "rms_theta1")))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tmd",
@@ -54,14 +144,53 @@ def build_parser() -> argparse.ArgumentParser:
                    help="print a JSON object with poles_hz, zeros_hz, damping, resonance_hz, "
                    "antiresonance_hz (damping is null for poles at the origin)")
     p.set_defaults(func=_cmd_modes)
+
+    p = sub.add_parser(
+        "study",
+        help="energy dissipation and payload motion over a grid of TMD settings",
+        description="Map J (the share of the input energy the TMD dissipates) and rms theta1 "
+        "over a grid: passive over (k_rod, d2), active over the PD gains (Kp2, D2) of the TMD "
+        "motor on a fixed rod. Without ranges the grid is centred on the tuned stiffness "
+        "I2 (2 pi F)^2 of the given frequency.",
+        epilog="protocols: 'steady' (closed-form steady state), 'rest-<T>s' (from rest, run T "
+        "seconds, means over the run), 'rest-<T>s-last-<W>s' (means over the last W seconds). "
+        "In the steady state J tends to 1 as d2 tends to 0, so its optimum sits on the grid's "
+        "lowest damping.",
+    )
+    p.add_argument("kind", choices=["passive", "active"])
+    p.add_argument("--freq", type=float, required=True, metavar="F",
+                   help="disturbance frequency [Hz], 0 < F < Nyquist")
+    p.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
+                   help=f"parameter directory (default: {DEFAULT_DIR})")
+    p.add_argument("--protocol", default="rest-5s", metavar="NAME",
+                   help="simulation protocol (default: rest-5s)")
+    p.add_argument("--amplitude", type=float, default=1.0, metavar="T0",
+                   help="disturbance amplitude [N m] (default 1)")
+    p.add_argument("--grid", type=int, default=61, metavar="N", help="N x N points (default 61)")
+    p.add_argument("--k-range", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="passive: k_rod range [N m/rad], log-spaced")
+    p.add_argument("--d-range", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="passive: d2 range [N m s/rad], log-spaced")
+    p.add_argument("--kp-range", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="active: Kp2 range [V/rad], linear")
+    p.add_argument("--D2-range", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="active: D2 range [V s/rad], log-spaced")
+    p.add_argument("--k-rod", type=float, help="active: rod stiffness (default from tmd.toml)")
+    p.add_argument("--d2", type=float, help="active: rod damping (default from tmd.toml)")
+    p.add_argument("--criterion", choices=list(_CRITERIA), default="mean",
+                   help="active: which controller dissipation is J (default mean)")
+    p.add_argument("--json", required=True, metavar="OUT", help="output file ('-': stdout)")
+    p.set_defaults(func=_cmd_study)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from .study import StudyError
+
     try:
         return args.func(args)
-    except ParamsError as exc:
+    except (ParamsError, StudyError, OSError) as exc:
         print(f"tmd: error: {exc}", file=sys.stderr)
         return 2
 

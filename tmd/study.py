@@ -239,16 +239,16 @@ class Study:
 
 def default_passive_axes(params: RigParams, freq: float, n: int, I2=None):
     """A grid centred (in log) on the tuned stiffness I2 omega^2 (/1.3 to x1.3) and damping
-    from 1e-4 to 1 times I2 omega (relative damping 5e-5 to 0.5)."""
+    from 1e-4 to 3 times I2 omega (relative damping 5e-5 to 1.5)."""
     I2 = params.tmd.I2 if I2 is None else I2
     w = 2 * np.pi * freq
     k0 = I2 * w * w
     return (log_axis(k0 / 1.3, 1.3 * k0, n, "k_rod"),
-            log_axis(1e-4 * I2 * w, I2 * w, n, "d2"))
+            log_axis(1e-4 * I2 * w, 3 * I2 * w, n, "d2"))
 
 
 def default_active_axes(params: RigParams, freq: float, n: int, I2=None):
-    """Kp2 for effective stiffness I2 omega^2 +-30 %, D2 for 1e-4 to 1 times I2 omega."""
+    """Kp2 for effective stiffness I2 omega^2 /1.3 to x1.3, D2 for 1e-4 to 3 times I2 omega."""
     k, d = default_passive_axes(params, freq, n, I2)
     g = params.gain
     kp = models.kp_for_stiffness(np.array([k[0], k[-1]]), params.tmd.k_rod, g)
