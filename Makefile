@@ -5,6 +5,7 @@
 #   make numbers    build/numbers.json, and print the ledger table
 #   make book       the Jupyter Book report, HTML in build/book/
 #   make test       the pipeline, then the test suite
+#   make bench      benchmarks, printed and written to build/bench.json
 #   make clean      remove build/
 #
 # Each stage writes build/deps/<stage>.d listing the outputs it made and the
@@ -28,7 +29,7 @@ STAGE_OUTPUTS :=
 PARAM_FILES := $(wildcard data/params/*.toml)
 BOOK_SOURCES := $(shell find book -type f -not -name '*.pyc' 2>/dev/null)
 
-.PHONY: all numbers book test clean help venv
+.PHONY: all numbers book test bench clean help venv
 
 all: $(STAGE_JSONS) build/numbers.json
 
@@ -63,6 +64,9 @@ book: build/book/index.html
 
 test: all
 	$(PY) -m pytest
+
+bench: | $(VENV_STAMP)
+	$(PY) tests/bench_energy.py
 
 clean:
 	rm -rf build
