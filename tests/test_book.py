@@ -33,6 +33,15 @@ def test_chapter2_has_figures_table_and_local_math(html):
     assert "{{" not in page
 
 
+def test_every_figure_is_in_the_book(html, pipeline_built):
+    made = {p.stem for p in (pipeline_built / "figures").glob("fig-*.png")}
+    shown = {p.stem for p in (html / "_images").glob("fig-*.png")}
+    assert made and made <= shown, sorted(made - shown)
+    for page in ("chapter-2.html", "chapter-3.html"):
+        text = (html / page).read_text()
+        assert "{{" not in text and "_static/mathjax/tex-chtml.js" in text
+
+
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed")
 def test_math_renders_in_a_headless_browser(html, tmp_path):
     cmd = ["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",

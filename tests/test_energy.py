@@ -189,3 +189,21 @@ def test_default_axes_follow_any_frequency():
         assert k[0] < k0 < k[-1] and k[10] == pytest.approx(k0, rel=0.02)
         s = study.passive_study(PARAMS, f, Protocol.parse("steady"), k, d)
         assert s.optimum()["k_rod"] == pytest.approx(k0, rel=0.05)
+
+
+def test_the_stage_backs_its_ledger_claims(pipeline_built):
+    """Claims the ledger makes in words, checked against the stage's numbers."""
+    import json
+
+    n = json.loads((pipeline_built / "numbers" / "energy_passive.json").read_text())["numbers"]
+    # ch3.k_rod_local_a/b_30hz: a single maximum of J over K_rod at 30 Hz
+    assert len(n["sweep_k_maxima_30hz"]) == 1
+    # white noise: maximal J is minimal payload velocity variance (fact 6)
+    assert n["white_J_max_k"] == n["white_min_var_omega1_k"]
+    assert n["white_J_max_d"] == n["white_min_var_omega1_d"]
+    # the steady-state optimum sits on the lowest damping of the grid (fact 3)
+    assert n["steady_d_opt_5hz"] == n["grid_d_lo_5hz"]
+    assert max(n[f"balance_residual_max_{f}hz"] for f in (5, 30, 70)) < 1e-6
+    a = json.loads((pipeline_built / "numbers" / "energy_active.json").read_text())["numbers"]
+    # the thesis's bookkeeping of the grounded motor can exceed the input power
+    assert a["mean_form_J_70hz"] > 1.0 > a["extracted_at_mean_form_70hz"]
