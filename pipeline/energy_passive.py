@@ -89,61 +89,49 @@ def search_protocol(ctx, params):
     return Protocol.parse(ctx.numbers["protocol"], amplitude=AMPLITUDE)
 
 
+def _sweep(ctx, params, proto, steady, f, name, axis, fixed, stem, xlabel, ylabel, title):
+    """J and its perturbation gradient along one parameter, beside the steady state."""
+    J, dJ = study.perturbation_sweep(params, f, proto, name, axis, GRADIENT_STEP, **fixed)
+    J_steady, _ = study.perturbation_sweep(params, f, steady, name, axis, GRADIENT_STEP, **fixed)
+    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(6.4, 5.2))
+    a1.plot(axis, J, label=f"protocol {proto.name}")
+    a1.plot(axis, J_steady, "--", label="steady state")
+    a1.set_ylabel("J [-]")
+    a1.set_title(title)
+    a1.legend()
+    a2.plot(axis, dJ, label=f"perturbation, step {GRADIENT_STEP:g} (3.5)")
+    a2.axhline(0.0, color="k", lw=0.8)
+    a2.set_ylabel(ylabel)
+    a2.set_xlabel(xlabel)
+    a2.legend()
+    return fig, J, dJ
+
+
 def sweeps(ctx, params, proto, steady, f, grid):
-    """1-D sweeps through the grid optimum with perturbation gradients."""
+    """1-D sweeps through the grid optimum with perturbation gradients (3.2-3.7)."""
     opt = grid.optimum()
     tag = f"{f:g}hz"
-    fig_k, fig_d = FIG[f][0], FIG[f][1]
-    # J and dJ/dK_rod over K_rod (3.2-3.4), at the optimal d2
     k = study.log_axis(*K_RANGE[f], 400, "k_rod")
-    kk = np.concatenate([k, k + GRADIENT_STEP])
-    res = {}
-    for name, p in (("protocol", proto), ("steady", steady)):
-        J = study.evaluate(params, f, p, k_rod=kk, d2=opt["d2"])["J"]
-        res[name] = (J[:k.size], (J[k.size:] - J[:k.size]) / GRADIENT_STEP)
-    J, dJ = res["protocol"]
+    fig, J, dJ = _sweep(ctx, params, proto, steady, f, "k_rod", k, {"d2": opt["d2"]}, FIG[f][0],
+                        r"$K_{rod}$ [N m/rad]", r"$\partial J/\partial K_{rod}$ [rad/(N m)]",
+                        f"J over $K_{{rod}}$ at {f:g} Hz, $d_2$ = {opt['d2']:.3g} N m s/rad")
+    ctx.savefig(fig, FIG[f][0])
     i = int(np.argmax(J))
     ctx.number(f"sweep_k_opt_{tag}", k[i])
     ctx.number(f"sweep_k_J_{tag}", J[i])
     crossings = k[:-1][(np.sign(dJ[:-1]) > 0) & (np.sign(dJ[1:]) <= 0)]
     ctx.number(f"sweep_k_maxima_{tag}", crossings.tolist())
-    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(6.4, 5.2))
-    a1.plot(k, J, label=f"protocol {proto.name}")
-    a1.plot(k, res["steady"][0], "--", label="steady state")
-    a1.set_ylabel("J [-]")
-    a1.set_title(f"J over $K_{{rod}}$ at {f:g} Hz, $d_2$ = {opt['d2']:.3g} N m s/rad")
-    a1.legend()
-    a2.plot(k, dJ, label="perturbation, step 1e-7")
-    a2.axhline(0.0, color="k", lw=0.8)
-    a2.set_ylabel(r"$\partial J/\partial K_{rod}$ [rad/(N m)]")
-    a2.set_xlabel(r"$K_{rod}$ [N m/rad]")
-    a2.legend()
-    ctx.savefig(fig, fig_k)
 
-    # J over d2 (3.5-3.7), at the optimal K_rod
     d = study.log_axis(*D_RANGE[f], 400, "d2")
-    dd = np.concatenate([d, d + GRADIENT_STEP])
-    for name, p in (("protocol", proto), ("steady", steady)):
-        J = study.evaluate(params, f, p, k_rod=opt["k_rod"], d2=dd)["J"]
-        res[name] = (J[:d.size], (J[d.size:] - J[:d.size]) / GRADIENT_STEP)
-    J, dJ = res["protocol"]
+    fig, J, dJ = _sweep(ctx, params, proto, steady, f, "d2", d, {"k_rod": opt["k_rod"]},
+                        FIG[f][1], r"$d_2$ [N m s/rad]", r"$\partial J/\partial d_2$ [rad s/(N m)]",
+                        f"J over $d_2$ at {f:g} Hz, $K_{{rod}}$ = {opt['k_rod']:.4g} N m/rad")
+    fig.axes[0].set_xscale("log")
+    fig.axes[1].set_yscale("symlog", linthresh=1e2)
+    ctx.savefig(fig, FIG[f][1])
     i = int(np.argmax(J))
     ctx.number(f"sweep_d_opt_{tag}", d[i])
     ctx.number(f"sweep_d_J_{tag}", J[i])
-    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(6.4, 5.2))
-    a1.plot(d, J, label=f"protocol {proto.name}")
-    a1.plot(d, res["steady"][0], "--", label="steady state")
-    a1.set_xscale("log")
-    a1.set_ylabel("J [-]")
-    a1.set_title(f"J over $d_2$ at {f:g} Hz, $K_{{rod}}$ = {opt['k_rod']:.4g} N m/rad")
-    a1.legend()
-    a2.plot(d, dJ, label="perturbation, step 1e-7")
-    a2.axhline(0.0, color="k", lw=0.8)
-    a2.set_ylabel(r"$\partial J/\partial d_2$ [rad s/(N m)]")
-    a2.set_xlabel(r"$d_2$ [N m s/rad]")
-    a2.set_yscale("symlog", linthresh=1e2)
-    a2.legend()
-    ctx.savefig(fig, fig_d)
 
 
 def grids(ctx, params, proto, steady, f):

@@ -44,6 +44,7 @@ __all__ = [
     "lin_axis",
     "check_frequency",
     "white_noise_response",
+    "perturbation_sweep",
     "MAX_GRID_BYTES",
 ]
 
@@ -185,6 +186,34 @@ def evaluate(params: RigParams, freq: float, protocol: Protocol, *, k_rod, d2, k
         "p_in": p_in,
         "balance_residual": residual / p_in,
     }
+
+
+def perturbation_sweep(params: RigParams, freq: float, protocol: Protocol, name: str, values,
+                       step: float, criterion: str = "J", **fixed):
+    """A criterion along one parameter, with its perturbation gradient (3.5, 3.8).
+
+    Parameters
+    ----------
+    name : {"k_rod", "d2", "k_act", "d_act"}
+        The parameter that varies; `fixed` gives the others.
+    values : array_like
+        Where to evaluate.
+    step : float
+        The perturbation: ``dJ ~ (J(x + step) - J(x)) / step``.
+
+    Returns
+    -------
+    J, dJ : ndarray
+    """
+    if name not in ("k_rod", "d2", "k_act", "d_act"):
+        raise StudyError(f"cannot sweep {name!r}")
+    if not step > 0:
+        raise StudyError(f"the perturbation step must be positive, got {step!r}")
+    x = np.asarray(values, dtype=float)
+    kwargs = {"k_rod": params.tmd.k_rod, "d2": params.tmd.d2, **fixed}
+    kwargs[name] = np.concatenate([x, x + step])
+    J = evaluate(params, freq, protocol, **kwargs)[criterion]
+    return J[:x.size], (J[x.size:] - J[:x.size]) / step
 
 
 def rms_without_tmd(params: RigParams, freq: float, protocol: Protocol) -> float:
