@@ -278,47 +278,38 @@ def harmonic_moments(A, B, omega: float, protocol: Protocol, product=None) -> Mo
     if omega * h >= np.pi:
         raise ValueError(f"the disturbance ({omega / 2 / np.pi:g} Hz) is at or above the "
                          f"Nyquist frequency of the protocol's rate {fs:g} Hz")
-    Ad, Bd = discretize(A, B, h)
     u_all = a * np.sin(omega * (np.arange(n) + 0.5) * h)
     P = int(np.prod(batch, dtype=np.int64))
-    flat = (lambda v, tail: v.reshape((P,) + tail))
-    Adf, Bdf = flat(Ad, (4, 4)), flat(Bd, (4, 1))
-    c1f = None if c1 is None else flat(c1, (5,))
-    c2f = None if c2 is None else flat(c2, (5,))
+    Af, Bf = A.reshape((P, 4, 4)), B.reshape((P, 4, 1))
+    c1f = None if c1 is None else c1.reshape((P, 5))
+    c2f = None if c2 is None else c2.reshape((P, 5))
     S = np.zeros((P, 5, 5))
+    integral = np.zeros((P, 5, 5))
     x_start = np.zeros((P, 4))
     x_end = np.zeros((P, 4))
     psum = np.zeros(P)
     psq = np.zeros(P)
     # Closed form in modal coordinates where the eigenvectors are well conditioned and
     # no mode is in resonance with the input; step the state elsewhere.
-    Af = A.reshape((P, 4, 4))
-    lam_c, V = np.linalg.eig(Af)
-    ok = _closed_form_ok(lam_c, V, omega)
+    s_c, V = np.linalg.eig(Af)
+    ok = _closed_form_ok(s_c, V, omega)
     idx = np.flatnonzero(ok)
     if idx.size:
-        out = _moments_closed_form(Af[idx], Bdf[idx], lam_c[idx], V[idx], omega, h, a, n, k0,
+        out = _moments_closed_form(Bf[idx], s_c[idx], V[idx], omega, h, a, n, k0,
                                    None if c1f is None else c1f[idx],
                                    None if c2f is None else c2f[idx])
         S[idx], x_start[idx], x_end[idx], psum[idx], psq[idx] = out
+        integral[idx] = _interval_integral_modal(Af[idx], Bf[idx], s_c[idx], V[idx], S[idx], h)
     idx = np.flatnonzero(~ok)
     if idx.size:
-        out = _moments_direct(Adf[idx], Bdf[idx], u_all, k0,
+        Ad, Bd = discretize(Af[idx], Bf[idx], h)
+        out = _moments_direct(Ad, Bd, u_all, k0,
                               None if c1f is None else c1f[idx], None if c2f is None else c2f[idx])
         S[idx], x_start[idx], x_end[idx], psum[idx], psq[idx] = out
-    S = S.reshape(batch + (5, 5))
+        integral[idx] = _interval_integral_expm(Af[idx], Bf[idx], S[idx], h)
+    integral = integral.reshape(batch + (5, 5))
     x_start, x = x_start.reshape(batch + (4,)), x_end.reshape(batch + (4,))
     psum, psq = psum.reshape(batch), psq.reshape(batch)
-    # Exact integral over each held interval: sum_k int_0^h e^{Fs} z_k z_k^T e^{F^T s} ds.
-    F = np.zeros(batch + (5, 5))
-    F[..., :4, :4] = A
-    F[..., :4, 4:] = B
-    M = np.zeros(batch + (10, 10))
-    M[..., :5, :5] = -F * h
-    M[..., :5, 5:] = S
-    M[..., 5:, 5:] = np.swapaxes(F, -1, -2) * h
-    E = scipy.linalg.expm(M)
-    integral = np.swapaxes(E[..., 5:, 5:], -1, -2) @ E[..., :5, 5:] * h
     window = n_w * h
     if c1 is None:
         pm = prms = np.full(batch, np.nan)
@@ -367,7 +358,7 @@ def _geometric(ell, k0, count):
     return np.exp(ell * k0) * ratio
 
 
-def _moments_closed_form(A, Bd, s, V, omega, h, a, n, k0, c1, c2):
+def _moments_closed_form(B, s, V, omega, h, a, n, k0, c1, c2):
     """Exact window sums of the sampled response from rest, with no time loop.
 
     With Ad = V diag(exp(s h)) V^-1 and the held input
@@ -376,11 +367,14 @@ def _moments_closed_form(A, Bd, s, V, omega, h, a, n, k0, c1, c2):
     exp(s_i h k) (the transient that starts it from rest). Sums over the
     window of products of such terms are geometric series.
     """
-    P = A.shape[0]
+    P = B.shape[0]
     theta = omega * h
     ap = a * np.exp(0.5j * theta)  # u_k = Im(ap exp(j theta k))
-    beta = np.linalg.solve(V, Bd.astype(complex))[..., 0]  # modal input, (P, 4)
     lam = np.exp(s * h)
+    # modal input of the held sample: V^-1 Bd = (exp(s h) - 1)/s V^-1 B
+    with np.errstate(all="ignore"):
+        hold = np.where(s == 0, h, np.expm1(s * h) / s)
+    beta = hold * np.linalg.solve(V, B.astype(complex))[..., 0]  # (P, 4)
     Ap = ap / 2j * beta / (np.exp(1j * theta) - lam)  # coefficient of exp(+j theta k)
     Am = -np.conj(ap) / 2j * beta / (np.exp(-1j * theta) - lam)  # of exp(-j theta k)
     C = -(Ap + Am)  # transient from rest: q_0 = 0
@@ -446,3 +440,35 @@ def _moments_direct(Ad, Bd, u_all, k0, c1, c2):
     if filled:
         acc.add(buf[..., :filled])
     return acc.S, x_start, np.stack(x, axis=-1), acc.psum, acc.psq
+
+
+def _interval_integral_expm(A, B, S, h):
+    """sum_k int_0^h e^{F t} z_k z_k^T e^{F^T t} dt from S = sum_k z_k z_k^T, with
+    F = [[A, B], [0, 0]] (the state and the held input), by Van Loan's exponential."""
+    F = np.zeros(A.shape[:-2] + (5, 5))
+    F[..., :4, :4] = A
+    F[..., :4, 4:] = B
+    M = np.zeros(A.shape[:-2] + (10, 10))
+    M[..., :5, :5] = -F * h
+    M[..., :5, 5:] = S
+    M[..., 5:, 5:] = np.swapaxes(F, -1, -2) * h
+    E = scipy.linalg.expm(M)
+    return np.swapaxes(E[..., 5:, 5:], -1, -2) @ E[..., :5, 5:] * h
+
+
+def _interval_integral_modal(A, B, s, V, S, h):
+    """The same integral through the eigenvectors of F: F = W diag(mu) W^-1 with mu =
+    (s_1..s_4, 0) and W = [[V, -A^-1 B], [0, 1]]; then the integral is
+    W ((W^-1 S W^-T) o Phi) W^T with Phi_ij = (exp((mu_i + mu_j) h) - 1)/(mu_i + mu_j)."""
+    P = A.shape[0]
+    W = np.zeros((P, 5, 5), dtype=complex)
+    W[:, :4, :4] = V
+    W[:, :4, 4] = -np.linalg.solve(A, B)[..., 0]
+    W[:, 4, 4] = 1.0
+    mu = np.concatenate([s, np.zeros((P, 1))], axis=1)
+    ell = mu[:, :, None] + mu[:, None, :]
+    with np.errstate(all="ignore"):
+        phi = np.where(np.abs(ell) == 0, h, np.expm1(ell * h) / ell)
+    Winv = np.linalg.inv(W)
+    inner = Winv @ S.astype(complex) @ np.swapaxes(Winv, -1, -2)
+    return np.real(W @ (inner * phi) @ np.swapaxes(W, -1, -2))

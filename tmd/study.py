@@ -217,8 +217,18 @@ def perturbation_sweep(params: RigParams, freq: float, protocol: Protocol, name:
 
 
 def rms_without_tmd(params: RigParams, freq: float, protocol: Protocol) -> float:
-    """rms theta1 [rad] of the payload alone (the TMD removed: no rod)."""
-    return float(evaluate(params, freq, protocol, k_rod=0.0, d2=0.0)["rms_theta1"])
+    """rms theta1 [rad] of the payload alone (the TMD removed: no rod).
+
+    Without the rod the TMD's state is a free double integrator, which has no
+    eigenvector basis; it does not touch theta1, so it is tied to ground by a
+    unit spring and damper here to keep the system diagonalizable.
+    """
+    check_frequency(freq, protocol)
+    t = params.tmd
+    A, B = tmd_matrices(t.I1, t.I2, t.k1, t.d1, 0.0, 0.0)
+    A[3, 1] = A[3, 3] = -1.0
+    m = harmonic_moments(A, B, 2 * np.pi * freq, protocol)
+    return float(np.sqrt(m.second[0, 0]))
 
 
 @dataclasses.dataclass
