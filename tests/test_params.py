@@ -26,7 +26,7 @@ def test_thesis_parameters_load():
     assert p.tmd.I2 == 2.51e-6
     assert p.gain == pytest.approx(0.5 * 0.0439, rel=1e-15)
     assert p.pato["k_rod"].section == "2.1.3"
-    assert len(p.files) == 5
+    assert len(p.files) == 6
 
 
 def test_missing_key(params_dir):

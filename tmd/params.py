@@ -7,6 +7,7 @@ A parameter directory holds one file per part of the rig::
     tmd.toml        the tuned-mass-damper configuration
     actuators.toml  amplifiers, motor, shunt and force sensor
     ebox.toml       the data-acquisition box
+    rig.toml        the (virtual) rig's non-idealities
 
 Each entry is a table with ``value``, ``unit`` and ``section`` (where the value
 comes from) and an optional ``note``::
@@ -71,6 +72,19 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
         "adc_range": ("V", "positive", float),
         "adc_bits": ("bit", "positive", int),
         "dac_range": ("V", "positive", float),
+    },
+    "rig": {
+        "encoder_counts": ("counts/rev", "positive", int),
+        "current_limit": ("A", "positive", float),
+        "shunt_noise": ("V", "nonnegative", float),
+        "force_noise": ("V", "nonnegative", float),
+        "force_radius": ("m", "positive", float),
+        "force_ac_coupling": ("Hz", "positive", float),
+        "bearing_resonance": ("Hz", "positive", float),
+        "bearing_damping": ("1", "positive", float),
+        "encoder_resonance": ("Hz", "positive", float),
+        "encoder_damping": ("1", "positive", float),
+        "actuator_zero": ("Hz", "positive", float),
     },
 }
 
@@ -144,6 +158,7 @@ class RigParams:
     tmd: ParamSet
     actuators: ParamSet
     ebox: ParamSet
+    rig: ParamSet
 
     @property
     def files(self) -> list[Path]:

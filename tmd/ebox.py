@@ -1,0 +1,217 @@
+"""The E-box interface: a fixed-rate loop of measurements, controller and outputs.
+
+Each sample the E-box reads two encoder angles [rad] and two ADC channels
+(the TMD motor's shunt voltage and the force sensor) [V], a controller
+computes the two DAC voltages, and the box writes them. The same interface
+drives the virtual rig (:mod:`tmd.virtual`) and, in its own module, the real
+E/BOX.
+
+- :class:`LinearController` -- discrete state space from the measurements to
+  the DACs; :func:`pd_controller` builds the thesis's payload and TMD PD
+  controllers. Its gains may change while the loop runs (:meth:`set`).
+- :class:`EBox` -- runs a controller with an excitation for a given time and
+  returns a :class:`Run`. A controller that raises, or returns NaN or inf,
+  sets the DACs to 0 V at once; the run is kept and marked aborted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+
+import numpy as np
+
+__all__ = ["RigLimitError", "LinearController", "pd_controller", "Run", "EBox", "white_noise"]
+
+#: Input channel names and units, in the order of a measurement vector y.
+INPUTS = (("theta1", "rad"), ("theta2", "rad"), ("u_shunt", "V"), ("force", "V"))
+OUTPUTS = (("dac1", "V"), ("dac2", "V"))
+
+
+class RigLimitError(ValueError):
+    """An experiment asks for more than the rig can do (checked before it runs)."""
+
+
+class LinearController:
+    """``u = Cc xc + Dc y``, ``xc+ = Ac xc + Bc y`` from y = [theta1, theta2, u_shunt,
+    force] to u = [dac1, dac2].
+
+    Built from named gains by a function ``build(gains, sample_rate) -> (Ac, Bc,
+    Cc, Dc)``; :meth:`set` changes gains between samples, thread-safely, and the
+    state is kept.
+    """
+
+    def __init__(self, build, **gains):
+        self._build = build
+        self._gains = dict(gains)
+        self._lock = threading.Lock()
+        self._cache = None
+        self.state = None
+
+    @property
+    def gains(self) -> dict:
+        with self._lock:
+            return dict(self._gains)
+
+    def set(self, **gains) -> None:
+        """Change gains while the loop runs (applies from the next sample)."""
+        with self._lock:
+            unknown = set(gains) - set(self._gains)
+            if unknown:
+                raise KeyError(f"unknown gains {sorted(unknown)}; this controller has {sorted(self._gains)}")
+            self._gains.update(gains)
+            self._cache = None
+
+    def matrices(self, sample_rate: float):
+        with self._lock:
+            if self._cache is None or self._cache[0] != sample_rate:
+                self._cache = (sample_rate, tuple(np.ascontiguousarray(m, dtype=float)
+                                                  for m in self._build(self._gains, sample_rate)))
+            return self._cache[1]
+
+    def reset(self, sample_rate: float) -> None:
+        self.state = np.zeros(self.matrices(sample_rate)[0].shape[0])
+
+    def __call__(self, y: np.ndarray, sample_rate: float) -> np.ndarray:
+        Ac, Bc, Cc, Dc = self.matrices(sample_rate)
+        u = Cc @ self.state + Dc @ y
+        self.state = Ac @ self.state + Bc @ y
+        return u
+
+
+def _pd_build(g, fs):
+    """Payload: dac1 = -(K1 th1 + D1 th1'); TMD: dac2 = Kp2 e + D2 e', e = th1 - th2.
+
+    Derivatives by backward differences of the measured angles; the state is
+    the previous sample of (th1, e).
+    """
+    K1, D1, Kp2, D2 = g["K1"], g["D1"], g["Kp2"], g["D2"]
+    Ac = np.zeros((2, 2))
+    Bc = np.array([[1.0, 0.0, 0.0, 0.0], [1.0, -1.0, 0.0, 0.0]])
+    Cc = np.array([[D1 * fs, 0.0], [0.0, -D2 * fs]])
+    Dc = np.array([[-(K1 + D1 * fs), 0.0, 0.0, 0.0],
+                   [Kp2 + D2 * fs, -(Kp2 + D2 * fs), 0.0, 0.0]])
+    return Ac, Bc, Cc, Dc
+
+
+def pd_controller(K1=0.0, D1=0.0, Kp2=0.0, D2=0.0) -> LinearController:
+    """The payload PD (K1 [V/rad], D1 [V s/rad]) and the TMD PD (Kp2, D2).
+
+    The payload controller pushes theta1 back, as a spring k1 = K1 ampl Ke and
+    damper d1 = D1 ampl Ke to ground (2.25, 2.26); the TMD controller acts on
+    the relative angle through the TMD's grounded motor (Fig. 3.13).
+    """
+    return LinearController(_pd_build, K1=K1, D1=D1, Kp2=Kp2, D2=D2)
+
+
+def white_noise(n: int, rms: float, seed: int, clip: float | None = None) -> np.ndarray:
+    """Zero-mean Gaussian white noise [V], seeded; optionally clipped."""
+    x = np.random.default_rng(seed).standard_normal(n) * rms
+    return x if clip is None else np.clip(x, -clip, clip)
+
+
+@dataclasses.dataclass
+class Run:
+    """What one run recorded, sample by sample, and how it ended."""
+
+    sample_rate: float
+    y: np.ndarray  # (N, 4) measured inputs
+    dac: np.ndarray  # (N, 2) outputs written [V]
+    excitation: np.ndarray  # (N, 2) [V]
+    current: np.ndarray  # (N, 2) motor currents [A] (virtual rig only, else NaN)
+    aborted: bool = False
+    reason: str = ""
+
+    @property
+    def t(self) -> np.ndarray:
+        return np.arange(self.y.shape[0]) / self.sample_rate
+
+    def channel(self, name: str) -> np.ndarray:
+        names = [c for c, _ in INPUTS]
+        if name in names:
+            return self.y[:, names.index(name)]
+        if name in ("dac1", "dac2"):
+            return self.dac[:, int(name[-1]) - 1]
+        raise KeyError(name)
+
+
+class EBox:
+    """The loop around a backend (the virtual rig, or the real E/BOX).
+
+    Parameters
+    ----------
+    backend : object
+        ``sample_rate``, ``start(n) -> y0``, ``exchange(u) -> (dac, current, y)``
+        and ``safe_stop()``; a backend with ``run_linear`` runs linear
+        controllers compiled, faster than real time.
+    params : RigParams
+        For the limits (DAC range, Nyquist).
+    """
+
+    def __init__(self, backend, params):
+        self.backend = backend
+        self.params = params
+        self.sample_rate = float(backend.sample_rate)
+
+    def check(self, duration: float, excitation: np.ndarray) -> int:
+        """Refuse, before anything runs, what the rig cannot do."""
+        if not (math.isfinite(duration) and duration > 0):
+            raise RigLimitError(f"the run length must be positive, got {duration!r} s")
+        n = int(round(duration * self.sample_rate))
+        exc = np.asarray(excitation)
+        if exc.shape != (n, 2):
+            raise RigLimitError(f"the excitation must have shape ({n}, 2) for {duration} s at "
+                                f"{self.sample_rate:g} Hz, got {exc.shape}")
+        if not np.all(np.isfinite(exc)):
+            raise RigLimitError("the excitation holds NaN or inf")
+        limit = self.params.ebox.dac_range
+        peak = float(np.max(np.abs(exc))) if exc.size else 0.0
+        if peak > limit:
+            raise RigLimitError(f"the excitation reaches {peak:.3g} V, beyond the DAC's +-{limit:g} V")
+        return n
+
+    def run(self, controller, duration: float, excitation: np.ndarray, *,
+            per_sample: bool = False) -> Run:
+        """Run `controller` for `duration` seconds with `excitation` added to the DACs.
+
+        `controller` is a :class:`LinearController` or any callable
+        ``controller(y, sample_rate) -> u``. A linear controller on a backend
+        that can compile it runs at once, unless `per_sample` asks for the loop
+        (needed to change its gains while it runs).
+        """
+        n = self.check(duration, excitation)
+        exc = np.ascontiguousarray(excitation, dtype=float)
+        if (not per_sample and isinstance(controller, LinearController)
+                and hasattr(self.backend, "run_linear")):
+            r = self.backend.run_linear(controller, exc)
+            return Run(self.sample_rate, r["y"], r["dac"], exc, r["current"])
+        return self._run_per_sample(controller, n, exc)
+
+    def _run_per_sample(self, controller, n, exc) -> Run:
+        fs = self.sample_rate
+        Y = np.full((n, 4), np.nan)
+        U = np.zeros((n, 2))
+        I = np.full((n, 2), np.nan)
+        if hasattr(controller, "reset"):
+            controller.reset(fs)
+        y = self.backend.start(n)
+        aborted, reason = False, ""
+        for k in range(n):
+            Y[k] = y
+            try:
+                u = np.asarray(controller(y, fs), dtype=float) + exc[k]
+                if u.shape != (2,) or not np.all(np.isfinite(u)):
+                    raise FloatingPointError(f"the controller returned {u!r}")
+            except Exception as exc_info:  # any fault of the controller: outputs to 0 V
+                self.backend.safe_stop()
+                aborted = True
+                reason = f"sample {k}: {type(exc_info).__name__}: {exc_info}"
+                Y, U, I = Y[: k + 1], U[: k + 1], I[: k + 1]
+                exc = exc[: k + 1]
+                U[k] = 0.0
+                break
+            U[k], I[k], y = self.backend.exchange(u)
+        else:
+            self.backend.safe_stop()
+        return Run(fs, Y, U, exc, I, aborted, reason)

@@ -1,0 +1,293 @@
+"""The virtual PATO rig: the E-box's other side, simulated.
+
+The rig's mechanics (two inertias on the rod, the payload and TMD motors) and
+its sensors are one linear system, discretized exactly for the held DAC
+outputs at the E-box rate. Around it sit the static non-idealities: the
+amplifiers' current limit, the encoders' counts, the ADC's resolution and
+noise, the DAC's resolution and a computation delay. Every one of them, and
+every sensor dynamic, can be switched off (:class:`Nonidealities`).
+
+Channels, as the E-box sees them:
+
+- inputs: encoder 1 and 2 [rad], ADC 1 = the TMD motor's shunt voltage [V],
+  ADC 2 = the force sensor [V];
+- outputs: DAC 1 (payload amplifier), DAC 2 (TMD amplifier) [V].
+
+Configurations: ``"tmd"`` (tmd.toml), ``"pato"`` (pato.toml) and ``"clamped"``
+(the TMD configuration with the TMD mass held, for the static tests).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numba
+import numpy as np
+
+from .params import RigParams
+from .simulate import discretize
+
+__all__ = ["Nonidealities", "VirtualRig", "CONFIGS"]
+
+CONFIGS = ("tmd", "pato", "clamped")
+
+
+@dataclasses.dataclass(frozen=True)
+class Nonidealities:
+    """Which of the real rig's imperfections the virtual rig has (all on by default)."""
+
+    delay: bool = True  # one sample of computation delay
+    encoder_quantization: bool = True  # counts per revolution (rig.toml)
+    current_saturation: bool = True  # the amplifiers' current limit
+    adc: bool = True  # ADC resolution and sensor noise
+    dac_quantization: bool = True  # 16-bit DAC
+    force_sensor_dynamics: bool = True  # 1 Hz AC coupling, ~500 Hz bearing resonance
+    encoder_resonance: bool = True  # ~900 Hz encoder decoupling
+    actuator_zero: bool = True  # the ~250 Hz zero of 2.2.4
+    internal_damping: bool = True  # the rod's d2
+
+    @classmethod
+    def none(cls) -> "Nonidealities":
+        return cls(**{f.name: False for f in dataclasses.fields(cls)})
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+class VirtualRig:
+    """Linear mechanics and sensors, exactly discretized, with static non-idealities.
+
+    Parameters
+    ----------
+    params : RigParams
+    config : {"tmd", "pato", "clamped"}
+    nonideal : Nonidealities, optional
+    seed : int
+        Seeds the sensor noise; the same seed and settings give the same run.
+    """
+
+    def __init__(self, params: RigParams, config: str = "tmd",
+                 nonideal: Nonidealities | None = None, seed: int = 0):
+        if config not in CONFIGS:
+            raise ValueError(f"unknown configuration {config!r}; expected one of {CONFIGS}")
+        self.params, self.config, self.seed = params, config, int(seed)
+        self.nonideal = nonideal or Nonidealities()
+        self.sample_rate = float(params.ebox.sample_rate)
+        self._build()
+
+    # -- the linear part -------------------------------------------------------------
+    def _build(self) -> None:
+        p, a, r, ni = self.params, self.params.actuators, self.params.rig, self.nonideal
+        mech = p.pato if self.config == "pato" else p.tmd
+        I1, I2, k_rod = mech.I1, mech.I2, mech.k_rod
+        d2 = mech.d2 if ni.internal_damping else 0.0
+        # states: th1 th2 w1 w2 | act1 act2 | enc1 p,v | enc2 p,v | bearing p,v | ac
+        n = 13
+        A = np.zeros((n, n))
+        B = np.zeros((n, 2))  # inputs: the two motor currents [A]
+        A[0, 2] = A[1, 3] = 1.0
+        A[2, 0], A[2, 1], A[2, 2], A[2, 3] = -k_rod / I1, k_rod / I1, -d2 / I1, d2 / I1
+        A[3, 0], A[3, 1], A[3, 2], A[3, 3] = k_rod / I2, -k_rod / I2, d2 / I2, -d2 / I2
+        if self.config == "clamped":
+            A[1, :] = A[3, :] = 0.0  # the TMD mass is held
+        # motor torques Ke * L(s) i, L = (1 + s/wz)/(1 + s/wp): y = g i + (1 - g) a, a' = wp (i - a)
+        torque_rows = []
+        for j, (row, act) in enumerate(((2, 4), (3, 5))):
+            inertia = I1 if j == 0 else I2
+            if ni.actuator_zero:
+                wz = 2 * np.pi * r.actuator_zero
+                wp = 4 * wz
+                g = wp / wz
+                A[act, act] = -wp
+                B[act, j] = wp
+                direct, via_state = g, 1.0 - g
+            else:
+                direct, via_state = 1.0, 0.0
+            if not (self.config == "clamped" and j == 1):
+                B[row, j] += a.Ke * direct / inertia
+                A[row, act] += a.Ke * via_state / inertia
+            torque_rows.append((direct, act, via_state))
+        # encoders: a resonant low-pass on each angle
+        C = np.zeros((4, n))
+        D = np.zeros((4, 2))
+        for k, (th, pv) in enumerate(((0, 6), (1, 8))):
+            if ni.encoder_resonance:
+                we, ze = 2 * np.pi * r.encoder_resonance, r.encoder_damping
+                A[pv, pv + 1] = 1.0
+                A[pv + 1, th] += we**2
+                A[pv + 1, pv] = -we**2
+                A[pv + 1, pv + 1] = -2 * ze * we
+                C[k, pv] = 1.0
+            else:
+                C[k, th] = 1.0
+        # shunt: R * i2, measured with the current present at the sample
+        D[2, 1] = a.shunt
+        # force sensor: the TMD motor's torque / radius, through the bearing resonance
+        # and the AC coupling, in volts
+        direct, act, via_state = torque_rows[1]
+        scale = a.Ke / r.force_radius / a.force_sensitivity
+        if ni.force_sensor_dynamics:
+            wb, zb, wc = 2 * np.pi * r.bearing_resonance, r.bearing_damping, 2 * np.pi * r.force_ac_coupling
+            A[10, 11] = 1.0
+            A[11, 10] = -wb**2
+            A[11, 11] = -2 * zb * wb
+            A[11, act] += wb**2 * scale * via_state
+            B[11, 1] += wb**2 * scale * direct
+            A[12, 10] = wc  # h' = wc (q - h); output q - h
+            A[12, 12] = -wc
+            C[3, 10], C[3, 12] = 1.0, -1.0
+        else:
+            C[3, act] = scale * via_state
+            D[3, 1] = scale * direct
+        self.A, self.B, self.C, self.D = A, B, C, D
+        Ad, Bd = discretize(A, B, 1.0 / self.sample_rate)
+        self.Ad, self.Bd = np.ascontiguousarray(Ad), np.ascontiguousarray(Bd)
+
+    # -- runs -------------------------------------------------------------------------
+    def _static(self):
+        p, r, a, ni = self.params, self.params.rig, self.params.actuators, self.nonideal
+        e = p.ebox
+        return dict(
+            ampl=a.ampl,
+            i_max=r.current_limit if ni.current_saturation else np.inf,
+            dac_range=e.dac_range,
+            dac_lsb=(e.dac_range / 32767.0) if ni.dac_quantization else 0.0,
+            enc_lsb=(2 * np.pi / r.encoder_counts) if ni.encoder_quantization else 0.0,
+            adc_lsb=(2 * e.adc_range / 2**e.adc_bits) if ni.adc else 0.0,
+            adc_range=e.adc_range,
+            delay=1 if ni.delay else 0,
+        )
+
+    def noise(self, n: int) -> np.ndarray:
+        """Sensor noise [V] of the two ADC channels for `n` samples (seeded)."""
+        rng = np.random.default_rng(self.seed)
+        r = self.params.rig
+        sigma = np.array([r.shunt_noise, r.force_noise]) if self.nonideal.adc else np.zeros(2)
+        return rng.standard_normal((n, 2)) * sigma
+
+    def run_linear(self, controller, excitation: np.ndarray) -> dict:
+        """Run a linear controller in closed loop (compiled; the fast path).
+
+        Parameters
+        ----------
+        controller : tmd.ebox.LinearController
+            ``u = Cc xc + Dc y + excitation``, ``xc+ = Ac xc + Bc y`` with
+            y = [encoder 1, encoder 2, ADC 1, ADC 2].
+        excitation : ndarray, shape (N, 2)
+            Added to the controller's DAC outputs [V].
+
+        Returns
+        -------
+        dict
+            ``y`` (N, 4) measured inputs, ``dac`` (N, 2) outputs written [V],
+            ``current`` (N, 2) motor currents [A].
+        """
+        exc = np.ascontiguousarray(excitation, dtype=float)
+        if exc.ndim != 2 or exc.shape[1] != 2:
+            raise ValueError(f"excitation must have shape (N, 2), got {exc.shape}")
+        Ac, Bc, Cc, Dc = controller.matrices(self.sample_rate)
+        s = self._static()
+        y, dac, cur = _run(self.Ad, self.Bd, self.C, self.D, Ac, Bc, Cc, Dc, exc,
+                           self.noise(exc.shape[0]), s["ampl"], s["i_max"], s["dac_range"],
+                           s["dac_lsb"], s["enc_lsb"], s["adc_lsb"], s["adc_range"], s["delay"])
+        return {"y": y, "dac": dac, "current": cur}
+
+    # -- one sample at a time (any controller, live changes, faults) --------------------
+    def start(self, n_max: int) -> np.ndarray:
+        """Reset to rest; returns the first measurement y_0."""
+        self._x = np.zeros(self.A.shape[0])
+        self._i = np.zeros(2)
+        self._pending = np.zeros(2)
+        self._k = 0
+        self._noise = self.noise(n_max + 1)
+        self._s = self._static()
+        return self._measure()
+
+    def _measure(self) -> np.ndarray:
+        s = self._s
+        return _measure(self._x, self._i, self.C, self.D, self._noise[self._k], s["enc_lsb"],
+                        s["adc_lsb"], s["adc_range"])
+
+    def exchange(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Write the DAC outputs `u` [V]; advance one sample.
+
+        Returns the DAC values written, the currents and the next measurement.
+        """
+        s = self._s
+        dac = _dac(np.asarray(u, dtype=float), s["dac_range"], s["dac_lsb"])
+        applied = self._pending if s["delay"] else dac
+        self._pending = dac
+        self._i = _current(applied, s["ampl"], s["i_max"])
+        self._x = self.Ad @ self._x + self.Bd @ self._i
+        self._k += 1
+        return dac, self._i.copy(), self._measure()
+
+    def safe_stop(self) -> None:
+        """Both DACs to 0 V (and no pending output)."""
+        self._pending = np.zeros(2)
+        self._i = np.zeros(2)
+
+
+# ------------------------------------------------------------- compiled kernels
+
+
+@numba.njit(cache=True)
+def _quantize(v, lsb):
+    if lsb > 0.0:
+        return np.floor(v / lsb + 0.5) * lsb
+    return v
+
+
+@numba.njit(cache=True)
+def _measure(x, i, C, D, noise, enc_lsb, adc_lsb, adc_range):
+    y = C @ x + D @ i
+    out = np.empty(4)
+    for k in range(2):
+        out[k] = np.floor(y[k] / enc_lsb) * enc_lsb if enc_lsb > 0.0 else y[k]
+    for k in range(2):
+        v = y[2 + k] + noise[k]
+        v = min(max(v, -adc_range), adc_range)
+        out[2 + k] = _quantize(v, adc_lsb)
+    return out
+
+
+@numba.njit(cache=True)
+def _dac(u, dac_range, dac_lsb):
+    out = np.empty(2)
+    for j in range(2):
+        out[j] = _quantize(min(max(u[j], -dac_range), dac_range), dac_lsb)
+    return out
+
+
+@numba.njit(cache=True)
+def _current(dac, ampl, i_max):
+    out = np.empty(2)
+    for j in range(2):
+        out[j] = min(max(ampl * dac[j], -i_max), i_max)
+    return out
+
+
+@numba.njit(cache=True)
+def _run(Ad, Bd, C, D, Ac, Bc, Cc, Dc, exc, noise, ampl, i_max, dac_range, dac_lsb, enc_lsb,
+         adc_lsb, adc_range, delay):
+    n = exc.shape[0]
+    x = np.zeros(Ad.shape[0])
+    xc = np.zeros(Ac.shape[0])
+    i = np.zeros(2)
+    pending = np.zeros(2)
+    Y = np.empty((n, 4))
+    U = np.empty((n, 2))
+    I = np.empty((n, 2))
+    for k in range(n):
+        y = _measure(x, i, C, D, noise[k], enc_lsb, adc_lsb, adc_range)
+        u = Cc @ xc + Dc @ y + exc[k]
+        xc = Ac @ xc + Bc @ y
+        dac = _dac(u, dac_range, dac_lsb)
+        applied = pending if delay else dac
+        pending = dac
+        i = _current(applied, ampl, i_max)
+        x = Ad @ x + Bd @ i
+        Y[k] = y
+        U[k] = dac
+        I[k] = i
+    return Y, U, I
