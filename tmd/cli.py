@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from . import __version__
+from ._io import atomic_write
 from .modes import SETUPS, modes, setup_system
 from .params import DEFAULT_DIR, ParamsError, load_params
 
@@ -43,14 +42,7 @@ def write_json(path: str | Path, obj) -> None:
     path = Path(path)
     if not path.parent.is_dir():
         raise OSError(f"cannot write {path}: folder {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write(path, text)
 
 
 _CRITERIA = {"mean": "J_ctrl_mean", "rms": "J_ctrl_rms", "extracted": "J_extracted",
@@ -121,6 +113,44 @@ def _cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_identify_frf(args: argparse.Namespace) -> int:
+    import dataclasses
+
+    from . import identify, runs
+    from .virtual import Nonidealities, VirtualRig
+
+    params = load_params(args.params)
+    if args.rig == "ebox":
+        raise OSError("the E/BOX backend is not in this version of tmd yet; use --rig virtual")
+    nonideal = Nonidealities.none() if args.ideal else Nonidealities()
+    if args.ideal:
+        nonideal = dataclasses.replace(nonideal, internal_damping=True)
+    rig = VirtualRig(params, args.config, nonideal, seed=args.seed)
+    run, experiment, controller = identify.frf_experiment(
+        params, rig, duration=args.duration, rms=args.rms, seed=args.seed, Kp2=args.kp2,
+        D2=args.d2, resolution_hz=args.resolution)
+    experiment["config"] = args.config
+    runs_dir = Path(args.runs)
+    if not runs_dir.is_dir():
+        raise OSError(f"the runs folder {runs_dir} does not exist")
+    name = (f"frf-{args.config}-kp{args.kp2:g}-d{args.d2:g}-seed{args.seed}"
+            f"{'-ideal' if args.ideal else ''}.h5")
+    path = runs.save_run(runs_dir / name, run, experiment=experiment, controller=controller,
+                         backend=f"virtual:{args.config}", seed=args.seed, params=params,
+                         nonidealities=nonideal.as_dict())
+    frfs = identify.frfs_from_run(run, experiment["nperseg"])
+    out = {"f_hz": frfs["theta1_over_U"].f_hz.tolist(), "run": str(path),
+           "config": args.config, "controller": controller}
+    for key in ("theta1_over_U", "theta2_over_U", "theta2_over_theta1", "theta1_over_u",
+                "theta2_over_u"):
+        out[key] = frfs[key].as_dict()
+    write_json(args.json, out)
+    if str(args.json) != "-":
+        print(f"frf of the {args.config} configuration: {len(out['f_hz'])} lines, "
+              f"run {path} -> {args.json}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tmd",
@@ -181,16 +211,47 @@ def build_parser() -> argparse.ArgumentParser:
                    help="active: which controller dissipation is J (default mean)")
     p.add_argument("--json", required=True, metavar="OUT", help="output file ('-': stdout)")
     p.set_defaults(func=_cmd_study)
+
+    p = sub.add_parser("identify", help="identification experiments on the rig",
+                       description="Identification experiments, run through the E-box interface "
+                       "and recorded under data/runs.")
+    idsub = p.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
+    q = idsub.add_parser(
+        "frf", help="white-noise FRFs theta1/U, theta2/U and theta2/theta1",
+        description="White noise on the payload's DAC in closed loop with the payload PD "
+        "controller (payload.toml); by default the TMD controller is off, as in Figs 2.17-2.19. "
+        "H1 estimates with Welch averaging and the coherence; theta1/u and theta2/u by the "
+        "two-point method.")
+    q.add_argument("--rig", choices=["virtual", "ebox"], default="virtual",
+                   help="the virtual rig (default) or a connected E/BOX")
+    q.add_argument("--config", choices=["tmd", "pato"], default="tmd",
+                   help="rig configuration (default tmd)")
+    q.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
+                   help=f"parameter directory (default: {DEFAULT_DIR})")
+    q.add_argument("--seed", type=int, default=0, help="seed of the excitation and the noise")
+    q.add_argument("--kp2", type=float, default=0.0, help="TMD controller gain Kp2 [V/rad]")
+    q.add_argument("--d2", type=float, default=0.0, help="TMD controller gain D2 [V s/rad]")
+    q.add_argument("--duration", type=float, default=120.0, help="record length [s] (120)")
+    q.add_argument("--rms", type=float, default=1.0, help="excitation rms [V] (1)")
+    q.add_argument("--resolution", type=float, default=0.25, help="frequency resolution [Hz]")
+    q.add_argument("--ideal", action="store_true",
+                   help="switch the rig's non-idealities off (the rod's damping stays)")
+    q.add_argument("--runs", default="data/runs", metavar="DIR",
+                   help="where the run file goes (default data/runs)")
+    q.add_argument("--json", required=True, metavar="OUT", help="output file ('-': stdout)")
+    q.set_defaults(func=_cmd_identify_frf)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    from .ebox import RigLimitError
+    from .runs import RunFileError
     from .study import StudyError
 
     try:
         return args.func(args)
-    except (ParamsError, StudyError, OSError) as exc:
+    except (ParamsError, StudyError, RigLimitError, RunFileError, OSError) as exc:
         print(f"tmd: error: {exc}", file=sys.stderr)
         return 2
 

@@ -1,0 +1,160 @@
+"""Identification on the rig: white-noise FRFs from recorded runs.
+
+- :func:`frf_h1` -- the H1 estimate Pxy/Pxx with Welch averaging, and the
+  coherence (scipy.signal);
+- :func:`frf_experiment` -- white noise on the payload's DAC, in closed loop
+  with the payload PD controller (and optionally the TMD's), run on an E-box;
+- :func:`frfs_from_run` -- theta1/U, theta2/U (U the excitation: the process
+  sensitivity, as in Figs 2.17-2.18), theta2/theta1, and the plant theta1/u,
+  theta2/u by the two-point method (over the excitation-to-DAC response);
+- :func:`sampled_model_frfs` -- the same transfers of the exactly sampled,
+  ideal rig, to compare with.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import control as ct
+import numpy as np
+import scipy.signal
+
+from . import models
+from .ebox import EBox, RigLimitError, Run, pd_controller, white_noise
+from .params import RigParams
+
+__all__ = ["FRF", "frf_h1", "frf_experiment", "frfs_from_run", "sampled_model_frfs",
+           "FRF_NAMES"]
+
+FRF_NAMES = ("theta1_over_U", "theta2_over_U", "theta2_over_theta1", "theta1_over_u",
+             "theta2_over_u")
+
+
+@dataclasses.dataclass
+class FRF:
+    """A frequency response: f_hz [Hz], H (complex) and coherence [-]."""
+
+    f_hz: np.ndarray
+    H: np.ndarray
+    coherence: np.ndarray
+
+    @property
+    def mag_db(self):
+        return 20 * np.log10(np.abs(self.H))
+
+    @property
+    def phase_deg(self):
+        return np.degrees(np.angle(self.H))
+
+    def as_dict(self) -> dict:
+        return {"mag_db": self.mag_db.tolist(), "phase_deg": self.phase_deg.tolist(),
+                "coherence": self.coherence.tolist()}
+
+
+def frf_h1(x, y, fs: float, nperseg: int) -> FRF:
+    """H1 = Pxy / Pxx over Hann-windowed, half-overlapping segments, and the coherence."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if x.size < 2 * nperseg:
+        raise RigLimitError(f"a record of {x.size} samples is too short for segments of {nperseg} "
+                            f"(a resolution of {fs / nperseg:g} Hz needs at least {2 * nperseg})")
+    f, Pxy = scipy.signal.csd(x, y, fs=fs, nperseg=nperseg, window="hann")
+    _, Pxx = scipy.signal.welch(x, fs=fs, nperseg=nperseg, window="hann")
+    _, Pyy = scipy.signal.welch(y, fs=fs, nperseg=nperseg, window="hann")
+    with np.errstate(divide="ignore", invalid="ignore"):
+        H = Pxy / Pxx
+        coh = np.abs(Pxy) ** 2 / (Pxx * Pyy)
+    return FRF(f, H, np.nan_to_num(coh))
+
+
+def nperseg_for(resolution_hz: float, fs: float) -> int:
+    if not resolution_hz > 0:
+        raise RigLimitError(f"the frequency resolution must be positive, got {resolution_hz!r} Hz")
+    return int(2 ** math.ceil(math.log2(fs / resolution_hz)))
+
+
+def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: float = 1.0,
+                   seed: int = 0, Kp2: float = 0.0, D2: float = 0.0, resolution_hz: float = 0.25,
+                   clip: float = 4.0):
+    """White noise on DAC 1 with the payload PD (payload.toml) and the TMD PD on.
+
+    Returns
+    -------
+    run : Run
+    experiment : dict
+        The settings, to store with the run.
+    controller : dict
+    """
+    if not (math.isfinite(rms) and rms > 0):
+        raise RigLimitError(f"the excitation rms must be positive, got {rms!r} V")
+    if clip * rms > params.ebox.dac_range:
+        raise RigLimitError(f"an excitation of {rms:g} V rms clipped at {clip:g} sigma reaches "
+                            f"{clip * rms:g} V, beyond the DAC's +-{params.ebox.dac_range:g} V")
+    box = EBox(backend, params)
+    n = int(round(duration * box.sample_rate))
+    nperseg = nperseg_for(resolution_hz, box.sample_rate)
+    if n < 4 * nperseg:
+        raise RigLimitError(f"{duration:g} s is too short for a resolution of {resolution_hz:g} Hz: "
+                            f"it needs at least {4 * nperseg / box.sample_rate:g} s (4 segments)")
+    exc = np.zeros((n, 2))
+    exc[:, 0] = white_noise(n, rms, seed, clip=clip * rms)
+    gains = dict(K1=params.payload.K1, D1=params.payload.D1, Kp2=Kp2, D2=D2)
+    run = box.run(pd_controller(**gains), duration, exc)
+    experiment = {"name": "frf", "duration_s": duration, "excitation": "white noise on dac1",
+                  "rms_V": rms, "clip_sigma": clip, "excitation_seed": seed,
+                  "resolution_hz": resolution_hz, "nperseg": nperseg}
+    return run, experiment, {"type": "pd", **gains}
+
+
+def frfs_from_run(run: Run, nperseg: int) -> dict:
+    """The FRFs of :data:`FRF_NAMES` from a white-noise run on DAC 1."""
+    fs = run.sample_rate
+    r = run.excitation[:, 0]
+    th1, th2, u = run.y[:, 0], run.y[:, 1], run.dac[:, 0]
+    a, b, c = frf_h1(r, th1, fs, nperseg), frf_h1(r, th2, fs, nperseg), frf_h1(r, u, fs, nperseg)
+    return {
+        "theta1_over_U": a,
+        "theta2_over_U": b,
+        "theta2_over_theta1": FRF(a.f_hz, b.H / a.H, np.minimum(a.coherence, b.coherence)),
+        "theta1_over_u": FRF(a.f_hz, a.H / c.H, np.minimum(a.coherence, c.coherence)),
+        "theta2_over_u": FRF(a.f_hz, b.H / c.H, np.minimum(b.coherence, c.coherence)),
+    }
+
+
+def sampled_model_frfs(params: RigParams, config: str, f_hz, *, K1, D1, Kp2=0.0, D2=0.0,
+                       d2=None) -> dict:
+    """The transfers of :func:`frfs_from_run` for the ideal, exactly sampled rig.
+
+    The mechanics discretized for held DAC outputs, with the discrete PD
+    controllers of :func:`tmd.ebox.pd_controller`, no delay and no sensor
+    dynamics; `d2` overrides the rod's damping (0 for a rig without it).
+    """
+    mech = params.pato if config == "pato" else params.tmd
+    fs = params.ebox.sample_rate
+    g = params.gain
+    sys = models.two_inertia(mech.I1, mech.I2, mech.k_rod, mech.d2 if d2 is None else d2)
+    sysd = ct.c2d(sys, 1 / fs, method="zoh")
+    z = np.exp(2j * np.pi * np.asarray(f_hz) / fs)
+    H = ct.frequency_response(sysd, 2 * np.pi * np.asarray(f_hz)).complex  # (4, 2, F)
+    G = g * H[:2, :, :]  # dac1, dac2 -> theta1, theta2
+    diff = (1 - 1 / z) * fs  # backward difference
+    C1 = -(K1 + D1 * diff)  # dac1 = C1 theta1
+    C2 = Kp2 + D2 * diff  # dac2 = C2 (theta1 - theta2)
+    # closed loop: theta = G [r + C1 th1, C2 (th1 - th2)]
+    out = {k: [] for k in FRF_NAMES}
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for i in range(z.size):
+            _closed_loop(G[:, :, i], C1[i], C2[i], out)
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def _closed_loop(Gi, C1, C2, out):
+    """theta = Gi [r + C1 theta1, C2 (theta1 - theta2)] solved for a unit r."""
+    K = np.array([[C1, 0.0], [C2, -C2]])
+    T = np.linalg.solve(np.eye(2) - Gi @ K, Gi[:, 0])
+    u = 1.0 + C1 * T[0]
+    out["theta1_over_U"].append(T[0])
+    out["theta2_over_U"].append(T[1])
+    out["theta2_over_theta1"].append(T[1] / T[0])
+    out["theta1_over_u"].append(T[0] / u)
+    out["theta2_over_u"].append(T[1] / u)
