@@ -124,9 +124,10 @@ def load_run(path) -> RecordedRun:
         missing = [a for a in _ATTRS if a not in f.attrs]
         if f.attrs.get("schema") != SCHEMA:
             raise RunFileError(f"{path}: not a tmd run file (schema {f.attrs.get('schema')!r})")
-        if f.attrs.get("schema_version") != SCHEMA_VERSION:
-            raise RunFileError(f"{path}: run schema version {f.attrs.get('schema_version')!r}, "
-                               f"this tmd reads version {SCHEMA_VERSION}")
+        version = f.attrs.get("schema_version")
+        if version != SCHEMA_VERSION:
+            raise RunFileError(f"{path}: run schema version {version}, this tmd reads version "
+                               f"{SCHEMA_VERSION}")
         if missing:
             raise RunFileError(f"{path}: attributes missing: {missing}")
         arrays = {}

@@ -1,0 +1,259 @@
+"""The E-box interface, the virtual rig, recorded runs and the FRF identification."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+import tmd
+from tmd import identify, runs
+from tmd.ebox import EBox, RigLimitError, pd_controller, white_noise
+from tmd.virtual import Nonidealities, VirtualRig
+
+PARAMS = tmd.load_params()
+IDEAL = dataclasses.replace(Nonidealities.none(), internal_damping=True)
+K1, D1 = PARAMS.payload.K1, PARAMS.payload.D1
+
+
+def _frf(config, nonideal, seed=1):
+    rig = VirtualRig(PARAMS, config, nonideal, seed=seed)
+    run, exp, _ = identify.frf_experiment(PARAMS, rig, seed=seed + 1)
+    F = identify.frfs_from_run(run, exp["nperseg"])
+    f = F["theta1_over_U"].f_hz
+    return f, F, identify.sampled_model_frfs(PARAMS, config, f, K1=K1, D1=D1)
+
+
+@pytest.mark.parametrize("config", ["tmd", "pato"])
+def test_ideal_rig_matches_the_model(config):
+    """Non-idealities off (the rod's damping kept): within 0.5 dB and 3 deg from 2 to
+    150 Hz, coherence above 0.95."""
+    f, F, M = _frf(config, IDEAL)
+    band = (f >= 2) & (f <= 150)
+    for key in ("theta1_over_U", "theta2_over_U", "theta2_over_theta1", "theta1_over_u"):
+        ratio = F[key].H[band] / M[key][band]
+        assert np.max(np.abs(20 * np.log10(np.abs(ratio)))) < 0.5, key
+        assert np.max(np.abs(np.degrees(np.angle(ratio)))) < 3.0, key
+        assert np.min(F[key].coherence[band]) > 0.95, key
+
+
+def test_nonidealities_show_where_the_thesis_saw_them():
+    """All on: close below 100 Hz, off above 150 Hz and around 900 Hz."""
+    f, F, M = _frf("tmd", Nonidealities())
+    err = np.abs(20 * np.log10(np.abs(F["theta1_over_U"].H / M["theta1_over_U"])))
+    coh = F["theta1_over_U"].coherence
+    low, high, enc = (f >= 2) & (f <= 100), (f > 150) & (f < 800), (f > 850) & (f < 950)
+    assert np.median(err[low]) < 0.5
+    assert np.median(err[high]) > 3 * np.median(err[low]) and np.median(coh[high]) < 0.9
+    assert np.max(err[enc]) > 6.0
+
+
+def test_same_seed_same_bytes(tmp_path):
+    paths = []
+    for i in range(2):
+        rig = VirtualRig(PARAMS, "tmd", seed=5)
+        run, exp, ctl = identify.frf_experiment(PARAMS, rig, seed=5, duration=20.0)
+        paths.append(runs.save_run(tmp_path / f"r{i}.h5", run, experiment=exp, controller=ctl,
+                                   backend="virtual:tmd", seed=5, params=PARAMS))
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+    rig = VirtualRig(PARAMS, "tmd", seed=6)
+    run, exp, ctl = identify.frf_experiment(PARAMS, rig, seed=6, duration=20.0)
+    other = runs.save_run(tmp_path / "r2.h5", run, experiment=exp, controller=ctl,
+                          backend="virtual:tmd", seed=6, params=PARAMS)
+    assert other.read_bytes() != paths[0].read_bytes()
+
+
+def _saved(tmp_path, name="run.h5"):
+    rig = VirtualRig(PARAMS, "tmd", seed=1)
+    run, exp, ctl = identify.frf_experiment(PARAMS, rig, seed=1, duration=16.0)
+    return run, runs.save_run(tmp_path / name, run, experiment=exp, controller=ctl,
+                              backend="virtual:tmd", seed=1, params=PARAMS,
+                              nonidealities=Nonidealities().as_dict())
+
+
+def test_run_file_round_trip(tmp_path):
+    run, path = _saved(tmp_path)
+    r = runs.load_run(path)
+    np.testing.assert_array_equal(r.run.y, run.y)
+    np.testing.assert_array_equal(r.run.dac, run.dac)
+    assert r.seed == 1 and r.backend == "virtual:tmd" and not r.run.aborted
+    assert r.controller["K1"] == K1 and r.experiment["name"] == "frf"
+    assert set(r.params_sha256) == {p.name for p in PARAMS.files}
+    with h5py.File(path) as f:
+        assert f["theta1"].attrs["unit"] == "rad" and f["u_shunt"].attrs["unit"] == "V"
+
+
+def test_truncated_corrupt_and_foreign_files(tmp_path):
+    _, path = _saved(tmp_path)
+    data = path.read_bytes()
+    trunc = tmp_path / "trunc.h5"
+    trunc.write_bytes(data[: len(data) // 2])
+    with pytest.raises(runs.RunFileError, match="trunc.h5: not a readable HDF5"):
+        runs.load_run(trunc)
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"not hdf5 at all" * 100)
+    with pytest.raises(runs.RunFileError, match="junk.h5"):
+        runs.load_run(junk)
+    foreign = tmp_path / "foreign.h5"
+    with h5py.File(foreign, "w") as f:
+        f["x"] = np.zeros(3)
+    with pytest.raises(runs.RunFileError, match="foreign.h5: not a tmd run file"):
+        runs.load_run(foreign)
+    old = tmp_path / "old.h5"
+    old.write_bytes(data)
+    with h5py.File(old, "r+") as f:
+        f.attrs["schema_version"] = 99
+    with pytest.raises(runs.RunFileError, match="schema version 99"):
+        runs.load_run(old)
+    gone = tmp_path / "gone.h5"
+    gone.write_bytes(data)
+    with h5py.File(gone, "r+") as f:
+        del f["force"]
+    with pytest.raises(runs.RunFileError, match="channel 'force' is missing"):
+        runs.load_run(gone)
+    with pytest.raises(runs.RunFileError, match="no such run file"):
+        runs.load_run(tmp_path / "nothing.h5")
+
+
+def test_unwritable_folder_leaves_nothing(tmp_path):
+    run, _ = _saved(tmp_path)
+    with pytest.raises(runs.RunFileError, match="does not exist"):
+        runs.save_run(tmp_path / "no" / "r.h5", run, experiment={}, controller={},
+                      backend="virtual", seed=1, params=PARAMS)
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        if not (ro / "probe").parent.stat().st_mode & 0o200:
+            try:
+                (ro / "probe").write_text("x")
+                pytest.skip("running as a user who can write a read-only folder (root)")
+            except PermissionError:
+                pass
+        with pytest.raises(runs.RunFileError, match="cannot write"):
+            runs.save_run(ro / "r.h5", run, experiment={}, controller={}, backend="virtual",
+                          seed=1, params=PARAMS)
+        assert list(ro.iterdir()) == []
+    finally:
+        ro.chmod(0o700)
+
+
+def test_full_disk_leaves_nothing(tmp_path, monkeypatch):
+    import errno
+
+    run, _ = _saved(tmp_path, "first.h5")
+    real_file = h5py.File
+
+    def full(name, mode="r", **kw):
+        f = real_file(name, mode, **kw)
+        f.close()
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(runs.h5py, "File", full)
+    with pytest.raises(runs.RunFileError, match="No space left"):
+        runs.save_run(tmp_path / "second.h5", run, experiment={}, controller={},
+                      backend="virtual", seed=1, params=PARAMS)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["first.h5"]
+
+
+def test_controller_fault_stops_safely():
+    """A controller that raises, or returns NaN, sets the DACs to 0 V; the run is kept."""
+    rig = VirtualRig(PARAMS, "tmd", seed=1)
+    box = EBox(rig, PARAMS)
+    n = 2048
+    exc = np.zeros((n, 2))
+    calls = {"n": 0}
+
+    def faulty(y, fs):
+        calls["n"] += 1
+        if calls["n"] == 100:
+            raise RuntimeError("sensor went away")
+        return np.array([0.5, -0.5])
+
+    r = box.run(faulty, 1.0, exc)
+    assert r.aborted and "sample 99" in r.reason and "sensor went away" in r.reason
+    assert r.y.shape[0] == 100 and np.all(r.dac[-1] == 0.0)
+    assert np.all(rig._pending == 0.0) and np.all(rig._i == 0.0)
+
+    def nan_controller(y, fs):
+        return np.array([np.nan, 0.0])
+
+    r = box.run(nan_controller, 1.0, exc)
+    assert r.aborted and "nan" in r.reason.lower()
+
+
+def test_gains_change_while_running():
+    rig = VirtualRig(PARAMS, "tmd", seed=1)
+    box = EBox(rig, PARAMS)
+    c = pd_controller(K1=K1, D1=D1)
+    seen = []
+
+    def ctl(y, fs):
+        if len(seen) == 1000:
+            c.set(Kp2=-5.0)
+        seen.append(c.gains["Kp2"])
+        return c(y, fs)
+
+    ctl.reset = c.reset
+    exc = np.zeros((2048, 2))
+    exc[:, 0] = white_noise(2048, 0.5, seed=1)
+    r = box.run(ctl, 1.0, exc)
+    assert not r.aborted and seen[999] == 0.0 and seen[1000] == -5.0
+    assert np.all(r.dac[:1001, 1] == 0.0) and np.any(r.dac[1002:, 1] != 0.0)
+    with pytest.raises(KeyError, match="unknown gains"):
+        c.set(K3=1.0)
+
+
+def test_compiled_and_per_sample_loops_agree():
+    rig = VirtualRig(PARAMS, "tmd", seed=2)
+    box = EBox(rig, PARAMS)
+    exc = np.zeros((4096, 2))
+    exc[:, 0] = white_noise(4096, 1.0, seed=3)
+    c = pd_controller(K1=K1, D1=D1, Kp2=-5.0, D2=1e-3)
+    a = box.run(c, 2.0, exc)
+    b = box.run(c, 2.0, exc, per_sample=True)
+    np.testing.assert_array_equal(a.y, b.y)
+    np.testing.assert_array_equal(a.dac, b.dac)
+
+
+def test_limits_are_checked_before_running():
+    box = EBox(VirtualRig(PARAMS, "tmd"), PARAMS)
+    c = pd_controller()
+    with pytest.raises(RigLimitError, match="beyond the DAC"):
+        box.run(c, 1.0, np.full((2048, 2), 11.0))
+    with pytest.raises(RigLimitError, match="shape"):
+        box.run(c, 1.0, np.zeros((100, 2)))
+    with pytest.raises(RigLimitError, match="positive"):
+        box.run(c, -1.0, np.zeros((0, 2)))
+    with pytest.raises(RigLimitError, match="NaN"):
+        box.run(c, 1.0, np.full((2048, 2), np.nan))
+    with pytest.raises(RigLimitError, match="too short"):
+        identify.frf_experiment(PARAMS, VirtualRig(PARAMS, "tmd"), duration=5.0)
+    with pytest.raises(RigLimitError, match="rms must be positive"):
+        identify.frf_experiment(PARAMS, VirtualRig(PARAMS, "tmd"), rms=-1.0)
+
+
+def test_current_saturates():
+    rig = VirtualRig(PARAMS, "tmd", seed=1)
+    r = EBox(rig, PARAMS).run(pd_controller(), 0.5, np.full((1024, 2), 9.0))
+    assert np.max(np.abs(r.current)) == pytest.approx(PARAMS.rig.current_limit)
+    assert np.max(np.abs(r.y[:, 2])) == pytest.approx(PARAMS.rig.current_limit * PARAMS.actuators.shunt,
+                                                      rel=1e-2)
+
+
+def test_identify_frf_cli(tmp_path):
+    out = tmp_path / "frf.json"
+    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "frf", "--seed", "4",
+                           "--duration", "20", "--runs", str(tmp_path), "--json", str(out)],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    s = json.loads(out.read_text())
+    assert {"f_hz", "theta1_over_U", "theta2_over_U", "theta2_over_theta1", "run"} <= set(s)
+    for key in ("theta1_over_U", "theta2_over_U", "theta2_over_theta1"):
+        assert set(s[key]) == {"mag_db", "phase_deg", "coherence"}
+        assert len(s[key]["mag_db"]) == len(s["f_hz"])
+    r = runs.load_run(s["run"])
+    assert r.controller["Kp2"] == 0.0 and r.seed == 4
