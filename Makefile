@@ -3,6 +3,7 @@
 #
 #   make            every figure (build/figures) and build/numbers.json
 #   make numbers    build/numbers.json, and print the ledger table
+#   make data       record the runs the rig figures need (data/runs)
 #   make book       the Jupyter Book report, HTML in build/book/
 #   make test       the pipeline, then the test suite
 #   make bench      benchmarks, printed and written to build/bench.json
@@ -23,13 +24,13 @@ VENV_STAMP := $(VENV)/.installed
 RUN_STAGE := $(PY) -m pipeline.run
 
 # The stages, one module each under pipeline/.
-STAGES := ch2_models conversions energy_passive energy_active
+STAGES := ch2_models conversions energy_passive energy_active rig_runs rig_frf
 STAGE_JSONS := $(STAGES:%=build/numbers/%.json)
 STAGE_OUTPUTS :=
 PARAM_FILES := $(wildcard data/params/*.toml)
 BOOK_SOURCES := $(shell find book -type f -not -name '*.pyc' 2>/dev/null)
 
-.PHONY: all numbers book test bench clean help venv
+.PHONY: all numbers data book test bench clean help venv
 
 all: $(STAGE_JSONS) build/numbers.json
 
@@ -52,6 +53,8 @@ all: $(STAGE_OUTPUTS)
 build/numbers.json: $(STAGE_JSONS) data/published.toml pipeline/numbers.py pipeline/ledger.py \
 		$(PARAM_FILES) | $(VENV_STAMP)
 	$(PY) -m pipeline.numbers
+
+data: build/numbers/rig_runs.json
 
 numbers: build/numbers.json
 	@$(PY) -m pipeline.numbers --table

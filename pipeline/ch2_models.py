@@ -1,8 +1,8 @@
 """Chapter 2: the parametric models and their arithmetic.
 
-Figures (model curves; the measured curves come from recorded runs):
-2.6, 2.7, 2.8 (PATO), 2.13 (PD versus lead-lag), 2.17, 2.18, 2.19 (TMD).
-Numbers: every chapter-2 quantity that follows from the parameter files.
+Figure 2.13 (PD versus lead-lag); the FRF figures, recorded data beside these
+models, come from the rig stages. Numbers: every chapter-2 quantity that
+follows from the parameter files.
 """
 
 from __future__ import annotations
@@ -48,18 +48,6 @@ def pato(ctx: Context, params: tmd.RigParams) -> None:
     # A zero-order hold delays by half a sample: phase lag pi f / fs at f = fs/2.
     ctx.number("sampling_phase_lag_nyquist_deg", math.degrees(math.pi * (fs / 2) / fs))
 
-    H = _response(sys)
-    marks = {"res.": f_r, "anti-res.": f_a}
-    for stem, title, resp in (
-        ("fig-2-6", r"PATO: $\theta_1/U$ [rad/V], model (2.11)", H[0, 0]),
-        ("fig-2-7", r"PATO: $\theta_2/U$ [rad/V], model (2.13)", H[1, 0]),
-        ("fig-2-8", r"PATO: transmissibility $\theta_2/\theta_1$, model (2.14)", H[1, 0] / H[0, 0]),
-    ):
-        fig, ax_m, ax_p = bode_axes(title)
-        bode_curve(ax_m, ax_p, F_HZ, resp, label="parametric model", color="C0")
-        mark_frequencies((ax_m, ax_p), marks)
-        ax_m.legend(loc="lower left")
-        ctx.savefig(fig, stem)
 
 
 def payload(ctx: Context, params: tmd.RigParams) -> None:
@@ -122,19 +110,6 @@ def tmd_configuration(ctx: Context, params: tmd.RigParams) -> None:
     (f_a,) = m.antiresonance_hz
     ctx.number("tmd_antiresonance_hz", f_a)
 
-    H = _response(sys)
-    marks = {"res. 1": m.resonance_hz[0], "anti-res.": f_a, "res. 2": m.resonance_hz[1]}
-    for stem, title, resp in (
-        ("fig-2-17", r"TMD configuration: $\theta_1/U$ [rad/V], model (2.42)", H[0, 0]),
-        ("fig-2-18", r"TMD configuration: $\theta_2/U$ [rad/V], model (2.44)", H[1, 0]),
-        ("fig-2-19", r"TMD configuration: transmissibility $\theta_2/\theta_1$ (2.47)",
-         H[1, 0] / H[0, 0]),
-    ):
-        fig, ax_m, ax_p = bode_axes(title)
-        bode_curve(ax_m, ax_p, F_HZ, resp, label="parametric model", color="C0")
-        mark_frequencies((ax_m, ax_p), marks)
-        ax_m.legend(loc="lower left")
-        ctx.savefig(fig, stem)
 
 
 def main(ctx: Context) -> None:

@@ -51,7 +51,18 @@ class Context:
     def __init__(self, name: str):
         self.name = name
         self.outputs: list[Path] = []
+        self.inputs: list[Path] = []
         self.numbers: dict[str, float | list | dict] = {}
+
+    def add_output(self, path: Path) -> Path:
+        """Declare a file the stage wrote (besides figures and numbers)."""
+        self.outputs.append(Path(path))
+        return Path(path)
+
+    def add_input(self, path: Path) -> Path:
+        """Declare a file the stage read that Python's audit hook cannot see (HDF5)."""
+        self.inputs.append(Path(path))
+        return Path(path)
 
     def number(self, key: str, value) -> None:
         """Record a reproduced number under ``<stage>.<key>``."""
@@ -126,7 +137,7 @@ def run_stage(name: str, main: Callable[[Context], None]) -> None:
     outputs = {p.resolve() for p in ctx.outputs} | {numbers_path.resolve()}
     inputs = {Path(m.__file__) for m in list(sys.modules.values())
               if getattr(m, "__file__", None)}
-    inputs |= opened
+    inputs |= opened | set(ctx.inputs)
     deps = sorted({_rel(p) for p in inputs if _is_input(p) and p.resolve() not in outputs})
 
     targets = " ".join(sorted(_rel(p) for p in outputs))
