@@ -3,3 +3,4 @@ root: intro
 chapters:
   - file: chapter-2
   - file: chapter-3
+  - file: chapter-5

@@ -37,7 +37,7 @@ def test_every_figure_is_in_the_book(html, pipeline_built):
     made = {p.stem for p in (pipeline_built / "figures").glob("fig-*.png")}
     shown = {p.stem for p in (html / "_images").glob("fig-*.png")}
     assert made and made <= shown, sorted(made - shown)
-    for page in ("chapter-2.html", "chapter-3.html"):
+    for page in ("chapter-2.html", "chapter-3.html", "chapter-5.html"):
         text = (html / page).read_text()
         assert "{{" not in text and "_static/mathjax/tex-chtml.js" in text
 
