@@ -36,8 +36,9 @@ def main(ctx: Context) -> None:
         experiment.update(config=config, figures=figs)
         path = runs.save_run(RUNS / f"{name}.h5", run, experiment=experiment,
                              controller=controller, backend=f"virtual:{config}", seed=SEED,
-                             params=params, nonidealities=nonideal.as_dict())
+                             params=params, nonidealities=nonideal.as_dict(), rrd=True)
         ctx.add_output(path)
+        ctx.add_output(path.with_suffix(".rrd"))
         ctx.number(f"{name}_samples", run.y.shape[0])
     ctx.number("kp2_frf", EXPERIMENTS["frf-tmd-kp-5"][1])
 

@@ -257,3 +257,27 @@ def test_identify_frf_cli(tmp_path):
         assert len(s[key]["mag_db"]) == len(s["f_hz"])
     r = runs.load_run(s["run"])
     assert r.controller["Kp2"] == 0.0 and r.seed == 4
+
+
+def test_rrd_reads_back_the_same_samples(tmp_path):
+    from tmd import rerun_log
+
+    run, path = _saved(tmp_path)
+    rerun_log.write_rrd(tmp_path / "run.rrd", runs.load_run(path), shunt=PARAMS.actuators.shunt,
+                        force_sensitivity=PARAMS.actuators.force_sensitivity)
+    s = rerun_log.read_rrd_scalars(tmp_path / "run.rrd")
+    np.testing.assert_array_equal(s["/angles/theta1"], run.y[:, 0])
+    np.testing.assert_array_equal(s["/angles/theta2"], run.y[:, 1])
+    np.testing.assert_array_equal(s["/dac/dac1"], run.dac[:, 0])
+    np.testing.assert_allclose(s["/current"], run.y[:, 2] / PARAMS.actuators.shunt, rtol=1e-15)
+    np.testing.assert_allclose(s["/force"], run.y[:, 3] * PARAMS.actuators.force_sensitivity,
+                               rtol=1e-15)
+
+
+def test_view_command(tmp_path):
+    _, path = _saved(tmp_path)
+    proc = subprocess.run([sys.executable, "-m", "tmd", "view", str(path), "--web", "--print"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "--web-viewer --bind 127.0.0.1" in proc.stdout and proc.stdout.strip().endswith(".rrd")
+    assert path.with_suffix(".rrd").exists()

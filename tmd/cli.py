@@ -137,7 +137,7 @@ def _cmd_identify_frf(args: argparse.Namespace) -> int:
             f"{'-ideal' if args.ideal else ''}.h5")
     path = runs.save_run(runs_dir / name, run, experiment=experiment, controller=controller,
                          backend=f"virtual:{args.config}", seed=args.seed, params=params,
-                         nonidealities=nonideal.as_dict())
+                         nonidealities=nonideal.as_dict(), rrd=not args.no_rrd)
     frfs = identify.frfs_from_run(run, experiment["nperseg"])
     out = {"f_hz": frfs["theta1_over_U"].f_hz.tolist(), "run": str(path),
            "config": args.config, "controller": controller}
@@ -149,6 +149,27 @@ def _cmd_identify_frf(args: argparse.Namespace) -> int:
         print(f"frf of the {args.config} configuration: {len(out['f_hz'])} lines, "
               f"run {path} -> {args.json}")
     return 0
+
+
+def _cmd_view(args: argparse.Namespace) -> int:
+    import subprocess
+
+    from . import rerun_log, runs
+
+    path = Path(args.run)
+    rrd = path.with_suffix(".rrd")
+    if path.suffix not in (".h5", ".rrd"):
+        raise OSError(f"{path}: expected a run file (.h5) or its viewing copy (.rrd)")
+    if not rrd.exists():
+        params = load_params(args.params)
+        rerun_log.write_rrd(rrd, runs.load_run(path.with_suffix(".h5")),
+                            shunt=params.actuators.shunt,
+                            force_sensitivity=params.actuators.force_sensitivity)
+    cmd = rerun_log.viewer_command(rrd, web=args.web)
+    if args.print_only:
+        print(" ".join(cmd))
+        return 0
+    return subprocess.call(cmd)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -238,8 +259,22 @@ def build_parser() -> argparse.ArgumentParser:
                    help="switch the rig's non-idealities off (the rod's damping stays)")
     q.add_argument("--runs", default="data/runs", metavar="DIR",
                    help="where the run file goes (default data/runs)")
+    q.add_argument("--no-rrd", action="store_true", help="do not write the .rrd for the viewer")
     q.add_argument("--json", required=True, metavar="OUT", help="output file ('-': stdout)")
     q.set_defaults(func=_cmd_identify_frf)
+
+    p = sub.add_parser("view", help="open a recorded run in the Rerun viewer",
+                       description="Open a run (its .h5 or .rrd) in the Rerun viewer: theta1, "
+                       "theta2, the DAC voltages, the TMD current and the force, with the run's "
+                       "settings. A missing .rrd is made from the .h5.")
+    p.add_argument("run", metavar="RUN", help="data/runs/NAME.h5 or .rrd")
+    p.add_argument("--web", action="store_true",
+                   help="serve the web viewer on 127.0.0.1 instead of opening a window")
+    p.add_argument("--print", dest="print_only", action="store_true",
+                   help="print the viewer command instead of running it")
+    p.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
+                   help="parameter directory, for the units of a missing .rrd")
+    p.set_defaults(func=_cmd_view)
     return parser
 
 

@@ -67,8 +67,11 @@ def param_hashes(params) -> dict:
 
 
 def save_run(path, run: Run, *, experiment: dict, controller: dict, backend: str, seed,
-             params, nonidealities: dict | None = None) -> Path:
+             params, nonidealities: dict | None = None, rrd: bool = False) -> Path:
     """Write `run` to `path` atomically; returns the path.
+
+    With `rrd`, the run is also logged for the Rerun viewer, to the same name
+    with the suffix .rrd (see :mod:`tmd.rerun_log`).
 
     Raises
     ------
@@ -101,6 +104,11 @@ def save_run(path, run: Run, *, experiment: dict, controller: dict, backend: str
             f.attrs["params_sha256"] = json.dumps(param_hashes(params), sort_keys=True)
     except OSError as exc:
         raise RunFileError(f"cannot write {path}: {exc}") from None
+    if rrd:
+        from .rerun_log import write_rrd
+
+        write_rrd(path.with_suffix(".rrd"), load_run(path), shunt=params.actuators.shunt,
+                  force_sensitivity=params.actuators.force_sensitivity)
     return path
 
 
