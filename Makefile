@@ -24,7 +24,7 @@ VENV_STAMP := $(VENV)/.installed
 RUN_STAGE := $(PY) -m pipeline.run
 
 # The stages, one module each under pipeline/.
-STAGES := ch2_models conversions energy_passive energy_active rig_runs rig_frf
+STAGES := ch2_models conversions energy_passive energy_active rig_runs rig_frf rig_torque
 STAGE_JSONS := $(STAGES:%=build/numbers/%.json)
 STAGE_OUTPUTS :=
 PARAM_FILES := $(wildcard data/params/*.toml)
@@ -70,6 +70,7 @@ test: all
 
 bench: | $(VENV_STAMP)
 	$(PY) tests/bench_energy.py
+	$(PY) tests/bench_rig.py
 
 clean:
 	rm -rf build

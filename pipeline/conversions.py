@@ -66,6 +66,7 @@ def main(ctx: Context) -> None:
     ctx.number("tuned_stiffness_5hz_inferred_I2", I2_fit * (2 * np.pi * 5.0) ** 2)
 
     # The accuracy of the torque estimate as a band in dB (3.5.2).
+    ctx.number("torque_accuracy_percent", 100 * TORQUE_ACCURACY)
     ctx.number("torque_accuracy_db", 20 * np.log10(1 + TORQUE_ACCURACY))
 
 

@@ -18,29 +18,44 @@ from .stage import ROOT, Context, run_stage
 
 RUNS = ROOT / "data" / "runs"
 SEED = 1
-# name -> (configuration, Kp2 [V/rad], D2 [V s/rad], thesis figures)
+KP2_FRF = -5.0  # V/rad, the most the amplifier allows (5.4)
+TORQUE_BANDWIDTHS = (500.0, 1000.0)  # Hz, Figs 3.19 and 3.20
+
+# name -> (rig configuration and sensor, experiment, its settings, thesis figures)
 EXPERIMENTS = {
-    "frf-pato": ("pato", 0.0, 0.0, "2.6-2.8"),
-    "frf-tmd": ("tmd", 0.0, 0.0, "2.17-2.19"),
-    "frf-tmd-kp-5": ("tmd", -5.0, 0.0, "5.5, 5.6"),  # Kp2 = -5 V/rad (5.4)
+    "frf-pato": (dict(config="pato"), identify.frf_experiment, {}, "2.6-2.8"),
+    "frf-tmd": (dict(config="tmd"), identify.frf_experiment, {}, "2.17-2.19"),
+    "frf-tmd-kp-5": (dict(config="tmd"), identify.frf_experiment, dict(Kp2=KP2_FRF), "5.5, 5.6"),
+    "static-stiffness": (dict(config="clamped", force_on=1, static_force_sensor=True),
+                         identify.static_ramp_experiment, dict(dac=1), "2.5"),
+    "static-torque": (dict(config="clamped", force_on=2, static_force_sensor=True),
+                      identify.static_ramp_experiment, dict(dac=2), "3.17"),
+    **{f"torque-{bw:g}hz": (dict(config="tmd"), identify.torque_experiment,
+                            dict(bandwidth=bw), fig)
+       for bw, fig in zip(TORQUE_BANDWIDTHS, ("3.19", "3.20, 3.21"))},
 }
 
 
 def main(ctx: Context) -> None:
     params = tmd.load_params()
     nonideal = Nonidealities()
-    for name, (config, kp2, d2, figs) in tqdm.tqdm(EXPERIMENTS.items(), desc="recording runs",
-                                                  unit="run"):
-        rig = VirtualRig(params, config, nonideal, seed=SEED)
-        run, experiment, controller = identify.frf_experiment(params, rig, seed=SEED, Kp2=kp2, D2=d2)
-        experiment.update(config=config, figures=figs)
+    for name, (rig_kw, experiment_fn, settings, figs) in tqdm.tqdm(
+            EXPERIMENTS.items(), desc="recording runs", unit="run"):
+        rig = VirtualRig(params, nonideal=nonideal, seed=SEED, **rig_kw)
+        kwargs = dict(settings)
+        if experiment_fn is not identify.static_ramp_experiment:
+            kwargs["seed"] = SEED
+        run, experiment, controller = experiment_fn(params, rig, **kwargs)
+        experiment.update(rig=rig_kw, figures=figs)
         path = runs.save_run(RUNS / f"{name}.h5", run, experiment=experiment,
-                             controller=controller, backend=f"virtual:{config}", seed=SEED,
-                             params=params, nonidealities=nonideal.as_dict(), rrd=True)
+                             controller=controller, backend=f"virtual:{rig_kw['config']}",
+                             seed=SEED, params=params, nonidealities=nonideal.as_dict(), rrd=True)
         ctx.add_output(path)
         ctx.add_output(path.with_suffix(".rrd"))
         ctx.number(f"{name}_samples", run.y.shape[0])
-    ctx.number("kp2_frf", EXPERIMENTS["frf-tmd-kp-5"][1])
+    ctx.number("kp2_frf", KP2_FRF)
+    for bw in TORQUE_BANDWIDTHS:
+        ctx.number(f"torque_bandwidth_{bw:g}hz", bw)
 
 
 if __name__ == "__main__":

@@ -105,9 +105,20 @@ def pd_controller(K1=0.0, D1=0.0, Kp2=0.0, D2=0.0) -> LinearController:
     return LinearController(_pd_build, K1=K1, D1=D1, Kp2=Kp2, D2=D2)
 
 
-def white_noise(n: int, rms: float, seed: int, clip: float | None = None) -> np.ndarray:
-    """Zero-mean Gaussian white noise [V], seeded; optionally clipped."""
-    x = np.random.default_rng(seed).standard_normal(n) * rms
+def white_noise(n: int, rms: float, seed: int, clip: float | None = None, *,
+                bandwidth: float | None = None, sample_rate: float | None = None) -> np.ndarray:
+    """Zero-mean Gaussian noise [V] of the given rms, seeded; optionally band-limited
+    (8th-order Butterworth low-pass at `bandwidth` Hz) and clipped."""
+    x = np.random.default_rng(seed).standard_normal(n)
+    if bandwidth is not None:
+        import scipy.signal
+
+        if not 0 < bandwidth < sample_rate / 2:
+            raise RigLimitError(f"a noise bandwidth of {bandwidth:g} Hz is not below the Nyquist "
+                                f"frequency {sample_rate / 2:g} Hz")
+        sos = scipy.signal.butter(8, bandwidth, fs=sample_rate, output="sos")
+        x = scipy.signal.sosfilt(sos, x)
+    x *= rms / np.std(x)
     return x if clip is None else np.clip(x, -clip, clip)
 
 

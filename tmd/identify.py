@@ -25,7 +25,8 @@ from .ebox import EBox, RigLimitError, Run, pd_controller, white_noise
 from .params import RigParams
 
 __all__ = ["FRF", "frf_h1", "frf_experiment", "frfs_from_run", "sampled_model_frfs",
-           "FRF_NAMES"]
+           "FRF_NAMES", "torque_experiment", "torque_frfs", "band_limit", "static_ramp_experiment",
+           "stiffness_fit", "force_torque", "current_torque"]
 
 FRF_NAMES = ("theta1_over_U", "theta2_over_U", "theta2_over_theta1", "theta1_over_u",
              "theta2_over_u")
@@ -158,3 +159,106 @@ def _closed_loop(Gi, C1, C2, out):
     out["theta2_over_theta1"].append(T[1] / T[0])
     out["theta1_over_u"].append(T[0] / u)
     out["theta2_over_u"].append(T[1] / u)
+
+
+# ----------------------------------------------------------------- torque and stiffness
+
+
+def torque_experiment(params: RigParams, backend, *, bandwidth: float = 500.0,
+                      duration: float = 120.0, rms: float = 1.0, seed: int = 0,
+                      resolution_hz: float = 0.25, clip: float = 4.0):
+    """White noise on DAC 2 (the TMD motor), band-limited (3.5.2), the payload PD on.
+
+    The run holds the shunt voltage (the current) and the force sensor on the
+    TMD motor; :func:`torque_frfs` compares the two torques.
+    """
+    if not (math.isfinite(rms) and rms > 0):
+        raise RigLimitError(f"the excitation rms must be positive, got {rms!r} V")
+    if clip * rms > params.ebox.dac_range:
+        raise RigLimitError(f"{rms:g} V rms clipped at {clip:g} sigma exceeds the DAC's "
+                            f"+-{params.ebox.dac_range:g} V")
+    box = EBox(backend, params)
+    n = int(round(duration * box.sample_rate))
+    nperseg = nperseg_for(resolution_hz, box.sample_rate)
+    if n < 4 * nperseg:
+        raise RigLimitError(f"{duration:g} s is too short for a resolution of {resolution_hz:g} Hz")
+    exc = np.zeros((n, 2))
+    exc[:, 1] = white_noise(n, rms, seed, clip=clip * rms, bandwidth=bandwidth,
+                            sample_rate=box.sample_rate)
+    gains = dict(K1=params.payload.K1, D1=params.payload.D1, Kp2=0.0, D2=0.0)
+    run = box.run(pd_controller(**gains), duration, exc)
+    experiment = {"name": "torque", "duration_s": duration, "excitation": "noise on dac2",
+                  "bandwidth_hz": bandwidth, "rms_V": rms, "excitation_seed": seed,
+                  "resolution_hz": resolution_hz, "nperseg": nperseg}
+    return run, experiment, {"type": "pd", **gains}
+
+
+def torque_frfs(run: Run, params: RigParams, nperseg: int) -> dict:
+    """Torque from the force sensor over torque from the current (3.19, 3.20), and
+    the amplifier (shunt voltage over DAC 2) and encoder (theta2 over shunt
+    voltage) FRFs (3.21)."""
+    fs = run.sample_rate
+    tau_current, tau_force = current_torque(run, params), force_torque(run, params)
+    return {
+        "force_over_current": frf_h1(tau_current, tau_force, fs, nperseg),
+        "amplifier": frf_h1(run.dac[:, 1], run.y[:, 2], fs, nperseg),
+        "encoder": frf_h1(run.y[:, 2], run.y[:, 1], fs, nperseg),
+    }
+
+
+def band_limit(frf: FRF, tolerance_db: float, f_min: float) -> float:
+    """The highest frequency up to which |H| stays within +-tolerance_db of 0 dB,
+    counting from `f_min` (above the sensor's AC coupling)."""
+    ok = np.abs(frf.mag_db) <= tolerance_db
+    start = np.searchsorted(frf.f_hz, f_min)
+    bad = np.flatnonzero(~ok[start:])
+    return float(frf.f_hz[start + bad[0] - 1] if bad.size else frf.f_hz[-1])
+
+
+def static_ramp_experiment(params: RigParams, backend, *, dac: int = 1,
+                           current: float | None = None, period: float = 20.0, cycles: int = 2):
+    """A slow triangle of current through one motor, the TMD mass held.
+
+    With ``dac=1`` (the payload motor against the rod, a static force sensor on
+    it) this is the angle-torque test of 2.1.3 (Fig. 2.5); with ``dac=2`` (the
+    TMD motor) the static torque test of 3.5.1 (Fig. 3.17). `current` is the
+    peak current [A] (default: 90 % of the amplifier's limit).
+    """
+    if dac not in (1, 2):
+        raise RigLimitError(f"dac must be 1 or 2, got {dac!r}")
+    ampl = params.actuators.ampl
+    peak = 0.9 * params.rig.current_limit if current is None else current
+    if not peak > 0:
+        raise RigLimitError(f"the peak current must be positive, got {peak!r} A")
+    if peak / ampl > params.ebox.dac_range:
+        raise RigLimitError(f"{peak:g} A needs {peak / ampl:g} V, beyond the DAC's range")
+    box = EBox(backend, params)
+    duration = period * cycles
+    n = int(round(duration * box.sample_rate))
+    t = np.arange(n) / box.sample_rate
+    tri = 4 * np.abs((t / period + 0.25) % 1.0 - 0.5) - 1  # a triangle from 0, between -1 and 1
+    exc = np.zeros((n, 2))
+    exc[:, dac - 1] = -tri * peak / ampl
+    run = box.run(pd_controller(), duration, exc)
+    experiment = {"name": "static_ramp", "dac": dac, "peak_current_A": peak, "period_s": period,
+                  "cycles": cycles}
+    return run, experiment, {"type": "none"}
+
+
+def force_torque(run: Run, params: RigParams) -> np.ndarray:
+    """Torque from the force sensor [N m]: volts x sensitivity x radius."""
+    return run.y[:, 3] * params.actuators.force_sensitivity * params.rig.force_radius
+
+
+def current_torque(run: Run, params: RigParams) -> np.ndarray:
+    """Torque from the TMD motor's current [N m]: Ke x shunt voltage / shunt."""
+    return params.actuators.Ke * run.y[:, 2] / params.actuators.shunt
+
+
+def stiffness_fit(run: Run, params: RigParams) -> dict:
+    """Line fit torque = K_rod theta1 (+ offset) through the angle-torque test."""
+    torque = force_torque(run, params)
+    angle = run.y[:, 0]
+    slope, offset = np.polyfit(angle, torque, 1)
+    return {"k_rod": float(slope), "offset": float(offset), "angle": angle, "torque": torque,
+            "max_angle": float(np.max(np.abs(angle))), "max_torque": float(np.max(np.abs(torque)))}

@@ -67,10 +67,14 @@ class VirtualRig:
     """
 
     def __init__(self, params: RigParams, config: str = "tmd",
-                 nonideal: Nonidealities | None = None, seed: int = 0):
+                 nonideal: Nonidealities | None = None, seed: int = 0, *, force_on: int = 2,
+                 static_force_sensor: bool = False):
         if config not in CONFIGS:
             raise ValueError(f"unknown configuration {config!r}; expected one of {CONFIGS}")
+        if force_on not in (1, 2):
+            raise ValueError(f"the force sensor measures motor 1 or 2, got {force_on!r}")
         self.params, self.config, self.seed = params, config, int(seed)
+        self.force_on, self.static_force_sensor = force_on, static_force_sensor
         self.nonideal = nonideal or Nonidealities()
         self.sample_rate = float(params.ebox.sample_rate)
         self._build()
@@ -94,7 +98,7 @@ class VirtualRig:
         torque_rows = []
         for j, (row, act) in enumerate(((2, 4), (3, 5))):
             inertia = I1 if j == 0 else I2
-            if ni.actuator_zero:
+            if ni.actuator_zero and j == 0:  # seen in the payload's process sensitivity
                 wz = 2 * np.pi * r.actuator_zero
                 wp = 4 * wz
                 g = wp / wz
@@ -122,23 +126,24 @@ class VirtualRig:
                 C[k, th] = 1.0
         # shunt: R * i2, measured with the current present at the sample
         D[2, 1] = a.shunt
-        # force sensor: the TMD motor's torque / radius, through the bearing resonance
-        # and the AC coupling, in volts
-        direct, act, via_state = torque_rows[1]
+        # force sensor: a motor's torque / radius, through the bearing resonance and the
+        # AC coupling, in volts
+        motor = self.force_on - 1
+        direct, act, via_state = torque_rows[motor]
         scale = a.Ke / r.force_radius / a.force_sensitivity
-        if ni.force_sensor_dynamics:
+        if ni.force_sensor_dynamics and not self.static_force_sensor:
             wb, zb, wc = 2 * np.pi * r.bearing_resonance, r.bearing_damping, 2 * np.pi * r.force_ac_coupling
             A[10, 11] = 1.0
             A[11, 10] = -wb**2
             A[11, 11] = -2 * zb * wb
             A[11, act] += wb**2 * scale * via_state
-            B[11, 1] += wb**2 * scale * direct
+            B[11, motor] += wb**2 * scale * direct
             A[12, 10] = wc  # h' = wc (q - h); output q - h
             A[12, 12] = -wc
             C[3, 10], C[3, 12] = 1.0, -1.0
         else:
             C[3, act] = scale * via_state
-            D[3, 1] = scale * direct
+            D[3, motor] = scale * direct
         self.A, self.B, self.C, self.D = A, B, C, D
         Ad, Bd = discretize(A, B, 1.0 / self.sample_rate)
         self.Ad, self.Bd = np.ascontiguousarray(Ad), np.ascontiguousarray(Bd)
