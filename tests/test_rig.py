@@ -281,3 +281,39 @@ def test_view_command(tmp_path):
     assert proc.returncode == 0, proc.stderr
     assert "--web-viewer --bind 127.0.0.1" in proc.stdout and proc.stdout.strip().endswith(".rrd")
     assert path.with_suffix(".rrd").exists()
+
+
+@pytest.mark.parametrize("nonideal", [Nonidealities(), IDEAL], ids=["real", "ideal"])
+def test_k_rod_fit_within_two_percent(nonideal):
+    rig = VirtualRig(PARAMS, "clamped", nonideal, seed=3, force_on=1, static_force_sensor=True)
+    run, _, _ = identify.static_ramp_experiment(PARAMS, rig)
+    assert not run.aborted
+    fit = identify.stiffness_fit(run, PARAMS)
+    assert fit["k_rod"] == pytest.approx(PARAMS.tmd.k_rod, rel=0.02)
+
+
+def test_k_rod_fit_follows_the_rod():
+    other = PARAMS.replace("tmd", k_rod=0.4)
+    rig = VirtualRig(other, "clamped", IDEAL, seed=3, force_on=1, static_force_sensor=True)
+    run, _, _ = identify.static_ramp_experiment(other, rig)
+    assert identify.stiffness_fit(run, other)["k_rod"] == pytest.approx(0.4, rel=0.02)
+
+
+def test_torque_from_current_matches_the_force_sensor():
+    """Flat to well below the bearing resonance, off near it (3.19)."""
+    rig = VirtualRig(PARAMS, "tmd", Nonidealities(), seed=1)
+    run, exp, _ = identify.torque_experiment(PARAMS, rig, bandwidth=500.0, seed=2, duration=60.0)
+    F = identify.torque_frfs(run, PARAMS, exp["nperseg"])
+    fo = F["force_over_current"]
+    limit = identify.band_limit(fo, 0.5, 5.0)
+    assert 80.0 < limit < 300.0
+    near = (fo.f_hz > 450) & (fo.f_hz < 550)
+    assert np.max(fo.mag_db[near]) > 10.0  # the bearing resonance
+    assert np.interp(0.5, fo.f_hz, fo.mag_db) < -3.0  # the AC coupling
+
+
+def test_band_limited_noise_checks_nyquist():
+    with pytest.raises(RigLimitError, match="Nyquist"):
+        white_noise(1000, 1.0, seed=1, bandwidth=1024.0, sample_rate=2048.0)
+    x = white_noise(2**16, 0.7, seed=1, bandwidth=200.0, sample_rate=2048.0)
+    assert np.std(x) == pytest.approx(0.7, rel=1e-12)
