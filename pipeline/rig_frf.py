@@ -83,10 +83,46 @@ def _worst_deviation(f, H, model, lo, hi):
     return float(f[band][np.argmax(err)])
 
 
+def payload(ctx, params, frfs):
+    """Figs 2.12 (the plant H by the two-point method) and 2.14 (the process
+    sensitivity under the PD and under the lead-lag filter)."""
+    pd, ll = frfs["frf-payload-pd"], frfs["frf-payload-leadlag"]
+    f = pd["theta1_over_u"].f_hz
+    band = (f >= 1.0) & (f <= 1000.0)
+    w = 2 * np.pi * f[band]
+    H_model = ct.frequency_response(models.payload_plant(params), w).complex.ravel()
+    H = pd["theta1_over_u"].H[band]
+    ctx.number("payload_H_10hz_db", float(np.interp(10.0, f[band], 20 * np.log10(np.abs(H)))))
+    ratio_db = 20 * np.log10(np.abs(H / H_model))
+    above = np.flatnonzero((f[band] > 20) & (ratio_db >= 3.0))
+    ctx.number("payload_ps_zero_hz", float(f[band][above[0]]) if above.size else float("nan"))
+    fig, ax_m, ax_p = bode_axes(r"Payload plant $H = \theta_1/u$ [rad/V], two-point")
+    bode_curve(ax_m, ax_p, f[band], H, label="recorded (virtual rig)", color="C1", lw=0.8)
+    bode_curve(ax_m, ax_p, f[band], H_model, label="model (2.23)", color="C0")
+    mark_frequencies((ax_m, ax_p), {"10 Hz": 10.0})
+    ax_m.legend(loc="lower left")
+    ctx.savefig(fig, "fig-2-12")
+
+    p = params.payload
+    lead = np.degrees(np.arctan2(p.D1 * 2 * np.pi * p.f0, p.K1))
+    ll_model = models.leadlag(p.K1, models.leadlag_zero_for_phase(lead, p.f0, p.leadlag_pole),
+                              p.leadlag_pole)
+    fig, ax_m, ax_p = bode_axes(r"Payload process sensitivity $\theta_1/U$ [rad/V]")
+    for (name, rec, ctl), color in zip((("PD", pd, None), ("lead-lag", ll, ll_model)),
+                                       (("C1", "C0"), ("C3", "C2"))):
+        model = ct.frequency_response(models.payload_process_sensitivity(params, ctl),
+                                      w).complex.ravel()
+        bode_curve(ax_m, ax_p, f[band], rec["theta1_over_U"].H[band], color=color[0], lw=0.8,
+                   label=f"recorded, {name}")
+        bode_curve(ax_m, ax_p, f[band], model, color=color[1], label=f"model (2.32), {name}")
+    ax_m.legend(loc="lower left", fontsize=7)
+    ctx.savefig(fig, "fig-2-14")
+
+
 def main(ctx: Context) -> None:
     params = tmd.load_params()
     frfs, controllers = {}, {}
-    for name in sorted({v[0] for v in FIGURES.values()}):
+    for name in sorted({v[0] for v in FIGURES.values()} | {"frf-payload-pd", "frf-payload-leadlag"}):
         rec = runs.load_run(ctx.add_input(RUNS / f"{name}.h5"))
         if rec.run.aborted:
             raise runs.RunFileError(f"{rec.path}: the run was aborted ({rec.run.reason})")
@@ -115,6 +151,8 @@ def main(ctx: Context) -> None:
     model = _model(params, "pato", 0, f[1:], controllers["frf-pato"])
     ctx.number("pato_encoder_resonance_hz",
                _worst_deviation(f[1:], pato["theta1_over_u"].H[1:], model, 600, 1000))
+
+    payload(ctx, params, frfs)
 
     band = (f >= 1.0) & (f <= 1000.0)
     for stem, (run, key, title, (setup, row)) in FIGURES.items():

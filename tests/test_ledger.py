@@ -79,12 +79,16 @@ def test_row(entry, records):
 
 
 def test_every_chapter2_number_is_accounted_for(records):
+    """Nothing of chapter 2 is left open: each row is computed, an input, or says why not."""
     ch2 = [r for r in records.values() if r["section"].startswith("2.")]
     assert len(ch2) >= 40
-    computable = [r for r in ch2 if r["status"] not in ("open",)]
-    # Every chapter-2 number that does not need the rig is computed or is an input.
-    assert all(r["status"] in ("reproduced", "deviates", "input") for r in computable)
-    opened = {r["id"] for r in ch2 if r["status"] == "open"}
-    for e in ENTRIES:
-        if e.id in opened:
-            assert "rig" in e.note, f"{e.id} is open but is not a rig measurement"
+    assert all(r["status"] in ("reproduced", "deviates", "input", "not-reproducible") for r in ch2)
+    for r in ch2:
+        if r["status"] in ("deviates", "not-reproducible"):
+            assert r["note"], f"{r['id']} gives no reason"
+
+
+def test_only_the_tuning_and_rig_settings_stay_open(records):
+    opened = [e for e in ENTRIES if e.status == "open"]
+    for e in opened:
+        assert e.section.startswith(("4.", "5.")), f"{e.id} is still open"

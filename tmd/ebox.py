@@ -22,7 +22,8 @@ import threading
 
 import numpy as np
 
-__all__ = ["RigLimitError", "LinearController", "pd_controller", "Run", "EBox", "white_noise"]
+__all__ = ["RigLimitError", "LinearController", "pd_controller", "leadlag_controller", "Run",
+           "EBox", "white_noise"]
 
 #: Input channel names and units, in the order of a measurement vector y.
 INPUTS = (("theta1", "rad"), ("theta2", "rad"), ("u_shunt", "V"), ("force", "V"))
@@ -103,6 +104,37 @@ def pd_controller(K1=0.0, D1=0.0, Kp2=0.0, D2=0.0) -> LinearController:
     the relative angle through the TMD's grounded motor (Fig. 3.13).
     """
     return LinearController(_pd_build, K1=K1, D1=D1, Kp2=Kp2, D2=D2)
+
+
+def _leadlag_build(g, fs):
+    """Payload lead-lag: dac1 = -C(z) theta1, C = K (wp/wz)(s + wz)/(s + wp) by Tustin
+    (2.28); the TMD PD as in :func:`pd_controller`."""
+    import scipy.signal
+
+    wz, wp = 2 * np.pi * g["zero_hz"], 2 * np.pi * g["pole_hz"]
+    K = g["K1"]
+    num, den = [K * wp / wz, K * wp], [1.0, wp]
+    a, b, c, d, _ = scipy.signal.cont2discrete(scipy.signal.tf2ss(num, den), 1 / fs,
+                                               method="bilinear")
+    Ap, Bp, Cp, Dp = _pd_build(dict(K1=0.0, D1=0.0, Kp2=g["Kp2"], D2=g["D2"]), fs)
+    n = a.shape[0]
+    Ac = np.zeros((n + 2, n + 2))
+    Ac[:n, :n] = a
+    Bc = np.zeros((n + 2, 4))
+    Bc[:n, 0] = b[:, 0]
+    Bc[n:, :] = Bp
+    Cc = np.zeros((2, n + 2))
+    Cc[0, :n] = -c[0]
+    Cc[:, n:] = Cp
+    Dc = Dp.copy()
+    Dc[0, 0] = -d[0, 0]
+    return Ac, Bc, Cc, Dc
+
+
+def leadlag_controller(K1, zero_hz, pole_hz, Kp2=0.0, D2=0.0) -> LinearController:
+    """The payload's lead-lag filter (2.28-2.29) in place of its PD, and the TMD PD."""
+    return LinearController(_leadlag_build, K1=K1, zero_hz=zero_hz, pole_hz=pole_hz, Kp2=Kp2,
+                            D2=D2)
 
 
 def white_noise(n: int, rms: float, seed: int, clip: float | None = None, *,

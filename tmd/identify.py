@@ -21,7 +21,7 @@ import numpy as np
 import scipy.signal
 
 from . import models
-from .ebox import EBox, RigLimitError, Run, pd_controller, white_noise
+from .ebox import EBox, RigLimitError, Run, leadlag_controller, pd_controller, white_noise
 from .params import RigParams
 
 __all__ = ["FRF", "frf_h1", "frf_experiment", "frfs_from_run", "sampled_model_frfs",
@@ -76,8 +76,11 @@ def nperseg_for(resolution_hz: float, fs: float) -> int:
 
 def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: float = 1.0,
                    seed: int = 0, Kp2: float = 0.0, D2: float = 0.0, resolution_hz: float = 0.25,
-                   clip: float = 4.0):
+                   clip: float = 4.0, payload_controller: str = "pd"):
     """White noise on DAC 1 with the payload PD (payload.toml) and the TMD PD on.
+
+    With ``payload_controller="leadlag"`` the payload runs its lead-lag filter
+    (2.28-2.29: phase matched to the PD at f0, pole from payload.toml) instead.
 
     Returns
     -------
@@ -99,12 +102,22 @@ def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: 
                             f"it needs at least {4 * nperseg / box.sample_rate:g} s (4 segments)")
     exc = np.zeros((n, 2))
     exc[:, 0] = white_noise(n, rms, seed, clip=clip * rms)
-    gains = dict(K1=params.payload.K1, D1=params.payload.D1, Kp2=Kp2, D2=D2)
-    run = box.run(pd_controller(**gains), duration, exc)
+    p = params.payload
+    if payload_controller == "pd":
+        gains = dict(K1=p.K1, D1=p.D1, Kp2=Kp2, D2=D2)
+        controller = pd_controller(**gains)
+    elif payload_controller == "leadlag":
+        lead = math.degrees(math.atan2(p.D1 * 2 * math.pi * p.f0, p.K1))
+        gains = dict(K1=p.K1, zero_hz=models.leadlag_zero_for_phase(lead, p.f0, p.leadlag_pole),
+                     pole_hz=p.leadlag_pole, Kp2=Kp2, D2=D2)
+        controller = leadlag_controller(**gains)
+    else:
+        raise RigLimitError(f"unknown payload controller {payload_controller!r}; pd or leadlag")
+    run = box.run(controller, duration, exc)
     experiment = {"name": "frf", "duration_s": duration, "excitation": "white noise on dac1",
                   "rms_V": rms, "clip_sigma": clip, "excitation_seed": seed,
                   "resolution_hz": resolution_hz, "nperseg": nperseg}
-    return run, experiment, {"type": "pd", **gains}
+    return run, experiment, {"type": payload_controller, **gains}
 
 
 def frfs_from_run(run: Run, nperseg: int) -> dict:

@@ -13,8 +13,9 @@ Channels, as the E-box sees them:
   ADC 2 = the force sensor [V];
 - outputs: DAC 1 (payload amplifier), DAC 2 (TMD amplifier) [V].
 
-Configurations: ``"tmd"`` (tmd.toml), ``"pato"`` (pato.toml) and ``"clamped"``
-(the TMD configuration with the TMD mass held, for the static tests).
+Configurations: ``"tmd"`` (tmd.toml), ``"pato"`` (pato.toml), ``"clamped"``
+(the TMD configuration with the TMD mass held, for the static tests) and
+``"payload"`` (the payload of payload.toml alone, 2.2).
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ from .simulate import discretize
 
 __all__ = ["Nonidealities", "VirtualRig", "CONFIGS"]
 
-CONFIGS = ("tmd", "pato", "clamped")
+CONFIGS = ("tmd", "pato", "clamped", "payload")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -85,6 +86,8 @@ class VirtualRig:
         mech = p.pato if self.config == "pato" else p.tmd
         I1, I2, k_rod = mech.I1, mech.I2, mech.k_rod
         d2 = mech.d2 if ni.internal_damping else 0.0
+        if self.config == "payload":  # the payload alone (2.2): no rod, no TMD mass
+            I1, k_rod, d2 = p.payload.I1, 0.0, 0.0
         # states: th1 th2 w1 w2 | act1 act2 | enc1 p,v | enc2 p,v | bearing p,v | ac
         n = 13
         A = np.zeros((n, n))
@@ -92,8 +95,8 @@ class VirtualRig:
         A[0, 2] = A[1, 3] = 1.0
         A[2, 0], A[2, 1], A[2, 2], A[2, 3] = -k_rod / I1, k_rod / I1, -d2 / I1, d2 / I1
         A[3, 0], A[3, 1], A[3, 2], A[3, 3] = k_rod / I2, -k_rod / I2, d2 / I2, -d2 / I2
-        if self.config == "clamped":
-            A[1, :] = A[3, :] = 0.0  # the TMD mass is held
+        if self.config in ("clamped", "payload"):
+            A[1, :] = A[3, :] = 0.0  # the TMD mass is held (or absent)
         # motor torques Ke * L(s) i, L = (1 + s/wz)/(1 + s/wp): y = g i + (1 - g) a, a' = wp (i - a)
         torque_rows = []
         for j, (row, act) in enumerate(((2, 4), (3, 5))):
@@ -107,7 +110,7 @@ class VirtualRig:
                 direct, via_state = g, 1.0 - g
             else:
                 direct, via_state = 1.0, 0.0
-            if not (self.config == "clamped" and j == 1):
+            if not (self.config in ("clamped", "payload") and j == 1):
                 B[row, j] += a.Ke * direct / inertia
                 A[row, act] += a.Ke * via_state / inertia
             torque_rows.append((direct, act, via_state))
