@@ -317,3 +317,14 @@ def test_band_limited_noise_checks_nyquist():
         white_noise(1000, 1.0, seed=1, bandwidth=1024.0, sample_rate=2048.0)
     x = white_noise(2**16, 0.7, seed=1, bandwidth=200.0, sample_rate=2048.0)
     assert np.std(x) == pytest.approx(0.7, rel=1e-12)
+
+
+def test_realtime_paces_the_loop():
+    import time
+
+    box = EBox(VirtualRig(PARAMS, "tmd", seed=1), PARAMS)
+    exc = np.zeros((512, 2))
+    t0 = time.perf_counter()
+    r = box.run(pd_controller(K1=K1, D1=D1), 0.25, exc, realtime=True)
+    elapsed = time.perf_counter() - t0
+    assert not r.aborted and elapsed >= 0.24

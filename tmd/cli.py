@@ -113,42 +113,80 @@ def _cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_identify_frf(args: argparse.Namespace) -> int:
+def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
+    """Run an identification experiment on a rig built with `rig_kw` and record it;
+    returns the parameters, the run, its settings, the controller and the run file."""
     import dataclasses
 
-    from . import identify, runs
+    from . import runs
     from .virtual import Nonidealities, VirtualRig
 
     params = load_params(args.params)
     if args.rig == "ebox":
         raise OSError("the E/BOX backend is not in this version of tmd yet; use --rig virtual")
-    nonideal = Nonidealities.none() if args.ideal else Nonidealities()
-    if args.ideal:
-        nonideal = dataclasses.replace(nonideal, internal_damping=True)
-    rig = VirtualRig(params, args.config, nonideal, seed=args.seed)
-    run, experiment, controller = identify.frf_experiment(
-        params, rig, duration=args.duration, rms=args.rms, seed=args.seed, Kp2=args.kp2,
-        D2=args.d2, resolution_hz=args.resolution)
-    experiment["config"] = args.config
     runs_dir = Path(args.runs)
     if not runs_dir.is_dir():
         raise OSError(f"the runs folder {runs_dir} does not exist")
-    name = (f"frf-{args.config}-kp{args.kp2:g}-d{args.d2:g}-seed{args.seed}"
-            f"{'-ideal' if args.ideal else ''}.h5")
-    path = runs.save_run(runs_dir / name, run, experiment=experiment, controller=controller,
-                         backend=f"virtual:{args.config}", seed=args.seed, params=params,
+    nonideal = Nonidealities()
+    if args.ideal:
+        nonideal = dataclasses.replace(Nonidealities.none(), internal_damping=True)
+    rig = VirtualRig(params, nonideal=nonideal, seed=args.seed, **rig_kw)
+    run, experiment, controller = experiment_fn(params, rig, realtime=args.realtime, **kwargs)
+    experiment["rig"] = rig_kw
+    path = runs.save_run(runs_dir / f"{name}-seed{args.seed}{'-ideal' if args.ideal else ''}.h5",
+                         run, experiment=experiment, controller=controller,
+                         backend=f"virtual:{rig_kw['config']}", seed=args.seed, params=params,
                          nonidealities=nonideal.as_dict(), rrd=not args.no_rrd)
-    frfs = identify.frfs_from_run(run, experiment["nperseg"])
-    out = {"f_hz": frfs["theta1_over_U"].f_hz.tolist(), "run": str(path),
-           "config": args.config, "controller": controller}
-    for key in ("theta1_over_U", "theta2_over_U", "theta2_over_theta1", "theta1_over_u",
-                "theta2_over_u"):
-        out[key] = frfs[key].as_dict()
+    return params, run, experiment, controller, path
+
+
+def _finish(args, out, summary):
     write_json(args.json, out)
     if str(args.json) != "-":
-        print(f"frf of the {args.config} configuration: {len(out['f_hz'])} lines, "
-              f"run {path} -> {args.json}")
+        print(f"{summary} -> {args.json}")
     return 0
+
+
+def _cmd_identify_frf(args: argparse.Namespace) -> int:
+    from . import identify
+
+    params, run, experiment, controller, path = _record(
+        args, {"config": args.config}, identify.frf_experiment, f"frf-{args.config}-kp{args.kp2:g}-d{args.d2:g}",
+        duration=args.duration, rms=args.rms, seed=args.seed, Kp2=args.kp2, D2=args.d2,
+        resolution_hz=args.resolution)
+    frfs = identify.frfs_from_run(run, experiment["nperseg"])
+    out = {"f_hz": frfs["theta1_over_U"].f_hz.tolist(), "run": str(path), "config": args.config,
+           "controller": controller, **{k: v.as_dict() for k, v in frfs.items()}}
+    return _finish(args, out, f"frf of the {args.config} configuration: {len(out['f_hz'])} lines, "
+                              f"run {path}")
+
+
+def _cmd_identify_stiffness(args: argparse.Namespace) -> int:
+    from . import identify
+
+    params, run, _, _, path = _record(
+        args, {"config": "clamped", "force_on": 1, "static_force_sensor": True},
+        identify.static_ramp_experiment, "static-stiffness", dac=1, current=args.current,
+        period=args.period)
+    fit = identify.stiffness_fit(run, params)
+    out = {"k_rod": fit["k_rod"], "offset": fit["offset"], "max_angle": fit["max_angle"],
+           "max_torque": fit["max_torque"], "run": str(path)}
+    return _finish(args, out, f"K_rod = {fit['k_rod']:.5g} N m/rad from the line fit, run {path}")
+
+
+def _cmd_identify_torque(args: argparse.Namespace) -> int:
+    from . import identify
+
+    params, run, experiment, _, path = _record(
+        args, {"config": "tmd"}, identify.torque_experiment, f"torque-{args.bandwidth:g}hz",
+        bandwidth=args.bandwidth, duration=args.duration, rms=args.rms, seed=args.seed)
+    F = identify.torque_frfs(run, params, experiment["nperseg"])
+    fo = F["force_over_current"]
+    limit = identify.band_limit(fo, args.tolerance, 5.0)
+    out = {"f_hz": fo.f_hz.tolist(), "run": str(path), "tolerance_db": args.tolerance,
+           "within_tolerance_up_to_hz": limit, **{k: v.as_dict() for k, v in F.items()}}
+    return _finish(args, out, f"torque from the current within {args.tolerance:g} dB of the "
+                              f"force sensor up to {limit:.1f} Hz, run {path}")
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -235,33 +273,52 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("identify", help="identification experiments on the rig",
                        description="Identification experiments, run through the E-box interface "
-                       "and recorded under data/runs.")
+                       "and recorded under data/runs (HDF5, with a .rrd for the viewer).")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--rig", choices=["virtual", "ebox"], default="virtual",
+                        help="the virtual rig (default) or a connected E/BOX")
+    common.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
+                        help=f"parameter directory (default: {DEFAULT_DIR})")
+    common.add_argument("--seed", type=int, default=0, help="seed of the excitation and the noise")
+    common.add_argument("--ideal", action="store_true",
+                        help="switch the rig's non-idealities off (the rod's damping stays)")
+    common.add_argument("--realtime", action="store_true",
+                        help="pace the virtual rig to the sample rate (default: as fast as it runs)")
+    common.add_argument("--runs", default="data/runs", metavar="DIR",
+                        help="where the run file goes (default data/runs)")
+    common.add_argument("--no-rrd", action="store_true", help="do not write the .rrd for the viewer")
+    common.add_argument("--json", required=True, metavar="OUT", help="output file ('-': stdout)")
     idsub = p.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
     q = idsub.add_parser(
-        "frf", help="white-noise FRFs theta1/U, theta2/U and theta2/theta1",
+        "frf", parents=[common], help="white-noise FRFs theta1/U, theta2/U and theta2/theta1",
         description="White noise on the payload's DAC in closed loop with the payload PD "
         "controller (payload.toml); by default the TMD controller is off, as in Figs 2.17-2.19. "
         "H1 estimates with Welch averaging and the coherence; theta1/u and theta2/u by the "
         "two-point method.")
-    q.add_argument("--rig", choices=["virtual", "ebox"], default="virtual",
-                   help="the virtual rig (default) or a connected E/BOX")
-    q.add_argument("--config", choices=["tmd", "pato"], default="tmd",
+    q.add_argument("--config", choices=["tmd", "pato", "payload"], default="tmd",
                    help="rig configuration (default tmd)")
-    q.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
-                   help=f"parameter directory (default: {DEFAULT_DIR})")
-    q.add_argument("--seed", type=int, default=0, help="seed of the excitation and the noise")
     q.add_argument("--kp2", type=float, default=0.0, help="TMD controller gain Kp2 [V/rad]")
     q.add_argument("--d2", type=float, default=0.0, help="TMD controller gain D2 [V s/rad]")
     q.add_argument("--duration", type=float, default=120.0, help="record length [s] (120)")
     q.add_argument("--rms", type=float, default=1.0, help="excitation rms [V] (1)")
     q.add_argument("--resolution", type=float, default=0.25, help="frequency resolution [Hz]")
-    q.add_argument("--ideal", action="store_true",
-                   help="switch the rig's non-idealities off (the rod's damping stays)")
-    q.add_argument("--runs", default="data/runs", metavar="DIR",
-                   help="where the run file goes (default data/runs)")
-    q.add_argument("--no-rrd", action="store_true", help="do not write the .rrd for the viewer")
-    q.add_argument("--json", required=True, metavar="OUT", help="output file ('-': stdout)")
     q.set_defaults(func=_cmd_identify_frf)
+    q = idsub.add_parser(
+        "stiffness", parents=[common], help="the static angle-torque test: K_rod by a line fit",
+        description="The TMD mass held, the payload motor ramped slowly up and down, the torque "
+        "read by a static force sensor: K_rod is the slope of torque over angle (2.1.3).")
+    q.add_argument("--current", type=float, help="peak current [A] (default 90 %% of the limit)")
+    q.add_argument("--period", type=float, default=20.0, help="period of the triangle [s]")
+    q.set_defaults(func=_cmd_identify_stiffness)
+    q = idsub.add_parser(
+        "torque", parents=[common], help="torque from the current against the force sensor",
+        description="Band-limited noise on the TMD motor; the torque from the shunt voltage "
+        "against the force sensor's (3.5.2), and how far up they agree within a tolerance.")
+    q.add_argument("--bandwidth", type=float, default=500.0, help="noise bandwidth [Hz] (500)")
+    q.add_argument("--tolerance", type=float, default=0.5, help="agreement band [dB] (0.5)")
+    q.add_argument("--duration", type=float, default=120.0, help="record length [s] (120)")
+    q.add_argument("--rms", type=float, default=1.0, help="excitation rms [V] (1)")
+    q.set_defaults(func=_cmd_identify_torque)
 
     p = sub.add_parser("view", help="open a recorded run in the Rerun viewer",
                        description="Open a run (its .h5 or .rrd) in the Rerun viewer: theta1, "

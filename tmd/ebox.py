@@ -19,6 +19,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import threading
+import time
 
 import numpy as np
 
@@ -179,6 +180,15 @@ class Run:
         raise KeyError(name)
 
 
+def _wait_until(deadline: float) -> None:
+    """Sleep to just before `deadline` (perf_counter seconds), then spin."""
+    remaining = deadline - time.perf_counter()
+    if remaining > 0.002:
+        time.sleep(remaining - 0.001)
+    while time.perf_counter() < deadline:
+        pass
+
+
 class EBox:
     """The loop around a backend (the virtual rig, or the real E/BOX).
 
@@ -215,23 +225,24 @@ class EBox:
         return n
 
     def run(self, controller, duration: float, excitation: np.ndarray, *,
-            per_sample: bool = False) -> Run:
+            per_sample: bool = False, realtime: bool = False) -> Run:
         """Run `controller` for `duration` seconds with `excitation` added to the DACs.
 
         `controller` is a :class:`LinearController` or any callable
         ``controller(y, sample_rate) -> u``. A linear controller on a backend
         that can compile it runs at once, unless `per_sample` asks for the loop
-        (needed to change its gains while it runs).
+        (needed to change its gains while it runs). `realtime` paces the loop
+        to the sample rate (a virtual rig otherwise runs as fast as it can).
         """
         n = self.check(duration, excitation)
         exc = np.ascontiguousarray(excitation, dtype=float)
-        if (not per_sample and isinstance(controller, LinearController)
+        if (not per_sample and not realtime and isinstance(controller, LinearController)
                 and hasattr(self.backend, "run_linear")):
             r = self.backend.run_linear(controller, exc)
             return Run(self.sample_rate, r["y"], r["dac"], exc, r["current"])
-        return self._run_per_sample(controller, n, exc)
+        return self._run_per_sample(controller, n, exc, realtime)
 
-    def _run_per_sample(self, controller, n, exc) -> Run:
+    def _run_per_sample(self, controller, n, exc, realtime=False) -> Run:
         fs = self.sample_rate
         Y = np.full((n, 4), np.nan)
         U = np.zeros((n, 2))
@@ -240,7 +251,10 @@ class EBox:
             controller.reset(fs)
         y = self.backend.start(n)
         aborted, reason = False, ""
+        t0 = time.perf_counter()
         for k in range(n):
+            if realtime:
+                _wait_until(t0 + k / fs)
             Y[k] = y
             try:
                 u = np.asarray(controller(y, fs), dtype=float) + exc[k]

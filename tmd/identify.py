@@ -76,7 +76,7 @@ def nperseg_for(resolution_hz: float, fs: float) -> int:
 
 def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: float = 1.0,
                    seed: int = 0, Kp2: float = 0.0, D2: float = 0.0, resolution_hz: float = 0.25,
-                   clip: float = 4.0, payload_controller: str = "pd"):
+                   clip: float = 4.0, payload_controller: str = "pd", realtime: bool = False):
     """White noise on DAC 1 with the payload PD (payload.toml) and the TMD PD on.
 
     With ``payload_controller="leadlag"`` the payload runs its lead-lag filter
@@ -113,7 +113,7 @@ def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: 
         controller = leadlag_controller(**gains)
     else:
         raise RigLimitError(f"unknown payload controller {payload_controller!r}; pd or leadlag")
-    run = box.run(controller, duration, exc)
+    run = box.run(controller, duration, exc, realtime=realtime)
     experiment = {"name": "frf", "duration_s": duration, "excitation": "white noise on dac1",
                   "rms_V": rms, "clip_sigma": clip, "excitation_seed": seed,
                   "resolution_hz": resolution_hz, "nperseg": nperseg}
@@ -179,7 +179,7 @@ def _closed_loop(Gi, C1, C2, out):
 
 def torque_experiment(params: RigParams, backend, *, bandwidth: float = 500.0,
                       duration: float = 120.0, rms: float = 1.0, seed: int = 0,
-                      resolution_hz: float = 0.25, clip: float = 4.0):
+                      resolution_hz: float = 0.25, clip: float = 4.0, realtime: bool = False):
     """White noise on DAC 2 (the TMD motor), band-limited (3.5.2), the payload PD on.
 
     The run holds the shunt voltage (the current) and the force sensor on the
@@ -199,7 +199,7 @@ def torque_experiment(params: RigParams, backend, *, bandwidth: float = 500.0,
     exc[:, 1] = white_noise(n, rms, seed, clip=clip * rms, bandwidth=bandwidth,
                             sample_rate=box.sample_rate)
     gains = dict(K1=params.payload.K1, D1=params.payload.D1, Kp2=0.0, D2=0.0)
-    run = box.run(pd_controller(**gains), duration, exc)
+    run = box.run(pd_controller(**gains), duration, exc, realtime=realtime)
     experiment = {"name": "torque", "duration_s": duration, "excitation": "noise on dac2",
                   "bandwidth_hz": bandwidth, "rms_V": rms, "excitation_seed": seed,
                   "resolution_hz": resolution_hz, "nperseg": nperseg}
@@ -229,7 +229,8 @@ def band_limit(frf: FRF, tolerance_db: float, f_min: float) -> float:
 
 
 def static_ramp_experiment(params: RigParams, backend, *, dac: int = 1,
-                           current: float | None = None, period: float = 20.0, cycles: int = 2):
+                           current: float | None = None, period: float = 20.0, cycles: int = 2,
+                           realtime: bool = False):
     """A slow triangle of current through one motor, the TMD mass held.
 
     With ``dac=1`` (the payload motor against the rod, a static force sensor on
@@ -252,7 +253,7 @@ def static_ramp_experiment(params: RigParams, backend, *, dac: int = 1,
     tri = 4 * np.abs((t / period + 0.25) % 1.0 - 0.5) - 1  # a triangle from 0, between -1 and 1
     exc = np.zeros((n, 2))
     exc[:, dac - 1] = -tri * peak / ampl
-    run = box.run(pd_controller(), duration, exc)
+    run = box.run(pd_controller(), duration, exc, realtime=realtime)
     experiment = {"name": "static_ramp", "dac": dac, "peak_current_A": peak, "period_s": period,
                   "cycles": cycles}
     return run, experiment, {"type": "none"}
