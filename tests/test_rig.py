@@ -328,3 +328,16 @@ def test_realtime_paces_the_loop():
     r = box.run(pd_controller(K1=K1, D1=D1), 0.25, exc, realtime=True)
     elapsed = time.perf_counter() - t0
     assert not r.aborted and elapsed >= 0.24
+
+
+def test_identify_stiffness_and_torque_cli(tmp_path):
+    out = tmp_path / "k.json"
+    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "stiffness", "--runs",
+                           str(tmp_path), "--no-rrd", "--json", str(out)], capture_output=True,
+                          text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(out.read_text())["k_rod"] == pytest.approx(0.26, rel=0.02)
+    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "torque", "--bandwidth", "1500",
+                           "--runs", str(tmp_path), "--json", str(out)], capture_output=True,
+                          text=True)
+    assert proc.returncode == 2 and "Nyquist" in proc.stderr
