@@ -66,16 +66,6 @@ def _peak(f, H, lo, hi, lowest=False):
     return float(f[band[i]])
 
 
-def _coherence_limit(f, coherence, start=20.0, level=0.9):
-    """The first frequency above `start` where a 5 Hz running mean of the coherence
-    falls below `level`: where the signal-to-noise ratio gives out."""
-    df = f[1] - f[0]
-    width = max(1, int(round(5.0 / df)))
-    smooth = np.convolve(coherence, np.ones(width) / width, mode="same")
-    above = np.flatnonzero((f > start) & (smooth < level))
-    return float(f[above[0]]) if above.size else float("nan")
-
-
 def _worst_deviation(f, H, model, lo, hi):
     """Frequency in [lo, hi] where the recording departs most from the model."""
     band = (f >= lo) & (f <= hi)
@@ -145,9 +135,9 @@ def main(ctx: Context) -> None:
                float(models.antiresonance_hz(models.effective_stiffness(
                    params.tmd.k_rod, -5.0, params.gain), params.tmd.I2)))
 
-    ctx.number("pato_coherence_limit_hz", _coherence_limit(f, pato["theta1_over_u"].coherence))
-    ctx.number("tmd_coherence_limit_hz", _coherence_limit(f, t["theta1_over_U"].coherence))
-    ctx.number("kp5_coherence_limit_hz", _coherence_limit(f, a["theta1_over_U"].coherence))
+    ctx.number("pato_coherence_limit_hz", identify.coherence_limit(pato["theta1_over_u"]))
+    ctx.number("tmd_coherence_limit_hz", identify.coherence_limit(t["theta1_over_U"]))
+    ctx.number("kp5_coherence_limit_hz", identify.coherence_limit(a["theta1_over_U"]))
     model = _model(params, "pato", 0, f[1:], controllers["frf-pato"])
     ctx.number("pato_encoder_resonance_hz",
                _worst_deviation(f[1:], pato["theta1_over_u"].H[1:], model, 600, 1000))

@@ -29,14 +29,6 @@ def _load(ctx, name):
     return rec
 
 
-def _coherence_limit(frf, start, level=0.9):
-    df = frf.f_hz[1] - frf.f_hz[0]
-    width = max(1, int(round(5.0 / df)))
-    smooth = np.convolve(frf.coherence, np.ones(width) / width, mode="same")
-    low = np.flatnonzero((frf.f_hz > start) & (smooth < level))
-    return float(frf.f_hz[low[0]]) if low.size else float("nan")
-
-
 def stiffness(ctx, params):
     rec = _load(ctx, "static-stiffness")
     fit = identify.stiffness_fit(rec.run, params)
@@ -104,7 +96,7 @@ def dynamic_torque(ctx, params):
             ctx.number("amplifier_gain_V_per_V", float(gain0))
             ctx.number("amplifier_flat_to_hz",
                        float(amp.f_hz[start + bad[0] - 1] if bad.size else amp.f_hz[-1]))
-            ctx.number("encoder_frf_coherence_limit_hz", _coherence_limit(enc, 20.0))
+            ctx.number("encoder_frf_coherence_limit_hz", identify.coherence_limit(enc, 20.0))
             hi = (enc.f_hz > 600) & (enc.f_hz < 1000)
             ctx.number("encoder_frf_resonance_hz",
                        float(enc.f_hz[hi][np.argmax(np.abs(enc.H[hi] * enc.f_hz[hi] ** 2))]))

@@ -16,7 +16,6 @@ Writes the results under "energy" in build/bench.json.
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
@@ -24,13 +23,13 @@ from pathlib import Path
 
 import control as ct
 import numpy as np
+from _bench import write_section
 
 import tmd
 from tmd import simulate, study
 from tmd.simulate import Protocol
 
 ROOT = Path(__file__).resolve().parent.parent
-OUT = ROOT / "build" / "bench.json"
 SAMPLE = int(os.environ.get("BENCH_SAMPLE", "100"))
 
 
@@ -118,12 +117,7 @@ def main() -> int:
     print(f"energy: 200x200 steady-state grid: moments {t_ss:.3f} s, whole study {t_study:.3f} s "
           f"(goal < 1 s)")
 
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    data = json.loads(OUT.read_text()) if OUT.exists() else {}
-    data["energy"] = results
-    tmp = OUT.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, OUT)
+    write_section("energy", results)
     return 0
 
 

@@ -9,19 +9,17 @@ build/bench.json.
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
+from _bench import write_section
 
 import tmd
 from tmd.ebox import EBox, pd_controller, white_noise
 from tmd.virtual import Nonidealities, VirtualRig
 
-OUT = Path(__file__).resolve().parent.parent / "build" / "bench.json"
 
 
 def throughput(box, controller, seconds, per_sample, repeats=3):
@@ -49,12 +47,7 @@ def main() -> int:
     print(f"rig: virtual rig, all non-idealities on, {box.sample_rate:g} Hz")
     print(f"  compiled loop (linear controller)  {compiled:8.0f} x real time (goal 100)")
     print(f"  per-sample loop (any controller)   {looped:8.1f} x real time")
-    data = json.loads(OUT.read_text()) if OUT.exists() else {}
-    data["rig"] = result
-    OUT.parent.mkdir(parents=True, exist_ok=True)
-    tmp = OUT.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, OUT)
+    write_section("rig", result)
     return 0
 
 

@@ -26,7 +26,7 @@ from .params import RigParams
 
 __all__ = ["FRF", "frf_h1", "frf_experiment", "frfs_from_run", "sampled_model_frfs",
            "FRF_NAMES", "torque_experiment", "torque_frfs", "band_limit", "static_ramp_experiment",
-           "stiffness_fit", "force_torque", "current_torque"]
+           "stiffness_fit", "force_torque", "current_torque", "coherence_limit"]
 
 FRF_NAMES = ("theta1_over_U", "theta2_over_U", "theta2_over_theta1", "theta1_over_u",
              "theta2_over_u")
@@ -74,6 +74,31 @@ def nperseg_for(resolution_hz: float, fs: float) -> int:
     return int(2 ** math.ceil(math.log2(fs / resolution_hz)))
 
 
+def _noise_plan(params, box, duration, rms, clip, resolution_hz):
+    """Check a noise excitation against the rig before it runs: (samples, segment)."""
+    if not (math.isfinite(rms) and rms > 0):
+        raise RigLimitError(f"the excitation rms must be positive, got {rms!r} V")
+    if clip * rms > params.ebox.dac_range:
+        raise RigLimitError(f"an excitation of {rms:g} V rms clipped at {clip:g} sigma reaches "
+                            f"{clip * rms:g} V, beyond the DAC's +-{params.ebox.dac_range:g} V")
+    n = int(round(duration * box.sample_rate))
+    nperseg = nperseg_for(resolution_hz, box.sample_rate)
+    if n < 4 * nperseg:
+        raise RigLimitError(f"{duration:g} s is too short for a resolution of {resolution_hz:g} Hz: "
+                            f"it needs at least {4 * nperseg / box.sample_rate:g} s (4 segments)")
+    return n, nperseg
+
+
+def coherence_limit(frf: FRF, start: float = 20.0, level: float = 0.9) -> float:
+    """The first frequency above `start` where a 5 Hz running mean of the coherence
+    falls below `level`: where the signal-to-noise ratio gives out."""
+    df = frf.f_hz[1] - frf.f_hz[0]
+    width = max(1, int(round(5.0 / df)))
+    smooth = np.convolve(frf.coherence, np.ones(width) / width, mode="same")
+    low = np.flatnonzero((frf.f_hz > start) & (smooth < level))
+    return float(frf.f_hz[low[0]]) if low.size else float("nan")
+
+
 def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: float = 1.0,
                    seed: int = 0, Kp2: float = 0.0, D2: float = 0.0, resolution_hz: float = 0.25,
                    clip: float = 4.0, payload_controller: str = "pd", realtime: bool = False):
@@ -89,17 +114,8 @@ def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: 
         The settings, to store with the run.
     controller : dict
     """
-    if not (math.isfinite(rms) and rms > 0):
-        raise RigLimitError(f"the excitation rms must be positive, got {rms!r} V")
-    if clip * rms > params.ebox.dac_range:
-        raise RigLimitError(f"an excitation of {rms:g} V rms clipped at {clip:g} sigma reaches "
-                            f"{clip * rms:g} V, beyond the DAC's +-{params.ebox.dac_range:g} V")
     box = EBox(backend, params)
-    n = int(round(duration * box.sample_rate))
-    nperseg = nperseg_for(resolution_hz, box.sample_rate)
-    if n < 4 * nperseg:
-        raise RigLimitError(f"{duration:g} s is too short for a resolution of {resolution_hz:g} Hz: "
-                            f"it needs at least {4 * nperseg / box.sample_rate:g} s (4 segments)")
+    n, nperseg = _noise_plan(params, box, duration, rms, clip, resolution_hz)
     exc = np.zeros((n, 2))
     exc[:, 0] = white_noise(n, rms, seed, clip=clip * rms)
     p = params.payload
@@ -185,16 +201,8 @@ def torque_experiment(params: RigParams, backend, *, bandwidth: float = 500.0,
     The run holds the shunt voltage (the current) and the force sensor on the
     TMD motor; :func:`torque_frfs` compares the two torques.
     """
-    if not (math.isfinite(rms) and rms > 0):
-        raise RigLimitError(f"the excitation rms must be positive, got {rms!r} V")
-    if clip * rms > params.ebox.dac_range:
-        raise RigLimitError(f"{rms:g} V rms clipped at {clip:g} sigma exceeds the DAC's "
-                            f"+-{params.ebox.dac_range:g} V")
     box = EBox(backend, params)
-    n = int(round(duration * box.sample_rate))
-    nperseg = nperseg_for(resolution_hz, box.sample_rate)
-    if n < 4 * nperseg:
-        raise RigLimitError(f"{duration:g} s is too short for a resolution of {resolution_hz:g} Hz")
+    n, nperseg = _noise_plan(params, box, duration, rms, clip, resolution_hz)
     exc = np.zeros((n, 2))
     exc[:, 1] = white_noise(n, rms, seed, clip=clip * rms, bandwidth=bandwidth,
                             sample_rate=box.sample_rate)
