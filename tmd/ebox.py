@@ -180,6 +180,9 @@ class Run:
         raise KeyError(name)
 
 
+RAMP_SECONDS = 0.05  # how fast Ctrl-C takes the outputs to 0 V
+
+
 def _wait_until(deadline: float) -> None:
     """Sleep to just before `deadline` (perf_counter seconds), then spin."""
     remaining = deadline - time.perf_counter()
@@ -206,6 +209,15 @@ class EBox:
         self.backend = backend
         self.params = params
         self.sample_rate = float(backend.sample_rate)
+
+    def _ramp_down(self, u) -> None:
+        """Take the outputs linearly from `u` to 0 V over RAMP_SECONDS, then stop."""
+        steps = max(1, int(RAMP_SECONDS * self.sample_rate))
+        try:
+            for j in range(steps, 0, -1):
+                self.backend.exchange(np.asarray(u, dtype=float) * (j - 1) / steps)
+        finally:
+            self.backend.safe_stop()
 
     def check(self, duration: float, excitation: np.ndarray) -> int:
         """Refuse, before anything runs, what the rig cannot do."""
@@ -252,6 +264,7 @@ class EBox:
         y = self.backend.start(n)
         aborted, reason = False, ""
         t0 = time.perf_counter()
+        u_last = np.zeros(2)
         for k in range(n):
             if realtime:
                 _wait_until(t0 + k / fs)
@@ -260,15 +273,30 @@ class EBox:
                 u = np.asarray(controller(y, fs), dtype=float) + exc[k]
                 if u.shape != (2,) or not np.all(np.isfinite(u)):
                     raise FloatingPointError(f"the controller returned {u!r}")
+            except KeyboardInterrupt:
+                self._ramp_down(u_last)
+                aborted, reason = True, f"sample {k}: interrupted (Ctrl-C); outputs ramped to 0 V"
+                break
             except Exception as exc_info:  # any fault of the controller: outputs to 0 V
                 self.backend.safe_stop()
                 aborted = True
-                reason = f"sample {k}: {type(exc_info).__name__}: {exc_info}"
-                Y, U, I = Y[: k + 1], U[: k + 1], I[: k + 1]
-                exc = exc[: k + 1]
-                U[k] = 0.0
+                reason = f"sample {k}: controller {type(exc_info).__name__}: {exc_info}"
                 break
-            U[k], I[k], y = self.backend.exchange(u)
+            try:
+                U[k], I[k], y = self.backend.exchange(u)
+            except KeyboardInterrupt:
+                self._ramp_down(u)
+                aborted, reason = True, f"sample {k}: interrupted (Ctrl-C); outputs ramped to 0 V"
+                break
+            except Exception as exc_info:  # the rig or the bus failed
+                self.backend.safe_stop()
+                aborted = True
+                reason = f"sample {k}: backend {type(exc_info).__name__}: {exc_info}"
+                break
+            u_last = u
         else:
             self.backend.safe_stop()
+        if aborted:
+            Y, U, I, exc = Y[: k + 1], U[: k + 1], I[: k + 1], exc[: k + 1]
+            U[k] = 0.0
         return Run(fs, Y, U, exc, I, aborted, reason)
