@@ -71,6 +71,7 @@ test: all
 bench: | $(VENV_STAMP)
 	$(PY) tests/bench_energy.py
 	$(PY) tests/bench_rig.py
+	$(PY) tests/bench_ebox.py
 
 clean:
 	rm -rf build

@@ -149,3 +149,63 @@ def test_without_pysoem_the_package_imports_and_says_how_to_install(monkeypatch)
     monkeypatch.setattr(builtins, "__import__", no_pysoem)
     with pytest.raises(ec.EtherCATError, match=r"pip install '\.\[ebox\]'"):
         ec.open_master("eth0")
+
+
+def test_paced_loop_measures_every_cycle_and_marks_invalid_runs():
+    import time
+
+    b, _ = _backend()
+    box = EBox(b, PARAMS)
+    calls = {"n": 0}
+
+    def slow_now_and_then(y, fs):
+        calls["n"] += 1
+        if calls["n"] % 50 == 0:
+            time.sleep(0.003)  # six periods
+        return np.zeros(2)
+
+    r = box.run(slow_now_and_then, 0.5, np.zeros((1024, 2)), realtime=True, max_miss_rate=1e-3)
+    t = r.timing
+    assert t["cycles"] == 1024 and t["period_p50"] == pytest.approx(1 / 2048, rel=0.2)
+    assert t["missed_deadlines"] >= 15 and not r.valid and "invalid" in r.reason
+    ok = box.run(pd_controller(), 0.25, np.zeros((512, 2)), realtime=True, max_miss_rate=1.0)
+    assert ok.valid and ok.timing["cycles"] == 512
+
+
+def test_invalid_flag_and_timing_are_recorded(tmp_path):
+    from tmd import runs
+
+    b, _ = _backend()
+    r = EBox(b, PARAMS).run(pd_controller(), 0.1, np.zeros((205, 2)), realtime=True,
+                            max_miss_rate=0.0)
+    path = runs.save_run(tmp_path / "r.h5", r, experiment={}, controller={}, backend="ebox",
+                         seed=None, params=PARAMS)
+    back = runs.load_run(path)
+    assert back.run.valid == r.valid and back.run.timing["cycles"] == 205
+    assert back.seed is None
+
+
+def test_ebox_check_and_identify_through_the_emulator(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = tmp_path / "check.json"
+    proc = subprocess.run([sys.executable, "-m", "tmd", "ebox", "check", "--emulate",
+                           "--max-miss-rate", "1", "--json", str(out)], capture_output=True,
+                          text=True)
+    assert proc.returncode == 0, proc.stderr
+    c = json.loads(out.read_text())
+    assert c["slaves"][0]["name"] == "E/BOX" and c["timing"]["cycles"] == 2048 and c["valid"]
+    proc = subprocess.run([sys.executable, "-m", "tmd", "ebox", "check"], capture_output=True,
+                          text=True)
+    assert proc.returncode == 2 and "--ifname" in proc.stderr
+    frf = tmp_path / "frf.json"
+    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "frf", "--rig", "ebox",
+                           "--emulate", "--duration", "20", "--runs", str(tmp_path), "--no-rrd",
+                           "--json", str(frf)], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    from tmd import runs
+
+    rec = runs.load_run(json.loads(frf.read_text())["run"])
+    assert rec.backend == "ebox-emulated" and not rec.run.aborted

@@ -113,6 +113,59 @@ def _cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def _ebox_backend(args, params, rig=None):
+    """The E/BOX backend: on `--ifname`, or with `--emulate` the emulated box (backed
+    by `rig`, or the virtual TMD rig)."""
+    from . import ethercat
+    from .virtual import VirtualRig
+
+    if args.emulate:
+        master = ethercat.EmulatedMaster(rig or VirtualRig(params, "tmd", seed=args.seed), params)
+    elif not args.ifname:
+        raise OSError("--rig ebox needs --ifname IF (the network interface of the E/BOX), "
+                      "or --emulate to try it without one")
+    else:
+        master = ethercat.open_master(args.ifname)
+    backend = ethercat.EtherCATBackend(master, params, recover=getattr(args, "recover", False))
+    backend.slaves_info = backend.connect()
+    return backend
+
+
+def _cmd_ebox_check(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .ebox import EBox, pd_controller
+
+    params = load_params(args.params)
+    backend = _ebox_backend(args, params)
+    slaves = backend.slaves_info
+    box = EBox(backend, params)
+    n = int(round(args.seconds * box.sample_rate))
+    run = box.run(pd_controller(), args.seconds, np.zeros((n, 2)), realtime=True,
+                  max_miss_rate=args.max_miss_rate)
+    out = {"interface": "emulated" if args.emulate else args.ifname, "slaves": slaves,
+           "inputs_mean": {name: float(np.mean(run.y[:, i])) for i, (name, _) in
+                           enumerate((("theta1", "rad"), ("theta2", "rad"), ("u_shunt", "V"),
+                                      ("force", "V")))},
+           "timing": run.timing, "valid": run.valid, "aborted": run.aborted,
+           "reason": run.reason}
+    t = run.timing
+    print(f"E/BOX check on {out['interface']}: {len(slaves)} slave(s)")
+    for sl in slaves:
+        print(f"  {sl['name']}: hardware {sl['hardware']}, software {sl['software']}")
+    if "period_p50" in t:
+        print(f"  {t['cycles']} cycles at {box.sample_rate:g} Hz: period p50 "
+              f"{t['period_p50'] * 1e6:.0f} us, p99 {t['period_p99'] * 1e6:.0f} us, p99.9 "
+              f"{t['period_p999'] * 1e6:.0f} us, max {t['period_max'] * 1e6:.0f} us; missed "
+              f"deadlines {t['missed_deadlines']}, lost frames {t.get('bus_lost_frames', 0)}, "
+              f"working-counter errors {t.get('bus_wkc_errors', 0)}, counter gaps "
+              f"{t.get('bus_counter_gaps', 0)}")
+    print("  " + ("valid" if run.valid and not run.aborted else f"NOT valid: {run.reason}"))
+    if args.json:
+        write_json(args.json, out)
+    return 0 if run.valid and not run.aborted else 1
+
+
 def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
     """Run an identification experiment on a rig built with `rig_kw` and record it;
     returns the parameters, the run, its settings, the controller and the run file."""
@@ -122,8 +175,6 @@ def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
     from .virtual import Nonidealities, VirtualRig
 
     params = load_params(args.params)
-    if args.rig == "ebox":
-        raise OSError("the E/BOX backend is not in this version of tmd yet; use --rig virtual")
     runs_dir = Path(args.runs)
     if not runs_dir.is_dir():
         raise OSError(f"the runs folder {runs_dir} does not exist")
@@ -131,12 +182,16 @@ def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
     if args.ideal:
         nonideal = dataclasses.replace(Nonidealities.none(), internal_damping=True)
     rig = VirtualRig(params, nonideal=nonideal, seed=args.seed, **rig_kw)
-    run, experiment, controller = experiment_fn(params, rig, realtime=args.realtime, **kwargs)
+    backend, label = rig, f"virtual:{rig_kw['config']}"
+    if args.rig == "ebox":
+        backend, label = _ebox_backend(args, params, rig), (
+            "ebox-emulated" if args.emulate else f"ebox:{args.ifname}")
+    run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime, **kwargs)
     experiment["rig"] = rig_kw
     path = runs.save_run(runs_dir / f"{name}-seed{args.seed}{'-ideal' if args.ideal else ''}.h5",
-                         run, experiment=experiment, controller=controller,
-                         backend=f"virtual:{rig_kw['config']}", seed=args.seed, params=params,
-                         nonidealities=nonideal.as_dict(), rrd=not args.no_rrd)
+                         run, experiment=experiment, controller=controller, backend=label,
+                         seed=args.seed, params=params, nonidealities=nonideal.as_dict(),
+                         rrd=not args.no_rrd)
     return params, run, experiment, controller, path
 
 
@@ -277,6 +332,9 @@ def build_parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--rig", choices=["virtual", "ebox"], default="virtual",
                         help="the virtual rig (default) or a connected E/BOX")
+    common.add_argument("--ifname", metavar="IF", help="--rig ebox: the E/BOX's network interface")
+    common.add_argument("--emulate", action="store_true",
+                        help="--rig ebox: the emulated E/BOX (bytes over the virtual rig)")
     common.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
                         help=f"parameter directory (default: {DEFAULT_DIR})")
     common.add_argument("--seed", type=int, default=0, help="seed of the excitation and the noise")
@@ -320,6 +378,30 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--rms", type=float, default=1.0, help="excitation rms [V] (1)")
     q.set_defaults(func=_cmd_identify_torque)
 
+    p = sub.add_parser(
+        "ebox", help="the real E/BOX over EtherCAT",
+        description="The real E/BOX over EtherCAT (pip install '.[ebox]' for pysoem). Wiring: "
+        "the E/BOX on its own network interface; encoders 1 and 2 on the payload and the TMD "
+        "mass; ADC 1 the TMD motor's shunt voltage, ADC 2 the force sensor; DAC 1 the payload "
+        "amplifier, DAC 2 the TMD amplifier. Raw Ethernet needs root or CAP_NET_RAW "
+        "(setcap cap_net_raw+ep on the Python binary). Dependable timing at 2048 Hz needs a "
+        "PREEMPT_RT kernel and an isolated CPU (isolcpus=, taskset).")
+    esub = p.add_subparsers(dest="ebox_command", required=True, metavar="COMMAND")
+    q = esub.add_parser("check", help="find the E/BOX, read its inputs, report the cycle timing",
+                        description="Lists the slaves and their versions (SDO 0x1009, 0x100A), "
+                        "reads the inputs for a while with the outputs at 0 V, and reports the "
+                        "cycle statistics. Exit status 1 when the loop missed too much.")
+    q.add_argument("--ifname", metavar="IF", help="network interface of the E/BOX")
+    q.add_argument("--emulate", action="store_true", help="check against the emulated E/BOX")
+    q.add_argument("--seconds", type=float, default=1.0, help="how long to read (1 s)")
+    q.add_argument("--max-miss-rate", type=float, default=1e-3,
+                   help="share of missed cycles beyond which the loop is not valid (0.001)")
+    q.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
+                   help=f"parameter directory (default: {DEFAULT_DIR})")
+    q.add_argument("--seed", type=int, default=0, help="seed of the emulated rig's noise")
+    q.add_argument("--json", metavar="OUT", help="also write the report as JSON")
+    q.set_defaults(func=_cmd_ebox_check)
+
     p = sub.add_parser("view", help="open a recorded run in the Rerun viewer",
                        description="Open a run (its .h5 or .rrd) in the Rerun viewer: theta1, "
                        "theta2, the DAC voltages, the TMD current and the force, with the run's "
@@ -338,12 +420,13 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     from .ebox import RigLimitError
+    from .ethercat import EtherCATError
     from .runs import RunFileError
     from .study import StudyError
 
     try:
         return args.func(args)
-    except (ParamsError, StudyError, RigLimitError, RunFileError, OSError) as exc:
+    except (ParamsError, StudyError, RigLimitError, RunFileError, OSError, EtherCATError) as exc:
         print(f"tmd: error: {exc}", file=sys.stderr)
         return 2
 

@@ -17,6 +17,7 @@ E/BOX.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import math
 import threading
 import time
@@ -166,6 +167,8 @@ class Run:
     current: np.ndarray  # (N, 2) motor currents [A] (virtual rig only, else NaN)
     aborted: bool = False
     reason: str = ""
+    timing: dict = dataclasses.field(default_factory=dict)  # cycle statistics (paced loops)
+    valid: bool = True  # False when the loop missed more deadlines than allowed
 
     @property
     def t(self) -> np.ndarray:
@@ -181,6 +184,25 @@ class Run:
 
 
 RAMP_SECONDS = 0.05  # how fast Ctrl-C takes the outputs to 0 V
+
+
+def _timing(starts, compute, fs) -> dict:
+    """Cycle statistics of a paced loop [s]."""
+    if starts.size < 2:
+        return {"cycles": int(starts.size)}
+    period = np.diff(starts)
+    T = 1.0 / fs
+    return {
+        "cycles": int(starts.size),
+        "period_p50": float(np.percentile(period, 50)),
+        "period_p99": float(np.percentile(period, 99)),
+        "period_p999": float(np.percentile(period, 99.9)),
+        "period_max": float(period.max()),
+        "jitter_rms": float(np.std(period - T)),
+        "compute_p50": float(np.percentile(compute, 50)),
+        "compute_max": float(compute.max()),
+        "missed_deadlines": int(np.sum(period > 1.5 * T)),
+    }
 
 
 def _wait_until(deadline: float) -> None:
@@ -237,14 +259,18 @@ class EBox:
         return n
 
     def run(self, controller, duration: float, excitation: np.ndarray, *,
-            per_sample: bool = False, realtime: bool = False) -> Run:
+            per_sample: bool = False, realtime: bool = False,
+            max_miss_rate: float = 1e-3) -> Run:
         """Run `controller` for `duration` seconds with `excitation` added to the DACs.
 
         `controller` is a :class:`LinearController` or any callable
         ``controller(y, sample_rate) -> u``. A linear controller on a backend
         that can compile it runs at once, unless `per_sample` asks for the loop
         (needed to change its gains while it runs). `realtime` paces the loop
-        to the sample rate (a virtual rig otherwise runs as fast as it can).
+        to the sample rate on a dedicated thread, with garbage collection paused,
+        and measures every cycle (period, compute time, missed deadlines); a
+        run whose share of missed deadlines or bad frames exceeds `max_miss_rate`
+        is marked invalid. A real E/BOX always runs paced.
         """
         n = self.check(duration, excitation)
         exc = np.ascontiguousarray(excitation, dtype=float)
@@ -252,9 +278,53 @@ class EBox:
                 and hasattr(self.backend, "run_linear")):
             r = self.backend.run_linear(controller, exc)
             return Run(self.sample_rate, r["y"], r["dac"], exc, r["current"])
-        return self._run_per_sample(controller, n, exc, realtime)
+        realtime = realtime or getattr(self.backend, "needs_realtime", False)
+        if not realtime:
+            return self._run_per_sample(controller, n, exc)
+        return self._run_paced(controller, n, exc, max_miss_rate)
 
-    def _run_per_sample(self, controller, n, exc, realtime=False) -> Run:
+    def _run_paced(self, controller, n, exc, max_miss_rate) -> Run:
+        """The per-sample loop on its own thread; Ctrl-C in the caller stops it."""
+        stop = threading.Event()
+        result = {}
+
+        def target():
+            gc_was = gc.isenabled()
+            gc.disable()
+            try:
+                result["run"] = self._run_per_sample(controller, n, exc, True, stop)
+            except BaseException as e:  # noqa: BLE001 - handed to the caller
+                result["error"] = e
+            finally:
+                if gc_was:
+                    gc.enable()
+
+        thread = threading.Thread(target=target, name="ebox-loop", daemon=True)
+        thread.start()
+        try:
+            while thread.is_alive():
+                thread.join(0.05)
+        except KeyboardInterrupt:
+            stop.set()
+            thread.join()
+        if "error" in result:
+            raise result["error"]
+        run = result["run"]
+        t = run.timing
+        bad = t.get("missed_deadlines", 0) + sum(getattr(self.backend, "stats", {}).get(k, 0)
+                                                 for k in ("lost_frames", "wkc_errors",
+                                                           "counter_gaps"))
+        t["miss_rate"] = bad / max(1, run.y.shape[0])
+        t["max_miss_rate"] = max_miss_rate
+        t.update({f"bus_{k}": v for k, v in getattr(self.backend, "stats", {}).items()})
+        if t["miss_rate"] > max_miss_rate:
+            run.valid = False
+            run.reason = (run.reason + "; " if run.reason else "") + (
+                f"invalid: {bad} missed cycles of {run.y.shape[0]} ({t['miss_rate']:.2%}) "
+                f"exceed the bound {max_miss_rate:.2%}")
+        return run
+
+    def _run_per_sample(self, controller, n, exc, realtime=False, stop=None) -> Run:
         fs = self.sample_rate
         Y = np.full((n, 4), np.nan)
         U = np.zeros((n, 2))
@@ -263,11 +333,18 @@ class EBox:
             controller.reset(fs)
         y = self.backend.start(n)
         aborted, reason = False, ""
+        starts = np.zeros(n) if realtime else None
+        compute = np.zeros(n) if realtime else None
         t0 = time.perf_counter()
         u_last = np.zeros(2)
         for k in range(n):
             if realtime:
                 _wait_until(t0 + k / fs)
+                starts[k] = time.perf_counter()
+                if stop is not None and stop.is_set():
+                    self._ramp_down(u_last)
+                    aborted, reason = True, f"sample {k}: interrupted (Ctrl-C); outputs ramped to 0 V"
+                    break
             Y[k] = y
             try:
                 u = np.asarray(controller(y, fs), dtype=float) + exc[k]
@@ -282,6 +359,8 @@ class EBox:
                 aborted = True
                 reason = f"sample {k}: controller {type(exc_info).__name__}: {exc_info}"
                 break
+            if realtime:
+                compute[k] = time.perf_counter() - starts[k]
             try:
                 U[k], I[k], y = self.backend.exchange(u)
             except KeyboardInterrupt:
@@ -299,4 +378,5 @@ class EBox:
         if aborted:
             Y, U, I, exc = Y[: k + 1], U[: k + 1], I[: k + 1], exc[: k + 1]
             U[k] = 0.0
-        return Run(fs, Y, U, exc, I, aborted, reason)
+        timing = _timing(starts[: Y.shape[0]], compute[: Y.shape[0]], fs) if realtime else {}
+        return Run(fs, Y, U, exc, I, aborted, reason, timing)

@@ -274,6 +274,8 @@ class EtherCATBackend:
         self.master = master
         self.params = params
         self.sample_rate = float(params.ebox.sample_rate)
+        # a real bus runs paced, always; the emulator may run as fast as it can
+        self.needs_realtime = not isinstance(master, EmulatedMaster)
         self.retries = retries
         self.max_consecutive_losses = max_consecutive_losses
         self.recover = recover

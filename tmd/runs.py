@@ -102,6 +102,8 @@ def save_run(path, run: Run, *, experiment: dict, controller: dict, backend: str
             f.attrs["controller"] = json.dumps(controller, sort_keys=True)
             f.attrs["nonidealities"] = json.dumps(nonidealities or {}, sort_keys=True)
             f.attrs["params_sha256"] = json.dumps(param_hashes(params), sort_keys=True)
+            f.attrs["valid"] = bool(run.valid)
+            f.attrs["timing"] = json.dumps(run.timing, sort_keys=True)
     except OSError as exc:
         raise RunFileError(f"cannot write {path}: {exc}") from None
     if rrd:
@@ -161,7 +163,8 @@ def load_run(path) -> RecordedRun:
 
     run = Run(float(a["sample_rate"]), stack("theta1", "theta2", "u_shunt", "force"),
               stack("dac1", "dac2"), stack("exc1", "exc2"), stack("current1", "current2"),
-              bool(a["aborted"]), str(a["reason"]))
+              bool(a["aborted"]), str(a["reason"]), json.loads(a.get("timing", "{}")),
+              bool(a.get("valid", True)))
     seed = int(a["seed"])
     return RecordedRun(path, run, meta["experiment"], meta["controller"], str(a["backend"]),
                        None if seed < 0 else seed, meta["nonidealities"], meta["params_sha256"],
