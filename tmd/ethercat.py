@@ -237,6 +237,53 @@ class EmulatedMaster:
         self.opened = None
 
 
+class _PysoemMaster:
+    """pysoem.Master seen through the transport boundary the backend uses (the
+    same calls the emulator answers)."""
+
+    def __init__(self, pysoem, ifname):
+        self._p = pysoem
+        self._m = pysoem.Master()
+        self._m.open(ifname)
+
+    @property
+    def slaves(self):
+        return self._m.slaves
+
+    @property
+    def expected_wkc(self):
+        return getattr(self._m, "expected_wkc", 3)
+
+    def config_init(self):
+        return self._m.config_init()
+
+    def config_map(self):
+        return self._m.config_map()
+
+    def write_state(self, state):
+        self._m.state = state
+        self._m.write_state()
+        self._m.state_check(state, 50_000)
+
+    def read_state(self):
+        return self._m.read_state()
+
+    def ack_error(self):
+        for s in self._m.slaves:
+            if s.state & STATE_ERROR:
+                s.state = SAFEOP + STATE_ERROR  # SAFE-OP + ACK
+                s.write_state()
+
+    def send_processdata(self):
+        self._m.send_processdata()
+
+    def receive_processdata(self, timeout=2000):
+        return self._m.receive_processdata(timeout)
+
+    def close(self):
+        self._m.close()
+
+
 def open_master(ifname: str):
     """A pysoem Master on network interface `ifname` (needs root or CAP_NET_RAW)."""
     try:
@@ -244,9 +291,11 @@ def open_master(ifname: str):
     except ImportError:
         raise EtherCATError("pysoem is not installed: pip install '.[ebox]' (or pip install "
                             "pysoem); a real E/BOX also needs root or CAP_NET_RAW") from None
-    m = pysoem.Master()
-    m.open(ifname)
-    return m
+    try:
+        return _PysoemMaster(pysoem, ifname)
+    except Exception as exc:  # pysoem raises ConnectionError and others
+        raise EtherCATError(f"cannot open {ifname!r} for EtherCAT: {exc} (root or CAP_NET_RAW "
+                            f"needed)") from None
 
 
 # ------------------------------------------------------------------ the backend

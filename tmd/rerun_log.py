@@ -66,7 +66,8 @@ def write_rrd(path, recorded, *, shunt: float, force_sensitivity: float) -> Path
         for entity, values in series.items():
             rec.send_columns(entity, indexes=index, columns=rr.Scalars.columns(scalars=values))
         meta = {"run": str(recorded.path.name), "backend": recorded.backend, "seed": recorded.seed,
-                "aborted": run.aborted, "reason": run.reason, "experiment": recorded.experiment,
+                "aborted": run.aborted, "reason": run.reason, "valid": run.valid,
+                "timing": run.timing, "experiment": recorded.experiment,
                 "controller": recorded.controller, "nonidealities": recorded.nonidealities,
                 "tmd_version": recorded.tmd_version}
         rec.log("run", rr.TextDocument("```json\n" + json.dumps(meta, indent=1) + "\n```",
