@@ -209,3 +209,59 @@ def test_ebox_check_and_identify_through_the_emulator(tmp_path):
 
     rec = runs.load_run(json.loads(frf.read_text())["run"])
     assert rec.backend == "ebox-emulated" and not rec.run.aborted
+
+
+def test_pysoem_adapter_drives_a_pysoem_shaped_master(monkeypatch):
+    """open_master wraps pysoem.Master; a stand-in with pysoem's call shapes (state
+    attribute + write_state(), state_check) over the emulator runs a whole run."""
+    import sys
+    import types
+
+    rig = VirtualRig(PARAMS, "tmd", Nonidealities(), seed=1)
+    inner = ec.EmulatedMaster(rig, PARAMS)
+
+    class Master:
+        def __init__(self):
+            self.state = 0
+            self.calls = []
+
+        def open(self, ifname):
+            self.calls.append(("open", ifname))
+
+        def config_init(self):
+            return inner.config_init()
+
+        @property
+        def slaves(self):
+            return inner.slaves
+
+        def config_map(self):
+            inner.config_map()
+
+        def write_state(self):
+            inner.write_state(self.state)
+
+        def state_check(self, state, timeout):
+            return inner.read_state()
+
+        def read_state(self):
+            return inner.read_state()
+
+        def send_processdata(self):
+            inner.send_processdata()
+
+        def receive_processdata(self, timeout):
+            return inner.receive_processdata(timeout)
+
+        def close(self):
+            pass
+
+    fake = types.SimpleNamespace(Master=Master)
+    monkeypatch.setitem(sys.modules, "pysoem", fake)
+    master = ec.open_master("eth7")
+    assert master._m.calls == [("open", "eth7")]
+    b = ec.EtherCATBackend(master, PARAMS)
+    assert b.needs_realtime  # a real bus always runs paced
+    assert b.connect()[0]["name"] == "E/BOX"
+    r = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
+    assert not r.aborted and r.timing["cycles"] == 102
