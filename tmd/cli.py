@@ -335,6 +335,9 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--ifname", metavar="IF", help="--rig ebox: the E/BOX's network interface")
     common.add_argument("--emulate", action="store_true",
                         help="--rig ebox: the emulated E/BOX (bytes over the virtual rig)")
+    common.add_argument("--recover", action="store_true",
+                        help="--rig ebox: when the box leaves OP, acknowledge and bring it back "
+                        "(default: stop the run with 0 V on the outputs)")
     common.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
                         help=f"parameter directory (default: {DEFAULT_DIR})")
     common.add_argument("--seed", type=int, default=0, help="seed of the excitation and the noise")
@@ -393,6 +396,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "cycle statistics. Exit status 1 when the loop missed too much.")
     q.add_argument("--ifname", metavar="IF", help="network interface of the E/BOX")
     q.add_argument("--emulate", action="store_true", help="check against the emulated E/BOX")
+    q.add_argument("--recover", action="store_true",
+                   help="when the box leaves OP, acknowledge and bring it back")
     q.add_argument("--seconds", type=float, default=1.0, help="how long to read (1 s)")
     q.add_argument("--max-miss-rate", type=float, default=1e-3,
                    help="share of missed cycles beyond which the loop is not valid (0.001)")
