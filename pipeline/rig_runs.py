@@ -19,13 +19,15 @@ from .stage import ROOT, Context, run_stage
 RUNS = ROOT / "data" / "runs"
 SEED = 1
 KP2_FRF = -5.0  # V/rad, the most the amplifier allows (5.4)
+FRF_BANDWIDTH_KP = 250.0  # Hz, the noise of the 5.4 measurements
 TORQUE_BANDWIDTHS = (500.0, 1000.0)  # Hz, Figs 3.19 and 3.20
 
 # name -> (rig configuration and sensor, experiment, its settings, thesis figures)
 EXPERIMENTS = {
     "frf-pato": (dict(config="pato"), identify.frf_experiment, {}, "2.6-2.8"),
     "frf-tmd": (dict(config="tmd"), identify.frf_experiment, {}, "2.17-2.19"),
-    "frf-tmd-kp-5": (dict(config="tmd"), identify.frf_experiment, dict(Kp2=KP2_FRF), "5.5, 5.6"),
+    "frf-tmd-kp-5": (dict(config="tmd"), identify.frf_experiment,
+                     dict(Kp2=KP2_FRF, bandwidth=FRF_BANDWIDTH_KP), "5.5, 5.6"),
     "frf-payload-pd": (dict(config="payload"), identify.frf_experiment,
                        dict(payload_controller="pd"), "2.12, 2.14"),
     "frf-payload-leadlag": (dict(config="payload"), identify.frf_experiment,
@@ -58,6 +60,7 @@ def main(ctx: Context) -> None:
         ctx.add_output(path.with_suffix(".rrd"))
         ctx.number(f"{name}_samples", run.y.shape[0])
     ctx.number("kp2_frf", KP2_FRF)
+    ctx.number("frf_bandwidth_kp", FRF_BANDWIDTH_KP)
     for bw in TORQUE_BANDWIDTHS:
         ctx.number(f"torque_bandwidth_{bw:g}hz", bw)
 

@@ -101,8 +101,12 @@ def coherence_limit(frf: FRF, start: float = 20.0, level: float = 0.9) -> float:
 
 def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: float = 1.0,
                    seed: int = 0, Kp2: float = 0.0, D2: float = 0.0, resolution_hz: float = 0.25,
-                   clip: float = 4.0, payload_controller: str = "pd", realtime: bool = False):
+                   clip: float = 4.0, payload_controller: str = "pd", realtime: bool = False,
+                   bandwidth: float | None = None):
     """White noise on DAC 1 with the payload PD (payload.toml) and the TMD PD on.
+
+    `bandwidth` [Hz] band-limits the noise (5.4 used 250 Hz); by default it is
+    white to the Nyquist frequency.
 
     With ``payload_controller="leadlag"`` the payload runs its lead-lag filter
     (2.28-2.29: phase matched to the PD at f0, pole from payload.toml) instead.
@@ -117,7 +121,8 @@ def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: 
     box = EBox(backend, params)
     n, nperseg = _noise_plan(params, box, duration, rms, clip, resolution_hz)
     exc = np.zeros((n, 2))
-    exc[:, 0] = white_noise(n, rms, seed, clip=clip * rms)
+    exc[:, 0] = white_noise(n, rms, seed, clip=clip * rms, bandwidth=bandwidth,
+                            sample_rate=box.sample_rate)
     p = params.payload
     if payload_controller == "pd":
         gains = dict(K1=p.K1, D1=p.D1, Kp2=Kp2, D2=D2)
@@ -131,7 +136,7 @@ def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: 
         raise RigLimitError(f"unknown payload controller {payload_controller!r}; pd or leadlag")
     run = box.run(controller, duration, exc, realtime=realtime)
     experiment = {"name": "frf", "duration_s": duration, "excitation": "white noise on dac1",
-                  "rms_V": rms, "clip_sigma": clip, "excitation_seed": seed,
+                  "bandwidth_hz": bandwidth, "rms_V": rms, "clip_sigma": clip, "excitation_seed": seed,
                   "resolution_hz": resolution_hz, "nperseg": nperseg}
     return run, experiment, {"type": payload_controller, **gains}
 
