@@ -89,6 +89,8 @@ def test_counter_gaps_are_counted():
     b, _ = _backend(counter_skip={30, 60})
     EBox(b, PARAMS).run(pd_controller(), 0.1, np.zeros((205, 2)))
     assert b.stats["counter_gaps"] == 2
+    EBox(b, PARAMS).run(pd_controller(), 0.1, np.zeros((205, 2)))
+    assert b.stats["counter_gaps"] == 0  # the statistics are per run
 
 
 def test_watchdog_drop_to_safe_op_stops_the_run():

@@ -364,6 +364,8 @@ class EtherCATBackend:
 
     # -- the E-box backend interface -----------------------------------------------
     def start(self, n_max: int) -> np.ndarray:
+        self.stats = dict.fromkeys(self.stats, 0)  # per run
+        self._consecutive = 0
         self._unwrap = [EncoderUnwrapper(), EncoderUnwrapper()]
         self._enc0 = None
         self._last_counter = None
