@@ -341,3 +341,18 @@ def test_identify_stiffness_and_torque_cli(tmp_path):
                            "--runs", str(tmp_path), "--json", str(out)], capture_output=True,
                           text=True)
     assert proc.returncode == 2 and "Nyquist" in proc.stderr
+
+
+def test_identify_static_torque_and_leadlag_cli(tmp_path):
+    out = tmp_path / "s.json"
+    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "static-torque", "--runs",
+                           str(tmp_path), "--no-rrd", "--json", str(out)], capture_output=True,
+                          text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert json.loads(out.read_text())["force_over_current"] == pytest.approx(1.0, rel=0.01)
+    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "frf", "--config", "payload",
+                           "--payload-controller", "leadlag", "--duration", "20", "--runs",
+                           str(tmp_path), "--no-rrd", "--json", str(out)], capture_output=True,
+                          text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert runs.load_run(json.loads(out.read_text())["run"]).controller["type"] == "leadlag"

@@ -208,7 +208,8 @@ def _cmd_identify_frf(args: argparse.Namespace) -> int:
     params, run, experiment, controller, path = _record(
         args, {"config": args.config}, identify.frf_experiment, f"frf-{args.config}-kp{args.kp2:g}-d{args.d2:g}",
         duration=args.duration, rms=args.rms, seed=args.seed, Kp2=args.kp2, D2=args.d2,
-        resolution_hz=args.resolution)
+        resolution_hz=args.resolution, payload_controller=args.payload_controller,
+        bandwidth=args.bandwidth)
     frfs = identify.frfs_from_run(run, experiment["nperseg"])
     out = {"f_hz": frfs["theta1_over_U"].f_hz.tolist(), "run": str(path), "config": args.config,
            "controller": controller, **{k: v.as_dict() for k, v in frfs.items()}}
@@ -227,6 +228,22 @@ def _cmd_identify_stiffness(args: argparse.Namespace) -> int:
     out = {"k_rod": fit["k_rod"], "offset": fit["offset"], "max_angle": fit["max_angle"],
            "max_torque": fit["max_torque"], "run": str(path)}
     return _finish(args, out, f"K_rod = {fit['k_rod']:.5g} N m/rad from the line fit, run {path}")
+
+
+def _cmd_identify_static_torque(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from . import identify
+
+    params, run, _, _, path = _record(
+        args, {"config": "clamped", "force_on": 2, "static_force_sensor": True},
+        identify.static_ramp_experiment, "static-torque", dac=2, current=args.current,
+        period=args.period)
+    tau_f, tau_c = identify.force_torque(run, params), identify.current_torque(run, params)
+    slope, offset = np.polyfit(tau_c, tau_f, 1)
+    out = {"force_over_current": float(slope), "offset": float(offset),
+           "max_torque_current": float(np.max(np.abs(tau_c))), "run": str(path)}
+    return _finish(args, out, f"static torque: force sensor over current = {slope:.4f}, run {path}")
 
 
 def _cmd_identify_torque(args: argparse.Namespace) -> int:
@@ -363,6 +380,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--duration", type=float, default=120.0, help="record length [s] (120)")
     q.add_argument("--rms", type=float, default=1.0, help="excitation rms [V] (1)")
     q.add_argument("--resolution", type=float, default=0.25, help="frequency resolution [Hz]")
+    q.add_argument("--bandwidth", type=float, help="band-limit the noise [Hz] (default: white)")
+    q.add_argument("--payload-controller", choices=["pd", "leadlag"], default="pd",
+                   help="the payload's controller: its PD or the lead-lag filter (2.14)")
     q.set_defaults(func=_cmd_identify_frf)
     q = idsub.add_parser(
         "stiffness", parents=[common], help="the static angle-torque test: K_rod by a line fit",
@@ -371,6 +391,13 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--current", type=float, help="peak current [A] (default 90 %% of the limit)")
     q.add_argument("--period", type=float, default=20.0, help="period of the triangle [s]")
     q.set_defaults(func=_cmd_identify_stiffness)
+    q = idsub.add_parser(
+        "static-torque", parents=[common], help="static torque: force sensor against current",
+        description="The TMD mass held, the TMD motor ramped slowly: the torque from the shunt "
+        "current against a static force sensor (3.5.1, Fig. 3.17).")
+    q.add_argument("--current", type=float, help="peak current [A] (default 90 %% of the limit)")
+    q.add_argument("--period", type=float, default=20.0, help="period of the triangle [s]")
+    q.set_defaults(func=_cmd_identify_static_torque)
     q = idsub.add_parser(
         "torque", parents=[common], help="torque from the current against the force sensor",
         description="Band-limited noise on the TMD motor; the torque from the shunt voltage "
