@@ -42,15 +42,20 @@ class FRF:
 
     @property
     def mag_db(self):
-        return 20 * np.log10(np.abs(self.H))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return 20 * np.log10(np.abs(self.H))
 
     @property
     def phase_deg(self):
         return np.degrees(np.angle(self.H))
 
     def as_dict(self) -> dict:
-        return {"mag_db": self.mag_db.tolist(), "phase_deg": self.phase_deg.tolist(),
-                "coherence": self.coherence.tolist()}
+        """Plain lists for JSON; a value that is not finite (no response) is null."""
+        def clean(a):
+            return [float(v) if np.isfinite(v) else None for v in np.asarray(a, dtype=float)]
+
+        return {"mag_db": clean(self.mag_db), "phase_deg": clean(self.phase_deg),
+                "coherence": clean(self.coherence)}
 
 
 def frf_h1(x, y, fs: float, nperseg: int) -> FRF:
