@@ -49,7 +49,6 @@ def pato(ctx: Context, params: tmd.RigParams) -> None:
     ctx.number("sampling_phase_lag_nyquist_deg", math.degrees(math.pi * (fs / 2) / fs))
 
 
-
 def payload(ctx: Context, params: tmd.RigParams) -> None:
     p, a = params.payload, params.actuators
     g = params.gain
@@ -109,7 +108,6 @@ def tmd_configuration(ctx: Context, params: tmd.RigParams) -> None:
     ctx.number("tmd_pole_damping", m.damping)
     (f_a,) = m.antiresonance_hz
     ctx.number("tmd_antiresonance_hz", f_a)
-
 
 
 def main(ctx: Context) -> None:

@@ -50,8 +50,8 @@ def stiffness(ctx, params):
 def static_torque(ctx, params):
     rec = _load(ctx, "static-torque")
     run = rec.run
-    tau_f, tau_c = identify.force_torque(run, params), identify.current_torque(run, params)
-    slope = float(np.polyfit(tau_c, tau_f, 1)[0])
+    fit = identify.static_torque_fit(run, params)
+    slope, tau_f, tau_c = fit["force_over_current"], fit["force"], fit["current"]
     ctx.number("static_force_over_current", slope)
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     ax.plot(run.dac[:, 1], tau_f, ".", ms=1, color="C1", label="force sensor")

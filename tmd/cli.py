@@ -231,19 +231,17 @@ def _cmd_identify_stiffness(args: argparse.Namespace) -> int:
 
 
 def _cmd_identify_static_torque(args: argparse.Namespace) -> int:
-    import numpy as np
-
     from . import identify
 
     params, run, _, _, path = _record(
         args, {"config": "clamped", "force_on": 2, "static_force_sensor": True},
         identify.static_ramp_experiment, "static-torque", dac=2, current=args.current,
         period=args.period)
-    tau_f, tau_c = identify.force_torque(run, params), identify.current_torque(run, params)
-    slope, offset = np.polyfit(tau_c, tau_f, 1)
-    out = {"force_over_current": float(slope), "offset": float(offset),
-           "max_torque_current": float(np.max(np.abs(tau_c))), "run": str(path)}
-    return _finish(args, out, f"static torque: force sensor over current = {slope:.4f}, run {path}")
+    fit = identify.static_torque_fit(run, params)
+    out = {k: fit[k] for k in ("force_over_current", "offset", "max_torque_current")}
+    out["run"] = str(path)
+    return _finish(args, out, f"static torque: force sensor over current = "
+                              f"{fit['force_over_current']:.4f}, run {path}")
 
 
 def _cmd_identify_torque(args: argparse.Namespace) -> int:
@@ -384,19 +382,20 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--payload-controller", choices=["pd", "leadlag"], default="pd",
                    help="the payload's controller: its PD or the lead-lag filter (2.14)")
     q.set_defaults(func=_cmd_identify_frf)
+    ramp = argparse.ArgumentParser(add_help=False)
+    ramp.add_argument("--current", type=float, help="peak current [A] (default 90 %% of the limit)")
+    ramp.add_argument("--period", type=float, default=20.0, help="period of the triangle [s]")
     q = idsub.add_parser(
-        "stiffness", parents=[common], help="the static angle-torque test: K_rod by a line fit",
+        "stiffness", parents=[common, ramp],
+        help="the static angle-torque test: K_rod by a line fit",
         description="The TMD mass held, the payload motor ramped slowly up and down, the torque "
         "read by a static force sensor: K_rod is the slope of torque over angle (2.1.3).")
-    q.add_argument("--current", type=float, help="peak current [A] (default 90 %% of the limit)")
-    q.add_argument("--period", type=float, default=20.0, help="period of the triangle [s]")
     q.set_defaults(func=_cmd_identify_stiffness)
     q = idsub.add_parser(
-        "static-torque", parents=[common], help="static torque: force sensor against current",
+        "static-torque", parents=[common, ramp],
+        help="static torque: force sensor against current",
         description="The TMD mass held, the TMD motor ramped slowly: the torque from the shunt "
         "current against a static force sensor (3.5.1, Fig. 3.17).")
-    q.add_argument("--current", type=float, help="peak current [A] (default 90 %% of the limit)")
-    q.add_argument("--period", type=float, default=20.0, help="period of the triangle [s]")
     q.set_defaults(func=_cmd_identify_static_torque)
     q = idsub.add_parser(
         "torque", parents=[common], help="torque from the current against the force sensor",

@@ -26,8 +26,6 @@ import struct
 
 import numpy as np
 
-from .ebox import RigLimitError
-
 __all__ = [
     "RX_FORMAT", "TX_FORMAT", "Inputs", "pack_outputs", "unpack_inputs", "dac_counts",
     "adc_volts", "EncoderUnwrapper", "EtherCATError", "EmulatedMaster", "EtherCATBackend",

@@ -26,7 +26,8 @@ from .params import RigParams
 
 __all__ = ["FRF", "frf_h1", "frf_experiment", "frfs_from_run", "sampled_model_frfs",
            "FRF_NAMES", "torque_experiment", "torque_frfs", "band_limit", "static_ramp_experiment",
-           "stiffness_fit", "force_torque", "current_torque", "coherence_limit"]
+           "stiffness_fit", "static_torque_fit", "force_torque", "current_torque",
+           "coherence_limit"]
 
 FRF_NAMES = ("theta1_over_U", "theta2_over_U", "theta2_over_theta1", "theta1_over_u",
              "theta2_over_u")
@@ -285,6 +286,14 @@ def force_torque(run: Run, params: RigParams) -> np.ndarray:
 def current_torque(run: Run, params: RigParams) -> np.ndarray:
     """Torque from the TMD motor's current [N m]: Ke x shunt voltage / shunt."""
     return params.actuators.Ke * run.y[:, 2] / params.actuators.shunt
+
+
+def static_torque_fit(run: Run, params: RigParams) -> dict:
+    """Line fit of the force sensor's torque over the current's, through a static test."""
+    tau_f, tau_c = force_torque(run, params), current_torque(run, params)
+    slope, offset = np.polyfit(tau_c, tau_f, 1)
+    return {"force_over_current": float(slope), "offset": float(offset), "force": tau_f,
+            "current": tau_c, "max_torque_current": float(np.max(np.abs(tau_c)))}
 
 
 def stiffness_fit(run: Run, params: RigParams) -> dict:
