@@ -221,7 +221,7 @@ def _cmd_identify_stiffness(args: argparse.Namespace) -> int:
     from . import identify
 
     params, run, _, _, path = _record(
-        args, {"config": "clamped", "force_on": 1, "static_force_sensor": True},
+        args, identify.static_ramp_rig(1),
         identify.static_ramp_experiment, "static-stiffness", dac=1, current=args.current,
         period=args.period)
     fit = identify.stiffness_fit(run, params)
@@ -234,7 +234,7 @@ def _cmd_identify_static_torque(args: argparse.Namespace) -> int:
     from . import identify
 
     params, run, _, _, path = _record(
-        args, {"config": "clamped", "force_on": 2, "static_force_sensor": True},
+        args, identify.static_ramp_rig(2),
         identify.static_ramp_experiment, "static-torque", dac=2, current=args.current,
         period=args.period)
     fit = identify.static_torque_fit(run, params)

@@ -119,9 +119,8 @@ class EncoderUnwrapper:
 class _EmulatedSlave:
     """An E/BOX on bytes: its outputs drive the virtual rig, its inputs report it."""
 
-    def __init__(self, rig, adc_range, counts_per_rev, enc_offset):
+    def __init__(self, adc_range, counts_per_rev, enc_offset):
         self.name = SLAVE_NAME
-        self.rig = rig
         self.state = INIT
         self.al_status = 0
         self.output = bytes(10)
@@ -162,7 +161,6 @@ class EmulatedMaster:
         self.missed = 0
         self._enc_offset = enc_offset
         self._started = False
-        self._last_y = None
         self.opened = None
 
     # the pysoem surface the backend uses
@@ -171,7 +169,7 @@ class EmulatedMaster:
 
     def config_init(self):
         e = self.params.ebox
-        self.slaves = [_EmulatedSlave(self.rig, e.adc_range, self.params.rig.encoder_counts,
+        self.slaves = [_EmulatedSlave(e.adc_range, self.params.rig.encoder_counts,
                                       self._enc_offset)]
         return len(self.slaves)
 

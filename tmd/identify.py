@@ -26,7 +26,7 @@ from .params import RigParams
 
 __all__ = ["FRF", "frf_h1", "frf_experiment", "frfs_from_run", "sampled_model_frfs",
            "FRF_NAMES", "torque_experiment", "torque_frfs", "band_limit", "static_ramp_experiment",
-           "stiffness_fit", "static_torque_fit", "force_torque", "current_torque",
+           "static_ramp_rig", "stiffness_fit", "static_torque_fit", "force_torque", "current_torque",
            "coherence_limit"]
 
 FRF_NAMES = ("theta1_over_U", "theta2_over_U", "theta2_over_theta1", "theta1_over_u",
@@ -245,6 +245,12 @@ def band_limit(frf: FRF, tolerance_db: float, f_min: float) -> float:
     start = np.searchsorted(frf.f_hz, f_min)
     bad = np.flatnonzero(~ok[start:])
     return float(frf.f_hz[start + bad[0] - 1] if bad.size else frf.f_hz[-1])
+
+
+def static_ramp_rig(dac: int) -> dict:
+    """How the virtual rig is set up for :func:`static_ramp_experiment` on `dac`: the
+    TMD mass held and a static force sensor on the driven motor."""
+    return {"config": "clamped", "force_on": dac, "static_force_sensor": True}
 
 
 def static_ramp_experiment(params: RigParams, backend, *, dac: int = 1,
