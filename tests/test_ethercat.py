@@ -267,3 +267,13 @@ def test_pysoem_adapter_drives_a_pysoem_shaped_master(monkeypatch):
     assert b.connect()[0]["name"] == "E/BOX"
     r = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
     assert not r.aborted and r.timing["cycles"] == 102
+
+
+def test_a_lost_first_cycle_reports_unknown_inputs_not_a_crash():
+    """All three attempts of the first cycle lost: the inputs are unknown (NaN), the
+    PD controller turns them into NaN and the loop stops safely at 0 V."""
+    b, m = _backend(drop={1, 2, 3})
+    r = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)))
+    assert b.stats["lost_frames"] == 3 and np.all(np.isnan(r.y[0]))
+    assert r.aborted and "nan" in r.reason.lower()
+    assert ec.unpack_outputs(m.slaves[0].output)[2] == (0, 0)

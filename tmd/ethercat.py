@@ -365,6 +365,7 @@ class EtherCATBackend:
         self._unwrap = [EncoderUnwrapper(), EncoderUnwrapper()]
         self._enc0 = None
         self._last_counter = None
+        self._last_y = np.full(4, np.nan)  # what a lost first cycle reports
         self.slave.output = pack_outputs([0.0, 0.0], self.params.ebox.dac_range)
         return self._cycle()
 
