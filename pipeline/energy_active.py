@@ -69,7 +69,7 @@ def main(ctx: Context) -> None:
                 ax = axs[row, col]
                 map_panel(ax, kp, D2, Z, title=f"{f:g} Hz, {name}: controller dissipation, "
                           f"{label}", xlabel=r"$K_{p2}$ [V/rad]", ylabel=r"$D_2$ [V s/rad]",
-                          log_x=False)
+                          log_x=False, stable=st.maps["stable"])
                 o = st.optimum(key)
                 mark_point(ax, o["Kp2"], o["D2"], "X", "max")
         fig.tight_layout()
@@ -80,7 +80,7 @@ def main(ctx: Context) -> None:
             map_panel(ax, kp, D2, np.log10(st.maps["rms_theta1"]),
                       title=fr"{f:g} Hz, {name}: log10 rms $\theta_1$ [rad]",
                       xlabel=r"$K_{p2}$ [V/rad]", ylabel=r"$D_2$ [V s/rad]", log_x=False,
-                      cmap="magma_r")
+                      cmap="magma_r", stable=st.maps["stable"])
             m, o = st.min_rms(), st.optimum("J_ctrl_mean")
             mark_point(ax, m["Kp2"], m["D2"], "o", r"min rms $\theta_1$")
             mark_point(ax, o["Kp2"], o["D2"], "X", "max mean dissipation")

@@ -40,10 +40,20 @@ def mark_frequencies(axes, marks: dict[str, float]) -> None:
 
 
 def map_panel(ax, x, y, Z, *, title, xlabel, ylabel, log_x=True, log_y=True, cmap="viridis",
-              label=None):
-    """A filled-contour map of Z over the grid x (rows of Z) by y (columns)."""
+              label=None, stable=None):
+    """A filled-contour map of Z over the grid x (rows of Z) by y (columns).
+
+    Where `stable` (a boolean map) is False the panel is hatched grey and the
+    stability boundary drawn in red; Z is NaN there.
+    """
     X, Y = np.meshgrid(x, y, indexing="ij")
     cs = ax.contourf(X, Y, Z, levels=30, cmap=cmap)
+    if stable is not None and not np.all(stable):
+        ax.contourf(X, Y, np.where(stable, np.nan, 1.0), levels=[0.5, 1.5], colors="none",
+                    hatches=["//"])
+        ax.contour(X, Y, np.asarray(stable, dtype=float), levels=[0.5], colors="r",
+                   linewidths=1.2)
+        ax.plot([], [], color="r", lw=1.2, label="stability boundary")
     ax.set_xscale("log" if log_x else "linear")
     ax.set_yscale("log" if log_y else "linear")
     ax.set_title(title, fontsize=9)

@@ -6,6 +6,7 @@ import re
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from tmd.cli import main
@@ -85,8 +86,9 @@ def test_study_passive_json(tmp_path, params_dir):
                             "steady", "--json", str(out))
     assert code == 0, err
     s = json.loads(out.read_text())
-    assert {"axes", "J", "rms_theta1", "optimum", "min_rms", "protocol"} <= set(s)
-    assert set(s["optimum"]) == {"k_rod", "d2", "J"}
+    assert {"axes", "J", "rms_theta1", "stable", "optimum", "min_rms", "protocol"} <= set(s)
+    assert s["criterion"] == "J"
+    assert set(s["optimum"]) == {"k_rod", "d2", "J", "rms_theta1"}
     assert set(s["min_rms"]) == {"k_rod", "d2", "J", "rms_theta1"}
     assert s["protocol"]["name"] == "steady"
     k0 = 2.51e-6 * (2 * math.pi * 12) ** 2
@@ -108,7 +110,8 @@ def test_study_active_json(tmp_path):
                        "--d2", "0", "--json", str(out))
     assert code == 0, err
     s = json.loads(out.read_text())
-    assert set(s["optimum"]) == {"Kp2", "D2", "k_eff", "d_eff", "J"}
+    assert s["criterion"] == "J_ctrl_mean" and "J" not in s
+    assert set(s["optimum"]) == {"Kp2", "D2", "k_eff", "d_eff", "J_ctrl_mean", "rms_theta1"}
     o = s["optimum"]
     assert o["k_eff"] == pytest.approx(0.26 + o["Kp2"] * 0.02195, rel=1e-12)
     assert o["d_eff"] == pytest.approx(o["D2"] * 0.02195, rel=1e-12)
@@ -119,8 +122,10 @@ def test_study_active_json(tmp_path):
 @pytest.mark.parametrize("args,message", [
     (["--freq", "0"], "must be positive"),
     (["--freq", "1024"], "Nyquist"),
-    (["--freq", "30", "--k-range", "0.1", "0.05"], "empty"),
-    (["--freq", "30", "--d-range", "-0.000001", "1e-4"], "positive bounds"),
+    (["--freq", "30", "--k-rod-range", "0.1", "0.05"], "empty"),
+    (["--freq", "30", "--d2-range", "-0.000001", "1e-4"], "positive bounds"),
+    (["--freq", "30", "--grid", "0"], "--grid must be at least 1"),
+    (["--freq", "30", "--criterion", "mean"], "has no controller"),
     (["--freq", "30", "--grid", "4000"], "GiB"),
     (["--freq", "30", "--protocol", "rest-0s"], "positive run"),
 ])
@@ -129,3 +134,33 @@ def test_study_bad_input(tmp_path, args, message):
     code, _, err = run("study", "passive", *args, "--json", str(out))
     assert code == 2 and message in err
     assert not out.exists() and not list(tmp_path.iterdir())
+
+
+def test_study_active_never_reports_an_unstable_optimum(tmp_path):
+    """At 5 Hz the optimum sits just above Kp2 = -K_rod/(Ke ampl); past it the
+    effective stiffness is negative and the loop unstable: masked, never reported."""
+    out = tmp_path / "a.json"
+    code, stdout, err = run("study", "active", "--freq", "5", "--Kp2-range", "-14", "0",
+                            "--grid", "29", "--protocol", "steady", "--json", str(out))
+    assert code == 0, err
+    s = json.loads(out.read_text())
+    bound = s["kp_lower_bound"]
+    assert bound == pytest.approx(-0.26 / 0.02195, rel=1e-3)
+    kp = np.array(s["axes"]["Kp2"])
+    stable = np.array(s["stable"])
+    assert stable.shape == (29, 29)
+    assert np.array_equal(stable.all(axis=1), kp > bound)  # the bound, whatever D2
+    assert not stable[kp < bound].any()
+    assert s["optimum"]["Kp2"] > bound and s["optimum"]["k_eff"] > 0
+    assert s["min_rms"]["Kp2"] > bound
+    crit = np.array(s["J_ctrl_mean"], dtype=float)  # null where unstable
+    assert np.all(np.isnan(crit[kp < bound])) and np.all(np.isfinite(crit[kp > bound]))
+    assert "unstable points masked" in stdout
+
+
+def test_study_active_all_unstable_is_a_clear_error(tmp_path):
+    out = tmp_path / "a.json"
+    code, _, err = run("study", "active", "--freq", "5", "--Kp2-range", "-20", "-13",
+                       "--grid", "9", "--json", str(out))
+    assert code == 2 and "no stable point" in err and "Traceback" not in err
+    assert not out.exists()

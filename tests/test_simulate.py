@@ -91,3 +91,35 @@ def test_bad_input():
     Ad, Bd = simulate.discretize(A, B, 1e-3)
     with pytest.raises(ValueError, match="one-dimensional"):
         simulate.simulate(Ad, Bd, np.zeros((2, 3)))
+
+
+@pytest.mark.parametrize("k1, d1", [(0.0, 0.0), (0.0, 1.8e-4)], ids=["pato", "free-damped"])
+def test_moments_of_a_free_payload_match_stepping(k1, d1):
+    """k1 = 0 makes A singular (a rigid-body mode): the moments take the direct path
+    and agree with stepping the sampled system itself (the PATO configuration)."""
+    t = PARAMS.pato
+    A, B = simulate.tmd_matrices(t.I1, t.I2, k1, d1, t.k_rod, 1e-5)
+    w = 2 * np.pi * 30.0
+    proto = simulate.Protocol.parse("rest-0.5s", sample_rate=FS)
+    m = simulate.harmonic_moments(A, B, w, proto)
+    n = int(0.5 * FS)
+    fine = 16  # the held input's intervals, integrated finely
+    Ad, Bd = simulate.discretize(A, B, 1 / (FS * fine))
+    u = np.repeat(np.sin(w * (np.arange(n) + 0.5) / FS), fine)
+    x = simulate.simulate(Ad, Bd, u)
+    ref = np.mean(x[:, 0] ** 2)
+    assert np.isfinite(m.second[0, 0])
+    assert_allclose(m.second[0, 0], ref, rtol=2e-3)
+    assert_allclose(m.second[2, 2], np.mean(x[:, 2] ** 2), rtol=2e-3)
+
+
+def test_is_stable_follows_the_effective_stiffness():
+    """The active TMD loses stability where k_rod + k_act turns negative; the free
+    payload's rigid-body mode counts as stable."""
+    t = PARAMS.tmd
+    k_act = np.array([-0.5, -0.27, -0.25, 0.0, 0.3]) * t.k_rod / 0.26
+    A, _ = simulate.tmd_matrices(t.I1, t.I2, t.k1, t.d1, t.k_rod, t.d2, k_act, 1e-6)
+    assert simulate.is_stable(A).tolist() == [False, False, True, True, True]
+    p = PARAMS.pato
+    A, _ = simulate.tmd_matrices(p.I1, p.I2, 0.0, 1e-4, p.k_rod, 1e-5)
+    assert bool(simulate.is_stable(A))

@@ -23,8 +23,11 @@ import re
 import numpy as np
 import scipy.linalg
 
-__all__ = ["tmd_matrices", "discretize", "simulate", "steady_state", "Protocol",
+__all__ = ["tmd_matrices", "is_stable", "discretize", "simulate", "steady_state", "Protocol",
            "Moments", "harmonic_moments"]
+
+#: Relative tolerance on the real part of an eigenvalue counted as zero (rigid-body modes).
+STABILITY_TOL = 1e-9
 
 
 def tmd_matrices(I1, I2, k1, d1, k_rod, d2, k_act=0.0, d_act=0.0):
@@ -69,6 +72,26 @@ def tmd_matrices(I1, I2, k1, d1, k_rod, d2, k_act=0.0, d_act=0.0):
     B = np.zeros(shape + (4, 1))
     B[..., 2, 0] = 1.0 / I1
     return A, B
+
+
+def is_stable(A) -> np.ndarray:
+    """Which of the (batched) systems ``x' = A x`` are stable.
+
+    Stable means no eigenvalue with a positive real part beyond
+    ``STABILITY_TOL`` times the largest eigenvalue's magnitude; a rigid-body
+    mode (an eigenvalue at 0, a free payload) counts as stable.
+
+    Parameters
+    ----------
+    A : ndarray, shape (..., n, n)
+
+    Returns
+    -------
+    ndarray of bool, shape (...)
+    """
+    s = np.linalg.eigvals(np.asarray(A, dtype=float))
+    scale = np.max(np.abs(s), axis=-1)
+    return np.max(s.real, axis=-1) <= STABILITY_TOL * np.maximum(scale, 1e-300)
 
 
 def discretize(A, B, dt: float):
@@ -342,12 +365,14 @@ class _Accumulator:
 
 def _closed_form_ok(s, V, omega):
     """Where the modal closed form is safe: distinct, well-conditioned modes, none
-    (nearly) undamped at the disturbance frequency."""
+    (nearly) undamped at the disturbance frequency, and no mode at 0 (a free payload
+    makes A singular, and the held input's modal integral needs A^-1 B)."""
     with np.errstate(all="ignore"):
         cond = np.linalg.cond(V)
     scale = np.maximum(np.max(np.abs(s), axis=-1), omega)
     detune = np.min(np.minimum(np.abs(s - 1j * omega), np.abs(s + 1j * omega)), axis=-1)
-    return np.isfinite(cond) & (cond < 1e6) & (detune > 1e-9 * scale)
+    regular = np.min(np.abs(s), axis=-1) > 1e-6 * scale  # a double 0 splits to ~sqrt(eps)
+    return np.isfinite(cond) & (cond < 1e6) & (detune > 1e-9 * scale) & regular
 
 
 def _geometric(ell, k0, count):

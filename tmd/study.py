@@ -19,6 +19,12 @@ The criteria (see :mod:`tmd.energy` for the normalization):
     d2 and controller together (5.2);
 ``rms_theta1``
     rms of the payload angle [rad].
+
+Every map is NaN where the parameter set is unstable (an eigenvalue of the
+continuous-time closed loop in the right half-plane, for example where the
+effective stiffness ``k_rod + Kp2 ampl Ke`` is negative); the ``stable`` map
+says where. An optimum is only ever taken over stable points, and a grid with
+none is an error.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ import numpy as np
 
 from . import models
 from .params import RigParams
-from .simulate import Protocol, harmonic_moments, tmd_matrices
+from .simulate import Protocol, harmonic_moments, is_stable, tmd_matrices
 
 __all__ = [
     "StudyError",
@@ -46,7 +52,33 @@ __all__ = [
     "white_noise_response",
     "perturbation_sweep",
     "MAX_GRID_BYTES",
+    "CRITERIA",
+    "criterion_key",
 ]
+
+#: The criteria by the names the commands take: (map key, what it is).
+CRITERIA = {
+    "d2": ("J", "energy dissipated in the rod's damper d2 over the input energy (3.2)"),
+    "mean": ("J_ctrl_mean", "the controller's power as the thesis books it, the mean of "
+             "tau (omega1 - omega2), over the mean input power (3.14b, 4.1)"),
+    "rms": ("J_ctrl_rms", "the rms of that booked controller power over the mean input power "
+            "(3.14a)"),
+    "partial": ("J_ctrl_mean", "the booked controller power from the motor's torque (5.1) over "
+                "the input power; in the model the torque is the commanded one, so this is "
+                "'mean'"),
+    "total": ("J_total", "d2 and the booked controller power together (5.2) over the input "
+              "power"),
+    "extracted": ("J_extracted", "the power the grounded motor really takes out, -tau omega2, "
+                  "over the input power"),
+}
+
+
+def criterion_key(name: str) -> str:
+    """The map key of a criterion given by its command-line name (see CRITERIA)."""
+    try:
+        return CRITERIA[name][0]
+    except KeyError:
+        raise StudyError(f"unknown criterion {name!r}; choose from {', '.join(CRITERIA)}") from None
 
 #: Memory a grid may take before it is refused [bytes].
 MAX_GRID_BYTES = 4 * 2**30
@@ -155,7 +187,8 @@ def evaluate(params: RigParams, freq: float, protocol: Protocol, *, k_rod, d2, k
     -------
     dict of ndarray
         ``J``, ``J_ctrl_mean``, ``J_ctrl_rms``, ``J_extracted``, ``J_total``,
-        ``rms_theta1`` [rad], ``p_in`` [W], ``balance_residual`` (relative).
+        ``rms_theta1`` [rad], ``p_in`` [W], ``balance_residual`` (relative),
+        each NaN where the set is unstable, and ``stable`` (bool).
     """
     check_frequency(freq, protocol)
     if np.any(np.asarray(d2) < 0):
@@ -166,17 +199,22 @@ def evaluate(params: RigParams, freq: float, protocol: Protocol, *, k_rod, d2, k
     _check_size(shape)
     A, B = tmd_matrices(t.I1, I2, t.k1, t.d1, k_rod, d2, k_act, d_act)
     Q, product = _quadratic_forms(shape, t.d1, d2, k_act, d_act)
-    m = harmonic_moments(A, B, 2 * np.pi * freq, protocol, product=product if rms_power else None)
-    mean = {name: m.mean(q) for name, q in Q.items()}
+    stable = is_stable(A)
+    # only the stable sets are simulated: an unstable one's response grows without bound
+    sel = np.broadcast_to(stable, shape)
+    m = harmonic_moments(A[sel], B[sel], 2 * np.pi * freq, protocol,
+                         product=tuple(c[sel] for c in product) if rms_power else None)
+    mean = {name: m.mean(q[sel]) for name, q in Q.items()}
     p_in = mean["in"]
+    k_rod_s, I2_s = np.broadcast_to(k_rod, shape)[sel], np.broadcast_to(I2, shape)[sel]
 
     def stored(x):
-        return 0.5 * (t.I1 * x[..., 2] ** 2 + I2 * x[..., 3] ** 2 + t.k1 * x[..., 0] ** 2
-                      + np.asarray(k_rod) * (x[..., 0] - x[..., 1]) ** 2)
+        return 0.5 * (t.I1 * x[..., 2] ** 2 + I2_s * x[..., 3] ** 2 + t.k1 * x[..., 0] ** 2
+                      + k_rod_s * (x[..., 0] - x[..., 1]) ** 2)
 
     d_stored = (stored(m.x_end) - stored(m.x_start)) / m.window
     residual = p_in - (d_stored + mean["d1"] + mean["d2"] + mean["ext"])
-    return {
+    values = {
         "J": mean["d2"] / p_in,
         "J_ctrl_mean": mean["ctrl"] / p_in,
         "J_ctrl_rms": m.product_rms / p_in,
@@ -186,6 +224,12 @@ def evaluate(params: RigParams, freq: float, protocol: Protocol, *, k_rod, d2, k
         "p_in": p_in,
         "balance_residual": residual / p_in,
     }
+    out = {}
+    for k, v in values.items():
+        out[k] = np.full(shape, np.nan)
+        out[k][sel] = v
+    out["stable"] = np.array(sel)
+    return out
 
 
 def perturbation_sweep(params: RigParams, freq: float, protocol: Protocol, name: str, values,
@@ -249,20 +293,28 @@ class Study:
                names[1]: float(self.axes[names[1]][index[1]])}
         return out
 
-    def optimum(self, criterion: str | None = None) -> dict:
-        """The grid point of maximal `criterion` (default the study's)."""
-        c = criterion or self.criterion
-        index = np.unravel_index(np.nanargmax(self.maps[c]), self.maps[c].shape)
+    def _best(self, key: str, sign: float) -> dict:
+        z = np.where(self.maps["stable"], sign * self.maps[key], np.nan)
+        if not np.any(np.isfinite(z)):
+            names = list(self.axes)
+            raise StudyError(
+                f"no stable point on the {self.kind} grid at {self.freq:g} Hz: every "
+                f"({names[0]}, {names[1]}) on it makes the closed loop unstable"
+                + (" (the effective stiffness k_rod + Kp2 ampl Ke must stay positive)"
+                   if self.kind == "active" else ""))
+        index = np.unravel_index(np.nanargmax(z), z.shape)
         out = self._at(index)
-        out.update({k: float(v[index]) for k, v in self.maps.items()})
+        out.update({k: (bool(v[index]) if v.dtype == bool else float(v[index]))
+                    for k, v in self.maps.items()})
         return out
 
+    def optimum(self, criterion: str | None = None) -> dict:
+        """The stable grid point of maximal `criterion` (a map key; default the study's)."""
+        return self._best(criterion or self.criterion, 1.0)
+
     def min_rms(self) -> dict:
-        """The grid point of minimal rms theta1."""
-        index = np.unravel_index(np.nanargmin(self.maps["rms_theta1"]), self.maps["rms_theta1"].shape)
-        out = self._at(index)
-        out.update({k: float(v[index]) for k, v in self.maps.items()})
-        return out
+        """The stable grid point of minimal rms theta1."""
+        return self._best("rms_theta1", -1.0)
 
     def as_dict(self) -> dict:
         return {
