@@ -8,9 +8,10 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from ._io import atomic_write
+from ._io import atomic_write, plain
 from .modes import SETUPS, modes, setup_system
 from .params import DEFAULT_DIR, ParamsError, load_params
+from .study import CRITERIA
 
 
 def _fmt(x) -> str:
@@ -34,8 +35,9 @@ def _cmd_modes(args: argparse.Namespace) -> int:
 
 
 def write_json(path: str | Path, obj) -> None:
-    """Write `obj` as JSON to `path` atomically ('-' for standard output)."""
-    text = json.dumps(obj, indent=1) + "\n"
+    """Write `obj` as strict JSON to `path` atomically ('-' for standard output); values
+    that are not finite are written as null."""
+    text = json.dumps(plain(obj), indent=1, allow_nan=False) + "\n"
     if str(path) == "-":
         sys.stdout.write(text)
         return
@@ -43,10 +45,6 @@ def write_json(path: str | Path, obj) -> None:
     if not path.parent.is_dir():
         raise OSError(f"cannot write {path}: folder {path.parent} does not exist")
     atomic_write(path, text)
-
-
-_CRITERIA = {"mean": "J_ctrl_mean", "rms": "J_ctrl_rms", "extracted": "J_extracted",
-             "total": "J_total"}
 
 
 def _cmd_study(args: argparse.Namespace) -> int:
@@ -66,36 +64,44 @@ def _cmd_study(args: argparse.Namespace) -> int:
         raise study.StudyError(f"the disturbance frequency {args.freq:g} Hz is at or above the "
                                f"Nyquist frequency {params.ebox.sample_rate / 2:g} Hz of the E-box")
     n = args.grid
+    if not n >= 1:
+        raise study.StudyError(f"--grid must be at least 1, got {n}")
+    criterion = args.criterion or ("d2" if args.kind == "passive" else "mean")
+    key = study.criterion_key(criterion)
     if args.kind == "passive":
+        if criterion != "d2":
+            raise study.StudyError(f"--criterion {criterion}: a passive study has no controller; "
+                                   f"its criterion is d2")
         k_ax, d_ax = study.default_passive_axes(params, args.freq, n)
-        if args.k_range:
-            k_ax = study.log_axis(*args.k_range, n, "--k-range")
-        if args.d_range:
-            d_ax = study.log_axis(*args.d_range, n, "--d-range")
+        if args.k_rod_range:
+            k_ax = study.log_axis(*args.k_rod_range, n, "--k-rod-range")
+        if args.d2_range:
+            d_ax = study.log_axis(*args.d2_range, n, "--d2-range")
         res = study.passive_study(params, args.freq, proto, k_ax, d_ax)
-        keys = ("k_rod", "d2", "J")
+        keys = ("k_rod", "d2")
     else:
         kp_ax, D_ax = study.default_active_axes(params, args.freq, n)
-        if args.kp_range:
-            kp_ax = study.lin_axis(*args.kp_range, n, "--kp-range")
+        if args.Kp2_range:
+            kp_ax = study.lin_axis(*args.Kp2_range, n, "--Kp2-range")
         if args.D2_range:
             D_ax = study.log_axis(*args.D2_range, n, "--D2-range")
         res = study.active_study(params, args.freq, proto, kp_ax, D_ax, k_rod=args.k_rod,
-                                 d2=args.d2, criterion=_CRITERIA[args.criterion])
-        res.maps["J"] = res.maps[res.criterion]
-        keys = ("Kp2", "D2", "k_eff", "d_eff", "J")
-    opt, low = res.optimum("J"), res.min_rms()
+                                 d2=args.d2, criterion=key)
+        keys = ("Kp2", "D2", "k_eff", "d_eff")
+    opt, low = res.optimum(), res.min_rms()
     out = {
         "kind": args.kind,
         "freq_hz": args.freq,
         "params": str(params.directory),
         "protocol": proto.as_dict(),
-        "criterion": res.criterion,
-        "axes": {k: v.tolist() for k, v in res.axes.items()},
-        "J": res.maps["J"].tolist(),
-        "rms_theta1": res.maps["rms_theta1"].tolist(),
-        "optimum": {k: opt[k] for k in keys},
-        "min_rms": {**{k: low[k] for k in keys}, "rms_theta1": low["rms_theta1"]},
+        "criterion": key,
+        "criterion_description": study.CRITERIA[criterion][1],
+        "axes": res.axes,
+        key: res.maps[key],
+        "rms_theta1": res.maps["rms_theta1"],
+        "stable": res.maps["stable"],
+        "optimum": {k: opt[k] for k in (*keys, key, "rms_theta1")},
+        "min_rms": {k: low[k] for k in (*keys, key, "rms_theta1")},
         "rms_theta1_without_tmd": res.rms_none,
         "tuned_stiffness": params.tmd.I2 * (2 * np.pi * args.freq) ** 2,
     }
@@ -104,11 +110,11 @@ def _cmd_study(args: argparse.Namespace) -> int:
             params.tmd.k_rod if args.k_rod is None else args.k_rod, params.gain))
     write_json(args.json, out)
     if str(args.json) != "-":
-        o = out["optimum"]
-        print(f"{args.kind} study at {args.freq:g} Hz, protocol {proto.name}, {n}x{n} grid -> "
-              f"{args.json}")
-        print("  max J:        " + ", ".join(f"{k} = {o[k]:.4g}" for k in keys))
-        m = out["min_rms"]
+        o, m = out["optimum"], out["min_rms"]
+        unstable = int(np.size(res.maps["stable"]) - np.count_nonzero(res.maps["stable"]))
+        print(f"{args.kind} study at {args.freq:g} Hz, protocol {proto.name}, {n}x{n} grid"
+              f"{f' ({unstable} unstable points masked)' if unstable else ''} -> {args.json}")
+        print(f"  max {key}: " + ", ".join(f"{k} = {o[k]:.4g}" for k in (*keys, key)))
         print("  min rms th1:  " + ", ".join(f"{k} = {m[k]:.4g}" for k in (*keys, "rms_theta1")))
     return 0
 
@@ -206,8 +212,8 @@ def _cmd_identify_frf(args: argparse.Namespace) -> int:
     from . import identify
 
     params, run, experiment, controller, path = _record(
-        args, {"config": args.config}, identify.frf_experiment, f"frf-{args.config}-kp{args.kp2:g}-d{args.d2:g}",
-        duration=args.duration, rms=args.rms, seed=args.seed, Kp2=args.kp2, D2=args.d2,
+        args, {"config": args.config}, identify.frf_experiment, f"frf-{args.config}-kp{args.Kp2:g}-d{args.D2:g}",
+        duration=args.duration, rms=args.rms, seed=args.seed, Kp2=args.Kp2, D2=args.D2,
         resolution_hz=args.resolution, payload_controller=args.payload_controller,
         bandwidth=args.bandwidth)
     frfs = identify.frfs_from_run(run, experiment["nperseg"])
@@ -326,18 +332,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--amplitude", type=float, default=1.0, metavar="T0",
                    help="disturbance amplitude [N m] (default 1)")
     p.add_argument("--grid", type=int, default=61, metavar="N", help="N x N points (default 61)")
-    p.add_argument("--k-range", type=float, nargs=2, metavar=("LO", "HI"),
-                   help="passive: k_rod range [N m/rad], log-spaced")
-    p.add_argument("--d-range", type=float, nargs=2, metavar=("LO", "HI"),
-                   help="passive: d2 range [N m s/rad], log-spaced")
-    p.add_argument("--kp-range", type=float, nargs=2, metavar=("LO", "HI"),
-                   help="active: Kp2 range [V/rad], linear")
+    p.add_argument("--k-rod-range", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="passive: range of the rod stiffness k_rod [N m/rad], log-spaced")
+    p.add_argument("--d2-range", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="passive: range of the rod damping d2 [N m s/rad], log-spaced")
+    p.add_argument("--Kp2-range", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="active: range of the controller gain Kp2 [V/rad], linear")
     p.add_argument("--D2-range", type=float, nargs=2, metavar=("LO", "HI"),
-                   help="active: D2 range [V s/rad], log-spaced")
-    p.add_argument("--k-rod", type=float, help="active: rod stiffness (default from tmd.toml)")
-    p.add_argument("--d2", type=float, help="active: rod damping (default from tmd.toml)")
-    p.add_argument("--criterion", choices=list(_CRITERIA), default="mean",
-                   help="active: which controller dissipation is J (default mean)")
+                   help="active: range of the controller gain D2 [V s/rad], log-spaced")
+    p.add_argument("--k-rod", type=float, metavar="K",
+                   help="active: rod stiffness k_rod [N m/rad] (default from tmd.toml)")
+    p.add_argument("--d2", type=float, metavar="D",
+                   help="active: rod damping d2 [N m s/rad] (default from tmd.toml)")
+    p.add_argument("--criterion", choices=list(CRITERIA),
+                   help="what is maximized (default: d2 for passive, mean for active): "
+                   + "; ".join(f"{k}: {v[1]}" for k, v in CRITERIA.items()))
     p.add_argument("--json", required=True, metavar="OUT", help="output file ('-': stdout)")
     p.set_defaults(func=_cmd_study)
 
@@ -373,8 +382,10 @@ def build_parser() -> argparse.ArgumentParser:
         "two-point method.")
     q.add_argument("--config", choices=["tmd", "pato", "payload"], default="tmd",
                    help="rig configuration (default tmd)")
-    q.add_argument("--kp2", type=float, default=0.0, help="TMD controller gain Kp2 [V/rad]")
-    q.add_argument("--d2", type=float, default=0.0, help="TMD controller gain D2 [V s/rad]")
+    q.add_argument("--Kp2", type=float, default=0.0, metavar="KP",
+                   help="TMD controller gain Kp2 [V/rad] (default 0: off)")
+    q.add_argument("--D2", type=float, default=0.0, metavar="D",
+                   help="TMD controller gain D2 [V s/rad] (default 0: off)")
     q.add_argument("--duration", type=float, default=120.0, help="record length [s] (120)")
     q.add_argument("--rms", type=float, default=1.0, help="excitation rms [V] (1)")
     q.add_argument("--resolution", type=float, default=0.25, help="frequency resolution [Hz]")
