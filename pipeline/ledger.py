@@ -14,7 +14,11 @@ import tmd
 from .stage import BUILD, ROOT
 
 LEDGER = ROOT / "data" / "published.toml"
-STATUSES = ("reproduced", "deviates", "input", "open", "not-reproducible")
+STATUSES = ("reproduced", "arithmetic", "round-trip", "deviates", "input", "open",
+            "not-reproducible")
+#: How an output entry's number is computed -> its status within tolerance.
+BASES = {"simulation": "reproduced", "arithmetic": "arithmetic", "round-trip": "round-trip",
+         "setting": "input"}
 _REQUIRED = ("id", "section", "where", "quantity", "value", "unit")
 
 
@@ -33,6 +37,7 @@ class Entry:
     output: str | None = None
     param: str | None = None
     rtol: float | None = None
+    basis: str | None = None
     status: str | None = None
     expect: str = "reproduced"
     reason: str = ""
@@ -70,6 +75,11 @@ def load_ledger(path: Path = LEDGER) -> list[Entry]:
             raise LedgerError(f"{where}: needs exactly one of output, param, status")
         if (e.output or e.param) and not (e.rtol and e.rtol > 0):
             raise LedgerError(f"{where}: output and param entries need a positive rtol")
+        if e.output and e.basis not in BASES:
+            raise LedgerError(f"{where}: an output entry needs a basis, one of "
+                              f"{', '.join(BASES)} (got {e.basis!r})")
+        if e.basis and not e.output:
+            raise LedgerError(f"{where}: only output entries have a basis")
         if e.status and e.status not in ("open", "not-reproducible"):
             raise LedgerError(f"{where}: status must be open or not-reproducible")
         if e.status == "not-reproducible" and not e.reason:
@@ -102,7 +112,7 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
         rec = {"id": e.id, "section": e.section, "where": e.where, "quantity": e.quantity,
                "unit": e.unit, "published": e.value, "reproduced": None, "rel_error": None,
                "tolerance": e.rtol, "status": e.status, "expected": None,
-               "source": e.output or e.param, "note": e.reason or e.note}
+               "source": e.output or e.param, "basis": e.basis, "note": e.reason or e.note}
         if e.output or e.param:
             if e.output:
                 value = _stage_number(e.output, cache)
@@ -116,7 +126,7 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
                 rec["status"] = "input" if ok else "deviates"
                 rec["expected"] = "input"
             else:
-                rec["status"] = "reproduced" if ok else "deviates"
-                rec["expected"] = e.expect
+                rec["status"] = BASES[e.basis] if ok else "deviates"
+                rec["expected"] = BASES[e.basis] if e.expect == "reproduced" else e.expect
         records.append(rec)
     return records

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from pipeline.ledger import LEDGER, LedgerError, load_ledger
+from pipeline.ledger import BASES, LEDGER, LedgerError, load_ledger
 
 ENTRIES = load_ledger()
 
@@ -31,6 +31,10 @@ def test_schema_errors(tmp_path):
     bad.write_text('[[entry]]\nid = "x"\nsection = "2"\nwhere = "x"\nquantity = "q"\nvalue = 1.0\n'
                    'unit = "kg"\noutput = "s.k"\n')
     with pytest.raises(LedgerError, match="positive rtol"):
+        load_ledger(bad)
+    bad.write_text('[[entry]]\nid = "x"\nsection = "2"\nwhere = "x"\nquantity = "q"\nvalue = 1.0\n'
+                   'unit = "kg"\noutput = "s.k"\nrtol = 0.01\n')
+    with pytest.raises(LedgerError, match="needs a basis"):
         load_ledger(bad)
     bad.write_text('[[entry]]\nid = "x"\nsection = "2"\nwhere = "x"\nquantity = "q"\nvalue = 1.0\n'
                    'status = "open"\n')
@@ -72,7 +76,7 @@ def test_row(entry, records):
         assert r["status"] == "input"
     elif entry.expect == "reproduced":
         assert rel <= entry.rtol, f"{entry.id}: {r['reproduced']} vs published {entry.value}"
-        assert r["status"] == "reproduced"
+        assert r["status"] == BASES[entry.basis]
     else:
         assert rel > entry.rtol, f"{entry.id}: expected to deviate but reproduces ({entry.reason})"
         assert r["status"] == "deviates"
@@ -82,7 +86,8 @@ def test_every_chapter2_number_is_accounted_for(records):
     """Nothing of chapter 2 is left open: each row is computed, an input, or says why not."""
     ch2 = [r for r in records.values() if r["section"].startswith("2.")]
     assert len(ch2) >= 40
-    assert all(r["status"] in ("reproduced", "deviates", "input", "not-reproducible") for r in ch2)
+    assert all(r["status"] in ("reproduced", "arithmetic", "round-trip", "deviates", "input",
+                               "not-reproducible") for r in ch2)
     for r in ch2:
         if r["status"] in ("deviates", "not-reproducible"):
             assert r["note"], f"{r['id']} gives no reason"
@@ -92,3 +97,20 @@ def test_only_the_tuning_and_rig_settings_stay_open(records):
     opened = [e for e in ENTRIES if e.status == "open"]
     for e in opened:
         assert e.section.startswith(("4.", "5.")), f"{e.id} is still open"
+
+
+def test_reproduced_counts_only_independent_computations(records):
+    """Settings copied from the thesis are inputs, plain arithmetic on printed values
+    and read-backs of what the virtual rig was given have their own statuses."""
+    r = records
+    assert r["ch5.kp2_frf"]["status"] == "input"  # the Kp2 of the FRF runs: a setting
+    assert r["ch3.torque_bandwidth_500"]["status"] == "input"
+    assert r["ch3.torque_accuracy"]["status"] == "input"  # 100 * 0.05
+    assert r["pato.f_antiresonance"]["status"] == "arithmetic"  # sqrt(K/I2)/2pi
+    assert r["ch4.k_eff_30hz"]["status"] == "arithmetic"
+    assert r["pato.encoder_resonance"]["status"] == "round-trip"  # 900 Hz is in rig.toml
+    assert r["ch3.bearing_resonance"]["status"] == "round-trip"
+    assert r["pato.k_rod"]["status"] == "round-trip"  # the rig was given K_rod = 0.26
+    for rec in r.values():
+        if rec["status"] == "reproduced":
+            assert rec["basis"] == "simulation", rec["id"]
