@@ -4,3 +4,4 @@ chapters:
   - file: chapter-2
   - file: chapter-3
   - file: chapter-5
+  - file: findings

@@ -70,6 +70,22 @@ def ledger_table(records: list[dict], label: str) -> str:
     return body
 
 
+def summary_table(records: list[dict]) -> str:
+    """Counts of each status per chapter of the thesis."""
+    from .ledger import STATUSES
+
+    chapters = sorted({r["section"].split(".")[0] for r in records},
+                      key=lambda c: (not c.isdigit(), c.zfill(2)))
+    lines = ["| chapter | " + " | ".join(STATUSES) + " | all |",
+             "|---|" + "--:|" * (len(STATUSES) + 1)]
+    for c in chapters + ["all"]:
+        rows = [r for r in records if c == "all" or r["section"].split(".")[0] == c]
+        counts = [sum(r["status"] == s for r in rows) for s in STATUSES]
+        name = "**all**" if c == "all" else c
+        lines.append(f"| {name} | " + " | ".join(str(n) for n in counts) + f" | {len(rows)} |")
+    return "\n".join(lines) + "\n"
+
+
 def substitutions() -> dict:
     numbers = {}
     for path in sorted((BUILD / "numbers").glob("*.json")):
@@ -86,6 +102,7 @@ def assemble() -> None:
     records = json.loads((BUILD / "numbers.json").read_text())["entries"]
     for name, keep in TABLES.items():
         atomic_write(ASSEMBLED / "tables" / f"{name}.md", ledger_table([r for r in records if keep(r)], name))
+    atomic_write(ASSEMBLED / "tables" / "ledger-summary.md", summary_table(records))
     config_path = ASSEMBLED / "_config.yml"
     config = yaml.safe_load(config_path.read_text())
     parse = config.setdefault("parse", {})

@@ -1,6 +1,6 @@
 """Chapter 3 (3.2, 3.3) and appendix A: energy dissipation of the passive TMD.
 
-1. The protocol: the steady state gives J -> 1 at d2 -> 0 (DESIGN.md fact 3),
+1. The protocol: the steady state gives J -> 1 at d2 -> 0 (book, Findings: the steady state has no finite optimum),
    so the thesis's finite optima come from its time-domain protocol. From the
    family "from rest, run T seconds, means over the whole run" the run length
    that best reproduces all published grid optima at once is chosen.
@@ -8,7 +8,7 @@
    the grids of J and rms theta1 (3.9-3.12, A.1, A.2), each beside the steady
    state, and how the optima move with the protocol.
 3. Maximal J against minimal rms theta1, under the harmonic disturbance and
-   under white noise (DESIGN.md fact 6).
+   under white noise (book, Findings: white noise and the classic tunings).
 """
 
 from __future__ import annotations

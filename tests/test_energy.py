@@ -101,7 +101,7 @@ def test_long_protocol_tends_to_steady_state():
 
 
 def test_steady_state_absorber_limit():
-    """DESIGN fact 3: tuned to I2 w^2, J -> 1 and theta1 -> 0 as d2 -> 0."""
+    """Findings, the steady state has no finite optimum: tuned to I2 w^2, J -> 1 and theta1 -> 0 as d2 -> 0."""
     f = 30.0
     k0 = T.I2 * (2 * np.pi * f) ** 2
     d = np.array([1e-5, 1e-6, 1e-7, 1e-8])

@@ -65,14 +65,14 @@ def test_pato_closed_form_and_frequencies(I1, I2, k_rod, d2):
 
 
 def test_thesis_pato_frequencies():
-    """DESIGN fact 1: 42.48 Hz and 56.59 Hz from the stated parameters."""
+    """Findings, the arithmetic of chapter 2: 42.48 Hz and 56.59 Hz from the stated parameters."""
     m = modes(setup_system(PARAMS, "pato"))
     assert_allclose(m.antiresonance_hz, [42.4776], rtol=1e-5)
     assert_allclose(m.resonance_hz, [56.5917], rtol=1e-5)
 
 
 def test_thesis_tmd_modes():
-    """DESIGN fact 1: damped frequencies 9.02 and 55.4 Hz, anti-resonance 51.2 Hz."""
+    """Findings, the arithmetic of chapter 2: damped frequencies 9.02 and 55.4 Hz, anti-resonance 51.2 Hz."""
     sys = setup_system(PARAMS, "tmd")
     p = _sorted_roots(ct.poles(sys))
     damped_hz = np.sort(np.abs(p.imag[p.imag > 0])) / (2 * np.pi)
@@ -114,7 +114,7 @@ def test_conversions_round_trip_and_bound():
     assert models.kp_for_stiffness(k, 0.26, G) == pytest.approx(-7.927, rel=1e-12)
     assert models.d_for_damping(models.active_damping(1.048e-3, G), G) == pytest.approx(1.048e-3)
     kmin = models.kp_lower_bound(0.26, G)
-    assert kmin == pytest.approx(-11.845, abs=1e-3)  # DESIGN fact 2
+    assert kmin == pytest.approx(-11.845, abs=1e-3)  # Findings: the stability bound
     assert models.effective_stiffness(0.26, kmin, G) == pytest.approx(0.0, abs=1e-15)
 
 

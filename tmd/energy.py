@@ -25,7 +25,7 @@ The grounded TMD motor
 ----------------------
 The thesis books the controller's dissipation as ``tau (omega1 - omega2)``,
 the power of an element between the masses. The motor's stator is grounded
-(DESIGN.md, fact 5): the power it takes out of the mechanism is
+(book, Findings: the grounded motor's bookkeeping): the power it takes out of the mechanism is
 ``-tau omega2``. :func:`power_balance` gives both, and the balance
 ``E_in = dE_stored + E_d1 + E_d2 + E_extracted`` that closes only with the
 latter.

@@ -131,7 +131,7 @@ def active_tmd_system(params: RigParams, Kp2: float, D2: float, *, k_rod=None, d
     """The active TMD of Fig. 3.13.
 
     The TMD motor applies ``gain * U2`` to I2 alone; its stator is grounded, so
-    nothing reacts on I1 (DESIGN.md, fact 5). The controller mimics a spring and
+    nothing reacts on I1 (book, Findings: the grounded motor's bookkeeping). The controller mimics a spring and
     damper from the measured relative motion::
 
         U2 = Kp2 (theta1 - theta2) + D2 (omega1 - omega2)

@@ -382,11 +382,11 @@ def active_study(params: RigParams, freq: float, protocol: Protocol, Kp2, D2, *,
 
 def white_noise_response(params: RigParams, *, k_rod, d2, k_act=0.0, d_act=0.0, I2=None,
                          intensity: float = 1.0) -> dict:
-    """Stationary response to white-noise torque on the payload (DESIGN.md, fact 6).
+    """Stationary response to white-noise torque on the payload (book, Findings: white noise and the classic tunings).
 
     Solves the Lyapunov equation ``A P + P A^T + B W B^T = 0`` for every
     parameter set at once. The mean input power is ``W / (2 I1)`` whatever the
-    rest of the system (fact 6).
+    rest of the system (the same finding).
 
     Returns
     -------
