@@ -23,8 +23,8 @@ PY := $(VENV)/bin/python
 VENV_STAMP := $(VENV)/.installed
 RUN_STAGE := $(PY) -m pipeline.run
 
-# The stages, one module each under pipeline/.
-STAGES := ch2_models conversions energy_passive energy_active rig_runs rig_frf rig_torque
+# The stages, one module each under pipeline/, and which read which (pipeline/stages.mk).
+include pipeline/stages.mk
 STAGE_JSONS := $(STAGES:%=build/numbers/%.json)
 STAGE_OUTPUTS :=
 PARAM_FILES := $(wildcard data/params/*.toml)
@@ -45,6 +45,9 @@ venv: $(VENV_STAMP)
 # A stage that has not run yet has no dependency file: run it on its script.
 build/numbers/%.json: pipeline/%.py | $(VENV_STAMP)
 	$(RUN_STAGE) $*
+
+# A stage runs after the stages whose outputs it reads, also on a clean tree.
+$(foreach s,$(STAGES),$(eval build/numbers/$(s).json: $(patsubst %,build/numbers/%.json,$($(s)_READS))))
 
 -include $(wildcard build/deps/*.d)
 

@@ -117,6 +117,47 @@ def _is_input(path: Path) -> bool:
     return path.is_file() and not path.name.endswith(".tmp")
 
 
+STAGES_MK = ROOT / "pipeline" / "stages.mk"
+
+
+class StageOrderError(RuntimeError):
+    """A stage read another stage's outputs without declaring it in pipeline/stages.mk."""
+
+
+def declared_reads(name: str, path: Path = STAGES_MK) -> set[str]:
+    """The stages whose outputs `name` may read (``<name>_READS := ...``)."""
+    reads = set()
+    for line in path.read_text().splitlines():
+        key, sep, value = line.partition(":=")
+        if sep and key.strip() == f"{name}_READS":
+            reads |= set(value.split())
+    return reads
+
+
+def _producers() -> dict[str, str]:
+    """Each output file of the stages that have run -> its stage (from build/deps)."""
+    out = {}
+    for d in (BUILD / "deps").glob("*.d"):
+        for line in d.read_text().splitlines():
+            if line.startswith("STAGE_OUTPUTS += "):
+                for target in line.split()[2:]:
+                    out[target] = d.stem
+    return out
+
+
+def check_reads(name: str, deps: list[str]) -> None:
+    """Refuse a stage that read another stage's outputs it did not declare."""
+    allowed = declared_reads(name) | {name}
+    producers = _producers()
+    undeclared = [(producers[d], d) for d in deps if producers.get(d, name) not in allowed]
+    if undeclared:
+        stage, path = undeclared[0]
+        raise StageOrderError(
+            f"stage {name} read {path}, an output of stage {stage}, but pipeline/stages.mk "
+            f"does not say so: add `{name}_READS := {' '.join(sorted(allowed - {name} | {stage}))}` "
+            f"there (without it `make -j` may run {name} first)")
+
+
 def run_stage(name: str, main: Callable[[Context], None]) -> None:
     """Run a stage's `main`, then write its numbers and its dependency file."""
     opened: set[Path] = set()
@@ -139,6 +180,7 @@ def run_stage(name: str, main: Callable[[Context], None]) -> None:
               if getattr(m, "__file__", None)}
     inputs |= opened | set(ctx.inputs)
     deps = sorted({_rel(p) for p in inputs if _is_input(p) and p.resolve() not in outputs})
+    check_reads(name, deps)
 
     targets = " ".join(sorted(_rel(p) for p in outputs))
     lines = [

@@ -28,7 +28,7 @@ def tree(tmp_path_factory):
         if (ROOT / f).is_file():
             (dst / f).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(ROOT / f, dst / f)
-    proc = _make(dst, "all")
+    proc = _make(dst, "-j2", "all")  # from clean, in parallel: the stage order is declared
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return dst
 
@@ -78,8 +78,23 @@ def test_a_deleted_figure_is_remade(tree):
 
 
 def test_figures_are_byte_identical_on_rerun(tree):
+    """The parallel build (the fixture's) and a serial one give the same bytes."""
     before = _digest(tree / "build" / "figures")
     assert len(before) >= 14
     shutil.rmtree(tree / "build")
     assert _make(tree, "all").returncode == 0
     assert _digest(tree / "build" / "figures") == before
+
+
+def test_an_undeclared_read_of_another_stage_is_refused(tmp_path, pipeline_built):
+    """A stage reading another stage's outputs must say so in pipeline/stages.mk."""
+    from pipeline import stage
+
+    mk = tmp_path / "stages.mk"
+    mk.write_text("STAGES := a b\nb_READS := a\n")
+    assert stage.declared_reads("b", mk) == {"a"} and stage.declared_reads("a", mk) == set()
+    assert stage.declared_reads("energy_active") == {"conversions", "energy_passive"}
+    deps = ["build/numbers/energy_passive.json", "pipeline/energy_active.py"]
+    stage.check_reads("energy_active", deps)  # declared: fine
+    with pytest.raises(stage.StageOrderError, match="energy_passive.*stages.mk"):
+        stage.check_reads("rig_frf", deps)
