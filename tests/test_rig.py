@@ -238,7 +238,8 @@ def test_limits_are_checked_before_running():
 
 def test_current_saturates():
     rig = VirtualRig(PARAMS, "tmd", seed=1)
-    r = EBox(rig, PARAMS).run(pd_controller(), 0.5, np.full((1024, 2), 9.0))
+    r = EBox(rig, PARAMS).run(pd_controller(), 0.5, np.full((1024, 2), 9.0), max_saturation=1.0)
+    assert r.saturation["fraction"] > 0.99 and r.valid
     assert np.max(np.abs(r.current)) == pytest.approx(PARAMS.rig.current_limit)
     assert np.max(np.abs(r.y[:, 2])) == pytest.approx(PARAMS.rig.current_limit * PARAMS.actuators.shunt,
                                                       rel=1e-2)
@@ -356,3 +357,92 @@ def test_identify_static_torque_and_leadlag_cli(tmp_path):
                           text=True)
     assert proc.returncode == 0, proc.stderr
     assert runs.load_run(json.loads(out.read_text())["run"]).controller["type"] == "leadlag"
+
+
+# ------------------------------------------------- the rig's limits and noise (issue 8.2)
+
+
+def _vlimit():
+    """The DAC voltage at which the amplifier reaches its current limit [V]."""
+    return min(PARAMS.ebox.dac_range, PARAMS.rig.current_limit / PARAMS.actuators.ampl)
+
+
+def test_current_limit_is_checked_before_and_counted_after():
+    """Refused before running: an excitation beyond the current limit in more of its
+    samples than allowed (rms 2 V: 13 % of a Gaussian's samples beyond 3 V). Counted
+    after: the share of samples at the limit, with the controller's output, goes into
+    the run; above the threshold the run is invalid."""
+    box = EBox(VirtualRig(PARAMS, "tmd", seed=1), PARAMS)
+    n = 4096
+    exc = np.zeros((n, 2))
+    exc[:, 0] = white_noise(n, 2.0, seed=1, clip=8.0)
+    with pytest.raises(RigLimitError, match="current limit"):
+        box.run(pd_controller(), 2.0, exc)
+    with pytest.raises(RigLimitError, match="rms"):
+        identify.frf_experiment(PARAMS, VirtualRig(PARAMS, "tmd"), rms=2.0, duration=16.0)
+    with pytest.raises(RigLimitError, match="max_saturation"):
+        box.run(pd_controller(), 2.0, np.zeros((n, 2)), max_saturation=1.5)
+    # within the limit alone (a 2 V sine), beyond it with the controller's 2 V offset
+    v = _vlimit()
+    exc = np.zeros((n, 2))
+    exc[:, 0] = 0.66 * v * np.sin(2 * np.pi * 4 * np.arange(n) / 2048)
+
+    def offset(y, fs):
+        return np.array([0.66 * v, 0.0])
+
+    r = box.run(offset, 2.0, exc)
+    expected = np.mean(np.abs(0.66 * v + exc[:, 0]) >= v - PARAMS.ebox.dac_range / 32767)
+    assert r.saturation["fraction"] == pytest.approx(expected, abs=2 / n)
+    assert not r.valid and "current limit" in r.reason
+    ok = box.run(offset, 2.0, exc, max_saturation=0.5)
+    assert ok.valid and ok.saturation["max_fraction"] == 0.5
+    # the default FRF run is at the limit now and then, and valid
+    rig = VirtualRig(PARAMS, "tmd", seed=1)
+    run, _, _ = identify.frf_experiment(PARAMS, rig, seed=1, duration=16.0)
+    assert 0 < run.saturation["fraction"] < run.saturation["max_fraction"] and run.valid
+
+
+def test_virtual_adc_has_the_drivers_scale():
+    """The virtual rig's converters are the driver's (+-100000 ADC counts per +-10 V):
+    its shunt and force voltages are whole counts, the very volts the driver makes
+    of them, and so are its encoder angles and DAC outputs."""
+    from tmd import ethercat as ec
+
+    rig = VirtualRig(PARAMS, "tmd", Nonidealities(), seed=1)
+    exc = np.zeros((2048, 2))
+    exc[:, 1] = white_noise(2048, 0.5, seed=2)
+    c = pd_controller(K1=K1, D1=D1)
+    for run in (EBox(rig, PARAMS).run(c, 1.0, exc), EBox(rig, PARAMS).run(c, 1.0, exc,
+                                                                           per_sample=True)):
+        counts = np.rint(run.y[:, 2:] / PARAMS.ebox.adc_range * ec.ADC_FULL_SCALE)
+        np.testing.assert_array_equal(ec.adc_volts(counts, PARAMS.ebox.adc_range), run.y[:, 2:])
+        assert np.unique(counts[:, 0]).size > 10
+        cpr = PARAMS.rig.encoder_counts
+        enc = np.rint(run.y[:, :2] / (2 * np.pi) * cpr)
+        np.testing.assert_array_equal(enc * 2 * np.pi / cpr, run.y[:, :2])
+        dac = np.array([ec.dac_counts(u, PARAMS.ebox.dac_range) for u in run.dac], dtype=float)
+        np.testing.assert_array_equal(dac / ec.DAC_FULL_SCALE * PARAMS.ebox.dac_range, run.dac)
+
+
+def test_excitation_and_noise_sources_draw_from_independent_streams():
+    """The same seed for the rig and the excitation (as `tmd identify` and the pipeline
+    use): the sensor noise does not reuse the excitation's draws."""
+    n = 2**15
+    rig = VirtualRig(PARAMS, "tmd", seed=3)
+    noise = rig.noise(n) / np.array([PARAMS.rig.shunt_noise, PARAMS.rig.force_noise])
+    run, _, _ = identify.frf_experiment(PARAMS, rig, seed=3, duration=n / 2048)
+    x = run.excitation[:, 0]
+    bound = 5 / np.sqrt(n / 2)
+
+    def corr(a, b):
+        m = min(a.size, b.size)
+        return abs(np.corrcoef(a[:m], b[:m])[0, 1])
+
+    for j in range(2):
+        for a in (x, x[0::2], x[1::2]):
+            assert corr(a, noise[:, j]) < bound
+    assert corr(noise[:, 0], noise[:, 1]) < bound
+    # each noise source has its own stream: the shunt's noise is the same without the force's
+    quiet = VirtualRig(PARAMS.replace("rig", force_noise=0.0), "tmd", seed=3).noise(n)
+    np.testing.assert_array_equal(quiet[:, 0], rig.noise(n)[:, 0])
+    assert np.all(quiet[:, 1] == 0.0)

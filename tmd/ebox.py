@@ -156,9 +156,21 @@ def white_noise(n: int, rms: float, seed: int, clip: float | None = None, *,
     return x if clip is None else np.clip(x, -clip, clip)
 
 
+#: Default share of a run's samples at the amplifiers' current limit beyond which
+#: the run is invalid (:meth:`EBox.run`). The Kp2 = -5 V/rad FRF run, "the most the
+#: amplifier allows" (5.4), is at the limit in about 1 % of its samples.
+MAX_SATURATION = 0.02
+
+
 @dataclasses.dataclass
 class Run:
-    """What one run recorded, sample by sample, and how it ended."""
+    """What one run recorded, sample by sample, and how it ended.
+
+    `saturation` holds the share of samples at the current limit (``fraction``,
+    either amplifier; ``fraction_dac1``, ``fraction_dac2``), the threshold
+    (``max_fraction``) and the DAC voltage of the limit (``limit_V``);
+    `recorded_at` is when the run started (ISO 8601, UTC; empty if unknown).
+    """
 
     sample_rate: float
     y: np.ndarray  # (N, 4) measured inputs
@@ -168,7 +180,9 @@ class Run:
     aborted: bool = False
     reason: str = ""
     timing: dict = dataclasses.field(default_factory=dict)  # cycle statistics (paced loops)
-    valid: bool = True  # False when the loop missed more deadlines than allowed
+    valid: bool = True  # False when the loop missed deadlines or saturated more than allowed
+    saturation: dict = dataclasses.field(default_factory=dict)
+    recorded_at: str = ""
 
     @property
     def t(self) -> np.ndarray:
@@ -241,10 +255,35 @@ class EBox:
         finally:
             self.backend.safe_stop()
 
-    def check(self, duration: float, excitation: np.ndarray) -> int:
-        """Refuse, before anything runs, what the rig cannot do."""
+    def current_limit_voltage(self) -> float:
+        """The DAC voltage [V] at which an amplifier reaches its current limit: the
+        tighter of the DAC range and the current limit over the amplifier's gain."""
+        return min(self.params.ebox.dac_range,
+                   self.params.rig.current_limit / self.params.actuators.ampl)
+
+    def check(self, duration: float, excitation: np.ndarray,
+              max_saturation: float = MAX_SATURATION) -> int:
+        """Refuse, before anything runs, what the rig cannot do; returns the samples.
+
+        Refused: a run length that is not positive, an excitation of the wrong
+        shape or with NaN, a sample beyond the DAC's range, and an excitation
+        that on its own is beyond the amplifier's current limit
+        (:meth:`current_limit_voltage`) in more than `max_saturation` of its
+        samples, on either channel: that run could never be valid. A noise
+        excitation has Gaussian peaks, so single samples beyond the limit are
+        not refused here; :meth:`run` counts the samples at the limit, with the
+        controller's output, and marks the run invalid above `max_saturation`.
+
+        Raises
+        ------
+        RigLimitError
+            Naming the limit, or `max_saturation` if it is not in [0, 1].
+        """
         if not (math.isfinite(duration) and duration > 0):
             raise RigLimitError(f"the run length must be positive, got {duration!r} s")
+        if not (isinstance(max_saturation, (int, float)) and 0 <= max_saturation <= 1):
+            raise RigLimitError(f"max_saturation is a share of the samples, between 0 and 1; got "
+                                f"{max_saturation!r}")
         n = int(round(duration * self.sample_rate))
         exc = np.asarray(excitation)
         if exc.shape != (n, 2):
@@ -256,11 +295,44 @@ class EBox:
         peak = float(np.max(np.abs(exc))) if exc.size else 0.0
         if peak > limit:
             raise RigLimitError(f"the excitation reaches {peak:.3g} V, beyond the DAC's +-{limit:g} V")
+        v = self.current_limit_voltage()
+        beyond = np.mean(np.abs(exc) > v, axis=0) if n else np.zeros(2)
+        for j in range(2):
+            if beyond[j] > max_saturation:
+                raise RigLimitError(
+                    f"the excitation on dac{j + 1} is beyond the current limit of "
+                    f"{self.params.rig.current_limit:g} A ({v:g} V at "
+                    f"{self.params.actuators.ampl:g} A/V) in {beyond[j]:.2%} of its samples, "
+                    f"more than max_saturation = {max_saturation:.2%}")
         return n
+
+    def _saturation(self, run: Run, max_saturation: float) -> Run:
+        """Count the samples at the current limit; mark the run invalid above the bound.
+
+        A sample is at the limit when a DAC output is within one DAC step of
+        :meth:`current_limit_voltage` (a driver that clips to the limit writes
+        the step below it).
+        """
+        from .ethercat import DAC_FULL_SCALE
+
+        v = self.current_limit_voltage()
+        at = np.abs(run.dac) >= v - self.params.ebox.dac_range / DAC_FULL_SCALE
+        n = max(1, run.dac.shape[0])
+        fraction = float(np.count_nonzero(at.any(axis=1))) / n
+        run.saturation = {"fraction": fraction,
+                          "fraction_dac1": float(np.count_nonzero(at[:, 0])) / n,
+                          "fraction_dac2": float(np.count_nonzero(at[:, 1])) / n,
+                          "max_fraction": float(max_saturation), "limit_V": float(v)}
+        if fraction > max_saturation:
+            run.valid = False
+            run.reason = (run.reason + "; " if run.reason else "") + (
+                f"invalid: at the current limit ({v:g} V on the DAC) in {fraction:.2%} of the "
+                f"samples, more than max_saturation = {max_saturation:.2%}")
+        return run
 
     def run(self, controller, duration: float, excitation: np.ndarray, *,
             per_sample: bool = False, realtime: bool = False,
-            max_miss_rate: float = 1e-3) -> Run:
+            max_miss_rate: float = 1e-3, max_saturation: float = MAX_SATURATION) -> Run:
         """Run `controller` for `duration` seconds with `excitation` added to the DACs.
 
         `controller` is a :class:`LinearController` or any callable
@@ -271,17 +343,25 @@ class EBox:
         and measures every cycle (period, compute time, missed deadlines); a
         run whose share of missed deadlines or bad frames exceeds `max_miss_rate`
         is marked invalid. A real E/BOX always runs paced.
+
+        A run with more than `max_saturation` of its samples at the amplifiers'
+        current limit is marked invalid too (:attr:`Run.saturation`); an
+        excitation that alone exceeds it is refused before running
+        (:meth:`check`).
         """
-        n = self.check(duration, excitation)
+        n = self.check(duration, excitation, max_saturation)
         exc = np.ascontiguousarray(excitation, dtype=float)
+        started = time.strftime("%Y-%m-%dT%H:%M:%S+00:00", time.gmtime())
         if (not per_sample and not realtime and isinstance(controller, LinearController)
                 and hasattr(self.backend, "run_linear")):
             r = self.backend.run_linear(controller, exc)
-            return Run(self.sample_rate, r["y"], r["dac"], exc, r["current"])
-        realtime = realtime or getattr(self.backend, "needs_realtime", False)
-        if not realtime:
-            return self._run_per_sample(controller, n, exc)
-        return self._run_paced(controller, n, exc, max_miss_rate)
+            run = Run(self.sample_rate, r["y"], r["dac"], exc, r["current"])
+        elif not (realtime or getattr(self.backend, "needs_realtime", False)):
+            run = self._run_per_sample(controller, n, exc)
+        else:
+            run = self._run_paced(controller, n, exc, max_miss_rate)
+        run.recorded_at = started
+        return self._saturation(run, max_saturation)
 
     def _run_paced(self, controller, n, exc, max_miss_rate) -> Run:
         """The per-sample loop on its own thread; Ctrl-C in the caller stops it."""

@@ -21,8 +21,10 @@ import numpy as np
 import scipy.signal
 
 from . import models
-from .ebox import EBox, RigLimitError, Run, leadlag_controller, pd_controller, white_noise
+from .ebox import (MAX_SATURATION, EBox, RigLimitError, Run, leadlag_controller, pd_controller,
+                   white_noise)
 from .params import RigParams
+from .virtual import random_streams
 
 __all__ = ["FRF", "frf_h1", "frf_experiment", "frfs_from_run", "sampled_model_frfs",
            "FRF_NAMES", "torque_experiment", "torque_frfs", "band_limit", "static_ramp_experiment",
@@ -80,13 +82,25 @@ def nperseg_for(resolution_hz: float, fs: float) -> int:
     return int(2 ** math.ceil(math.log2(fs / resolution_hz)))
 
 
-def _noise_plan(params, box, duration, rms, clip, resolution_hz):
-    """Check a noise excitation against the rig before it runs: (samples, segment)."""
+def _noise_plan(params, box, duration, rms, clip, resolution_hz, max_saturation):
+    """Check a noise excitation against the rig before it runs: (samples, segment).
+
+    Refused: peaks (`clip` sigma) beyond the DAC's range, and an rms whose
+    Gaussian samples would lie beyond the amplifier's current limit in more
+    than `max_saturation` of the run even before the controller adds to them.
+    """
     if not (math.isfinite(rms) and rms > 0):
         raise RigLimitError(f"the excitation rms must be positive, got {rms!r} V")
     if clip * rms > params.ebox.dac_range:
         raise RigLimitError(f"an excitation of {rms:g} V rms clipped at {clip:g} sigma reaches "
                             f"{clip * rms:g} V, beyond the DAC's +-{params.ebox.dac_range:g} V")
+    v = box.current_limit_voltage()
+    beyond = math.erfc(v / (rms * math.sqrt(2))) if clip * rms > v else 0.0
+    if beyond > max_saturation:
+        raise RigLimitError(f"an excitation of {rms:g} V rms is beyond the current limit of "
+                            f"{params.rig.current_limit:g} A ({v:g} V) in {beyond:.1%} of its "
+                            f"samples, more than max_saturation = {max_saturation:.1%}: lower the "
+                            f"rms")
     n = int(round(duration * box.sample_rate))
     nperseg = nperseg_for(resolution_hz, box.sample_rate)
     if n < 4 * nperseg:
@@ -108,11 +122,15 @@ def coherence_limit(frf: FRF, start: float = 20.0, level: float = 0.9) -> float:
 def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: float = 1.0,
                    seed: int = 0, Kp2: float = 0.0, D2: float = 0.0, resolution_hz: float = 0.25,
                    clip: float = 4.0, payload_controller: str = "pd", realtime: bool = False,
-                   bandwidth: float | None = None):
+                   bandwidth: float | None = None, max_saturation: float = MAX_SATURATION):
     """White noise on DAC 1 with the payload PD (payload.toml) and the TMD PD on.
 
     `bandwidth` [Hz] band-limits the noise (5.4 used 250 Hz); by default it is
-    white to the Nyquist frequency.
+    white to the Nyquist frequency. The noise draws from the excitation's
+    stream of `seed` (:func:`tmd.virtual.random_streams`), independent of the
+    virtual rig's sensor noise of the same seed. A run with more than
+    `max_saturation` of its samples at the current limit is invalid, and an
+    rms that would reach it on its own is refused (:meth:`tmd.ebox.EBox.check`).
 
     With ``payload_controller="leadlag"`` the payload runs its lead-lag filter
     (2.28-2.29: phase matched to the PD at f0, pole from payload.toml) instead.
@@ -125,10 +143,10 @@ def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: 
     controller : dict
     """
     box = EBox(backend, params)
-    n, nperseg = _noise_plan(params, box, duration, rms, clip, resolution_hz)
+    n, nperseg = _noise_plan(params, box, duration, rms, clip, resolution_hz, max_saturation)
     exc = np.zeros((n, 2))
-    exc[:, 0] = white_noise(n, rms, seed, clip=clip * rms, bandwidth=bandwidth,
-                            sample_rate=box.sample_rate)
+    exc[:, 0] = white_noise(n, rms, random_streams(seed)["excitation"], clip=clip * rms,
+                            bandwidth=bandwidth, sample_rate=box.sample_rate)
     p = params.payload
     if payload_controller == "pd":
         gains = dict(K1=p.K1, D1=p.D1, Kp2=Kp2, D2=D2)
@@ -140,11 +158,15 @@ def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: 
         controller = leadlag_controller(**gains)
     else:
         raise RigLimitError(f"unknown payload controller {payload_controller!r}; pd or leadlag")
-    run = box.run(controller, duration, exc, realtime=realtime)
+    run = box.run(controller, duration, exc, realtime=realtime, max_saturation=max_saturation)
     experiment = {"name": "frf", "duration_s": duration, "excitation": "white noise on dac1",
                   "bandwidth_hz": bandwidth, "rms_V": rms, "clip_sigma": clip, "excitation_seed": seed,
-                  "resolution_hz": resolution_hz, "nperseg": nperseg}
+                  "excitation_stream": _STREAM_NOTE, "resolution_hz": resolution_hz,
+                  "nperseg": nperseg, "max_saturation": max_saturation}
     return run, experiment, {"type": payload_controller, **gains}
+
+
+_STREAM_NOTE = "tmd.virtual.random_streams(seed)['excitation']"
 
 
 def frfs_from_run(run: Run, nperseg: int) -> dict:
@@ -206,22 +228,26 @@ def _closed_loop(Gi, C1, C2, out):
 
 def torque_experiment(params: RigParams, backend, *, bandwidth: float = 500.0,
                       duration: float = 120.0, rms: float = 1.0, seed: int = 0,
-                      resolution_hz: float = 0.25, clip: float = 4.0, realtime: bool = False):
+                      resolution_hz: float = 0.25, clip: float = 4.0, realtime: bool = False,
+                      max_saturation: float = MAX_SATURATION):
     """White noise on DAC 2 (the TMD motor), band-limited (3.5.2), the payload PD on.
 
     The run holds the shunt voltage (the current) and the force sensor on the
-    TMD motor; :func:`torque_frfs` compares the two torques.
+    TMD motor; :func:`torque_frfs` compares the two torques. The noise and
+    `max_saturation` as in :func:`frf_experiment`.
     """
     box = EBox(backend, params)
-    n, nperseg = _noise_plan(params, box, duration, rms, clip, resolution_hz)
+    n, nperseg = _noise_plan(params, box, duration, rms, clip, resolution_hz, max_saturation)
     exc = np.zeros((n, 2))
-    exc[:, 1] = white_noise(n, rms, seed, clip=clip * rms, bandwidth=bandwidth,
-                            sample_rate=box.sample_rate)
+    exc[:, 1] = white_noise(n, rms, random_streams(seed)["excitation"], clip=clip * rms,
+                            bandwidth=bandwidth, sample_rate=box.sample_rate)
     gains = dict(K1=params.payload.K1, D1=params.payload.D1, Kp2=0.0, D2=0.0)
-    run = box.run(pd_controller(**gains), duration, exc, realtime=realtime)
+    run = box.run(pd_controller(**gains), duration, exc, realtime=realtime,
+                  max_saturation=max_saturation)
     experiment = {"name": "torque", "duration_s": duration, "excitation": "noise on dac2",
                   "bandwidth_hz": bandwidth, "rms_V": rms, "excitation_seed": seed,
-                  "resolution_hz": resolution_hz, "nperseg": nperseg}
+                  "excitation_stream": _STREAM_NOTE, "resolution_hz": resolution_hz,
+                  "nperseg": nperseg, "max_saturation": max_saturation}
     return run, experiment, {"type": "pd", **gains}
 
 
@@ -255,13 +281,14 @@ def static_ramp_rig(dac: int) -> dict:
 
 def static_ramp_experiment(params: RigParams, backend, *, dac: int = 1,
                            current: float | None = None, period: float = 20.0, cycles: int = 2,
-                           realtime: bool = False):
+                           realtime: bool = False, max_saturation: float = MAX_SATURATION):
     """A slow triangle of current through one motor, the TMD mass held.
 
     With ``dac=1`` (the payload motor against the rod, a static force sensor on
     it) this is the angle-torque test of 2.1.3 (Fig. 2.5); with ``dac=2`` (the
     TMD motor) the static torque test of 3.5.1 (Fig. 3.17). `current` is the
-    peak current [A] (default: 90 % of the amplifier's limit).
+    peak current [A] (default: 90 % of the amplifier's limit); a peak beyond
+    the limit is refused. `max_saturation` as in :meth:`tmd.ebox.EBox.run`.
     """
     if dac not in (1, 2):
         raise RigLimitError(f"dac must be 1 or 2, got {dac!r}")
@@ -269,6 +296,9 @@ def static_ramp_experiment(params: RigParams, backend, *, dac: int = 1,
     peak = 0.9 * params.rig.current_limit if current is None else current
     if not peak > 0:
         raise RigLimitError(f"the peak current must be positive, got {peak!r} A")
+    if peak > params.rig.current_limit:
+        raise RigLimitError(f"a peak current of {peak:g} A is beyond the amplifier's current "
+                            f"limit of {params.rig.current_limit:g} A")
     if peak / ampl > params.ebox.dac_range:
         raise RigLimitError(f"{peak:g} A needs {peak / ampl:g} V, beyond the DAC's range")
     box = EBox(backend, params)
@@ -278,9 +308,9 @@ def static_ramp_experiment(params: RigParams, backend, *, dac: int = 1,
     tri = 4 * np.abs((t / period + 0.25) % 1.0 - 0.5) - 1  # a triangle from 0, between -1 and 1
     exc = np.zeros((n, 2))
     exc[:, dac - 1] = -tri * peak / ampl
-    run = box.run(pd_controller(), duration, exc, realtime=realtime)
+    run = box.run(pd_controller(), duration, exc, realtime=realtime, max_saturation=max_saturation)
     experiment = {"name": "static_ramp", "dac": dac, "peak_current_A": peak, "period_s": period,
-                  "cycles": cycles}
+                  "cycles": cycles, "max_saturation": max_saturation}
     return run, experiment, {"type": "none"}
 
 

@@ -13,6 +13,15 @@ Channels, as the E-box sees them:
   ADC 2 = the force sensor [V];
 - outputs: DAC 1 (payload amplifier), DAC 2 (TMD amplifier) [V].
 
+The converters have the driver's scales (:mod:`tmd.ethercat`): the ADC
++-100000 counts for +-10 V, the DAC +-32767 counts, the encoders' counts per
+revolution; a value the virtual rig reads or writes is a whole number of
+counts, computed as the driver computes it.
+
+Randomness: one seed gives independent streams (:func:`random_streams`) for
+the excitation and for each noise source, so that the sensor noise is
+independent of the excitation, as the H1 estimator assumes.
+
 Configurations: ``"tmd"`` (tmd.toml), ``"pato"`` (pato.toml), ``"clamped"``
 (the TMD configuration with the TMD mass held, for the static tests) and
 ``"payload"`` (the payload of payload.toml alone, 2.2).
@@ -25,12 +34,33 @@ import dataclasses
 import numba
 import numpy as np
 
+from .ethercat import ADC_FULL_SCALE, DAC_FULL_SCALE
 from .params import RigParams
 from .simulate import discretize
 
-__all__ = ["Nonidealities", "VirtualRig", "CONFIGS"]
+__all__ = ["Nonidealities", "VirtualRig", "CONFIGS", "STREAMS", "random_streams"]
 
 CONFIGS = ("tmd", "pato", "clamped", "payload")
+
+#: The random streams one seed gives, in the order of SeedSequence(seed).spawn.
+STREAMS = ("excitation", "shunt_noise", "force_noise")
+
+
+def random_streams(seed: int) -> dict:
+    """Independent random streams for the excitation and each noise source.
+
+    Parameters
+    ----------
+    seed : int
+
+    Returns
+    -------
+    dict
+        :data:`STREAMS` -> :class:`numpy.random.SeedSequence`, the children of
+        ``SeedSequence(seed).spawn(len(STREAMS))``; each seeds its own
+        ``numpy.random.default_rng``.
+    """
+    return dict(zip(STREAMS, np.random.SeedSequence(int(seed)).spawn(len(STREAMS))))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -40,8 +70,8 @@ class Nonidealities:
     delay: bool = True  # one sample of computation delay
     encoder_quantization: bool = True  # counts per revolution (rig.toml)
     current_saturation: bool = True  # the amplifiers' current limit
-    adc: bool = True  # ADC resolution and sensor noise
-    dac_quantization: bool = True  # 16-bit DAC
+    adc: bool = True  # ADC counts (the driver's scale) and sensor noise
+    dac_quantization: bool = True  # 16-bit DAC (the driver's scale)
     force_sensor_dynamics: bool = True  # 1 Hz AC coupling, ~500 Hz bearing resonance
     encoder_resonance: bool = True  # ~900 Hz encoder decoupling
     actuator_zero: bool = True  # the ~250 Hz zero of 2.2.4
@@ -64,7 +94,9 @@ class VirtualRig:
     config : {"tmd", "pato", "clamped"}
     nonideal : Nonidealities, optional
     seed : int
-        Seeds the sensor noise; the same seed and settings give the same run.
+        Seeds the sensor noise: each source draws from its own stream of
+        :func:`random_streams`, independent of the excitation's stream of the
+        same seed. The same seed and settings give the same run.
     """
 
     def __init__(self, params: RigParams, config: str = "tmd",
@@ -159,19 +191,30 @@ class VirtualRig:
             ampl=a.ampl,
             i_max=r.current_limit if ni.current_saturation else np.inf,
             dac_range=e.dac_range,
-            dac_lsb=(e.dac_range / 32767.0) if ni.dac_quantization else 0.0,
-            enc_lsb=(2 * np.pi / r.encoder_counts) if ni.encoder_quantization else 0.0,
-            adc_lsb=(2 * e.adc_range / 2**e.adc_bits) if ni.adc else 0.0,
+            dac_fs=float(DAC_FULL_SCALE) if ni.dac_quantization else 0.0,
+            enc_cpr=float(r.encoder_counts) if ni.encoder_quantization else 0.0,
+            adc_fs=float(ADC_FULL_SCALE) if ni.adc else 0.0,
             adc_range=e.adc_range,
             delay=1 if ni.delay else 0,
         )
 
     def noise(self, n: int) -> np.ndarray:
-        """Sensor noise [V] of the two ADC channels for `n` samples (seeded)."""
-        rng = np.random.default_rng(self.seed)
+        """Sensor noise [V] of the two ADC channels for `n` samples.
+
+        Gaussian, of the rms of rig.toml (shunt_noise, force_noise); each
+        channel from its own stream of :func:`random_streams` (``n`` samples are
+        the first ``n`` of any longer draw).
+        """
+        out = np.zeros((n, 2))
+        if not self.nonideal.adc:
+            return out
+        streams = random_streams(self.seed)
         r = self.params.rig
-        sigma = np.array([r.shunt_noise, r.force_noise]) if self.nonideal.adc else np.zeros(2)
-        return rng.standard_normal((n, 2)) * sigma
+        for j, (name, sigma) in enumerate((("shunt_noise", r.shunt_noise),
+                                           ("force_noise", r.force_noise))):
+            if sigma > 0:
+                out[:, j] = np.random.default_rng(streams[name]).standard_normal(n) * sigma
+        return out
 
     def run_linear(self, controller, excitation: np.ndarray) -> dict:
         """Run a linear controller in closed loop (compiled; the fast path).
@@ -197,7 +240,7 @@ class VirtualRig:
         s = self._static()
         y, dac, cur = _run(self.Ad, self.Bd, self.C, self.D, Ac, Bc, Cc, Dc, exc,
                            self.noise(exc.shape[0]), s["ampl"], s["i_max"], s["dac_range"],
-                           s["dac_lsb"], s["enc_lsb"], s["adc_lsb"], s["adc_range"], s["delay"])
+                           s["dac_fs"], s["enc_cpr"], s["adc_fs"], s["adc_range"], s["delay"])
         return {"y": y, "dac": dac, "current": cur}
 
     # -- one sample at a time (any controller, live changes, faults) --------------------
@@ -213,8 +256,8 @@ class VirtualRig:
 
     def _measure(self) -> np.ndarray:
         s = self._s
-        return _measure(self._x, self._i, self.C, self.D, self._noise[self._k], s["enc_lsb"],
-                        s["adc_lsb"], s["adc_range"])
+        return _measure(self._x, self._i, self.C, self.D, self._noise[self._k], s["enc_cpr"],
+                        s["adc_fs"], s["adc_range"])
 
     def exchange(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Write the DAC outputs `u` [V]; advance one sample.
@@ -222,7 +265,7 @@ class VirtualRig:
         Returns the DAC values written, the currents and the next measurement.
         """
         s = self._s
-        dac = _dac(np.asarray(u, dtype=float), s["dac_range"], s["dac_lsb"])
+        dac = _dac(np.asarray(u, dtype=float), s["dac_range"], s["dac_fs"])
         applied = self._pending if s["delay"] else dac
         self._pending = dac
         self._i = _current(applied, s["ampl"], s["i_max"])
@@ -240,30 +283,35 @@ class VirtualRig:
 
 
 @numba.njit(cache=True)
-def _quantize(v, lsb):
-    if lsb > 0.0:
-        return np.floor(v / lsb + 0.5) * lsb
+def _quantize(v, full_scale, span):
+    """`v` to the nearest of `full_scale` counts per `span`, and back as the driver
+    computes it (counts / full_scale * span); unchanged if full_scale is 0."""
+    if full_scale > 0.0:
+        return np.floor(v / span * full_scale + 0.5) / full_scale * span
     return v
 
 
 @numba.njit(cache=True)
-def _measure(x, i, C, D, noise, enc_lsb, adc_lsb, adc_range):
+def _measure(x, i, C, D, noise, enc_cpr, adc_fs, adc_range):
     y = C @ x + D @ i
     out = np.empty(4)
     for k in range(2):
-        out[k] = np.floor(y[k] / enc_lsb) * enc_lsb if enc_lsb > 0.0 else y[k]
+        if enc_cpr > 0.0:  # whole counts, as the driver converts them: c 2 pi / cpr
+            out[k] = np.floor(y[k] / (2 * np.pi) * enc_cpr) * 2.0 * np.pi / enc_cpr
+        else:
+            out[k] = y[k]
     for k in range(2):
         v = y[2 + k] + noise[k]
         v = min(max(v, -adc_range), adc_range)
-        out[2 + k] = _quantize(v, adc_lsb)
+        out[2 + k] = _quantize(v, adc_fs, adc_range)
     return out
 
 
 @numba.njit(cache=True)
-def _dac(u, dac_range, dac_lsb):
+def _dac(u, dac_range, dac_fs):
     out = np.empty(2)
     for j in range(2):
-        out[j] = _quantize(min(max(u[j], -dac_range), dac_range), dac_lsb)
+        out[j] = _quantize(min(max(u[j], -dac_range), dac_range), dac_fs, dac_range)
     return out
 
 
@@ -276,8 +324,8 @@ def _current(dac, ampl, i_max):
 
 
 @numba.njit(cache=True)
-def _run(Ad, Bd, C, D, Ac, Bc, Cc, Dc, exc, noise, ampl, i_max, dac_range, dac_lsb, enc_lsb,
-         adc_lsb, adc_range, delay):
+def _run(Ad, Bd, C, D, Ac, Bc, Cc, Dc, exc, noise, ampl, i_max, dac_range, dac_fs, enc_cpr,
+         adc_fs, adc_range, delay):
     n = exc.shape[0]
     x = np.zeros(Ad.shape[0])
     xc = np.zeros(Ac.shape[0])
@@ -287,10 +335,10 @@ def _run(Ad, Bd, C, D, Ac, Bc, Cc, Dc, exc, noise, ampl, i_max, dac_range, dac_l
     U = np.empty((n, 2))
     I = np.empty((n, 2))
     for k in range(n):
-        y = _measure(x, i, C, D, noise[k], enc_lsb, adc_lsb, adc_range)
+        y = _measure(x, i, C, D, noise[k], enc_cpr, adc_fs, adc_range)
         u = Cc @ xc + Dc @ y + exc[k]
         xc = Ac @ xc + Bc @ y
-        dac = _dac(u, dac_range, dac_lsb)
+        dac = _dac(u, dac_range, dac_fs)
         applied = pending if delay else dac
         pending = dac
         i = _current(applied, ampl, i_max)
