@@ -117,8 +117,8 @@ def check_frequency(freq: float, sample_rate: float) -> None:
 # ---------------------------------------------------------------------- safety
 
 
-def sampled_closed_loop(params: RigParams, Kp2: float, D2: float, *, K1=None, D1=None,
-                        k_rod=None, d2=None, I2=None, delay: int = 1) -> np.ndarray:
+def sampled_closed_loop(params: RigParams, Kp2, D2, *, K1=None, D1=None, k_rod=None, d2=None,
+                        I2=None, delay: int = 1) -> np.ndarray:
     """The closed loop as the E-box runs it, sampled: its transition matrix.
 
     The mechanics (I1, I2 on the rod, no spring to ground: the payload's
@@ -126,11 +126,12 @@ def sampled_closed_loop(params: RigParams, Kp2: float, D2: float, *, K1=None, D1
     each sample (exact zero-order hold); both PD controllers take the
     derivative by a backward difference, as :func:`tmd.ebox.pd_controller`
     does, and with ``delay=1`` the outputs computed at sample k are applied at
-    sample k+1 (the E-box's computation delay).
+    sample k+1 (the E-box's computation delay). Kp2 and D2 may be arrays
+    (broadcast).
 
     Returns
     -------
-    ndarray, shape (8, 8) or (6, 6)
+    ndarray, shape (..., 8, 8), or (..., 6, 6) without the delay
         State ``[theta1, theta2, omega1, omega2, theta1[k-1], e[k-1]
         (, u1[k-1], u2[k-1])]``; the loop is stable when every eigenvalue lies
         inside the unit circle.
@@ -146,22 +147,29 @@ def sampled_closed_loop(params: RigParams, Kp2: float, D2: float, *, K1=None, D1
     B = np.zeros((4, 2))
     B[2, 0], B[3, 1] = g / t.I1, g / I2  # DAC volts to angular accelerations
     Ad, Bd = discretize(A, B, 1.0 / fs)
+    Kp2, D2 = np.broadcast_arrays(np.asarray(Kp2, dtype=float), np.asarray(D2, dtype=float))
+    shape = Kp2.shape
     # u = Cx x + Cp [theta1_prev, e_prev]
-    Cx = np.array([[-(K1 + D1 * fs), 0, 0, 0], [Kp2 + D2 * fs, -(Kp2 + D2 * fs), 0, 0]])
-    Cp = np.array([[D1 * fs, 0.0], [0.0, -D2 * fs]])
-    Sx = np.array([[1.0, 0, 0, 0], [1.0, -1.0, 0, 0]])  # theta1, e of the state
+    Cx = np.zeros(shape + (2, 4))
+    Cx[..., 0, 0] = -(K1 + D1 * fs)
+    Cx[..., 1, 0] = Kp2 + D2 * fs
+    Cx[..., 1, 1] = -(Kp2 + D2 * fs)
+    Cp = np.zeros(shape + (2, 2))
+    Cp[..., 0, 0] = D1 * fs
+    Cp[..., 1, 1] = -D2 * fs
+    Sx = np.array([[1.0, 0, 0, 0], [1.0, -1.0, 0, 0]])  # theta1 and e of the state
     if delay == 0:
-        M = np.zeros((6, 6))
-        M[:4, :4] = Ad + Bd @ Cx
-        M[:4, 4:] = Bd @ Cp
-        M[4:, :4] = Sx
+        M = np.zeros(shape + (6, 6))
+        M[..., :4, :4] = Ad + Bd @ Cx
+        M[..., :4, 4:] = Bd @ Cp
+        M[..., 4:, :4] = Sx
         return M
-    M = np.zeros((8, 8))
-    M[:4, :4] = Ad
-    M[:4, 6:] = Bd
-    M[4:6, :4] = Sx
-    M[6:, :4] = Cx
-    M[6:, 4:6] = Cp
+    M = np.zeros(shape + (8, 8))
+    M[..., :4, :4] = Ad
+    M[..., :4, 6:] = Bd
+    M[..., 4:6, :4] = Sx
+    M[..., 6:, :4] = Cx
+    M[..., 6:, 4:6] = Cp
     return M
 
 
@@ -223,17 +231,36 @@ class Safety:
         self.dac_limit = min(e.dac_range, r.current_limit / a.ampl)
         self.k_min = stiffness_margin * self.I2 * (2 * math.pi * freq) ** 2
 
-    def dac_peaks(self, Kp2: float, D2: float) -> tuple[float, float]:
-        """Steady-state peaks of DAC 1 (disturbance and payload PD) and DAC 2 (the TMD's PD)
-        at the disturbance [V]."""
+    def _continuous(self, Kp2, D2):
         t, pl, g = self.params.tmd, self.params.payload, self.params.gain
-        w = 2 * math.pi * self.freq
-        A, B = tmd_matrices(t.I1, self.I2, pl.K1 * g, pl.D1 * g, self.k_rod, self.d2,
-                            Kp2 * g, D2 * g)
-        X = steady_state(A, B, w, amplitude=g * self.disturbance_V)  # T = g U
-        u1 = self.disturbance_V - (pl.K1 * X[0] + pl.D1 * X[2])
-        u2 = Kp2 * (X[0] - X[1]) + D2 * (X[2] - X[3])
-        return float(abs(u1)), float(abs(u2))
+        return tmd_matrices(t.I1, self.I2, pl.K1 * g, pl.D1 * g, self.k_rod, self.d2,
+                            np.asarray(Kp2) * g, np.asarray(D2) * g)
+
+    def dac_peaks(self, Kp2, D2):
+        """Steady-state peaks of DAC 1 (disturbance and payload PD) and DAC 2 (the TMD's PD)
+        at the disturbance [V] (arrays broadcast)."""
+        pl, g = self.params.payload, self.params.gain
+        A, B = self._continuous(Kp2, D2)
+        X = steady_state(A, B, 2 * math.pi * self.freq, amplitude=g * self.disturbance_V)
+        u1 = self.disturbance_V - (pl.K1 * X[..., 0] + pl.D1 * X[..., 2])
+        u2 = Kp2 * (X[..., 0] - X[..., 1]) + D2 * (X[..., 2] - X[..., 3])
+        if np.ndim(u1) == 0:
+            return float(abs(u1)), float(abs(u2))
+        return np.abs(u1), np.abs(u2)
+
+    def safe(self, Kp2, D2) -> np.ndarray:
+        """Which sets (arrays broadcast) pass :meth:`check`, all at once."""
+        Kp2, D2 = np.broadcast_arrays(np.asarray(Kp2, dtype=float), np.asarray(D2, dtype=float))
+        ok = np.isfinite(Kp2) & np.isfinite(D2) & (D2 >= 0)
+        ok &= self.k_rod + Kp2 * self.params.gain >= self.k_min
+        A, _ = self._continuous(np.where(ok, Kp2, 0.0), np.where(ok, D2, 0.0))
+        ok &= is_stable(A)
+        M = sampled_closed_loop(self.params, np.where(ok, Kp2, 0.0), np.where(ok, D2, 0.0),
+                                k_rod=self.k_rod, d2=self.d2, I2=self.I2, delay=self.delay)
+        ok &= np.max(np.abs(np.linalg.eigvals(M)), axis=-1) < 1 - self.radius_margin
+        u1, u2 = self.dac_peaks(np.where(ok, Kp2, 0.0), np.where(ok, D2, 0.0))
+        ok &= np.maximum(u1, u2) <= self.current_margin * self.dac_limit
+        return ok
 
     def check(self, point: Point) -> str:
         """'' if `point` may be commanded, else why not."""
@@ -418,6 +445,7 @@ def thesis_law(start: Point, settings: ThesisSettings, history: list, *,
             history.append(rec)
             return "no-progress", x
         new = Point(x.Kp2 - settings.gamma_k * J0 / gk, x.D2 - settings.gamma_d * J0 / gd)
+        rec["law_step"] = [new.Kp2 - x.Kp2, new.D2 - x.D2]  # as printed, before any bound
         if bound is not None:
             bounded = bound(x, new)
             rec["bounded"] = bounded != new
