@@ -4,6 +4,10 @@ Each run goes through the E-box interface to the virtual rig with all its
 non-idealities on; with an E/BOX connected the same experiments record the
 real rig. A run is recorded again when its experiment or the rig's parameters
 change (make sees both through this stage's dependency file).
+
+These are build products: fixed names, replaced on every recording, and no
+time of recording in them, so that the same code and parameters give the same
+bytes (the files still name their backend).
 """
 
 from __future__ import annotations
@@ -55,7 +59,8 @@ def main(ctx: Context) -> None:
         experiment.update(rig=rig_kw, figures=figs)
         path = runs.save_run(RUNS / f"{name}.h5", run, experiment=experiment,
                              controller=controller, backend=f"virtual:{rig_kw['config']}",
-                             seed=SEED, params=params, nonidealities=nonideal.as_dict(), rrd=True)
+                             seed=SEED, params=params, nonidealities=nonideal.as_dict(), rrd=True,
+                             if_exists="replace", timestamp=False)
         ctx.add_output(path)
         ctx.add_output(path.with_suffix(".rrd"))
         ctx.number(f"{name}_samples", run.y.shape[0])

@@ -3,23 +3,26 @@
 Throughput as a multiple of real time, every non-ideality on, one core: the
 payload and TMD PD controllers in closed loop with white noise, through the
 E-box interface -- the compiled loop of a linear controller, and the
-per-sample loop that any Python controller runs in. Writes "rig" in
-build/bench.json.
+per-sample loop that any Python controller runs in; and the storage of a
+2-minute FRF run (its HDF5 record and .rrd viewing copy, in MB, and the time to
+write both). Writes "rig" in build/bench.json.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 from _bench import write_section
 
 import tmd
+from tmd import identify, runs
 from tmd.ebox import EBox, pd_controller, white_noise
 from tmd.virtual import Nonidealities, VirtualRig
-
 
 
 def throughput(box, controller, seconds, per_sample, repeats=3):
@@ -35,6 +38,20 @@ def throughput(box, controller, seconds, per_sample, repeats=3):
     return seconds / best
 
 
+def storage(params) -> dict:
+    """Sizes [MB] of a 2-minute FRF run, every non-ideality on, and the write time [s]."""
+    run, exp, ctl = identify.frf_experiment(params, VirtualRig(params, "tmd", seed=1), seed=1)
+    with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        path = runs.save_run(Path(d) / "frf.h5", run, experiment=exp, controller=ctl,
+                             backend="virtual:tmd", seed=1, params=params, rrd=True,
+                             timestamp=False)
+        seconds = time.perf_counter() - t0
+        return {"frf_120s_h5_MB": path.stat().st_size / 1e6,
+                "frf_120s_rrd_MB": path.with_suffix(".rrd").stat().st_size / 1e6,
+                "frf_120s_write_s": seconds}
+
+
 def main() -> int:
     os.environ.setdefault("NUMBA_NUM_THREADS", "1")
     params = tmd.load_params()
@@ -42,11 +59,14 @@ def main() -> int:
     c = pd_controller(K1=params.payload.K1, D1=params.payload.D1, Kp2=-5.0, D2=1e-3)
     compiled = throughput(box, c, 60.0, per_sample=False)
     looped = throughput(box, c, 5.0, per_sample=True)
+    sizes = storage(params)
     result = {"compiled_x_realtime": compiled, "per_sample_x_realtime": looped, "goal_x": 100.0,
-              "sample_rate_hz": box.sample_rate, "nonidealities": "all on"}
+              "sample_rate_hz": box.sample_rate, "nonidealities": "all on", **sizes}
     print(f"rig: virtual rig, all non-idealities on, {box.sample_rate:g} Hz")
     print(f"  compiled loop (linear controller)  {compiled:8.0f} x real time (goal 100)")
     print(f"  per-sample loop (any controller)   {looped:8.1f} x real time")
+    print(f"  a 2-minute FRF run: {sizes['frf_120s_h5_MB']:.1f} MB HDF5, "
+          f"{sizes['frf_120s_rrd_MB']:.1f} MB .rrd, written in {sizes['frf_120s_write_s']:.2f} s")
     write_section("rig", result)
     return 0
 

@@ -4,6 +4,7 @@ import dataclasses
 import json
 import subprocess
 import sys
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -57,12 +58,12 @@ def test_same_seed_same_bytes(tmp_path):
         rig = VirtualRig(PARAMS, "tmd", seed=5)
         run, exp, ctl = identify.frf_experiment(PARAMS, rig, seed=5, duration=20.0)
         paths.append(runs.save_run(tmp_path / f"r{i}.h5", run, experiment=exp, controller=ctl,
-                                   backend="virtual:tmd", seed=5, params=PARAMS))
+                                   backend="virtual:tmd", seed=5, params=PARAMS, timestamp=False))
     assert paths[0].read_bytes() == paths[1].read_bytes()
     rig = VirtualRig(PARAMS, "tmd", seed=6)
     run, exp, ctl = identify.frf_experiment(PARAMS, rig, seed=6, duration=20.0)
     other = runs.save_run(tmp_path / "r2.h5", run, experiment=exp, controller=ctl,
-                          backend="virtual:tmd", seed=6, params=PARAMS)
+                          backend="virtual:tmd", seed=6, params=PARAMS, timestamp=False)
     assert other.read_bytes() != paths[0].read_bytes()
 
 
@@ -367,11 +368,11 @@ def _vlimit():
     return min(PARAMS.ebox.dac_range, PARAMS.rig.current_limit / PARAMS.actuators.ampl)
 
 
-def test_current_limit_is_checked_before_and_counted_after():
+def test_current_limit_is_checked_before_and_counted_after(tmp_path):
     """Refused before running: an excitation beyond the current limit in more of its
     samples than allowed (rms 2 V: 13 % of a Gaussian's samples beyond 3 V). Counted
     after: the share of samples at the limit, with the controller's output, goes into
-    the run; above the threshold the run is invalid."""
+    the run and the file; above the threshold the run is invalid."""
     box = EBox(VirtualRig(PARAMS, "tmd", seed=1), PARAMS)
     n = 4096
     exc = np.zeros((n, 2))
@@ -396,6 +397,10 @@ def test_current_limit_is_checked_before_and_counted_after():
     assert not r.valid and "current limit" in r.reason
     ok = box.run(offset, 2.0, exc, max_saturation=0.5)
     assert ok.valid and ok.saturation["max_fraction"] == 0.5
+    path = runs.save_run(tmp_path / "sat.h5", r, experiment={}, controller={}, backend="virtual",
+                         seed=1, params=PARAMS)
+    back = runs.load_run(path)
+    assert not back.run.valid and back.run.saturation == r.saturation
     # the default FRF run is at the limit now and then, and valid
     rig = VirtualRig(PARAMS, "tmd", seed=1)
     run, _, _ = identify.frf_experiment(PARAMS, rig, seed=1, duration=16.0)
@@ -446,3 +451,98 @@ def test_excitation_and_noise_sources_draw_from_independent_streams():
     quiet = VirtualRig(PARAMS.replace("rig", force_noise=0.0), "tmd", seed=3).noise(n)
     np.testing.assert_array_equal(quiet[:, 0], rig.noise(n)[:, 0])
     assert np.all(quiet[:, 1] == 0.0)
+
+
+def _mb(path):
+    return path.stat().st_size / 1e6
+
+
+def test_runs_are_stored_compactly(tmp_path):
+    """A 2-minute FRF run: counts as integers, chunked and compressed, read back exactly;
+    the .rrd a viewing copy of the blueprint's channels."""
+    from tmd import rerun_log
+
+    rig = VirtualRig(PARAMS, "tmd", seed=1)
+    run, exp, ctl = identify.frf_experiment(PARAMS, rig, seed=1)
+    path = runs.save_run(tmp_path / "long.h5", run, experiment=exp, controller=ctl,
+                         backend="virtual:tmd", seed=1, params=PARAMS, rrd=True)
+    assert _mb(path) < 8.0, _mb(path)  # 19.7 MB as float64
+    rrd = path.with_suffix(".rrd")
+    assert _mb(rrd) < 6.0, _mb(rrd)  # 42 MB with every sample of every channel
+    with h5py.File(path) as f:
+        for name in ("theta1", "theta2", "u_shunt", "force", "dac1", "dac2"):
+            assert f[name].dtype.kind == "i", name
+        for name in f:
+            assert f[name].chunks is not None and f[name].compression is not None, name
+    back = runs.load_run(path)
+    for field in ("y", "dac", "excitation", "current"):
+        np.testing.assert_array_equal(getattr(back.run, field), getattr(run, field))
+    s = rerun_log.read_rrd_scalars(rrd)
+    assert not any(k.startswith("/excitation") for k in s)
+    # down-sampled by min and max: the extremes (the limits) are kept
+    assert np.max(s["/dac/dac1"]) == np.max(run.dac[:, 0])
+    assert np.min(s["/angles/theta1"]) == np.min(run.y[:, 0])
+    # an ideal run (no quantization) is kept as floats, exactly
+    rig = VirtualRig(PARAMS, "tmd", IDEAL, seed=1)
+    run, exp, ctl = identify.frf_experiment(PARAMS, rig, seed=1, duration=16.0)
+    p = runs.save_run(tmp_path / "ideal.h5", run, experiment=exp, controller=ctl,
+                      backend="virtual:tmd", seed=1, params=PARAMS)
+    np.testing.assert_array_equal(runs.load_run(p).run.y, run.y)
+
+
+def test_old_run_files_get_a_clear_error(tmp_path):
+    _, path = _saved(tmp_path)
+    with h5py.File(path, "r+") as f:
+        f.attrs["schema_version"] = 1
+    with pytest.raises(runs.RunFileError, match="schema version 1.*record it again"):
+        runs.load_run(path)
+
+
+def _identify(tmp_path, *extra):
+    out = tmp_path / "out.json"
+    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "frf", "--duration", "4",
+                           "--resolution", "1", "--runs", str(tmp_path), "--no-rrd", "--json",
+                           str(out), *extra], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    return Path(json.loads(out.read_text())["run"])
+
+
+def test_a_recorded_run_is_never_overwritten(tmp_path):
+    """The same settings twice, then on the emulated E/BOX: three files, each with its
+    backend and time of recording; --overwrite replaces the file of that name."""
+    from datetime import datetime
+
+    first = _identify(tmp_path)
+    data = first.read_bytes()
+    second = _identify(tmp_path)
+    ebox = _identify(tmp_path, "--rig", "ebox", "--emulate")
+    assert len({first, second, ebox}) == 3 and first.read_bytes() == data
+    assert sorted(tmp_path.glob("*.h5")) == sorted([first, second, ebox])
+    for p, backend in ((first, "virtual:tmd"), (second, "virtual:tmd"), (ebox, "ebox-emulated")):
+        r = runs.load_run(p)
+        assert r.backend == backend
+        assert datetime.fromisoformat(r.recorded_at).tzinfo is not None
+    assert "virtual" in first.name and "ebox" in ebox.name
+    again = _identify(tmp_path, "--overwrite")
+    assert again == first and first.read_bytes() != data
+    assert len(list(tmp_path.glob("*.h5"))) == 3
+    run, _ = _saved(tmp_path, "fixed.h5")
+    with pytest.raises(runs.RunFileError, match="exists"):
+        runs.save_run(tmp_path / "fixed.h5", run, experiment={}, controller={},
+                      backend="virtual", seed=1, params=PARAMS)
+
+
+def test_pipeline_recordings_have_fixed_names_and_bytes(tmp_path, monkeypatch):
+    from pipeline import rig_runs
+    from pipeline.stage import Context
+
+    monkeypatch.setattr(rig_runs, "RUNS", tmp_path)
+    monkeypatch.setattr(rig_runs, "EXPERIMENTS", {
+        "frf-tmd": (dict(config="tmd"), identify.frf_experiment, dict(duration=16.0), "-")})
+    rig_runs.main(Context("rig_runs"))
+    data = (tmp_path / "frf-tmd.h5").read_bytes()
+    rig_runs.main(Context("rig_runs"))
+    assert (tmp_path / "frf-tmd.h5").read_bytes() == data
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["frf-tmd.h5", "frf-tmd.rrd"]
+    r = runs.load_run(tmp_path / "frf-tmd.h5")
+    assert r.recorded_at is None and r.backend == "virtual:tmd"

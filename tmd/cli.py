@@ -174,16 +174,26 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
 
 def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
     """Run an identification experiment on a rig built with `rig_kw` and record it;
-    returns the parameters, the run, its settings, the controller and the run file."""
+    returns the parameters, the run, its settings, the controller and the run file.
+
+    The file is ``<name>-seed<S>[-ideal]-<backend>.h5``; if that exists, the next
+    free ``...-2.h5``, ``...-3.h5``: a recording never replaces another unless
+    --overwrite asks. The file holds the backend and when the run was recorded.
+    """
     import dataclasses
+    import re
 
     from . import runs
+    from .ebox import RigLimitError
     from .virtual import Nonidealities, VirtualRig
 
     params = load_params(args.params)
     runs_dir = Path(args.runs)
     if not runs_dir.is_dir():
         raise OSError(f"the runs folder {runs_dir} does not exist")
+    if not 0 <= args.max_saturation <= 1:
+        raise RigLimitError(f"--max-saturation is a share of the samples, between 0 and 1; got "
+                            f"{args.max_saturation:g}")
     nonideal = Nonidealities()
     if args.ideal:
         nonideal = dataclasses.replace(Nonidealities.none(), internal_damping=True)
@@ -192,12 +202,19 @@ def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
     if args.rig == "ebox":
         backend, label = _ebox_backend(args, params, rig), (
             "ebox-emulated" if args.emulate else f"ebox:{args.ifname}")
-    run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime, **kwargs)
+    run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
+                                                max_saturation=args.max_saturation, **kwargs)
     experiment["rig"] = rig_kw
-    path = runs.save_run(runs_dir / f"{name}-seed{args.seed}{'-ideal' if args.ideal else ''}.h5",
-                         run, experiment=experiment, controller=controller, backend=label,
-                         seed=args.seed, params=params, nonidealities=nonideal.as_dict(),
-                         rrd=not args.no_rrd)
+    where = "virtual" if args.rig == "virtual" else (
+        "ebox-emulated" if args.emulate else "ebox-" + re.sub(r"[^A-Za-z0-9_.]+", "_", args.ifname))
+    path = runs.save_run(
+        runs_dir / f"{name}-seed{args.seed}{'-ideal' if args.ideal else ''}-{where}.h5", run,
+        experiment=experiment, controller=controller, backend=label, seed=args.seed,
+        params=params, nonidealities=nonideal.as_dict(), rrd=not args.no_rrd,
+        if_exists="replace" if args.overwrite else "number")
+    if run.aborted or not run.valid:
+        print(f"tmd: warning: {path}: {'aborted' if run.aborted else 'not valid'}: {run.reason}",
+              file=sys.stderr)
     return params, run, experiment, controller, path
 
 
@@ -353,6 +370,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("identify", help="identification experiments on the rig",
                        description="Identification experiments, run through the E-box interface "
                        "and recorded under data/runs (HDF5, with a .rrd for the viewer).")
+    from .ebox import MAX_SATURATION
+
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--rig", choices=["virtual", "ebox"], default="virtual",
                         help="the virtual rig (default) or a connected E/BOX")
@@ -372,6 +391,13 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--runs", default="data/runs", metavar="DIR",
                         help="where the run file goes (default data/runs)")
     common.add_argument("--no-rrd", action="store_true", help="do not write the .rrd for the viewer")
+    common.add_argument("--overwrite", action="store_true",
+                        help="replace the run file of the same name (default: a recording never "
+                        "replaces another; it gets the next free name, NAME-2.h5, ...)")
+    common.add_argument("--max-saturation", type=float, default=MAX_SATURATION, metavar="F",
+                        help="share of the samples at the amplifiers' current limit beyond which "
+                        f"the run is invalid (default {MAX_SATURATION:g}); an excitation that "
+                        "alone reaches it is refused before running")
     common.add_argument("--json", required=True, metavar="OUT", help="output file ('-': stdout)")
     idsub = p.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
     q = idsub.add_parser(
