@@ -164,3 +164,47 @@ def test_study_active_all_unstable_is_a_clear_error(tmp_path):
                        "--grid", "9", "--json", str(out))
     assert code == 2 and "no stable point" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_tune_model_json(tmp_path):
+    out = tmp_path / "t.json"
+    code, stdout, err = run("tune", "--freq", "30", "--d2", "0", "--criterion", "extracted",
+                            "--json", str(out))
+    assert code == 0, err
+    s = json.loads(out.read_text())
+    need = {"Kp2", "D2", "k_eff", "d_eff", "J", "rms_theta1", "iterations", "experiments",
+            "rig_seconds", "stop_reason", "grid_optimum", "grid_min_rms", "protocol"}
+    assert need <= set(s)
+    assert s["stop_reason"] == "converged" and s["criterion"] == "J_extracted"
+    assert s["J"] >= 0.99 * s["grid_optimum"]["J_extracted"]
+    assert s["k_eff"] == pytest.approx(0.26 + s["Kp2"] * 0.02195, rel=1e-12)
+    assert s["rig_seconds"] == pytest.approx(5.0 * len(s["experiments"]))
+    assert all({"Kp2", "D2", "J"} <= set(it) for it in s["iterations"])
+    assert "converged" in stdout and "least payload motion" in stdout
+
+
+def test_tune_printed_law_stops_with_its_reason(tmp_path):
+    out = tmp_path / "t.json"
+    code, _, err = run("tune", "--freq", "30", "--method", "thesis", "--iterations", "40",
+                       "--json", str(out))
+    assert code == 1, err  # it did not converge: it walked off toward J = 0
+    s = json.loads(out.read_text())
+    assert s["stop_reason"] == "refused"
+    assert s["iterations"][-1]["refused"]
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--freq", "0"], "--freq"),
+    (["--freq", "1024"], "Nyquist"),
+    (["--freq", "nan"], "--freq"),
+    (["--freq", "5", "--start", "-12", "1e-4"], "start point is not safe"),
+    (["--freq", "5", "--start", "nan", "1e-4"], "--start"),
+    (["--freq", "30", "--iterations", "0"], "--iterations"),
+    (["--freq", "30", "--disturbance", "-1"], "--disturbance"),
+    (["--freq", "30", "--protocol", "rest-x"], "--protocol"),
+])
+def test_tune_bad_input(tmp_path, args, message):
+    out = tmp_path / "t.json"
+    code, _, err = run("tune", *args, "--json", str(out))
+    assert code == 2 and message in err, err
+    assert not out.exists()

@@ -119,21 +119,118 @@ def _cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_tune(args: argparse.Namespace) -> int:
+    import math
+
+    import numpy as np
+    import tqdm
+
+    from . import study, tuning
+    from .simulate import Protocol
+
+    params = load_params(args.params)
+    fs = params.ebox.sample_rate
+    tuning.check_frequency(args.freq, fs)
+    t = params.tmd
+    k_rod = t.k_rod if args.k_rod is None else args.k_rod
+    d2 = t.d2 if args.d2 is None else args.d2
+    if args.disturbance is not None and not (math.isfinite(args.disturbance)
+                                             and args.disturbance > 0):
+        raise tuning.TuningError(f"--disturbance must be a positive amplitude [V], got "
+                                 f"{args.disturbance!r}")
+    limit = min(params.ebox.dac_range, params.rig.current_limit / params.actuators.ampl)
+    disturbance = 0.5 * limit if args.disturbance is None else args.disturbance
+    start = None
+    if args.start is not None:
+        if not all(math.isfinite(v) for v in args.start):
+            raise tuning.TuningError(f"--start: Kp2 and D2 must be finite, got {args.start}")
+        start = tuning.Point(*args.start)
+    safety = tuning.Safety(params, args.freq, disturbance, k_rod=k_rod, d2=d2)
+    if args.rig == "model":
+        try:
+            # the disturbance torque of the model is the one the DAC would make: T = ampl Ke U
+            proto = Protocol.parse(args.protocol, amplitude=params.gain * disturbance,
+                                   sample_rate=fs)
+        except ValueError as exc:
+            raise tuning.TuningError(f"--protocol: {exc}") from None
+        experiment = tuning.ModelExperiment(params, args.freq, proto, args.criterion,
+                                            k_rod=k_rod, d2=d2)
+    else:
+        raise tuning.TuningError(f"--rig {args.rig}: the machine-in-the-loop runner is not "
+                                 f"built yet; use --rig model")
+    bar = tqdm.tqdm(total=args.iterations, unit="it", desc=f"tune {args.method} {args.freq:g} Hz",
+                    disable=not sys.stderr.isatty() or str(args.json) == "-", leave=False)
+
+    def progress(rec):
+        bar.update(1)
+        bar.set_postfix(Kp2=f"{rec['Kp2']:.4g}", D2=f"{rec['D2']:.3g}", J=f"{rec['J']:.5g}")
+
+    try:
+        res = tuning.tune(experiment, safety, method=args.method, start=start,
+                          iterations=args.iterations, progress=progress)
+    finally:
+        bar.close()
+    key = study.criterion_key(args.criterion)
+    # the grid optimum of the same criterion over the safe sets, for comparison
+    kp_ax, D_ax = study.default_active_axes(params, args.freq, 61)
+    grid = study.active_study(params, args.freq, experiment.protocol, kp_ax, D_ax, k_rod=k_rod,
+                              d2=d2, criterion=key)
+    KP, DD = np.meshgrid(kp_ax, D_ax, indexing="ij")
+    grid.maps["stable"] = grid.maps["stable"] & safety.safe(KP, DD)
+    opt, low = grid.optimum(), grid.min_rms()
+    out = {
+        "freq_hz": args.freq, "params": str(params.directory), "rig": args.rig,
+        "method": args.method, "criterion": key,
+        "criterion_description": study.CRITERIA[args.criterion][1],
+        "protocol": experiment.protocol.as_dict(), "disturbance_V": disturbance,
+        **res.as_dict(),
+        "rms_theta1_without_tmd": experiment.without_tmd(),
+        "grid_optimum": {"Kp2": opt["Kp2"], "D2": opt["D2"], "k_eff": opt["k_eff"],
+                         "d_eff": opt["d_eff"], key: opt[key], "rms_theta1": opt["rms_theta1"]},
+        "grid_min_rms": {"Kp2": low["Kp2"], "D2": low["D2"], "k_eff": low["k_eff"],
+                         "d_eff": low["d_eff"], key: low[key], "rms_theta1": low["rms_theta1"]},
+        "tuned_stiffness": safety.I2 * (2 * math.pi * args.freq) ** 2,
+    }
+    write_json(args.json, out)
+    if str(args.json) != "-":
+        print(f"tune {args.method} on the {args.rig} at {args.freq:g} Hz ({key}): "
+              f"{res.stop_reason} after {len(res.iterations)} iterations, "
+              f"{len(res.experiments)} experiments, {res.rig_seconds:.1f} rig-seconds -> {args.json}")
+        print(f"  Kp2 = {res.point.Kp2:.5g} V/rad, D2 = {res.point.D2:.4g} V s/rad "
+              f"(k_eff = {res.k_eff:.4g} N m/rad, d_eff = {res.d_eff:.3g} N m s/rad): "
+              f"{key} = {res.J:.5g}, rms theta1 = {res.rms_theta1:.4g} rad")
+        print(f"  grid optimum: Kp2 = {opt['Kp2']:.5g}, D2 = {opt['D2']:.4g}: {key} = "
+              f"{opt[key]:.5g}, rms theta1 = {opt['rms_theta1']:.4g} rad")
+        print(f"  least payload motion on the grid: Kp2 = {low['Kp2']:.5g}, D2 = {low['D2']:.4g}: "
+              f"rms theta1 = {low['rms_theta1']:.4g} rad (without TMD "
+              f"{out['rms_theta1_without_tmd']:.4g} rad)")
+    return 0 if res.stop_reason in ("converged", "iterations") else 1
+
+
 def _ebox_backend(args, params, rig=None):
-    """The E/BOX backend: on `--ifname`, or with `--emulate` the emulated box (backed
-    by `rig`, or the virtual TMD rig)."""
+    """The E/BOX backend, connected (the box in OP): on `--ifname`, or with
+    `--emulate` the emulated box (backed by `rig`, or the virtual TMD rig).
+
+    The backend is closed (the box stepped down to INIT, the master closed) when
+    the process exits, if the command did not close it before.
+    """
+    import atexit
+
     from . import ethercat
     from .virtual import VirtualRig
 
     if args.emulate:
         master = ethercat.EmulatedMaster(rig or VirtualRig(params, "tmd", seed=args.seed), params)
     elif not args.ifname:
-        raise OSError("--rig ebox needs --ifname IF (the network interface of the E/BOX), "
+        who = ("tmd ebox check" if getattr(args, "ebox_command", None) == "check"
+               else "--rig ebox")
+        raise OSError(f"{who} needs --ifname IF (the network interface of the E/BOX), "
                       "or --emulate to try it without one")
     else:
         master = ethercat.open_master(args.ifname)
     backend = ethercat.EtherCATBackend(master, params, recover=getattr(args, "recover", False))
-    backend.slaves_info = backend.connect()
+    backend.connect()  # closes the master itself when it fails
+    atexit.register(backend._close, quiet=True)
     return backend
 
 
@@ -143,12 +240,12 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
     from .ebox import EBox, pd_controller
 
     params = load_params(args.params)
-    backend = _ebox_backend(args, params)
-    slaves = backend.slaves_info
-    box = EBox(backend, params)
-    n = int(round(args.seconds * box.sample_rate))
-    run = box.run(pd_controller(), args.seconds, np.zeros((n, 2)), realtime=True,
-                  max_miss_rate=args.max_miss_rate)
+    with _ebox_backend(args, params) as backend:
+        slaves = backend.slaves_info
+        box = EBox(backend, params)
+        n = int(round(args.seconds * box.sample_rate))
+        run = box.run(pd_controller(), args.seconds, np.zeros((n, 2)), realtime=True,
+                      max_miss_rate=args.max_miss_rate)
     out = {"interface": "emulated" if args.emulate else args.ifname, "slaves": slaves,
            "inputs_mean": {name: float(np.mean(run.y[:, i])) for i, (name, _) in
                            enumerate((("theta1", "rad"), ("theta2", "rad"), ("u_shunt", "V"),
@@ -162,8 +259,10 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
     if "period_p50" in t:
         print(f"  {t['cycles']} cycles at {box.sample_rate:g} Hz: period p50 "
               f"{t['period_p50'] * 1e6:.0f} us, p99 {t['period_p99'] * 1e6:.0f} us, p99.9 "
-              f"{t['period_p999'] * 1e6:.0f} us, max {t['period_max'] * 1e6:.0f} us; missed "
-              f"deadlines {t['missed_deadlines']}, lost frames {t.get('bus_lost_frames', 0)}, "
+              f"{t['period_p999'] * 1e6:.0f} us, max {t['period_max'] * 1e6:.0f} us; late "
+              f"against the schedule p99 {t['lateness_p99'] * 1e6:.0f} us, max "
+              f"{t['lateness_max'] * 1e6:.0f} us; missed deadlines {t['missed_deadlines']}, "
+              f"lost frames {t.get('bus_lost_frames', 0)}, "
               f"working-counter errors {t.get('bus_wkc_errors', 0)}, counter gaps "
               f"{t.get('bus_counter_gaps', 0)}")
     print("  " + ("valid" if run.valid and not run.aborted else f"NOT valid: {run.reason}"))
@@ -367,6 +466,46 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", required=True, metavar="OUT", help="output file ('-': stdout)")
     p.set_defaults(func=_cmd_study)
 
+    p = sub.add_parser(
+        "tune", help="self-tune the TMD controller (Kp2, D2) to maximal dissipation",
+        description="Tune the TMD's PD gains so that an energy criterion is maximal, with "
+        "experiments on the model (chapter 4: each a simulation under --protocol) or on a rig. "
+        "Every set is checked before it is commanded: the effective stiffness stays above "
+        "0.2 I2 (2 pi F)^2, the sampled closed loop with the E-box's delay stable, the "
+        "amplifiers below their current limit at the disturbance.",
+        epilog="methods: thesis (the printed Gauss-Newton law 4.3-4.10, 3 experiments an "
+        "iteration; it steps toward J = 0), newton (a trust-region Newton maximizer, 5-6 "
+        "experiments an iteration). Exit status 0 when it converged or ran its iterations, 1 "
+        "when it stopped for another reason (stop_reason in the JSON), 2 on bad input.")
+    p.add_argument("--rig", choices=["model", "virtual", "ebox"], default="model",
+                   help="where the experiments run (default model)")
+    p.add_argument("--freq", type=float, required=True, metavar="F",
+                   help="disturbance frequency [Hz], 0 < F < Nyquist")
+    p.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
+                   help=f"parameter directory (default: {DEFAULT_DIR})")
+    p.add_argument("--method", choices=["thesis", "newton"], default="newton",
+                   help="the update law (default newton)")
+    p.add_argument("--criterion", choices=list(CRITERIA), default="mean",
+                   help="what is maximized (default mean, the thesis's 4.1): "
+                   + "; ".join(f"{k}: {v[1]}" for k, v in CRITERIA.items()))
+    p.add_argument("--protocol", default="rest-5s", metavar="NAME",
+                   help="--rig model: how a run becomes numbers, as in tmd study (default rest-5s)")
+    p.add_argument("--iterations", type=int, default=15, metavar="N",
+                   help="at most N iterations (default 15)")
+    p.add_argument("--start", type=float, nargs=2, metavar=("KP2", "D2"),
+                   help="start gains Kp2 [V/rad] and D2 [V s/rad] (default: 20 %% below the tuned "
+                   "stiffness, 5 %% damping, made safe)")
+    p.add_argument("--disturbance", type=float, metavar="V",
+                   help="disturbance amplitude on the payload's DAC [V] (default half the "
+                   "amplifiers' range); the current check is made at it")
+    p.add_argument("--k-rod", type=float, metavar="K",
+                   help="rod stiffness k_rod [N m/rad] (default from tmd.toml)")
+    p.add_argument("--d2", type=float, metavar="D",
+                   help="rod damping d2 [N m s/rad] (default from tmd.toml)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the rig's noise")
+    p.add_argument("--json", required=True, metavar="OUT", help="output file ('-': stdout)")
+    p.set_defaults(func=_cmd_tune)
+
     p = sub.add_parser("identify", help="identification experiments on the rig",
                        description="Identification experiments, run through the E-box interface "
                        "and recorded under data/runs (HDF5, with a .rrd for the viewer).")
@@ -454,9 +593,12 @@ def build_parser() -> argparse.ArgumentParser:
         "PREEMPT_RT kernel and an isolated CPU (isolcpus=, taskset).")
     esub = p.add_subparsers(dest="ebox_command", required=True, metavar="COMMAND")
     q = esub.add_parser("check", help="find the E/BOX, read its inputs, report the cycle timing",
-                        description="Lists the slaves and their versions (SDO 0x1009, 0x100A), "
-                        "reads the inputs for a while with the outputs at 0 V, and reports the "
-                        "cycle statistics. Exit status 1 when the loop missed too much.")
+                        description="Brings the E/BOX to OP (PDOs 0x1600/0x1A00 assigned and "
+                        "their sizes checked), lists the slaves and their versions (SDO 0x1009, "
+                        "0x100A), reads the inputs for a while with the outputs at 0 V, reports "
+                        "the cycle statistics (lateness against the schedule, lost frames, "
+                        "working-counter errors, counter gaps) and leaves the box in INIT. Needs "
+                        "--ifname IF, or --emulate. Exit status 1 when the loop missed too much.")
     q.add_argument("--ifname", metavar="IF", help="network interface of the E/BOX")
     q.add_argument("--emulate", action="store_true", help="check against the emulated E/BOX")
     q.add_argument("--recover", action="store_true",
@@ -491,10 +633,12 @@ def main(argv: list[str] | None = None) -> int:
     from .ethercat import EtherCATError
     from .runs import RunFileError
     from .study import StudyError
+    from .tuning import TuningError
 
     try:
         return args.func(args)
-    except (ParamsError, StudyError, RigLimitError, RunFileError, OSError, EtherCATError) as exc:
+    except (ParamsError, StudyError, TuningError, RigLimitError, RunFileError, OSError,
+            EtherCATError) as exc:
         print(f"tmd: error: {exc}", file=sys.stderr)
         return 2
 

@@ -428,7 +428,7 @@ def thesis_law(start: Point, settings: ThesisSettings, history: list, *,
     `bound` (from the tuner) may shorten a step; the iteration records say so.
     Returns the stop reason and the last gains measured.
     """
-    x = start
+    x = last = start
     for i in range(iterations):
         pts = [x, Point(x.Kp2 + settings.delta_kp, x.D2), Point(x.Kp2, x.D2 + settings.delta_d2)]
         m = yield pts
@@ -437,7 +437,11 @@ def thesis_law(start: Point, settings: ThesisSettings, history: list, *,
                "experiments": 3}
         if not all(math.isfinite(v) for v in (J0, Jk, Jd)):
             history.append(rec)
-            return ("refused" if any(mm.refused for mm in m) else "nan"), x
+            refused = [mm.refused for mm in m if mm.refused]
+            if refused:
+                rec["refused"] = refused[0]
+            return ("refused" if refused else "nan"), last
+        last = x
         gk, gd = (Jk - J0) / settings.delta_kp, (Jd - J0) / settings.delta_d2
         rec.update(gradient=[gk, gd], curvature=[gk * gk, gd * gd])
         if gk == 0 or gd == 0:
