@@ -28,6 +28,23 @@ def _frf(config, nonideal, seed=1):
     return f, F, identify.sampled_model_frfs(PARAMS, config, f, K1=K1, D1=D1)
 
 
+def test_sampled_model_of_the_payload_alone():
+    """The payload configuration is one inertia (payload.toml's I1) under its PD: its
+    plant theta1/u is the sampled g/(I1 s^2), and theta2 does not move."""
+    f = np.array([3.0, 10.0, 40.0, 200.0])
+    M = identify.sampled_model_frfs(PARAMS, "payload", f, K1=K1, D1=D1, Kp2=-3.0, D2=1e-3)
+    fs, g, I1 = PARAMS.ebox.sample_rate, PARAMS.gain, PARAMS.payload.I1
+    z = np.exp(2j * np.pi * f / fs)
+    h = 1 / fs
+    plant = g / I1 * h * h * (z + 1) / (2 * (z - 1) ** 2)  # ZOH of a double integrator
+    np.testing.assert_allclose(M["theta1_over_u"], plant, rtol=1e-9)
+    assert np.all(M["theta2_over_U"] == 0)
+    T = identify.sampled_model_frfs(PARAMS, "tmd", f, K1=K1, D1=D1)
+    assert not np.allclose(T["theta1_over_u"], M["theta1_over_u"], rtol=0.05)
+    with pytest.raises(ValueError, match="no sampled model"):
+        identify.sampled_model_frfs(PARAMS, "clamped", f, K1=K1, D1=D1)
+
+
 @pytest.mark.parametrize("config", ["tmd", "pato"])
 def test_ideal_rig_matches_the_model(config):
     """Non-idealities off (the rod's damping kept): within 0.5 dB and 3 deg from 2 to
@@ -233,6 +250,9 @@ def test_limits_are_checked_before_running():
         box.run(c, 1.0, np.full((2048, 2), np.nan))
     with pytest.raises(RigLimitError, match="too short"):
         identify.frf_experiment(PARAMS, VirtualRig(PARAMS, "tmd"), duration=5.0)
+    for bad in (-1.0, 0.0, float("nan")):
+        with pytest.raises(RigLimitError, match="record length must be positive"):
+            identify.frf_experiment(PARAMS, VirtualRig(PARAMS, "tmd"), duration=bad)
     with pytest.raises(RigLimitError, match="rms must be positive"):
         identify.frf_experiment(PARAMS, VirtualRig(PARAMS, "tmd"), rms=-1.0)
 

@@ -101,6 +101,8 @@ def _noise_plan(params, box, duration, rms, clip, resolution_hz, max_saturation)
                             f"{params.rig.current_limit:g} A ({v:g} V) in {beyond:.1%} of its "
                             f"samples, more than max_saturation = {max_saturation:.1%}: lower the "
                             f"rms")
+    if not (math.isfinite(duration) and duration > 0):
+        raise RigLimitError(f"the record length must be positive, got {duration!r} s")
     n = int(round(duration * box.sample_rate))
     nperseg = nperseg_for(resolution_hz, box.sample_rate)
     if n < 4 * nperseg:
@@ -190,16 +192,26 @@ def sampled_model_frfs(params: RigParams, config: str, f_hz, *, K1, D1, Kp2=0.0,
 
     The mechanics discretized for held DAC outputs, with the discrete PD
     controllers of :func:`tmd.ebox.pd_controller`, no delay and no sensor
-    dynamics; `d2` overrides the rod's damping (0 for a rig without it).
+    dynamics; `d2` overrides the rod's damping (0 for a rig without it). The
+    ``"payload"`` configuration is the payload of payload.toml alone (2.2): one
+    inertia, no rod, no TMD mass (its theta2 transfers are 0).
     """
-    mech = params.pato if config == "pato" else params.tmd
+    if config not in ("tmd", "pato", "payload"):
+        raise ValueError(f"no sampled model of the {config!r} configuration; "
+                         f"expected tmd, pato or payload")
     fs = params.ebox.sample_rate
     g = params.gain
-    sys = models.two_inertia(mech.I1, mech.I2, mech.k_rod, mech.d2 if d2 is None else d2)
+    if config == "payload":
+        sys = models.two_inertia(params.payload.I1, params.tmd.I2, 0.0, 0.0)
+    else:
+        mech = params.pato if config == "pato" else params.tmd
+        sys = models.two_inertia(mech.I1, mech.I2, mech.k_rod, mech.d2 if d2 is None else d2)
     sysd = ct.c2d(sys, 1 / fs, method="zoh")
     z = np.exp(2j * np.pi * np.asarray(f_hz) / fs)
     H = ct.frequency_response(sysd, 2 * np.pi * np.asarray(f_hz)).complex  # (4, 2, F)
     G = g * H[:2, :, :]  # dac1, dac2 -> theta1, theta2
+    if config == "payload":
+        G[1, :, :] = G[:, 1, :] = 0.0  # no TMD mass: theta2 stays 0, DAC 2 drives nothing
     diff = (1 - 1 / z) * fs  # backward difference
     C1 = -(K1 + D1 * diff)  # dac1 = C1 theta1
     C2 = Kp2 + D2 * diff  # dac2 = C2 (theta1 - theta2)
