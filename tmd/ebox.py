@@ -200,23 +200,56 @@ class Run:
 RAMP_SECONDS = 0.05  # how fast Ctrl-C takes the outputs to 0 V
 
 
-def _timing(starts, compute, fs) -> dict:
-    """Cycle statistics of a paced loop [s]."""
-    if starts.size < 2:
-        return {"cycles": int(starts.size)}
-    period = np.diff(starts)
+LATE = 0.5  # a cycle starting more than this many periods after its slot missed it
+
+
+def _timing(starts, compute, fs, t0) -> dict:
+    """Cycle statistics of a paced loop [s].
+
+    Parameters
+    ----------
+    starts : ndarray
+        perf_counter time [s] at which each cycle started.
+    compute : ndarray
+        The controller's time [s] in each cycle.
+    fs : float
+        Sample rate [Hz].
+    t0 : float
+        perf_counter time [s] of the schedule's slot 0: cycle k is due at t0 + k/fs.
+
+    Returns
+    -------
+    dict
+        Period percentiles, jitter and compute time, and the lateness against
+        the schedule, ``starts[k] - (t0 + k/fs)``: its percentiles, maximum and
+        ``missed_deadlines``, the cycles that started more than half a period
+        late. A stall followed by back-to-back catch-up cycles counts every
+        cycle until the loop is on schedule again (the periods alone show one
+        long period and hide the catch-up).
+    """
+    if starts.size < 1:
+        return {"cycles": 0}
     T = 1.0 / fs
-    return {
+    late = starts - (t0 + np.arange(starts.size) * T)
+    out = {
         "cycles": int(starts.size),
-        "period_p50": float(np.percentile(period, 50)),
-        "period_p99": float(np.percentile(period, 99)),
-        "period_p999": float(np.percentile(period, 99.9)),
-        "period_max": float(period.max()),
-        "jitter_rms": float(np.std(period - T)),
+        "lateness_p50": float(np.percentile(late, 50)),
+        "lateness_p99": float(np.percentile(late, 99)),
+        "lateness_max": float(late.max()),
+        "missed_deadlines": int(np.sum(late > LATE * T)),
         "compute_p50": float(np.percentile(compute, 50)),
         "compute_max": float(compute.max()),
-        "missed_deadlines": int(np.sum(period > 1.5 * T)),
     }
+    if starts.size >= 2:
+        period = np.diff(starts)
+        out.update({
+            "period_p50": float(np.percentile(period, 50)),
+            "period_p99": float(np.percentile(period, 99)),
+            "period_p999": float(np.percentile(period, 99.9)),
+            "period_max": float(period.max()),
+            "jitter_rms": float(np.std(period - T)),
+        })
+    return out
 
 
 def _wait_until(deadline: float) -> None:
@@ -391,16 +424,20 @@ class EBox:
             raise result["error"]
         run = result["run"]
         t = run.timing
-        bad = t.get("missed_deadlines", 0) + sum(getattr(self.backend, "stats", {}).get(k, 0)
-                                                 for k in ("lost_frames", "wkc_errors",
-                                                           "counter_gaps"))
+        stats = getattr(self.backend, "stats", {})
+        parts = {"late against the schedule": t.get("missed_deadlines", 0),
+                 "lost frames": stats.get("lost_frames", 0),
+                 "working-counter errors": stats.get("wkc_errors", 0),
+                 "counter gaps": stats.get("counter_gaps", 0)}
+        bad = sum(parts.values())
         t["miss_rate"] = bad / max(1, run.y.shape[0])
         t["max_miss_rate"] = max_miss_rate
-        t.update({f"bus_{k}": v for k, v in getattr(self.backend, "stats", {}).items()})
+        t.update({f"bus_{k}": v for k, v in stats.items()})
         if t["miss_rate"] > max_miss_rate:
             run.valid = False
+            what = ", ".join(f"{v} {k}" for k, v in parts.items() if v)
             run.reason = (run.reason + "; " if run.reason else "") + (
-                f"invalid: {bad} missed cycles of {run.y.shape[0]} ({t['miss_rate']:.2%}) "
+                f"invalid: {bad} missed cycles of {run.y.shape[0]} ({t['miss_rate']:.2%}: {what}) "
                 f"exceed the bound {max_miss_rate:.2%}")
         return run
 
@@ -458,5 +495,5 @@ class EBox:
         if aborted:
             Y, U, I, exc = Y[: k + 1], U[: k + 1], I[: k + 1], exc[: k + 1]
             U[k] = 0.0
-        timing = _timing(starts[: Y.shape[0]], compute[: Y.shape[0]], fs) if realtime else {}
+        timing = _timing(starts[: Y.shape[0]], compute[: Y.shape[0]], fs, t0) if realtime else {}
         return Run(fs, Y, U, exc, I, aborted, reason, timing)
