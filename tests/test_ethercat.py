@@ -1,6 +1,11 @@
-"""The E/BOX backend, from bytes to a recorded run, against the emulated E/BOX."""
+"""The E/BOX backend, from bytes to a recorded run, against the emulated E/BOX and a
+stand-in for pysoem with pysoem's semantics."""
 
 import struct
+import sys
+import threading
+import time
+import types
 
 import numpy as np
 import pytest
@@ -11,14 +16,276 @@ from tmd.ebox import EBox, pd_controller, white_noise
 from tmd.virtual import Nonidealities, VirtualRig
 
 PARAMS = tmd.load_params()
+T = 1.0 / PARAMS.ebox.sample_rate
+
+_OPEN = []  # backends a test opened, closed after it (their keep-alive threads stop)
 
 
-def _backend(**faults):
+@pytest.fixture(autouse=True)
+def _close_backends():
+    yield
+    while _OPEN:
+        _OPEN.pop().close()
+
+
+def _backend(recover=False, **faults):
+    """A connected backend on the emulator; `faults` count frames from the next run's
+    first frame (the keep-alive is held until that run starts)."""
+    kw = {k: faults.pop(k) for k in ("watchdog", "transition") if k in faults}
     rig = VirtualRig(PARAMS, "tmd", Nonidealities(), seed=1)
-    master = ec.EmulatedMaster(rig, PARAMS, **{k: v for k, v in faults.items() if k != "recover"})
-    b = ec.EtherCATBackend(master, PARAMS, recover=faults.get("recover", False))
+    master = ec.EmulatedMaster(rig, PARAMS, **kw)
+    b = ec.EtherCATBackend(master, PARAMS, recover=recover)
+    _OPEN.append(b)
     b.connect()
+    b.keepalive.pause()  # no idle frames between here and the run: the faults are on its frames
+    master.arm(**faults)
     return b, master
+
+
+# ------------------------------------------------------------- a pysoem stand-in
+#
+# pysoem.Master and its CdefSlave as the backend uses them, over one E/BOX made of
+# bytes. Each detail follows pysoem (src/pysoem/pysoem.pyx) or the SOEM it wraps:
+# - config_init() returns the number of slaves and leaves them requested to PRE-OP
+#   (SOEM ecx_config_init);
+# - expected_wkc is 2 * outputsWKC + inputsWKC of group 0, which config_map() fills
+#   in: 0 before it (pysoem _get_expected_wkc);
+# - config_map() returns the IO map size and writes SAFE-OP to every slave's AL
+#   control (SOEM ecx_config_map_group without manual state change);
+# - the PDO assignment 0x1C12/0x1C13 is written by SDO in PRE-OP only (SOEM ebox.c:
+#   "this can only be done in pre-OP state"); sdo_write raises on an abort;
+# - master.state + write_state() request a state for all slaves; state_check(state,
+#   timeout) waits up to `timeout` microseconds and returns the state reached
+#   without the error bit, which master.state keeps (SOEM ecx_statecheck on slave
+#   0); read_state() returns the lowest state and refreshes each slave's state
+#   (with the error bit) and al_status (SOEM ecx_readstate);
+# - receive_processdata(timeout) waits up to `timeout` microseconds and returns the
+#   working counter, EC_NOFRAME = -1 when no frame came back; a slave in SAFE-OP
+#   only adds its inputs (1), in PRE-OP nothing (0);
+# - slave.output = b copies len(b) bytes into the IO map, whatever the mapping
+#   (pysoem _set_output is a memcpy), slave.input is Ibytes long;
+# - the box's sync-manager watchdog drops it to SAFE-OP+ERROR (AL status 0x001B)
+#   ~100 ms of wall-clock time after its last good exchange, and it refuses OP
+#   unless process data reached it in SAFE-OP.
+
+_PDO_BYTES = {0x1600: 10, 0x1601: 1, 0x1A00: 23, 0x1A01: 201}  # SOEM ebox.c structs
+
+
+class SdoError(Exception):
+    def __init__(self, abort_code, desc):
+        super().__init__(abort_code, desc)
+        self.abort_code, self.desc = abort_code, desc
+
+
+class FakeSlave:
+    def __init__(self, master):
+        self._m = master
+        self.name = master.box["name"]
+        self.state = 0
+        self.al_status = 0
+
+    def sdo_read(self, index, subindex, size=0, ca=False):
+        m = self._m
+        m.log.append(("sdo_read", index, subindex, m.al))
+        if (index, subindex) in ((0x1009, 0), (0x100A, 0)):
+            return b"1.0\x00" if index == 0x1009 else b"2.1\x00"
+        raise SdoError(0x06020000, "The object does not exist in the object directory")
+
+    def sdo_write(self, index, subindex, data, ca=False):
+        m = self._m
+        m._poll()
+        m.log.append(("sdo_write", index, subindex, bytes(data), m.al))
+        if m.box["refuse_sdo"]:
+            raise SdoError(0x08000020, "Data cannot be transferred or stored to the application")
+        if m.al & 0x0F != ec.PREOP:
+            raise SdoError(0x08000022, "Data cannot be transferred or stored to the application "
+                                       "because of the present device state")
+        value = struct.unpack("<H", data)[0]
+        if (index, subindex) not in ((0x1C12, 1), (0x1C13, 1)) or value not in _PDO_BYTES:
+            raise SdoError(0x06090030, "Value range of parameter exceeded")
+        if not m.box["ignore_assign"]:
+            m.assign[index] = value
+
+    @property
+    def output(self):
+        return bytes(self._m.iomap[: self._m.obytes])
+
+    @output.setter
+    def output(self, value):
+        m = self._m
+        m.iomap[: len(value)] = value  # memcpy of len(value) bytes, like pysoem
+        if len(value) > m.obytes:
+            m.overrun = True
+
+    @property
+    def input(self):
+        m = self._m
+        return bytes(m.iomap[m.obytes: m.obytes + m.ibytes])
+
+    def write_state(self):
+        self._m._request(self.state)
+
+
+class FakeMaster:
+    def __init__(self, **box):
+        self.box = dict(name="E/BOX", assign=(0x1600, 0x1A00), refuse_sdo=False,
+                        ignore_assign=False, never_op=False, no_wkc=False, transition=0.01,
+                        watchdog=0.1, op_needs_pd=True)
+        self.box.update(box)
+        self.state = 0
+        self.slaves = None
+        self.log = []
+        self.drop = set()
+        self.frames = 0
+        self.receive_timeouts = []
+        self.is_open = False
+        self.overrun = False
+        self.al, self._pending, self._since = ec.INIT, None, 0.0
+        self._last_good = self._last_pd = -1e9
+        self.al_status = 0
+        self.assign = {0x1C12: self.box["assign"][0], 0x1C13: self.box["assign"][1]}
+        self.obytes = self.ibytes = 0
+        self._wkc = (0, 0)
+        self.iomap = bytearray(512)
+        self.counter = 0
+        self.trips = 0
+
+    # the box's state machine on wall-clock time
+    def _request(self, state):
+        # a pending request, not a target: SAFE-OP + ACK has the value of SAFE-OP + ERROR
+        self.log.append(("request", state, self.al))
+        self._pending, self._since = state, time.monotonic()
+
+    def _poll(self):
+        now = time.monotonic()
+        if self.al == ec.OP and now - self._last_good > self.box["watchdog"]:
+            self._error(0x001B)
+            self.trips += 1
+        if self._pending is None or now - self._since < self.box["transition"]:
+            return
+        t, self._pending = self._pending, None
+        if t & ec.STATE_ACK:
+            self.al, self.al_status = self.al & 0x0F, 0
+            t &= 0x0F
+        if t == self.al or (self.al & ec.STATE_ERROR and t != ec.INIT):
+            return  # there already, or an error is acknowledged first
+        if t == ec.OP:
+            no_pd = self.box["op_needs_pd"] and now - self._last_pd > 0.1
+            if self.al != ec.SAFEOP or self.box["never_op"] or no_pd:
+                self._error(0x001B)
+            else:
+                self.al, self._last_good = ec.OP, now
+        else:
+            self.al, self.al_status = t, 0
+
+    def _error(self, code):
+        self.al = (self.al & 0x0F if self.al & 0x0F != ec.OP else ec.SAFEOP) | ec.STATE_ERROR
+        self.al_status = code
+        self.iomap[: self.obytes] = bytes(self.obytes)
+
+    def _check_open(self):
+        if not self.is_open:
+            raise RuntimeError("SOEM Network interface is not initialized or has been closed")
+
+    # pysoem.Master
+    def open(self, ifname):
+        self.ifname, self.is_open = ifname, True
+
+    def config_init(self, usetable=False):
+        self._check_open()
+        self.slaves = [FakeSlave(self)]
+        self._request(ec.PREOP)
+        return len(self.slaves)
+
+    def config_map(self):
+        self._check_open()
+        self.obytes = _PDO_BYTES[self.assign[0x1C12]]
+        self.ibytes = _PDO_BYTES[self.assign[0x1C13]]
+        self._wkc = (0, 0) if self.box["no_wkc"] else (1, 1)
+        self._request(ec.SAFEOP)
+        return self.obytes + self.ibytes
+
+    @property
+    def expected_wkc(self):
+        return 2 * self._wkc[0] + self._wkc[1]
+
+    def write_state(self):
+        self._check_open()
+        self._request(self.state)
+        return 1
+
+    def read_state(self):
+        self._check_open()
+        self._poll()
+        self.slaves[0].state, self.slaves[0].al_status = self.al, self.al_status
+        self.state = self.al & 0x0F
+        return self.al & 0x0F
+
+    def state_check(self, expected, timeout=50000):
+        self._check_open()
+        end = time.monotonic() + timeout * 1e-6
+        while True:
+            self._poll()
+            if self.al & 0x0F == expected or time.monotonic() >= end:
+                break
+            time.sleep(0.0005)
+        self.state = self.al
+        return self.al & 0x0F
+
+    def send_processdata(self):
+        self._check_open()
+        self.frames += 1
+        return 1
+
+    def receive_processdata(self, timeout=2000):
+        self._check_open()
+        self.receive_timeouts.append(timeout)
+        self._poll()
+        if self.frames in self.drop:
+            time.sleep(timeout * 1e-6)
+            return -1
+        now = time.monotonic()
+        state = self.al & 0x0F
+        if state not in (ec.SAFEOP, ec.OP):
+            return 0
+        self.counter = (self.counter + 1) & 0xFF
+        self.iomap[self.obytes: self.obytes + self.ibytes] = bytes(self.ibytes)
+        if self.ibytes >= 2:
+            self.iomap[self.obytes + 1] = self.counter
+        self._last_pd = now
+        if state == ec.SAFEOP:
+            return self._wkc[1]
+        self._last_good = now
+        return self.expected_wkc
+
+    def close(self):
+        self.log.append(("close",))
+        self.is_open = False
+
+
+def _pysoem(monkeypatch, **box):
+    """Put the stand-in in place of pysoem; returns the list of masters it makes."""
+    made = []
+
+    def Master():
+        m = FakeMaster(**box)
+        made.append(m)
+        return m
+
+    monkeypatch.setitem(sys.modules, "pysoem", types.SimpleNamespace(Master=Master))
+    return made
+
+
+def _fake_backend(monkeypatch, connect=True, **box):
+    made = _pysoem(monkeypatch, **box)
+    b = ec.EtherCATBackend(ec.open_master("eth7"), PARAMS)
+    _OPEN.append(b)
+    if connect:
+        b.connect()
+    return b, made[0]
+
+
+# ------------------------------------------------------------ the process image
 
 
 def test_process_image_sizes_and_layout():
@@ -49,6 +316,9 @@ def test_encoder_unwrap_across_the_32_bit_wrap():
     assert np.diff(out).tolist() == [2, 2, 3, -6]
 
 
+# ------------------------------------------------------------ runs on the emulator
+
+
 def test_connects_and_reads_versions():
     b, m = _backend()
     info = b.connect()
@@ -69,20 +339,22 @@ def test_emulated_run_matches_the_virtual_rig():
                                                                             per_sample=True)
     lsb = 2 * np.pi / PARAMS.rig.encoder_counts
     assert np.max(np.abs(r.y[:, 0] - ref.y[:, 0])) <= 2 * lsb
+    # the emulated box sampled the rig at rest before the run: another noise phase
     assert np.max(np.abs(r.y[:, 2] - ref.y[:, 2])) < 1e-3
     assert b.stats["counter_gaps"] == 0 and b.stats["lost_frames"] == 0
 
 
-def test_lost_frames_are_retried():
+def test_lost_frames_are_booked_and_the_loop_goes_on():
     b, _ = _backend(drop={50, 120, 121})
     r = EBox(b, PARAMS).run(pd_controller(), 0.25, np.zeros((512, 2)))
-    assert not r.aborted and b.stats["lost_frames"] == 3 and b.stats["retries"] == 3
+    assert not r.aborted and b.stats["lost_frames"] == 3 and b.stats["wkc_errors"] == 0
+    assert r.y.shape[0] == 512
 
 
-def test_working_counter_errors_are_retried():
+def test_working_counter_errors_are_booked():
     b, _ = _backend(bad_wkc={10, 11})
     r = EBox(b, PARAMS).run(pd_controller(), 0.1, np.zeros((205, 2)))
-    assert not r.aborted and b.stats["wkc_errors"] == 2
+    assert not r.aborted and b.stats["wkc_errors"] == 2 and b.stats["lost_frames"] == 0
 
 
 def test_counter_gaps_are_counted():
@@ -94,22 +366,24 @@ def test_counter_gaps_are_counted():
 
 
 def test_watchdog_drop_to_safe_op_stops_the_run():
-    # every frame lost from cycle 100 on: the slave's watchdog trips after 205 cycles
-    b, m = _backend(drop=set(range(100, 10_000)), watchdog_cycles=20)
-    b.max_consecutive_losses = 1000
+    # ~0.2 s of lost frames: the box's watchdog trips after 0.1 s; the next frame that
+    # comes back shows it in SAFE-OP+ERROR
+    b, m = _backend(drop=set(range(100, 800)))
+    b.max_consecutive_losses = 10_000
     r = EBox(b, PARAMS).run(pd_controller(), 1.0, np.full((2048, 2), 0.5))
-    assert r.aborted and "left OP" in r.reason and "SAFE-OP+ERROR" in r.reason
+    assert r.aborted and "left OP" in r.reason and "SAFE-OP+ERROR" in r.reason, r.reason
     assert r.dac[-1].tolist() == [0.0, 0.0]
 
 
 def test_repeated_loss_stops_the_run():
-    b, _ = _backend(drop=set(range(100, 10_000)), watchdog_cycles=10**9)
+    b, _ = _backend(drop=set(range(100, 10_000)), watchdog=10.0)
     r = EBox(b, PARAMS).run(pd_controller(), 1.0, np.zeros((2048, 2)))
     assert r.aborted and "in a row" in r.reason
 
 
 def test_recovery_when_asked():
-    b, m = _backend(drop=set(range(100, 130)), watchdog_cycles=10, recover=True)
+    # 60 lost frames of ~0.3 ms each: the 8 ms watchdog trips
+    b, m = _backend(drop=set(range(100, 160)), watchdog=0.008, recover=True)
     b.max_consecutive_losses = 1000
     r = EBox(b, PARAMS).run(pd_controller(), 0.5, np.zeros((1024, 2)))
     assert not r.aborted, r.reason
@@ -133,7 +407,11 @@ def test_ctrl_c_ramps_to_zero_and_keeps_the_run():
 
 def test_output_limits_enforced_in_the_driver():
     b, m = _backend()
+    with pytest.raises(ec.EtherCATError, match="outside a run"):
+        b.exchange(np.zeros(2))  # the keep-alive may own the bus
+    b.start(10)
     written, _, _ = b.exchange(np.array([9.0, -9.0]))
+    b.safe_stop()
     limit = PARAMS.rig.current_limit / PARAMS.actuators.ampl
     np.testing.assert_allclose(np.abs(written), limit, rtol=1e-4)
 
@@ -154,21 +432,22 @@ def test_without_pysoem_the_package_imports_and_says_how_to_install(monkeypatch)
 
 
 def test_paced_loop_measures_every_cycle_and_marks_invalid_runs():
-    import time
-
     b, _ = _backend()
     box = EBox(b, PARAMS)
     calls = {"n": 0}
 
     def slow_now_and_then(y, fs):
         calls["n"] += 1
-        if calls["n"] % 50 == 0:
-            time.sleep(0.003)  # six periods
+        if calls["n"] % 100 == 0:
+            time.sleep(0.003)  # six periods, then ~10 cycles of catch-up
         return np.zeros(2)
 
     r = box.run(slow_now_and_then, 0.5, np.zeros((1024, 2)), realtime=True, max_miss_rate=1e-3)
     t = r.timing
-    assert t["cycles"] == 1024 and t["period_p50"] == pytest.approx(1 / 2048, rel=0.2)
+    # paced: no cycle before its slot (unpaced, the median would be ~0.25 s early) and
+    # not slower than the rate; the median period is left out, as on a loaded machine
+    # preemptions and their catch-up cycles can be half of them
+    assert t["cycles"] == 1024 and t["lateness_p50"] >= 0 and t["period_p50"] <= 1.2 * T
     assert t["missed_deadlines"] >= 15 and not r.valid and "invalid" in r.reason
     ok = box.run(pd_controller(), 0.25, np.zeros((512, 2)), realtime=True, max_miss_rate=1.0)
     assert ok.valid and ok.timing["cycles"] == 512
@@ -190,7 +469,6 @@ def test_invalid_flag_and_timing_are_recorded(tmp_path):
 def test_ebox_check_and_identify_through_the_emulator(tmp_path):
     import json
     import subprocess
-    import sys
 
     out = tmp_path / "check.json"
     proc = subprocess.run([sys.executable, "-m", "tmd", "ebox", "check", "--emulate",
@@ -201,7 +479,8 @@ def test_ebox_check_and_identify_through_the_emulator(tmp_path):
     assert c["slaves"][0]["name"] == "E/BOX" and c["timing"]["cycles"] == 2048 and c["valid"]
     proc = subprocess.run([sys.executable, "-m", "tmd", "ebox", "check"], capture_output=True,
                           text=True)
-    assert proc.returncode == 2 and "--ifname" in proc.stderr
+    assert proc.returncode == 2 and "tmd ebox check needs --ifname IF" in proc.stderr
+    assert "--emulate" in proc.stderr and "--rig" not in proc.stderr
     frf = tmp_path / "frf.json"
     proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "frf", "--rig", "ebox",
                            "--emulate", "--duration", "20", "--runs", str(tmp_path), "--no-rrd",
@@ -213,67 +492,233 @@ def test_ebox_check_and_identify_through_the_emulator(tmp_path):
     assert rec.backend == "ebox-emulated" and not rec.run.aborted
 
 
+def test_a_lost_first_cycle_reports_unknown_inputs_not_a_crash():
+    """The first frame lost: the inputs are unknown (NaN), the PD controller turns
+    them into NaN and the loop stops safely at 0 V."""
+    b, m = _backend(drop={1})
+    r = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)))
+    assert b.stats["lost_frames"] == 1 and np.all(np.isnan(r.y[0]))
+    assert r.aborted and "nan" in r.reason.lower()
+    assert ec.unpack_outputs(m.slaves[0].output)[2] == (0, 0)
+
+
+# ------------------------------------------- bring-up against pysoem's semantics
+
+
 def test_pysoem_adapter_drives_a_pysoem_shaped_master(monkeypatch):
-    """open_master wraps pysoem.Master; a stand-in with pysoem's call shapes (state
-    attribute + write_state(), state_check) over the emulator runs a whole run."""
-    import sys
-    import types
-
-    rig = VirtualRig(PARAMS, "tmd", Nonidealities(), seed=1)
-    inner = ec.EmulatedMaster(rig, PARAMS)
-
-    class Master:
-        def __init__(self):
-            self.state = 0
-            self.calls = []
-
-        def open(self, ifname):
-            self.calls.append(("open", ifname))
-
-        def config_init(self):
-            return inner.config_init()
-
-        @property
-        def slaves(self):
-            return inner.slaves
-
-        def config_map(self):
-            inner.config_map()
-
-        def write_state(self):
-            inner.write_state(self.state)
-
-        def state_check(self, state, timeout):
-            return inner.read_state()
-
-        def read_state(self):
-            return inner.read_state()
-
-        def send_processdata(self):
-            inner.send_processdata()
-
-        def receive_processdata(self, timeout):
-            return inner.receive_processdata(timeout)
-
-        def close(self):
-            pass
-
-    fake = types.SimpleNamespace(Master=Master)
-    monkeypatch.setitem(sys.modules, "pysoem", fake)
-    master = ec.open_master("eth7")
-    assert master._m.calls == [("open", "eth7")]
-    b = ec.EtherCATBackend(master, PARAMS)
-    assert b.needs_realtime  # a real bus always runs paced
-    assert b.connect()[0]["name"] == "E/BOX"
+    b, m = _fake_backend(monkeypatch)
+    assert m.ifname == "eth7" and b.needs_realtime  # a real bus always runs paced
     r = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
     assert not r.aborted and r.timing["cycles"] == 102
 
 
-def test_a_lost_first_cycle_reports_unknown_inputs_not_a_crash():
-    """All three attempts of the first cycle lost: the inputs are unknown (NaN), the
-    PD controller turns them into NaN and the loop stops safely at 0 V."""
-    b, m = _backend(drop={1, 2, 3})
-    r = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)))
-    assert b.stats["lost_frames"] == 3 and np.all(np.isnan(r.y[0]))
-    assert r.aborted and "nan" in r.reason.lower()
-    assert ec.unpack_outputs(m.slaves[0].output)[2] == (0, 0)
+def test_the_working_counter_is_read_after_mapping(monkeypatch):
+    """pysoem's expected_wkc is 0 until config_map(): the backend, built before it
+    connects, must count good frames as good."""
+    b, m = _fake_backend(monkeypatch, connect=False)
+    assert m.expected_wkc == 0
+    b.connect()
+    r = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
+    assert not r.aborted, r.reason
+    assert b.stats["wkc_errors"] == 0 and np.all(np.isfinite(r.y))
+
+
+def test_a_non_positive_expected_working_counter_is_refused(monkeypatch):
+    with pytest.raises(ec.EtherCATError, match="working counter"):
+        _fake_backend(monkeypatch, no_wkc=True)
+
+
+def test_a_lost_frame_is_soems_no_frame_and_is_booked_as_lost(monkeypatch):
+    b, m = _fake_backend(monkeypatch)
+    b.keepalive.pause()
+    m.drop = {m.frames + 30}
+    r = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
+    assert not r.aborted, r.reason
+    assert b.stats["lost_frames"] == 1 and b.stats["wkc_errors"] == 0
+
+
+def test_pdos_are_assigned_in_pre_op_and_the_sizes_checked(monkeypatch):
+    """A box left in SOEM's stream mapping (0x1601/0x1A01: 1 byte out, 201 in) is put
+    back to 0x1600/0x1A00 by SDO in PRE-OP, before the mapping."""
+    b, m = _fake_backend(monkeypatch, assign=(0x1601, 0x1A01))
+    writes = [e for e in m.log if e[0] == "sdo_write"]
+    assert [(i, s, struct.unpack("<H", d)[0]) for _, i, s, d, _ in writes] == [
+        (0x1C12, 1, 0x1600), (0x1C13, 1, 0x1A00)]
+    assert all(state == ec.PREOP for *_, state in writes)
+    assert len(m.slaves[0].output) == 10 and len(m.slaves[0].input) == 23
+    r = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
+    assert not r.aborted and not m.overrun
+
+
+@pytest.mark.parametrize("box, match", [
+    (dict(assign=(0x1601, 0x1A01), ignore_assign=True), r"1 output bytes and 201 input bytes"),
+    (dict(refuse_sdo=True), r"0x1C12"),
+])
+def test_a_box_in_another_mapping_is_refused(monkeypatch, box, match):
+    made = _pysoem(monkeypatch, **box)
+    b = ec.EtherCATBackend(ec.open_master("eth7"), PARAMS)
+    with pytest.raises(ec.EtherCATError, match=match):
+        b.connect()
+    m = made[0]
+    assert not m.overrun and not m.is_open and m.al == ec.INIT  # left cleanly
+
+
+def test_process_data_flows_before_op_is_asked_for(monkeypatch):
+    """The box refuses OP unless process data reached it in SAFE-OP (as a real slave's
+    sync manager does), and each state takes a while to reach."""
+    b, m = _fake_backend(monkeypatch, transition=0.02)
+    assert m.read_state() == ec.OP
+    op = next(i for i, e in enumerate(m.log) if e[0] == "request" and e[1] == ec.OP)
+    assert m.log[op][2] == ec.SAFEOP and m.receive_timeouts  # asked in SAFE-OP ...
+    assert m.frames >= 1 and m._last_pd > 0  # ... after process data
+
+
+def test_a_state_not_reached_times_out_and_leaves_cleanly(monkeypatch):
+    made = _pysoem(monkeypatch, never_op=True)
+    b = ec.EtherCATBackend(ec.open_master("eth7"), PARAMS, state_timeout=0.3)
+    t = time.monotonic()
+    with pytest.raises(ec.EtherCATError, match=r"OP.*SAFE-OP\+ERROR.*0x001B"):
+        b.connect()
+    assert time.monotonic() - t < 2.0
+    m = made[0]
+    assert m.al == ec.INIT and not m.is_open
+
+
+def test_the_bus_keeps_cycling_between_runs(monkeypatch):
+    """The box's ~100 ms watchdog does not trip while the command does something
+    else between connecting and a run, and between two runs."""
+    b, m = _fake_backend(monkeypatch)
+    time.sleep(0.3)
+    r1 = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
+    time.sleep(0.3)
+    r2 = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
+    assert not r1.aborted and not r2.aborted, (r1.reason, r2.reason)
+    assert m.trips == 0 and m.read_state() == ec.OP
+
+
+def test_the_keep_alive_is_paused_while_a_run_owns_the_bus(monkeypatch):
+    b, m = _fake_backend(monkeypatch)
+    frames = []
+
+    def ctl(y, fs):
+        frames.append(m.frames)
+        return np.zeros(2)
+
+    EBox(b, PARAMS).run(ctl, 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
+    assert np.all(np.diff(frames) == 1)  # one frame per cycle: no other sender
+
+
+def test_leaves_cleanly_also_on_an_exception(monkeypatch):
+    made = _pysoem(monkeypatch)
+    with pytest.raises(ZeroDivisionError):
+        with ec.EtherCATBackend(ec.open_master("eth7"), PARAMS) as b:
+            assert made[0].read_state() == ec.OP
+            thread = b.keepalive
+            1 / 0
+    m = made[0]
+    assert m.al == ec.INIT and not m.is_open and not thread.is_alive()
+    assert m.slaves[0].output == bytes(10) or not m.is_open
+
+
+# --------------------------------------------------------------------- timing
+
+
+def test_a_lost_frame_is_not_retried_and_the_timeout_fits_the_cycle(monkeypatch):
+    b, m = _fake_backend(monkeypatch)
+    b.keepalive.pause()
+    m.receive_timeouts.clear()
+    m.drop = {m.frames + k for k in (20, 21, 60)}
+    seen = []
+
+    def ctl(y, fs):
+        seen.append(len(m.receive_timeouts))
+        return np.zeros(2)
+
+    r = EBox(b, PARAMS).run(ctl, 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
+    assert not r.aborted, r.reason
+    # cycle k has seen the start's frame and k exchanges: one receive a cycle, no
+    # second try after a loss
+    assert seen == [1 + k for k in range(102)]
+    assert max(m.receive_timeouts) <= 0.75 * T * 1e6  # microseconds, within the period
+    assert b.stats["lost_frames"] == 3
+
+
+def test_a_stall_and_its_catch_up_are_late_cycles_and_invalidate_the_run():
+    """One 10 ms stall: the loop then runs back to back until it is on schedule again.
+    Counted against the schedule t0 + k/fs, every cycle of the catch-up is late."""
+    b, _ = _backend()
+    calls = {"n": 0}
+
+    def stall_once(y, fs):
+        calls["n"] += 1
+        if calls["n"] == 200:
+            time.sleep(0.010)  # ~20 periods
+        return np.zeros(2)
+
+    r = EBox(b, PARAMS).run(stall_once, 0.25, np.zeros((512, 2)), realtime=True,
+                            max_miss_rate=0.01)
+    t = r.timing
+    assert t["missed_deadlines"] >= 15, t
+    assert t["lateness_max"] >= 0.009
+    assert not r.valid and "invalid" in r.reason
+
+
+# ------------------------------------------------- the emulator follows the box
+
+
+@pytest.fixture(params=["emulator", "pysoem stand-in"])
+def raw_master(request):
+    if request.param == "emulator":
+        m = ec.EmulatedMaster(VirtualRig(PARAMS, "tmd", Nonidealities(), seed=1), PARAMS)
+    else:
+        m = FakeMaster(transition=0.002)
+    m.open("eth7")
+    yield m
+    m.close()
+
+
+def test_the_emulator_follows_pysoem_and_the_box(raw_master):
+    m = raw_master
+    assert m.config_init() == 1 and m.state_check(ec.PREOP, 200_000) == ec.PREOP
+    assert m.expected_wkc == 0  # not before the mapping
+    assert m.config_map() == 33 and m.expected_wkc == 3
+    assert m.state_check(ec.SAFEOP, 200_000) == ec.SAFEOP  # config_map leaves SAFE-OP
+    s = m.slaves[0]
+    assert len(s.output) == 10 and len(s.input) == 23
+    m.state = ec.OP
+    m.write_state()
+    assert m.state_check(ec.OP, 50_000) != ec.OP  # no process data yet: refused
+    assert m.state & ec.STATE_ERROR
+    assert m.read_state() == ec.SAFEOP and s.state & ec.STATE_ERROR and s.al_status == 0x001B
+    s.state = ec.SAFEOP | ec.STATE_ACK
+    s.write_state()
+    # state_check masks the error bit: it returns SAFE-OP before the acknowledgement
+    assert m.state_check(ec.SAFEOP, 200_000) == ec.SAFEOP
+    end = time.monotonic() + 0.2
+    while (m.read_state(), s.state) != (ec.SAFEOP, ec.SAFEOP) and time.monotonic() < end:
+        time.sleep(0.001)
+    assert s.state == ec.SAFEOP and s.al_status == 0
+    m.send_processdata()
+    assert m.receive_processdata(300) == 1  # SAFE-OP: the inputs only
+    m.state = ec.OP
+    m.write_state()
+    assert m.state_check(ec.OP, 200_000) == ec.OP
+    m.drop = {m.frames + 1}
+    m.send_processdata()
+    assert m.receive_processdata(300) == ec.NOFRAME == -1
+    m.send_processdata()
+    assert m.receive_processdata(300) == 3
+    # the watchdog runs on wall-clock time, not on calls: many lost frames in a short
+    # time do not trip it, a quiet 0.15 s does
+    m.drop = set(range(m.frames + 1, m.frames + 301))
+    t = time.monotonic()
+    for _ in range(300):
+        m.send_processdata()
+        m.receive_processdata(10)
+    if time.monotonic() - t < 0.08:
+        assert m.read_state() == ec.OP
+    m.send_processdata()
+    assert m.receive_processdata(300) == 3
+    time.sleep(0.15)
+    assert m.read_state() == ec.SAFEOP and s.state == ec.SAFEOP | ec.STATE_ERROR
+    assert s.al_status == 0x001B

@@ -251,7 +251,7 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
                            enumerate((("theta1", "rad"), ("theta2", "rad"), ("u_shunt", "V"),
                                       ("force", "V")))},
            "timing": run.timing, "valid": run.valid, "aborted": run.aborted,
-           "reason": run.reason}
+           "reason": run.reason, "keepalive": dict(backend.idle_stats)}
     t = run.timing
     print(f"E/BOX check on {out['interface']}: {len(slaves)} slave(s)")
     for sl in slaves:
