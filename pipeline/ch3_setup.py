@@ -25,18 +25,19 @@ FREQS = (5.0, 30.0, 70.0)
 AMPLITUDE = 1.0  # N m, T = sin(2 pi f t) (3.3.2)
 
 
-def _stage_numbers(stage: str) -> dict:
+def stage_numbers(stage: str) -> dict:
+    """The numbers another stage wrote (declare the read in pipeline/stages.mk)."""
     return json.loads((BUILD / "numbers" / f"{stage}.json").read_text())["numbers"]
 
 
 def simulation_params() -> tmd.RigParams:
     """The rig's parameters with the inferred I2 of the thesis's simulations."""
-    return tmd.load_params().replace("tmd", I2=_stage_numbers("conversions")["I2_inferred"])
+    return tmd.load_params().replace("tmd", I2=stage_numbers("conversions")["I2_inferred"])
 
 
 def chosen_protocol() -> Protocol:
     """The protocol the passive stage found to reproduce the thesis best."""
-    name = _stage_numbers("energy_passive")["protocol"]
+    name = stage_numbers("energy_passive")["protocol"]
     return Protocol.parse(name, amplitude=AMPLITUDE)
 
 

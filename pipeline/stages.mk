@@ -7,9 +7,11 @@
 #
 #   <stage>_READS := <stages whose outputs it reads>
 
-STAGES := ch2_models conversions energy_passive energy_active rig_runs rig_frf rig_torque
+STAGES := ch2_models conversions energy_passive energy_active ch4_tuning rig_runs rig_frf \
+          rig_torque
 
 energy_passive_READS := conversions
 energy_active_READS := conversions energy_passive
 rig_frf_READS := rig_runs
 rig_torque_READS := rig_runs
+ch4_tuning_READS := conversions energy_passive

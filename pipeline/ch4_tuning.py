@@ -1,0 +1,212 @@
+"""Chapter 4 and 5.2: the self-tuning TMD on the model, as the thesis ran it.
+
+Each experiment is a simulation from rest under the protocol the passive stage
+chose, with the chapter-3 parameters (the inferred I2, the rod without d2) and
+T = sin(2 pi f t) N m. Two update laws run on the same experiments from the
+same start: the printed Gauss-Newton law (4.3-4.10, its settings of 4.2) and
+the trust-region Newton maximizer of `tmd.tuning`. The criterion is (4.1),
+the controller's booked power over the input power (`mean`).
+
+- Figs 4.3, 4.5, 4.7: Kp2, D2 and J per iteration at 5, 30 and 70 Hz;
+- Figs 4.4, 4.6, 4.8: theta1 with the tuned TMD and without it;
+- Figs 5.2, 5.3: 5.2's simulation with the rod's damping d2 = 5e-5: tuning on
+  the total energy (5.2) against the controller's part alone (5.1).
+
+Every set is checked by `tmd.tuning.Safety` before it is simulated: the
+stability margins and the sampled loop with the E-box's delay of the real rig,
+and the amplifiers' current limit at a disturbance of half their range (the
+model's 1 N m is far beyond the rig, and the criteria do not depend on the
+amplitude).
+"""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from tmd import tuning
+from tmd.simulate import discretize, simulate, tmd_matrices
+
+from .ch3_setup import (AMPLITUDE, FREQS, chosen_protocol, published, simulation_params,
+                        stage_numbers)
+from .stage import Context, run_stage
+
+ITERATIONS = 15
+CRITERION = "mean"  # (4.1): the controller's booked dissipation over the input energy
+FIG = {5.0: ("fig-4-3", "fig-4-4"), 30.0: ("fig-4-5", "fig-4-6"), 70.0: ("fig-4-7", "fig-4-8")}
+PUBLISHED = {5.0: ("ch4.kp_5hz", "ch4.d2_5hz"), 30.0: ("ch4.kp_30hz", "ch4.d2_30hz"),
+             70.0: ("ch4.kp_70hz", "ch4.d2_70hz")}
+RESPONSE_SECONDS = 2.0  # of theta1 shown in Figs 4.4-4.8
+F_52 = 30.0  # 5.2 states no frequency; its rms of 0.012 rad matches the 30 Hz cases of 4.3
+D2_ROD = 5e-5  # N m s/rad, the rod's damping identified in 2.3.4 (5.2)
+
+
+def _safety(params, f, d2):
+    limit = min(params.ebox.dac_range, params.rig.current_limit / params.actuators.ampl)
+    return tuning.Safety(params, f, 0.5 * limit, d2=d2, I2=params.tmd.I2)
+
+
+def _theta1(params, proto, f, point, d2, seconds):
+    """theta1(t) from rest with the TMD at `point` (None: without the TMD) [rad]."""
+    t, g = params.tmd, params.gain
+    fs = proto.sample_rate
+    if point is None:
+        A, B = tmd_matrices(t.I1, t.I2, t.k1, t.d1, 0.0, 0.0)
+    else:
+        A, B = tmd_matrices(t.I1, t.I2, t.k1, t.d1, t.k_rod, d2, point.Kp2 * g, point.D2 * g)
+    Ad, Bd = discretize(A, B, 1.0 / fs)
+    n = int(round(seconds * fs))
+    u = proto.amplitude * np.sin(2 * np.pi * f * (np.arange(n) + 0.5) / fs)
+    return np.arange(n) / fs, simulate(Ad, Bd, u)
+
+
+def _trajectory_figure(ctx, stem, f, results, pub):
+    fig, axs = plt.subplots(3, 1, sharex=True, figsize=(6.4, 7.0))
+    for (name, r), style in zip(results.items(), ("o-", "s--")):
+        it = np.arange(len(r.iterations))
+        axs[0].plot(it, [x["Kp2"] for x in r.iterations], style, ms=3, label=name)
+        axs[1].plot(it, [x["D2"] for x in r.iterations], style, ms=3, label=name)
+        axs[2].plot(it, [x["J"] for x in r.iterations], style, ms=3, label=name)
+    axs[0].axhline(pub[0], color="r", ls=":", lw=1, label="thesis, tuned")
+    axs[1].axhline(pub[1], color="r", ls=":", lw=1, label="thesis, tuned")
+    axs[0].set_ylabel(r"$K_{p2}$ [V/rad]")
+    axs[1].set_ylabel(r"$D_2$ [V s/rad]")
+    axs[1].set_yscale("log")
+    axs[2].set_ylabel("J (4.1) [-]")
+    axs[2].set_xlabel("iteration")
+    axs[0].set_title(f"Self-tuning at {f:g} Hz on the model: Kp2, D2 and J per iteration")
+    axs[0].legend(fontsize=7)
+    fig.tight_layout()
+    ctx.savefig(fig, stem)
+
+
+def chapter4(ctx, params, proto):
+    for f in FREQS:
+        tag = f"{f:g}hz"
+        ex = tuning.ModelExperiment(params, f, proto, CRITERION, d2=0.0)
+        safety = _safety(params, f, 0.0)
+        start = tuning.default_start(params, f, safety=safety)
+        results = {"printed law (4.3-4.10)": tuning.tune(ex, safety, method="thesis",
+                                                          start=start, iterations=ITERATIONS),
+                   "trust-region Newton": tuning.tune(ex, safety, method="newton", start=start,
+                                                      iterations=ITERATIONS)}
+        th, nw = results.values()
+        pub = published(*PUBLISHED[f])
+        _trajectory_figure(ctx, FIG[f][0], f, results, pub)
+        ctx.number(f"start_Kp2_{tag}", start.Kp2)
+        ctx.number(f"start_D2_{tag}", start.D2)
+        for name, r in (("thesis", th), ("newton", nw)):
+            ctx.number(f"{name}_Kp2_{tag}", r.point.Kp2)
+            ctx.number(f"{name}_D2_{tag}", r.point.D2)
+            ctx.number(f"{name}_J_{tag}", r.J)
+            ctx.number(f"{name}_stop_{tag}", r.stop_reason)
+            ctx.number(f"{name}_iterations_{tag}", len(r.iterations))
+            ctx.number(f"{name}_experiments_{tag}", len(r.experiments))
+        ctx.number(f"thesis_J_start_{tag}", th.iterations[0]["J"])
+        ctx.number(f"newton_k_eff_{tag}", nw.k_eff)
+        ctx.number(f"newton_d_eff_{tag}", nw.d_eff)
+        # the thesis's own tuned gains, simulated here
+        pk, pd = pub
+        at_pub = ex.measure([tuning.Point(pk, pd)])[0]
+        ctx.number(f"J_at_published_{tag}", at_pub.J)
+        ctx.number(f"published_safe_{tag}", not safety.check(tuning.Point(pk, pd)))
+
+        t, x_tmd = _theta1(params, proto, f, nw.point, 0.0, proto.duration)
+        _, x_none = _theta1(params, proto, f, None, 0.0, proto.duration)
+        rms_tmd, rms_none = nw.rms_theta1, ex.without_tmd()  # over the whole run
+        ctx.number(f"rms_tmd_{tag}", rms_tmd)
+        ctx.number(f"rms_none_{tag}", rms_none)
+        ctx.number(f"reduction_{tag}", 100 * (1 - rms_tmd / rms_none))
+        show = t >= proto.duration - RESPONSE_SECONDS
+        fig, ax = plt.subplots(figsize=(6.4, 3.6))
+        ax.plot(t[show], x_none[show, 0], lw=0.8, label=f"without TMD, rms {rms_none:.3g} rad")
+        ax.plot(t[show], x_tmd[show, 0], lw=0.8,
+                label=f"tuned TMD (Newton), rms {rms_tmd:.3g} rad")
+        ax.set_xlabel("t [s]")
+        ax.set_ylabel(r"$\theta_1$ [rad]")
+        ax.set_title(f"Payload at {f:g} Hz, last {RESPONSE_SECONDS:g} s of the {proto.name} run "
+                     f"(rms over the whole run)")
+        ax.legend(fontsize=7, loc="upper right")
+        fig.tight_layout()
+        ctx.savefig(fig, FIG[f][1])
+    # 4.3: the tuned damping at 70 Hz against the passive grid's optimum of 3.3 (its 14 %)
+    d_grid = stage_numbers("energy_passive")["grid_d_opt_70hz"]
+    d_tuned = ctx.numbers["newton_d_eff_70hz"]
+    ctx.number("damping_difference_70hz", 100 * (d_tuned - d_grid) / d_tuned)
+    ctx.number("delta_kp", tuning.ThesisSettings().delta_kp)
+    ctx.number("delta_d2", tuning.ThesisSettings().delta_d2)
+    ctx.number("gamma_k", tuning.ThesisSettings().gamma_k)
+    ctx.number("gamma_d", tuning.ThesisSettings().gamma_d)
+
+
+def section52(ctx, params, proto):
+    """5.2: with the rod's own damping, tuning on the total energy or on the controller's
+    part alone."""
+    f = F_52
+    safety = _safety(params, f, D2_ROD)
+    start = tuning.default_start(params, f, safety=safety)
+    res = {}
+    for crit in ("total", "partial"):
+        ex = tuning.ModelExperiment(params, f, proto, crit, d2=D2_ROD)
+        res[crit] = tuning.tune(ex, safety, method="newton", start=start, iterations=ITERATIONS)
+    both = tuning.ModelExperiment(params, f, proto, "total", d2=D2_ROD)
+    fig, axs = plt.subplots(1, 3, figsize=(12, 3.8))
+    for crit, style in zip(res, ("o-", "s--")):
+        r = res[crit]
+        pts = [tuning.Point(x["Kp2"], x["D2"]) for x in r.iterations]
+        m = both.measure(pts)  # both energies at each iterate
+        it = np.arange(len(pts))
+        axs[0].plot(it, [mm.criteria["J_total"] for mm in m], style, ms=3,
+                    label=f"tuned on {crit}: total (5.2)")
+        part = [mm.criteria["J_ctrl_mean"] for mm in m]
+        axs[0].plot(it, part, style, ms=3, alpha=0.5,
+                    label=f"tuned on {crit}: controller's part (5.1)")
+        ctx.number(f"{crit}_controller_peak_iteration", int(np.argmax(part)))
+        axs[1].plot(it, [p.Kp2 for p in pts], style, ms=3, label=f"tuned on {crit}")
+        axs[2].plot(it, [p.D2 for p in pts], style, ms=3, label=f"tuned on {crit}")
+        ctx.number(f"{crit}_Kp2", r.point.Kp2)
+        ctx.number(f"{crit}_D2", r.point.D2)
+        ctx.number(f"{crit}_iterations", len(r.iterations))
+        ctx.number(f"{crit}_stop", r.stop_reason)
+        # iterations until the criterion is within 1 % of its final value
+        J = np.array([x["J"] for x in r.iterations])
+        ctx.number(f"{crit}_iterations_to_1pct", int(np.argmax(J >= J[-1] - 0.01 * abs(J[-1]))))
+    axs[0].set_ylabel("energy over the input energy [-]")
+    axs[0].set_title(f"5.2 at {f:g} Hz, d2 = {D2_ROD:g} N m s/rad", fontsize=9)
+    axs[1].set_ylabel(r"$K_{p2}$ [V/rad]")
+    axs[2].set_ylabel(r"$D_2$ [V s/rad]")
+    axs[2].set_yscale("log")
+    axs[1].set_title("PD settings per iteration", fontsize=9)
+    for ax in axs:
+        ax.set_xlabel("iteration")
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    ctx.savefig(fig, "fig-5-2")
+
+    fig, axs = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for ax, crit in zip(axs, res):
+        t, x = _theta1(params, proto, f, res[crit].point, D2_ROD, proto.duration)
+        rms = res[crit].rms_theta1  # over the whole run, as the tuner measured it
+        ctx.number(f"rms_{crit}", rms)
+        show = t >= proto.duration - 0.2
+        ax.plot(t[show], x[show, 0], lw=0.8, label=r"$\theta_1$")
+        ax.plot(t[show], x[show, 1], lw=0.8, label=r"$\theta_2$")
+        ax.set_title(f"tuned on the {crit} energy: rms $\\theta_1$ {rms:.3g} rad", fontsize=9)
+        ax.set_xlabel("t [s]")
+    axs[0].set_ylabel("angle [rad]")
+    axs[0].legend(fontsize=7)
+    fig.tight_layout()
+    ctx.savefig(fig, "fig-5-3")
+
+
+def main(ctx: Context) -> None:
+    params = simulation_params()
+    proto = chosen_protocol()
+    assert proto.amplitude == AMPLITUDE
+    ctx.number("protocol", proto.name)
+    chapter4(ctx, params, proto)
+    section52(ctx, params, proto)
+
+
+if __name__ == "__main__":
+    run_stage("ch4_tuning", main)
