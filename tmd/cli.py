@@ -134,10 +134,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     t = params.tmd
     k_rod = t.k_rod if args.k_rod is None else args.k_rod
     d2 = t.d2 if args.d2 is None else args.d2
-    if args.disturbance is not None and not (math.isfinite(args.disturbance)
-                                             and args.disturbance > 0):
-        raise tuning.TuningError(f"--disturbance must be a positive amplitude [V], got "
-                                 f"{args.disturbance!r}")
+    for name in ("disturbance", "window", "settle_max", "max_seconds"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise tuning.TuningError(f"--{name.replace('_', '-')} must be positive, got {v!r}")
     limit = min(params.ebox.dac_range, params.rig.current_limit / params.actuators.ampl)
     disturbance = 0.5 * limit if args.disturbance is None else args.disturbance
     start = None
@@ -146,51 +146,97 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             raise tuning.TuningError(f"--start: Kp2 and D2 must be finite, got {args.start}")
         start = tuning.Point(*args.start)
     safety = tuning.Safety(params, args.freq, disturbance, k_rod=k_rod, d2=d2)
-    if args.rig == "model":
-        try:
-            # the disturbance torque of the model is the one the DAC would make: T = ampl Ke U
-            proto = Protocol.parse(args.protocol, amplitude=params.gain * disturbance,
-                                   sample_rate=fs)
-        except ValueError as exc:
-            raise tuning.TuningError(f"--protocol: {exc}") from None
-        experiment = tuning.ModelExperiment(params, args.freq, proto, args.criterion,
-                                            k_rod=k_rod, d2=d2)
-    else:
-        raise tuning.TuningError(f"--rig {args.rig}: the machine-in-the-loop runner is not "
-                                 f"built yet; use --rig model")
+    try:
+        proto = Protocol.parse(args.protocol if args.rig == "model" else "steady",
+                               amplitude=params.gain * disturbance, sample_rate=fs)
+    except ValueError as exc:
+        raise tuning.TuningError(f"--protocol: {exc}") from None
+    if args.rig != "model":
+        if k_rod != t.k_rod:
+            raise tuning.TuningError("--k-rod: the rod of a rig is the rig's own (tmd.toml)")
+        _runs_dir(args)
+    tag = f"tune-{args.method}-{args.criterion}-{args.freq:g}hz"
+    log = None
+    if args.rrd is not None or args.live:
+        from .rerun_log import TuningLog
+
+        rrd = Path(args.rrd) if args.rrd else Path(args.runs) / f"{tag}.rrd"
+        log = TuningLog(rrd, live=args.live, name=tag)
     bar = tqdm.tqdm(total=args.iterations, unit="it", desc=f"tune {args.method} {args.freq:g} Hz",
                     disable=not sys.stderr.isatty() or str(args.json) == "-", leave=False)
 
     def progress(rec):
         bar.update(1)
         bar.set_postfix(Kp2=f"{rec['Kp2']:.4g}", D2=f"{rec['D2']:.3g}", J=f"{rec['J']:.5g}")
+        if log is not None:
+            log.iteration(rec)
 
+    extra: dict = {}
     try:
-        res = tuning.tune(experiment, safety, method=args.method, start=start,
-                          iterations=args.iterations, progress=progress)
+        if args.rig == "model":
+            experiment = tuning.ModelExperiment(params, args.freq, proto, args.criterion,
+                                                k_rod=k_rod, d2=d2)
+            res = tuning.tune(experiment, safety, method=args.method, start=start,
+                              iterations=args.iterations, progress=progress)
+            key = experiment.key
+            extra["rms_theta1_without_tmd"] = experiment.without_tmd()
+        else:
+            from .tuning_rig import RigExperiment
+
+            backend, label, where, nonideal = _open_rig(args, params, {"config": "tmd"})
+            experiment = RigExperiment(
+                params, backend, args.freq, args.criterion, disturbance_V=disturbance,
+                window=args.window, settle_max=args.settle_max, max_seconds=args.max_seconds,
+                realtime=args.realtime, d2=d2,
+                observer=None if log is None else log.experiment)
+            with experiment:
+                off = experiment.controller_off()
+                res = tuning.tune(experiment, safety, method=args.method, start=start,
+                                  iterations=args.iterations, progress=progress,
+                                  newton=tuning.NewtonSettings.for_rig())
+            key = experiment.key
+            run = experiment.run
+            settings = {"kind": "tune", "freq_hz": args.freq, "method": args.method,
+                        "criterion": key, "disturbance_V": disturbance,
+                        **experiment.describe(), "schedule": experiment.loop.schedule,
+                        "windows": experiment.windows, "stop_reason": res.stop_reason,
+                        "result": {"Kp2": res.point.Kp2, "D2": res.point.D2, "J": res.J}}
+            path = _save(args, params, tag, where, run, experiment=plain(settings),
+                         controller={"type": "pd", "K1": params.payload.K1,
+                                     "D1": params.payload.D1, "Kp2": "tuned", "D2": "tuned"},
+                         label=label, nonideal=nonideal)
+            extra.update(run=str(path), backend=label, controller_off=off.as_dict(),
+                         rms_theta1_controller_off=off.rms_theta1, rig=experiment.describe(),
+                         run_valid=run.valid, run_reason=run.reason)
+    except BaseException:
+        if log is not None:
+            log.abandon()
+        raise
     finally:
         bar.close()
-    key = study.criterion_key(args.criterion)
-    # the grid optimum of the same criterion over the safe sets, for comparison
+    # the model's grid optimum of the same criterion over the safe sets, for comparison
+    mkey = study.criterion_key(args.criterion)
     kp_ax, D_ax = study.default_active_axes(params, args.freq, 61)
-    grid = study.active_study(params, args.freq, experiment.protocol, kp_ax, D_ax, k_rod=k_rod,
-                              d2=d2, criterion=key)
+    grid = study.active_study(params, args.freq, proto, kp_ax, D_ax, k_rod=k_rod, d2=d2,
+                              criterion=mkey)
     KP, DD = np.meshgrid(kp_ax, D_ax, indexing="ij")
     grid.maps["stable"] = grid.maps["stable"] & safety.safe(KP, DD)
     opt, low = grid.optimum(), grid.min_rms()
+    cols = ("Kp2", "D2", "k_eff", "d_eff", mkey, "rms_theta1")
     out = {
         "freq_hz": args.freq, "params": str(params.directory), "rig": args.rig,
         "method": args.method, "criterion": key,
         "criterion_description": study.CRITERIA[args.criterion][1],
-        "protocol": experiment.protocol.as_dict(), "disturbance_V": disturbance,
-        **res.as_dict(),
-        "rms_theta1_without_tmd": experiment.without_tmd(),
-        "grid_optimum": {"Kp2": opt["Kp2"], "D2": opt["D2"], "k_eff": opt["k_eff"],
-                         "d_eff": opt["d_eff"], key: opt[key], "rms_theta1": opt["rms_theta1"]},
-        "grid_min_rms": {"Kp2": low["Kp2"], "D2": low["D2"], "k_eff": low["k_eff"],
-                         "d_eff": low["d_eff"], key: low[key], "rms_theta1": low["rms_theta1"]},
+        "protocol": proto.as_dict(), "disturbance_V": disturbance,
+        **res.as_dict(), **extra,
+        "grid_optimum": {k: opt[k] for k in cols},
+        "grid_min_rms": {k: low[k] for k in cols},
+        "model_protocol": proto.name,
         "tuned_stiffness": safety.I2 * (2 * math.pi * args.freq) ** 2,
     }
+    if log is not None:
+        out["rrd"] = str(log.close({k: v for k, v in out.items()
+                                    if k not in ("experiments", "iterations")}))
     write_json(args.json, out)
     if str(args.json) != "-":
         print(f"tune {args.method} on the {args.rig} at {args.freq:g} Hz ({key}): "
@@ -199,11 +245,13 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         print(f"  Kp2 = {res.point.Kp2:.5g} V/rad, D2 = {res.point.D2:.4g} V s/rad "
               f"(k_eff = {res.k_eff:.4g} N m/rad, d_eff = {res.d_eff:.3g} N m s/rad): "
               f"{key} = {res.J:.5g}, rms theta1 = {res.rms_theta1:.4g} rad")
-        print(f"  grid optimum: Kp2 = {opt['Kp2']:.5g}, D2 = {opt['D2']:.4g}: {key} = "
-              f"{opt[key]:.5g}, rms theta1 = {opt['rms_theta1']:.4g} rad")
-        print(f"  least payload motion on the grid: Kp2 = {low['Kp2']:.5g}, D2 = {low['D2']:.4g}: "
-              f"rms theta1 = {low['rms_theta1']:.4g} rad (without TMD "
-              f"{out['rms_theta1_without_tmd']:.4g} rad)")
+        if "run" in out:
+            print(f"  controller off: rms theta1 = {out['rms_theta1_controller_off']:.4g} rad; "
+                  f"run {out['run']}")
+        print(f"  the model ({proto.name}): grid optimum Kp2 = {opt['Kp2']:.5g}, D2 = "
+              f"{opt['D2']:.4g}: {mkey} = {opt[mkey]:.5g}, rms theta1 = "
+              f"{opt['rms_theta1']:.4g} rad; least payload motion at Kp2 = {low['Kp2']:.5g}, "
+              f"D2 = {low['D2']:.4g}: {low['rms_theta1']:.4g} rad")
     return 0 if res.stop_reason in ("converged", "iterations") else 1
 
 
@@ -271,49 +319,73 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
     return 0 if run.valid and not run.aborted else 1
 
 
-def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
-    """Run an identification experiment on a rig built with `rig_kw` and record it;
-    returns the parameters, the run, its settings, the controller and the run file.
-
-    The file is ``<name>-seed<S>[-ideal]-<backend>.h5``; if that exists, the next
-    free ``...-2.h5``, ``...-3.h5``: a recording never replaces another unless
-    --overwrite asks. The file holds the backend and when the run was recorded.
-    """
+def _open_rig(args, params, rig_kw: dict):
+    """The rig `args` ask for: the virtual rig built with `rig_kw`, or the E/BOX (real or
+    emulated over that rig). Returns the backend, its label, the file-name tag and the
+    virtual rig's non-idealities."""
     import dataclasses
     import re
 
-    from . import runs
-    from .ebox import RigLimitError
     from .virtual import Nonidealities, VirtualRig
 
-    params = load_params(args.params)
-    runs_dir = Path(args.runs)
-    if not runs_dir.is_dir():
-        raise OSError(f"the runs folder {runs_dir} does not exist")
-    if not 0 <= args.max_saturation <= 1:
-        raise RigLimitError(f"--max-saturation is a share of the samples, between 0 and 1; got "
-                            f"{args.max_saturation:g}")
     nonideal = Nonidealities()
     if args.ideal:
         nonideal = dataclasses.replace(Nonidealities.none(), internal_damping=True)
     rig = VirtualRig(params, nonideal=nonideal, seed=args.seed, **rig_kw)
-    backend, label = rig, f"virtual:{rig_kw['config']}"
-    if args.rig == "ebox":
-        backend, label = _ebox_backend(args, params, rig), (
-            "ebox-emulated" if args.emulate else f"ebox:{args.ifname}")
-    run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
-                                                max_saturation=args.max_saturation, **kwargs)
-    experiment["rig"] = rig_kw
-    where = "virtual" if args.rig == "virtual" else (
-        "ebox-emulated" if args.emulate else "ebox-" + re.sub(r"[^A-Za-z0-9_.]+", "_", args.ifname))
+    if args.rig != "ebox":
+        return rig, f"virtual:{rig_kw['config']}", "virtual", nonideal
+    backend = _ebox_backend(args, params, rig)
+    if args.emulate:
+        return backend, "ebox-emulated", "ebox-emulated", nonideal
+    return (backend, f"ebox:{args.ifname}",
+            "ebox-" + re.sub(r"[^A-Za-z0-9_.]+", "_", args.ifname), nonideal)
+
+
+def _save(args, params, name: str, where: str, run, *, experiment, controller, label,
+          nonideal):
+    """Record `run` as ``<runs>/<name>-seed<S>[-ideal]-<where>.h5`` (with its .rrd); if
+    that exists, the next free ``...-2.h5``: a recording never replaces another unless
+    --overwrite asks. Warns when the run was aborted or is not valid."""
+    from . import runs
+
     path = runs.save_run(
-        runs_dir / f"{name}-seed{args.seed}{'-ideal' if args.ideal else ''}-{where}.h5", run,
-        experiment=experiment, controller=controller, backend=label, seed=args.seed,
+        Path(args.runs) / f"{name}-seed{args.seed}{'-ideal' if args.ideal else ''}-{where}.h5",
+        run, experiment=experiment, controller=controller, backend=label, seed=args.seed,
         params=params, nonidealities=nonideal.as_dict(), rrd=not args.no_rrd,
         if_exists="replace" if args.overwrite else "number")
     if run.aborted or not run.valid:
         print(f"tmd: warning: {path}: {'aborted' if run.aborted else 'not valid'}: {run.reason}",
               file=sys.stderr)
+    return path
+
+
+def _runs_dir(args) -> Path:
+    runs_dir = Path(args.runs)
+    if not runs_dir.is_dir():
+        raise OSError(f"the runs folder {runs_dir} does not exist")
+    return runs_dir
+
+
+def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
+    """Run an identification experiment on a rig built with `rig_kw` and record it;
+    returns the parameters, the run, its settings, the controller and the run file.
+
+    The file is ``<name>-seed<S>[-ideal]-<backend>.h5`` (see :func:`_save`); it holds
+    the backend and when the run was recorded.
+    """
+    from .ebox import RigLimitError
+
+    params = load_params(args.params)
+    _runs_dir(args)
+    if not 0 <= args.max_saturation <= 1:
+        raise RigLimitError(f"--max-saturation is a share of the samples, between 0 and 1; got "
+                            f"{args.max_saturation:g}")
+    backend, label, where, nonideal = _open_rig(args, params, rig_kw)
+    run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
+                                                max_saturation=args.max_saturation, **kwargs)
+    experiment["rig"] = rig_kw
+    path = _save(args, params, name, where, run, experiment=experiment, controller=controller,
+                 label=label, nonideal=nonideal)
     return params, run, experiment, controller, path
 
 
@@ -502,7 +574,35 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rod stiffness k_rod [N m/rad] (default from tmd.toml)")
     p.add_argument("--d2", type=float, metavar="D",
                    help="rod damping d2 [N m s/rad] (default from tmd.toml)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the rig's noise")
+    p.add_argument("--seed", type=int, default=0, help="seed of the virtual rig's noise")
+    p.add_argument("--window", type=float, default=1.0, metavar="S",
+                   help="a rig: the measuring window of each experiment [s] (1, at least 10 "
+                   "periods)")
+    p.add_argument("--settle-max", type=float, default=3.0, metavar="S",
+                   help="a rig: the longest wait after a gain change [s] (3); the wait is the "
+                   "slowest mode's decay to 1 %% from the identified damping")
+    p.add_argument("--max-seconds", type=float, default=600.0, metavar="S",
+                   help="a rig: the run's planned length at most [s] (600)")
+    p.add_argument("--ifname", metavar="IF", help="--rig ebox: the E/BOX's network interface")
+    p.add_argument("--emulate", action="store_true",
+                   help="--rig ebox: the emulated E/BOX (bytes over the virtual rig)")
+    p.add_argument("--recover", action="store_true",
+                   help="--rig ebox: when the box leaves OP, acknowledge and bring it back")
+    p.add_argument("--ideal", action="store_true",
+                   help="--rig virtual: switch the rig's non-idealities off (the rod's damping "
+                   "stays)")
+    p.add_argument("--realtime", action="store_true",
+                   help="pace the virtual rig to the sample rate (the E/BOX always is)")
+    p.add_argument("--runs", default="data/runs", metavar="DIR",
+                   help="where a rig's run file goes (default data/runs)")
+    p.add_argument("--no-rrd", action="store_true", help="no .rrd beside the run file")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace a run file of the same name (default: a new name)")
+    p.add_argument("--rrd", metavar="PATH",
+                   help="log the tuning (iterations, experiments, signals) to this .rrd")
+    p.add_argument("--live", action="store_true",
+                   help="stream the tuning to a Rerun viewer on 127.0.0.1 as it runs (one is "
+                   "spawned if none is listening); the .rrd is written as well")
     p.add_argument("--json", required=True, metavar="OUT", help="output file ('-': stdout)")
     p.set_defaults(func=_cmd_tune)
 

@@ -24,12 +24,17 @@ import time
 
 import numpy as np
 
-__all__ = ["RigLimitError", "LinearController", "pd_controller", "leadlag_controller", "Run",
+__all__ = ["EndRun", "RigLimitError", "LinearController", "pd_controller", "leadlag_controller", "Run",
            "EBox", "white_noise"]
 
 #: Input channel names and units, in the order of a measurement vector y.
 INPUTS = (("theta1", "rad"), ("theta2", "rad"), ("u_shunt", "V"), ("force", "V"))
 OUTPUTS = (("dac1", "V"), ("dac2", "V"))
+
+
+class EndRun(Exception):
+    """Raised by a controller to end a run normally before its planned length (a tuner
+    that is done): the outputs are ramped to 0 V and the run is kept, not aborted."""
 
 
 class RigLimitError(ValueError):
@@ -449,7 +454,7 @@ class EBox:
         if hasattr(controller, "reset"):
             controller.reset(fs)
         y = self.backend.start(n)
-        aborted, reason = False, ""
+        aborted, ended, reason = False, False, ""
         starts = np.zeros(n) if realtime else None
         compute = np.zeros(n) if realtime else None
         t0 = time.perf_counter()
@@ -467,6 +472,10 @@ class EBox:
                 u = np.asarray(controller(y, fs), dtype=float) + exc[k]
                 if u.shape != (2,) or not np.all(np.isfinite(u)):
                     raise FloatingPointError(f"the controller returned {u!r}")
+            except EndRun as end:  # the controller is done: a normal end
+                self._ramp_down(u_last)
+                ended, reason = True, f"sample {k}: ended by the controller ({end})"
+                break
             except KeyboardInterrupt:
                 self._ramp_down(u_last)
                 aborted, reason = True, f"sample {k}: interrupted (Ctrl-C); outputs ramped to 0 V"
@@ -492,7 +501,7 @@ class EBox:
             u_last = u
         else:
             self.backend.safe_stop()
-        if aborted:
+        if aborted or ended:
             Y, U, I, exc = Y[: k + 1], U[: k + 1], I[: k + 1], exc[: k + 1]
             U[k] = 0.0
         timing = _timing(starts[: Y.shape[0]], compute[: Y.shape[0]], fs, t0) if realtime else {}

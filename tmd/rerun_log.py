@@ -27,7 +27,7 @@ import numpy as np
 
 from ._io import atomic_path
 
-__all__ = ["write_rrd", "read_rrd_scalars", "viewer_command", "envelope", "MAX_POINTS"]
+__all__ = ["write_rrd", "read_rrd_scalars", "viewer_command", "envelope", "MAX_POINTS", "TuningLog"]
 
 
 def _blueprint():
@@ -161,3 +161,111 @@ def viewer_command(rrd, web: bool = False) -> list[str]:
     if web:
         cmd += ["--web-viewer", "--bind", "127.0.0.1"]
     return cmd + [str(rrd)]
+
+
+def _tuning_blueprint():
+    import rerun.blueprint as rrb
+
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/tuning/gains", name="Kp2 [V/rad], D2 [V s/rad]"),
+                rrb.TimeSeriesView(origin="/tuning/J", name="J per iteration"),
+                rrb.TimeSeriesView(origin="/tuning/model", name="gradient, curvature, step"),
+            ),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/experiment", name="each experiment: J, rms theta1"),
+                rrb.TimeSeriesView(origin="/signals", name="theta1, theta2 [rad] (rig)"),
+            ),
+            rrb.TextDocumentView(origin="/tune", name="tuning"),
+            column_shares=[2, 2, 1],
+        ),
+        collapse_panels=True,
+    )
+
+
+class TuningLog:
+    """A tuning in the Rerun viewer: each iteration's gains, J, gradient, curvature and
+    step on the ``iteration`` timeline, each experiment's J and rms theta1 on the
+    ``experiment`` timeline, and on a rig each experiment's window of theta1 and theta2
+    on the ``time`` timeline (integer ns from the run's start).
+
+    Parameters
+    ----------
+    path : path
+        The .rrd written (atomically, on :meth:`close`).
+    live : bool
+        Also stream to a Rerun viewer on 127.0.0.1 (port 9876), spawning one if none
+        is listening, so that the tuning can be watched as it runs.
+    """
+
+    def __init__(self, path, *, live: bool = False, name: str = "tune"):
+        import rerun as rr
+
+        self._rr = rr
+        self.path = Path(path)
+        self._atomic = atomic_path(self.path)
+        tmp = self._atomic.__enter__()
+        self.rec = rr.RecordingStream("tmd-tune", recording_id=name)
+        sinks = [rr.FileSink(str(tmp))]
+        if live:
+            rr.spawn(connect=False, hide_welcome_screen=True)
+            sinks.append(rr.GrpcSink("rerun+http://127.0.0.1:9876/proxy"))
+        self.rec.set_sinks(*sinks, default_blueprint=_tuning_blueprint())
+        self._n = 0
+
+    def _scalar(self, entity, value):
+        if value is not None and np.isfinite(value):
+            self.rec.log(entity, self._rr.Scalars(float(value)))
+
+    def iteration(self, it: dict) -> None:
+        """Log one iteration record of :func:`tmd.tuning.tune`."""
+        self.rec.set_time("iteration", sequence=int(it["iteration"]))
+        self._scalar("tuning/gains/Kp2", it.get("Kp2"))
+        self._scalar("tuning/gains/D2", it.get("D2"))
+        self._scalar("tuning/J", it.get("J"))
+        for name in ("gradient", "step", "law_step"):
+            for axis, v in zip(("Kp2", "D2"), it.get(name) or ()):
+                self._scalar(f"tuning/model/{name}/{axis}", v)
+        curvature = it.get("curvature")
+        if curvature is not None:
+            diag = np.diag(curvature) if np.ndim(curvature) == 2 else curvature
+            for axis, v in zip(("Kp2", "D2"), diag):
+                self._scalar(f"tuning/model/curvature/{axis}", v)
+
+    def experiment(self, m, window=None, start: int = 0, sample_rate: float = 1.0) -> None:
+        """Log one experiment (a :class:`tmd.tuning.Measurement`), and on a rig its
+        window of samples (columns theta1, theta2, ...) starting at sample `start`."""
+        self.rec.set_time("experiment", sequence=self._n)
+        self._n += 1
+        self._scalar("experiment/J", m.J)
+        self._scalar("experiment/rms_theta1", m.rms_theta1)
+        self._scalar("experiment/Kp2", m.point.Kp2)
+        self._scalar("experiment/D2", m.point.D2)
+        if window is not None and len(window):
+            rr = self._rr
+            k = start + np.arange(len(window))
+            ns = np.round(k * (1e9 / sample_rate)).astype(np.int64).astype("timedelta64[ns]")
+            for j, name in enumerate(("theta1", "theta2")):
+                self.rec.send_columns(f"signals/{name}",
+                                      indexes=[rr.TimeColumn("time", duration=ns)],
+                                      columns=rr.Scalars.columns(scalars=window[:, j]))
+
+    def close(self, summary: dict | None = None) -> Path:
+        """Log the summary and write the file."""
+        if summary is not None:
+            self.rec.log("tune", self._rr.TextDocument(
+                "```json\n" + json.dumps(summary, indent=1, default=str) + "\n```",
+                media_type=self._rr.MediaType.MARKDOWN), static=True)
+        self.rec.flush()
+        self.rec.disconnect()
+        self._atomic.__exit__(None, None, None)
+        return self.path
+
+    def abandon(self) -> None:
+        """Drop the file (on an error before the tuning ended)."""
+        self.rec.disconnect()
+        try:
+            self._atomic.__exit__(RuntimeError, RuntimeError("abandoned"), None)
+        except RuntimeError:
+            pass

@@ -89,6 +89,8 @@ class Measurement:
         Why the set was not commanded (the safety check), or "" if it ran.
     limit_fraction : float
         Share of the window's samples at the amplifiers' current limit.
+    aborted : str
+        Why the rig stopped before the experiment ended, or "".
     """
 
     point: Point
@@ -98,11 +100,13 @@ class Measurement:
     criteria: dict = dataclasses.field(default_factory=dict)
     refused: str = ""
     limit_fraction: float = 0.0
+    aborted: str = ""
 
     def as_dict(self) -> dict:
         return {"Kp2": self.point.Kp2, "D2": self.point.D2, "J": self.J,
                 "rms_theta1": self.rms_theta1, "seconds": self.seconds,
-                "refused": self.refused, "limit_fraction": self.limit_fraction}
+                "refused": self.refused, "limit_fraction": self.limit_fraction,
+                "aborted": self.aborted}
 
 
 def check_frequency(freq: float, sample_rate: float) -> None:
@@ -396,6 +400,16 @@ class NewtonSettings:
     radius_min: float = 1e-3
     tol: float = 2e-3  # a step shorter than this (scaled) is convergence
     rel_improvement: float = 1e-5  # a predicted gain of J below this share is convergence
+    noise: float = 0.0  # relative spread of one measurement of J: gains below 3x are noise
+
+    @classmethod
+    def for_rig(cls) -> "NewtonSettings":
+        """Settings for measured experiments: perturbations of 5 % in stiffness and a
+        quarter decade in D2 move J by a few 1e-3 near the optimum, well above the
+        spread of one 1-s window on the virtual rig (1e-3 of J, measured by repeating
+        a set; the book's chapter 4), and a predicted gain below three times that
+        spread ends the tuning."""
+        return cls(h_stiffness=0.05, h_log_d2=0.25, radius=0.15, noise=1e-3)
 
 
 def _scales(freq, I2, k_rod, gain):
@@ -565,7 +579,8 @@ def newton_law(start: Point, settings: NewtonSettings, history: list, *, freq: f
             norm /= 2
         predicted = float(gw @ step_w + 0.5 * step_w @ Hw @ step_w)
         rec.update(step=(step_w * scale).tolist(), predicted=predicted, concave=concave)
-        if concave and (norm < settings.tol or predicted <= settings.rel_improvement * abs(J0)):
+        floor = max(settings.rel_improvement, 3 * settings.noise) * abs(J0)
+        if concave and (norm < settings.tol or predicted <= floor):
             rec["experiments"] = spent
             history.append(rec)
             return "converged", centre.point
@@ -592,6 +607,8 @@ def newton_law(start: Point, settings: NewtonSettings, history: list, *, freq: f
         else:
             rejected += 1
             radius = min(radius, norm) / 2
+            if predicted <= 2 * floor:  # what is left to gain is within the noise
+                return "converged", centre.point
             if radius < settings.radius_min or rejected >= 6:
                 return "no-progress", centre.point
     return "iterations", centre.point
@@ -739,7 +756,7 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
                 for rec in history[reported:]:
                     progress(rec)
                 reported = len(history)
-            if any(getattr(m, "aborted", "") for m in out):
+            if any(m.aborted for m in out):
                 stop = "aborted"
                 break
             limit = getattr(experiment, "max_limit_fraction", 1.0)

@@ -1,0 +1,342 @@
+"""Tuning with the machine in the loop: experiments on a running E-box.
+
+One run of the E-box loop carries the whole tuning. The loop keeps running
+while the tuner changes the TMD controller's gains live
+(:meth:`tmd.ebox.LinearController.set`); after each change it waits for the
+transient to decay, then measures the criterion over a window, and hands the
+measurement to the tuner. A disturbance, the harmonic torque of the thesis
+(or one whose frequency drifts), is put on the payload's DAC throughout.
+
+:class:`RigExperiment` gives :func:`tmd.tuning.tune` the same ``measure``
+call as the model: the tuner runs unchanged on any backend (the virtual rig,
+the emulated E/BOX, the real one). On a backend that is not paced (the
+virtual rig running as fast as it can) the loop waits for the tuner between
+experiments, so that the same seed gives the same run; on a paced one it keeps
+cycling with the last gains while the tuner thinks.
+
+The criteria from measured signals (each signal's component at the
+disturbance by a lock-in on its phase, velocities ``j omega Theta``, the
+disturbance torque ``T = ampl Ke U1`` from the commanded disturbance):
+
+``mean``, ``rms``   the PD output's booked power ``tau_cmd (omega1 - omega2)``
+                    (4.1; ``tau_cmd = ampl Ke U2``), mean or rms;
+``partial``         the same with the torque from the shunt current (5.1);
+``total``           ``partial`` plus ``d2 (omega1 - omega2)^2`` with the
+                    identified rod damping d2 (5.2);
+``extracted``       ``-tau_shunt omega2``, the power the grounded motor takes out;
+``d2``              ``d2 (omega1 - omega2)^2`` alone;
+
+each over the window's mean input power ``T omega1``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import queue
+import threading
+
+import numpy as np
+
+from . import energy
+from .ebox import EBox, EndRun, pd_controller
+from .params import RigParams
+from .tuning import Measurement, Point, TuningError, check_frequency, settle_time
+
+__all__ = ["RigExperiment", "RIG_CRITERIA", "harmonic_disturbance", "disturbance_phase"]
+
+#: Criterion names (as ``tmd tune --criterion``) -> the key of the rig's measurement.
+RIG_CRITERIA = {"d2": "J", "mean": "J_ctrl_mean", "rms": "J_ctrl_rms", "partial": "J_partial",
+                "total": "J_total", "extracted": "J_extracted"}
+
+_STOP = object()
+
+
+def disturbance_phase(n: int, sample_rate: float, freq) -> np.ndarray:
+    """The phase [rad] of a disturbance over n samples: ``2 pi f t``, or for a callable
+    `freq(t)` [Hz] (a drifting disturbance) the integral of ``2 pi f``."""
+    t = np.arange(n) / sample_rate
+    f = np.full(n, float(freq)) if not callable(freq) else np.asarray(freq(t), dtype=float)
+    return 2 * np.pi * np.concatenate([[0.0], np.cumsum(f[:-1]) / sample_rate])
+
+
+def harmonic_disturbance(n: int, sample_rate: float, amplitude: float, freq) -> np.ndarray:
+    """``amplitude sin(phase)`` [V] over n samples (:func:`disturbance_phase`)."""
+    return amplitude * np.sin(disturbance_phase(n, sample_rate, freq))
+
+
+def _phasor(x, phase):
+    """Complex amplitude X of x ~ Re(X exp(j phase)) over the window (a lock-in)."""
+    return 2.0 * np.mean(x * np.exp(-1j * phase))
+
+
+@dataclasses.dataclass
+class _Request:
+    point: Point
+    settle: int  # samples
+    window: int  # samples
+
+
+class _TuningLoop:
+    """The controller of the tuning run: the payload's and the TMD's PD controllers,
+    with the gains set, settled and measured on request."""
+
+    def __init__(self, exp: "RigExperiment", exc1: np.ndarray, phase: np.ndarray):
+        p = exp.params.payload
+        self.exp = exp
+        self.pd = pd_controller(K1=p.K1, D1=p.D1, Kp2=0.0, D2=0.0)
+        self.exc1, self.phase_ref = exc1, phase
+        self.k = 0
+        self.req: _Request | None = None
+        self.phase = "idle"
+        self.count = 0
+        self.buf = None
+        self.schedule: list[dict] = []
+
+    def reset(self, fs):
+        self.pd.reset(fs)
+
+    def __call__(self, y, fs):
+        u = self.pd(y, fs)
+        exp = self.exp
+        if self.phase == "idle":
+            try:
+                req = exp._requests.get() if exp.block else exp._requests.get_nowait()
+            except queue.Empty:
+                req = None
+            if req is _STOP:
+                raise EndRun("the tuner is done")
+            if req is not None:
+                self.req = req
+                self.pd.set(Kp2=req.point.Kp2, D2=req.point.D2)  # from the next sample
+                self.phase, self.count = "settle", req.settle
+                self.schedule.append({"sample": self.k + 1, "Kp2": req.point.Kp2,
+                                      "D2": req.point.D2, "settle": req.settle,
+                                      "window": req.window})
+        elif self.phase == "settle":
+            self.count -= 1
+            if self.count <= 0:
+                self.phase, self.count = "measure", 0
+                self.buf = np.empty((self.req.window, 7))
+        if self.phase == "measure":
+            k = min(self.k, self.exc1.size - 1)
+            self.buf[self.count] = (y[0], y[1], y[2], u[1], u[0] + self.exc1[k], self.exc1[k],
+                                    self.phase_ref[k])
+            self.count += 1
+            if self.count == self.req.window:
+                start = self.k + 1 - self.req.window
+                exp._results.put((exp._measurement(self.req, self.buf), self.buf, start))
+                self.phase = "idle"
+        self.k += 1
+        return u
+
+
+class RigExperiment:
+    """Experiments on an E-box backend with the loop running (machine in the loop).
+
+    Parameters
+    ----------
+    params : RigParams
+    backend : object
+        An E-box backend (:class:`tmd.virtual.VirtualRig`,
+        :class:`tmd.ethercat.EtherCATBackend`).
+    freq : float or callable
+        Disturbance frequency [Hz], or ``freq(t)`` for a drifting one (then
+        `nominal_freq` is the one the settling and the window are sized for).
+    criterion : str
+        A name of :data:`RIG_CRITERIA`.
+    disturbance_V : float
+        Amplitude of the disturbance on DAC 1 [V].
+    window : float
+        Measuring window [s]; at least 10 periods of the disturbance.
+    settle_max : float
+        Upper bound of the settle time [s]: after a gain change the tuner waits
+        for the slowest mode of the closed loop (from the identified damping,
+        :func:`tmd.tuning.settle_time`) to decay to 1 %, at least 0.2 s, at most
+        this.
+    max_seconds : float
+        The run's length at most [s] (the loop is planned for it; a tuning that
+        needs more stops with reason "aborted").
+    realtime : bool
+        Pace the loop to the sample rate (always on a real E/BOX).
+    max_limit_fraction : float
+        A window with more of its samples at the amplifiers' current limit
+        stops the tuning (reason "limit").
+    d2 : float, optional
+        The identified rod damping [N m s/rad] for the ``total`` and ``d2``
+        criteria (default from tmd.toml).
+    delay : int
+        Samples from computing an output to its acting (the E-box's 1): the
+        torques' phasors are corrected for it and for the hold.
+    observer : callable, optional
+        ``observer(measurement, window, first_sample, sample_rate)`` after each
+        experiment, in the tuner's thread (for example :meth:`tmd.rerun_log.TuningLog.experiment`).
+    """
+
+    def __init__(self, params: RigParams, backend, freq, criterion: str = "mean", *,
+                 disturbance_V: float, window: float = 1.0, settle_max: float = 3.0,
+                 max_seconds: float = 600.0, realtime: bool = False,
+                 max_limit_fraction: float = 0.01, d2=None, nominal_freq=None, delay: int = 1,
+                 observer=None):
+        fs = float(params.ebox.sample_rate)
+        self.nominal_freq = float(nominal_freq if nominal_freq is not None else
+                                  (freq if not callable(freq) else math.nan))
+        check_frequency(self.nominal_freq, fs)
+        if criterion not in RIG_CRITERIA:
+            raise TuningError(f"--criterion: unknown criterion {criterion!r}; choose from "
+                              f"{', '.join(RIG_CRITERIA)}")
+        for name, v in (("window", window), ("settle_max", settle_max),
+                        ("max_seconds", max_seconds), ("disturbance_V", disturbance_V)):
+            if not (math.isfinite(v) and v > 0):
+                raise TuningError(f"{name} must be positive, got {v!r}")
+        self.params, self.backend, self.freq = params, backend, freq
+        self.criterion, self.key = criterion, RIG_CRITERIA[criterion]
+        self.protocol = None
+        self.disturbance_V = float(disturbance_V)
+        self.window = max(window, 10.0 / self.nominal_freq)
+        self.settle_max, self.max_seconds = settle_max, max_seconds
+        self.realtime = realtime
+        self.max_limit_fraction = max_limit_fraction
+        self.d2 = params.tmd.d2 if d2 is None else float(d2)
+        self.delay = int(delay)
+        self.sample_rate = fs
+        self.block = not (realtime or getattr(backend, "needs_realtime", False))
+        self._requests: queue.Queue = queue.Queue()
+        self._results: queue.Queue = queue.Queue()
+        self._thread = None
+        self.observer = observer
+        self.windows: list[tuple[int, int]] = []  # (first sample, samples) of each window
+        self.run = None
+        self.error: BaseException | None = None
+        self.loop: _TuningLoop | None = None
+
+    # -- the loop ------------------------------------------------------------------
+    def start(self) -> "RigExperiment":
+        """Start the loop with the disturbance on and the TMD controller off."""
+        n = int(round(self.max_seconds * self.sample_rate))
+        phase = disturbance_phase(n, self.sample_rate, self.freq)
+        exc = np.zeros((n, 2))
+        exc[:, 0] = self.disturbance_V * np.sin(phase)
+        box = EBox(self.backend, self.params)
+        self.loop = _TuningLoop(self, exc[:, 0], phase)
+
+        def target():
+            try:
+                self.run = box.run(self.loop, self.max_seconds, exc, per_sample=True,
+                                   realtime=self.realtime)
+            except BaseException as e:  # noqa: BLE001 - handed to the tuner
+                self.error = e
+            finally:
+                self._results.put(None)  # wake a waiting tuner
+
+        self._thread = threading.Thread(target=target, name="tuning-loop", daemon=True)
+        self._thread.start()
+        return self
+
+    def close(self):
+        """End the run (the outputs ramped to 0 V) and return it."""
+        if self._thread is None:
+            return self.run
+        self._requests.put(_STOP)
+        self._thread.join()
+        self._thread = None
+        if self.error is not None:
+            raise self.error
+        return self.run
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    # -- measuring -----------------------------------------------------------------
+    def _settle_samples(self, p: Point) -> int:
+        ts = settle_time(self.params, p.Kp2, p.D2, d2=self.d2)
+        return int(round(min(max(ts, 0.2), self.settle_max) * self.sample_rate))
+
+    def measure(self, points: list[Point]) -> list[Measurement]:
+        """Command each set in turn, let it settle, measure over the window."""
+        if self._thread is None:
+            raise TuningError("the rig experiment is not running: use it as a context manager")
+        out = []
+        window = int(round(self.window * self.sample_rate))
+        for p in points:
+            self._requests.put(_Request(p, self._settle_samples(p), window))
+            got = self._results.get()
+            if got is None:  # the run ended: a fault, Ctrl-C, or its planned length
+                run = self.run
+                why = (f"{type(self.error).__name__}: {self.error}" if self.error else
+                       run.reason if run is not None and run.reason else
+                       f"the run reached its planned {self.max_seconds:g} s")
+                out.append(Measurement(p, math.nan, aborted=why))
+                self._results.put(None)  # every later call sees the end too
+                break
+            m, window_samples, start = got
+            self.windows.append((start, len(window_samples)))
+            if self.observer is not None:
+                self.observer(m, window_samples, start, self.sample_rate)
+            out.append(m)
+        return out
+
+    def _measurement(self, req: _Request, buf: np.ndarray) -> Measurement:
+        """The criteria of one window (theta1, theta2, u_shunt, u2, dac1, exc, phase).
+
+        Each signal's component at the disturbance is taken by a lock-in on the
+        disturbance's own phase, and the mean powers from those phasors
+        (``mean(p q) = Re(P conj(Q)) / 2``, velocities ``j omega Theta``): the
+        encoders' counts and the sensors' noise, broadband, average out, where
+        products of differentiated counts would bias the criteria (the D2 term
+        and the velocity share the same quantization noise).
+        """
+        a, g, fs = self.params.actuators, self.params.gain, self.sample_rate
+        th1, th2, ush, u2, dac1, exc, phase = buf.T
+        w = np.gradient(np.unwrap(phase), 1.0 / fs)  # the instantaneous angular frequency
+        Th1, Th2 = _phasor(th1, phase), _phasor(th2, phase)
+        W = float(np.mean(w))
+        W1, W2 = 1j * W * Th1, 1j * W * Th2
+        E = W1 - W2
+        # an output computed at sample k acts from k + delay on, held over the sample:
+        # its torque lags the samples by (delay + 1/2) samples; a current sampled while
+        # it is held lags by half a sample
+        held = np.exp(-0.5j * W / fs)
+        late = np.exp(-1j * W * self.delay / fs) * held
+        T = g * _phasor(exc, phase) * late
+        tau_cmd = g * _phasor(u2, phase) * late
+        tau_shunt = _phasor(energy.torque_from_shunt(ush, a.shunt, a.Ke), phase) * held
+
+        def mean(P, Q):
+            return 0.5 * float(np.real(P * np.conj(Q)))
+
+        def rms(P, Q):  # rms of the product of two sinusoids of complex amplitudes P, Q
+            return math.sqrt(mean(P, Q) ** 2 + abs(P * Q) ** 2 / 8)
+
+        p_in = mean(T, W1)
+        d2_power = 0.5 * self.d2 * abs(E) ** 2
+        crit = {
+            "J": d2_power / p_in,
+            "J_ctrl_mean": mean(tau_cmd, E) / p_in,
+            "J_ctrl_rms": rms(tau_cmd, E) / p_in,
+            "J_partial": mean(tau_shunt, E) / p_in,
+            "J_total": (mean(tau_shunt, E) + d2_power) / p_in,
+            "J_extracted": -mean(tau_shunt, W2) / p_in,
+            "p_in": p_in,
+        }
+        limit = 0.999 * min(self.params.ebox.dac_range, self.params.rig.current_limit / a.ampl)
+        at_limit = float(np.mean((np.abs(dac1) >= limit) | (np.abs(u2) >= limit)))
+        J = float(crit[self.key]) if p_in > 0 else math.nan
+        return Measurement(req.point, J, float(np.sqrt(np.mean(th1 * th1))),
+                           (req.settle + req.window) / fs, crit, limit_fraction=at_limit)
+
+    def controller_off(self) -> Measurement:
+        """One experiment with the TMD controller off (Kp2 = D2 = 0, the bare rod): the
+        reference the tuned payload motion is compared with on a rig."""
+        (m,) = self.measure([Point(0.0, 0.0)])
+        return m
+
+    def describe(self) -> dict:
+        return {"runner": "rig", "criterion": self.key, "window_s": self.window,
+                "settle_max_s": self.settle_max, "disturbance_V": self.disturbance_V,
+                "d2": self.d2, "realtime": self.realtime,
+                "blocking_between_experiments": self.block}
