@@ -184,6 +184,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             from .tuning_rig import RigExperiment
 
             backend, label, where, nonideal = _open_rig(args, params, {"config": "tmd"})
+            safety.delay = getattr(backend, "delay_samples", 1)
             experiment = RigExperiment(
                 params, backend, args.freq, args.criterion, disturbance_V=disturbance,
                 window=args.window, settle_max=args.settle_max, max_seconds=args.max_seconds,

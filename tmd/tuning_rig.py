@@ -165,9 +165,10 @@ class RigExperiment:
     d2 : float, optional
         The identified rod damping [N m s/rad] for the ``total`` and ``d2``
         criteria (default from tmd.toml).
-    delay : int
-        Samples from computing an output to its acting (the E-box's 1): the
-        torques' phasors are corrected for it and for the hold.
+    delay : int, optional
+        Samples from computing an output to its acting (default the backend's
+        ``delay_samples``, else the E-box's 1): the torques' phasors are
+        corrected for it and for the hold.
     observer : callable, optional
         ``observer(measurement, window, first_sample, sample_rate)`` after each
         experiment, in the tuner's thread (for example :meth:`tmd.rerun_log.TuningLog.experiment`).
@@ -176,7 +177,7 @@ class RigExperiment:
     def __init__(self, params: RigParams, backend, freq, criterion: str = "mean", *,
                  disturbance_V: float, window: float = 1.0, settle_max: float = 3.0,
                  max_seconds: float = 600.0, realtime: bool = False,
-                 max_limit_fraction: float = 0.01, d2=None, nominal_freq=None, delay: int = 1,
+                 max_limit_fraction: float = 0.01, d2=None, nominal_freq=None, delay=None,
                  observer=None):
         fs = float(params.ebox.sample_rate)
         self.nominal_freq = float(nominal_freq if nominal_freq is not None else
@@ -198,7 +199,7 @@ class RigExperiment:
         self.realtime = realtime
         self.max_limit_fraction = max_limit_fraction
         self.d2 = params.tmd.d2 if d2 is None else float(d2)
-        self.delay = int(delay)
+        self.delay = int(getattr(backend, "delay_samples", 1) if delay is None else delay)
         self.sample_rate = fs
         self.block = not (realtime or getattr(backend, "needs_realtime", False))
         self._requests: queue.Queue = queue.Queue()
@@ -297,14 +298,15 @@ class RigExperiment:
         W = float(np.mean(w))
         W1, W2 = 1j * W * Th1, 1j * W * Th2
         E = W1 - W2
-        # an output computed at sample k acts from k + delay on, held over the sample:
-        # its torque lags the samples by (delay + 1/2) samples; a current sampled while
-        # it is held lags by half a sample
-        held = np.exp(-0.5j * W / fs)
-        late = np.exp(-1j * W * self.delay / fs) * held
+        # An output computed at sample k acts from k + delay on, held over one sample:
+        # the held torque's fundamental lags the outputs by (delay + 1/2) samples. The
+        # shunt sampled at k reads the current held over the sample before, whose
+        # fundamental is half a sample later than that reading.
+        half = np.exp(0.5j * W / fs)
+        late = np.exp(-1j * W * self.delay / fs) / half
         T = g * _phasor(exc, phase) * late
         tau_cmd = g * _phasor(u2, phase) * late
-        tau_shunt = _phasor(energy.torque_from_shunt(ush, a.shunt, a.Ke), phase) * held
+        tau_shunt = _phasor(energy.torque_from_shunt(ush, a.shunt, a.Ke), phase) * half
 
         def mean(P, Q):
             return 0.5 * float(np.real(P * np.conj(Q)))
@@ -337,6 +339,7 @@ class RigExperiment:
 
     def describe(self) -> dict:
         return {"runner": "rig", "criterion": self.key, "window_s": self.window,
+                "delay_samples": self.delay,
                 "settle_max_s": self.settle_max, "disturbance_V": self.disturbance_V,
                 "d2": self.d2, "realtime": self.realtime,
                 "blocking_between_experiments": self.block}

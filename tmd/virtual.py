@@ -244,6 +244,12 @@ class VirtualRig:
         return {"y": y, "dac": dac, "current": cur}
 
     # -- one sample at a time (any controller, live changes, faults) --------------------
+    @property
+    def delay_samples(self) -> int:
+        """Samples from the controller's output to its acting on the rig (1, or 0 with
+        the delay switched off)."""
+        return 1 if self.nonideal.delay else 0
+
     def start(self, n_max: int) -> np.ndarray:
         """Reset to rest; returns the first measurement y_0."""
         self._x = np.zeros(self.A.shape[0])
