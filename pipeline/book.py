@@ -30,6 +30,7 @@ TABLES = {
     "ledger-2": lambda r: r["section"].startswith("2."),
     "ledger-conversions": lambda r: (r["source"] or "").startswith("conversions."),
     "ledger-3": lambda r: r["section"].split(".")[0] in ("3", "A", "B"),
+    "ledger-4": lambda r: r["section"].startswith("4."),
     "ledger-5": lambda r: r["section"].startswith("5."),
 }
 
