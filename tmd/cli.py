@@ -207,7 +207,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                                      "D1": params.payload.D1, "Kp2": "tuned", "D2": "tuned"},
                          label=label, nonideal=nonideal)
             extra.update(run=str(path), backend=label, controller_off=off.as_dict(),
-                         rms_theta1_controller_off=off.rms_theta1, rig=experiment.describe(),
+                         rms_theta1_controller_off=off.rms_theta1,
+                         rig_settings=experiment.describe(),
                          run_valid=run.valid, run_reason=run.reason)
     except BaseException:
         if log is not None:

@@ -607,7 +607,7 @@ def newton_law(start: Point, settings: NewtonSettings, history: list, *, freq: f
         else:
             rejected += 1
             radius = min(radius, norm) / 2
-            if predicted <= 2 * floor:  # what is left to gain is within the noise
+            if concave and predicted <= 2 * floor:  # what is left to gain is noise
                 return "converged", centre.point
             if radius < settings.radius_min or rejected >= 6:
                 return "no-progress", centre.point
@@ -749,9 +749,12 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
                 out.append(Measurement(p, math.nan, refused=why))
                 if not why:
                     todo.append(len(out) - 1)
-            for i, m in zip(todo, experiment.measure([points[i] for i in todo])):
-                out[i] = m
-            measured.extend(m for m in out if not m.refused)
+            got = experiment.measure([points[i] for i in todo])
+            for n, i in enumerate(todo):  # a rig that stopped returns fewer
+                out[i] = got[n] if n < len(got) else Measurement(points[i], math.nan,
+                                                                  aborted="not run: the rig "
+                                                                  "stopped")
+            measured.extend(m for m in out if not (m.refused or m.aborted))
             if progress is not None:
                 for rec in history[reported:]:
                     progress(rec)

@@ -43,7 +43,8 @@ from .ebox import EBox, EndRun, pd_controller
 from .params import RigParams
 from .tuning import Measurement, Point, TuningError, check_frequency, settle_time
 
-__all__ = ["RigExperiment", "RIG_CRITERIA", "harmonic_disturbance", "disturbance_phase"]
+__all__ = ["RigExperiment", "SampledModelExperiment", "RIG_CRITERIA", "phasor_criteria",
+           "harmonic_disturbance", "disturbance_phase"]
 
 #: Criterion names (as ``tmd tune --criterion``) -> the key of the rig's measurement.
 RIG_CRITERIA = {"d2": "J", "mean": "J_ctrl_mean", "rms": "J_ctrl_rms", "partial": "J_partial",
@@ -68,6 +69,112 @@ def harmonic_disturbance(n: int, sample_rate: float, amplitude: float, freq) -> 
 def _phasor(x, phase):
     """Complex amplitude X of x ~ Re(X exp(j phase)) over the window (a lock-in)."""
     return 2.0 * np.mean(x * np.exp(-1j * phase))
+
+
+def phasor_criteria(params: RigParams, w: float, Th1, Th2, U2, Ush, Exc, *, delay: int,
+                    d2: float) -> dict:
+    """Every criterion from the complex amplitudes at the disturbance of the sampled
+    signals: theta1, theta2 [rad], the TMD's PD output U2 and the disturbance Exc on
+    DAC 1 [V], the shunt voltage Ush [V]; `w` the disturbance [rad/s].
+
+    Velocities are ``j w Theta``; mean powers ``Re(P conj(Q)) / 2``. An output
+    computed at sample k acts from k + `delay` on, held over one sample: the held
+    torque's fundamental lags the outputs by (delay + 1/2) samples. The shunt
+    sampled at k reads the current held over the sample before, whose fundamental
+    is half a sample later than that reading.
+    """
+    a, g, fs = params.actuators, params.gain, float(params.ebox.sample_rate)
+    W1, W2 = 1j * w * Th1, 1j * w * Th2
+    E = W1 - W2
+    half = np.exp(0.5j * w / fs)
+    late = np.exp(-1j * w * delay / fs) / half
+    T = g * Exc * late
+    tau_cmd = g * U2 * late
+    tau_shunt = energy.torque_from_shunt(Ush, a.shunt, a.Ke) * half
+
+    def mean(P, Q):
+        return 0.5 * float(np.real(P * np.conj(Q)))
+
+    def rms(P, Q):  # rms of the product of two sinusoids of complex amplitudes P, Q
+        return math.sqrt(mean(P, Q) ** 2 + abs(P * Q) ** 2 / 8)
+
+    p_in = mean(T, W1)
+    d2_power = 0.5 * d2 * abs(E) ** 2
+    return {
+        "J": d2_power / p_in,
+        "J_ctrl_mean": mean(tau_cmd, E) / p_in,
+        "J_ctrl_rms": rms(tau_cmd, E) / p_in,
+        "J_partial": mean(tau_shunt, E) / p_in,
+        "J_total": (mean(tau_shunt, E) + d2_power) / p_in,
+        "J_extracted": -mean(tau_shunt, W2) / p_in,
+        "p_in": p_in,
+    }
+
+
+class SampledModelExperiment:
+    """The rig's digital twin: the steady state of the sampled closed loop, as the E-box
+    runs it (:func:`tmd.tuning.sampled_closed_loop`: held outputs, backward-difference
+    derivatives, the computation delay), measured the way :class:`RigExperiment` measures
+    (:func:`phasor_criteria`). It predicts what the ideal rig gives, where the
+    continuous model of chapter 4 does not: where the motor cancels most of the rod
+    (Kp2 near -K_rod/(Ke ampl), the low frequencies) the held stiffness alone adds damping
+    of the order of |Kp2| Ke ampl / (2 fs).
+
+    Parameters as :class:`RigExperiment`; `delay` in samples (the E-box's 1).
+    """
+
+    def __init__(self, params: RigParams, freq: float, criterion: str = "mean", *,
+                 disturbance_V: float, delay: int = 1, d2=None, window: float = 1.0,
+                 settle_max: float = 3.0):
+        fs = float(params.ebox.sample_rate)
+        check_frequency(freq, fs)
+        if criterion not in RIG_CRITERIA:
+            raise TuningError(f"--criterion: unknown criterion {criterion!r}; choose from "
+                              f"{', '.join(RIG_CRITERIA)}")
+        self.params, self.freq, self.criterion = params, float(freq), criterion
+        self.key = RIG_CRITERIA[criterion]
+        self.disturbance_V, self.delay = float(disturbance_V), int(delay)
+        self.d2 = params.tmd.d2 if d2 is None else float(d2)
+        self.window, self.settle_max = max(window, 10.0 / freq), settle_max
+        self.protocol = None
+
+    def measure(self, points: list[Point]) -> list[Measurement]:
+        from .tuning import sampled_closed_loop
+
+        p, fs = self.params, float(self.params.ebox.sample_rate)
+        w = 2 * math.pi * self.freq
+        z = np.exp(1j * w / fs)
+        shunt_gain = p.actuators.ampl * p.actuators.shunt
+        out = []
+        for pt in points:
+            M = sampled_closed_loop(p, pt.Kp2, pt.D2, d2=self.d2, delay=self.delay)
+            n = M.shape[0]
+            exc = -1j * self.disturbance_V  # V sin(w t) = Re(-j V exp(j w t))
+            b = np.zeros(n, dtype=complex)
+            if self.delay == 0:
+                from .simulate import discretize, tmd_matrices
+
+                t = p.tmd
+                A, _ = tmd_matrices(t.I1, t.I2, 0.0, 0.0, t.k_rod, self.d2)
+                B = np.zeros((4, 1))
+                B[2, 0] = p.gain / t.I1
+                b[:4] = discretize(A, B, 1.0 / fs)[1][:, 0] * exc
+            else:
+                b[6] = exc  # the disturbance enters with DAC 1's output, one sample late
+            X = np.linalg.solve(z * np.eye(n) - M, b)
+            th1, th2 = X[0], X[1]
+            e, e_prev = th1 - th2, X[5]
+            u2 = pt.Kp2 * e + pt.D2 * fs * (e - e_prev)  # the PD's backward difference
+            ush = shunt_gain * u2 * z ** (-(1 + self.delay))  # the current held before
+            crit = phasor_criteria(p, w, th1, th2, u2, ush, exc, delay=self.delay, d2=self.d2)
+            settle = min(max(settle_time(p, pt.Kp2, pt.D2, d2=self.d2), 0.2), self.settle_max)
+            out.append(Measurement(pt, float(crit[self.key]), float(abs(th1) / math.sqrt(2)),
+                                   settle + self.window, crit))
+        return out
+
+    def describe(self) -> dict:
+        return {"runner": "sampled-model", "criterion": self.key, "delay_samples": self.delay,
+                "disturbance_V": self.disturbance_V, "d2": self.d2}
 
 
 @dataclasses.dataclass
@@ -219,6 +326,7 @@ class RigExperiment:
         exc = np.zeros((n, 2))
         exc[:, 0] = self.disturbance_V * np.sin(phase)
         box = EBox(self.backend, self.params)
+        box.check(self.max_seconds, exc)  # refuse what the rig cannot do before anything runs
         self.loop = _TuningLoop(self, exc[:, 0], phase)
 
         def target():
@@ -285,49 +393,20 @@ class RigExperiment:
         """The criteria of one window (theta1, theta2, u_shunt, u2, dac1, exc, phase).
 
         Each signal's component at the disturbance is taken by a lock-in on the
-        disturbance's own phase, and the mean powers from those phasors
-        (``mean(p q) = Re(P conj(Q)) / 2``, velocities ``j omega Theta``): the
-        encoders' counts and the sensors' noise, broadband, average out, where
-        products of differentiated counts would bias the criteria (the D2 term
-        and the velocity share the same quantization noise).
+        disturbance's own phase (:func:`phasor_criteria`): the encoders' counts
+        and the sensors' noise, broadband, average out, where products of
+        differentiated counts would bias the criteria (the D2 term and the
+        velocity share the same quantization noise).
         """
-        a, g, fs = self.params.actuators, self.params.gain, self.sample_rate
+        a, fs = self.params.actuators, self.sample_rate
         th1, th2, ush, u2, dac1, exc, phase = buf.T
-        w = np.gradient(np.unwrap(phase), 1.0 / fs)  # the instantaneous angular frequency
-        Th1, Th2 = _phasor(th1, phase), _phasor(th2, phase)
-        W = float(np.mean(w))
-        W1, W2 = 1j * W * Th1, 1j * W * Th2
-        E = W1 - W2
-        # An output computed at sample k acts from k + delay on, held over one sample:
-        # the held torque's fundamental lags the outputs by (delay + 1/2) samples. The
-        # shunt sampled at k reads the current held over the sample before, whose
-        # fundamental is half a sample later than that reading.
-        half = np.exp(0.5j * W / fs)
-        late = np.exp(-1j * W * self.delay / fs) / half
-        T = g * _phasor(exc, phase) * late
-        tau_cmd = g * _phasor(u2, phase) * late
-        tau_shunt = _phasor(energy.torque_from_shunt(ush, a.shunt, a.Ke), phase) * half
-
-        def mean(P, Q):
-            return 0.5 * float(np.real(P * np.conj(Q)))
-
-        def rms(P, Q):  # rms of the product of two sinusoids of complex amplitudes P, Q
-            return math.sqrt(mean(P, Q) ** 2 + abs(P * Q) ** 2 / 8)
-
-        p_in = mean(T, W1)
-        d2_power = 0.5 * self.d2 * abs(E) ** 2
-        crit = {
-            "J": d2_power / p_in,
-            "J_ctrl_mean": mean(tau_cmd, E) / p_in,
-            "J_ctrl_rms": rms(tau_cmd, E) / p_in,
-            "J_partial": mean(tau_shunt, E) / p_in,
-            "J_total": (mean(tau_shunt, E) + d2_power) / p_in,
-            "J_extracted": -mean(tau_shunt, W2) / p_in,
-            "p_in": p_in,
-        }
+        w = float(np.mean(np.gradient(np.unwrap(phase), 1.0 / fs)))  # angular frequency
+        crit = phasor_criteria(self.params, w, _phasor(th1, phase), _phasor(th2, phase),
+                               _phasor(u2, phase), _phasor(ush, phase), _phasor(exc, phase),
+                               delay=self.delay, d2=self.d2)
         limit = 0.999 * min(self.params.ebox.dac_range, self.params.rig.current_limit / a.ampl)
         at_limit = float(np.mean((np.abs(dac1) >= limit) | (np.abs(u2) >= limit)))
-        J = float(crit[self.key]) if p_in > 0 else math.nan
+        J = float(crit[self.key]) if crit["p_in"] > 0 else math.nan
         return Measurement(req.point, J, float(np.sqrt(np.mean(th1 * th1))),
                            (req.settle + req.window) / fs, crit, limit_fraction=at_limit)
 

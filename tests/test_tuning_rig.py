@@ -1,0 +1,188 @@
+"""Tuning with the machine in the loop, on the virtual rig and the emulated E/BOX."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import tmd
+from tmd import runs, tuning, tuning_rig
+from tmd.simulate import Protocol
+from tmd.virtual import Nonidealities, VirtualRig
+
+PARAMS = tmd.load_params()
+IDEAL = dataclasses.replace(Nonidealities.none(), internal_damping=True)
+V = 1.5  # disturbance amplitude on DAC 1 [V]
+NOISY = dataclasses.replace(Nonidealities(), actuator_zero=False, encoder_resonance=False,
+                            force_sensor_dynamics=False)  # counts, noise, delay: what is modelled
+
+
+def _rig(seed=1, nonideal=None):
+    return VirtualRig(PARAMS, "tmd", nonideal=nonideal, seed=seed)
+
+
+def test_newton_tunes_the_virtual_rig_safely():
+    """The whole tuning in one loop: every set it commanded passed the safety check with
+    the rig's delay, J rose above the start's and the controller-off reference's, the run
+    ended normally with its outputs at 0 V."""
+    f = 30.0
+    rig = _rig(seed=2, nonideal=NOISY)
+    safety = tuning.Safety(PARAMS, f, V, delay=rig.delay_samples)
+    with tuning_rig.RigExperiment(PARAMS, rig, f, "extracted", disturbance_V=V) as ex:
+        off = ex.controller_off()
+        r = tuning.tune(ex, safety, newton=tuning.NewtonSettings.for_rig(), iterations=10)
+    run = ex.run
+    assert r.stop_reason == "converged", r.iterations[-1]
+    assert r.J > r.iterations[0]["J"] > off.J
+    sched = ex.loop.schedule
+    assert len(sched) == len(r.experiments) + 1  # and the controller-off reference
+    assert all(safety.safe(s["Kp2"], s["D2"]) for s in sched[1:])
+    assert [s["sample"] for s in sched] == sorted(s["sample"] for s in sched)
+    assert not run.aborted and "ended by the controller" in run.reason
+    assert np.all(run.dac[-1] == 0)
+    assert r.rig_seconds == pytest.approx(sum(w[1] for w in ex.windows[1:]) / 2048
+                                          + sum(s["settle"] for s in sched[1:]) / 2048)
+
+
+def test_rig_stops_on_the_current_limit():
+    f = 30.0
+    lax = tuning.Safety(PARAMS, f, 2.95, current_margin=10.0)  # lets the saturating sets pass
+    with tuning_rig.RigExperiment(PARAMS, _rig(), f, "extracted", disturbance_V=2.95,
+                                  max_limit_fraction=0.0) as ex:
+        r = tuning.tune(ex, lax, iterations=3)
+    assert r.stop_reason == "limit"
+    assert r.experiments[-1].limit_fraction > 0
+
+
+def test_a_disturbance_beyond_the_amplifiers_is_refused_before_anything_runs():
+    from tmd.ebox import RigLimitError
+
+    ex = tuning_rig.RigExperiment(PARAMS, _rig(), 30.0, "extracted", disturbance_V=3.5)
+    with pytest.raises(RigLimitError, match="current limit"):
+        ex.start()
+    assert ex._thread is None
+
+
+def test_rig_stops_when_the_run_ends():
+    f = 30.0
+    with tuning_rig.RigExperiment(PARAMS, _rig(), f, "extracted", disturbance_V=V,
+                                  max_seconds=4.0) as ex:
+        r = tuning.tune(ex, tuning.Safety(PARAMS, f, V), iterations=5)
+    assert r.stop_reason == "aborted"
+    assert ex.run.y.shape[0] <= 4 * 2048
+
+
+class _FailingRig(VirtualRig):
+    """A virtual rig whose bus fails after `after` samples."""
+
+    def __init__(self, *a, after, **kw):
+        super().__init__(*a, **kw)
+        self.after = after
+
+    def exchange(self, u):
+        if self._k >= self.after:
+            raise OSError("the bus went away")
+        return super().exchange(u)
+
+
+def test_a_fault_aborts_the_tuning_with_the_outputs_at_zero():
+    f = 30.0
+    rig = _FailingRig(PARAMS, "tmd", seed=1, after=3 * 2048)
+    with tuning_rig.RigExperiment(PARAMS, rig, f, "extracted", disturbance_V=V) as ex:
+        r = tuning.tune(ex, tuning.Safety(PARAMS, f, V), iterations=5)
+    assert r.stop_reason == "aborted"
+    assert ex.run.aborted and "bus went away" in ex.run.reason
+    assert np.all(ex.run.dac[-1] == 0)
+    assert r.experiments and all(np.isfinite(m.J) for m in r.experiments)
+
+
+def test_bad_rig_settings():
+    with pytest.raises(tuning.TuningError, match="--criterion"):
+        tuning_rig.RigExperiment(PARAMS, _rig(), 30.0, "loudest", disturbance_V=V)
+    with pytest.raises(tuning.TuningError, match="window must be positive"):
+        tuning_rig.RigExperiment(PARAMS, _rig(), 30.0, disturbance_V=V, window=0.0)
+    with pytest.raises(tuning.TuningError, match="Nyquist"):
+        tuning_rig.RigExperiment(PARAMS, _rig(), 2000.0, disturbance_V=V)
+    ex = tuning_rig.RigExperiment(PARAMS, _rig(), 30.0, disturbance_V=V)
+    with pytest.raises(tuning.TuningError, match="not running"):
+        ex.measure([tuning.Point(-8.0, 1e-3)])
+
+
+def _tmd(*args):
+    proc = subprocess.run([sys.executable, "-m", "tmd", *args], capture_output=True, text=True)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def test_tune_virtual_records_the_run_and_never_overwrites(tmp_path):
+    out = tmp_path / "t.json"
+    args = ("tune", "--rig", "virtual", "--freq", "30", "--criterion", "extracted",
+            "--iterations", "2", "--runs", str(tmp_path), "--rrd", str(tmp_path / "log.rrd"),
+            "--json", str(out))
+    code, stdout, err = _tmd(*args)
+    assert code == 0, err
+    s = json.loads(out.read_text())
+    assert s["rig"] == "virtual" and s["stop_reason"] in ("iterations", "converged")
+    assert s["rig_settings"]["delay_samples"] == 1
+    rec = runs.load_run(s["run"])
+    assert rec.experiment["kind"] == "tune" and len(rec.experiment["schedule"]) >= 7
+    assert rec.backend == "virtual:tmd" and rec.recorded_at
+    assert (tmp_path / "log.rrd").stat().st_size > 0
+    assert s["rms_theta1_controller_off"] > 0 and s["rig_seconds"] > 0
+    code, _, err = _tmd(*args)
+    assert code == 0, err
+    assert json.loads(out.read_text())["run"] != s["run"]  # a second run: a new file
+
+
+def test_tune_on_the_emulated_ebox(tmp_path):
+    """The same tuner over the bytes of an emulated E/BOX, paced in real time."""
+    out = tmp_path / "t.json"
+    code, _, err = _tmd("tune", "--rig", "ebox", "--emulate", "--freq", "30", "--method",
+                        "thesis", "--iterations", "1", "--window", "0.34", "--settle-max", "0.2",
+                        "--criterion", "extracted", "--runs", str(tmp_path), "--no-rrd",
+                        "--json", str(out))
+    s = json.loads(out.read_text())
+    assert s["backend"] == "ebox-emulated"
+    assert len(s["experiments"]) == 3 and all(np.isfinite(m["J"]) for m in s["experiments"])
+    assert code in (0, 1), err  # 1 only if the shared machine made the paced run invalid
+    assert runs.load_run(s["run"]).experiment["schedule"]
+
+
+
+@pytest.mark.parametrize("freq", [12.0, 30.0, 70.0])
+def test_the_sampled_twin_is_the_ideal_rig(freq):
+    """The steady state of the sampled closed loop is what the ideal virtual rig measures,
+    to 1e-3, where the continuous model is off by far more at low frequency."""
+    safety = tuning.Safety(PARAMS, freq, V, delay=0)
+    pts = [tuning.default_start(PARAMS, freq, safety=safety)]
+    twin = tuning_rig.SampledModelExperiment(PARAMS, freq, "extracted", disturbance_V=V, delay=0)
+    with tuning_rig.RigExperiment(PARAMS, _rig(nonideal=IDEAL), freq, "extracted",
+                                  disturbance_V=V) as ex:
+        (g,) = ex.measure(pts)
+    (m,) = twin.measure(pts)
+    for key in ("J", "J_ctrl_mean", "J_extracted", "J_total", "J_partial"):
+        assert g.criteria[key] == pytest.approx(m.criteria[key], rel=1e-3, abs=1e-4), key
+    assert g.rms_theta1 == pytest.approx(m.rms_theta1, rel=1e-3)
+
+
+def test_tuned_on_the_noisy_rig_within_the_spread_of_the_twins_optimum():
+    """Encoder counts, ADC noise and the delay on: over seeds the tuned J lies within
+    three spreads of the sampled twin's optimum; the gains, on a flat top, nearby."""
+    f = 30.0
+    safety = tuning.Safety(PARAMS, f, V, delay=1)
+    twin = tuning.tune(tuning_rig.SampledModelExperiment(PARAMS, f, "extracted",
+                                                         disturbance_V=V, delay=1), safety)
+    got = []
+    for seed in range(4):
+        with tuning_rig.RigExperiment(PARAMS, _rig(seed, NOISY), f, "extracted",
+                                      disturbance_V=V) as ex:
+            r = tuning.tune(ex, safety, newton=tuning.NewtonSettings.for_rig())
+        assert r.stop_reason == "converged"
+        got.append((r.J, r.k_eff, r.d_eff))
+    J, k, d = np.array(got).T
+    spread = max(J.std(ddof=1), 1e-3 * twin.J)
+    assert abs(J.mean() - twin.J) < 3 * spread
+    assert np.all(np.abs(k / twin.k_eff - 1) < 0.12)
+    assert np.all((d > twin.d_eff / 3) & (d < twin.d_eff * 3))
