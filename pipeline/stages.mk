@@ -8,6 +8,7 @@
 #   <stage>_READS := <stages whose outputs it reads>
 
 STAGES := ch2_models conversions energy_passive energy_active ch4_tuning rig_runs rig_frf \
+          rig_tuning \
           rig_torque
 
 energy_passive_READS := conversions

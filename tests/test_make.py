@@ -77,13 +77,12 @@ def test_a_deleted_figure_is_remade(tree):
     assert (tree / "build" / "figures" / "fig-2-8.svg").exists()
 
 
-def test_figures_are_byte_identical_on_rerun(tree):
-    """The parallel build (the fixture's) and a serial one give the same bytes."""
+def test_figures_are_byte_identical_on_rerun(tree, pipeline_built):
+    """The parallel build from clean (the fixture's) and the working tree's own serial
+    build give the same bytes, figure by figure."""
     before = _digest(tree / "build" / "figures")
     assert len(before) >= 14
-    shutil.rmtree(tree / "build")
-    assert _make(tree, "all").returncode == 0
-    assert _digest(tree / "build" / "figures") == before
+    assert _digest(pipeline_built / "figures") == before
 
 
 def test_an_undeclared_read_of_another_stage_is_refused(tmp_path, pipeline_built):

@@ -197,12 +197,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                                   newton=tuning.NewtonSettings.for_rig())
             key = experiment.key
             run = experiment.run
-            settings = {"kind": "tune", "freq_hz": args.freq, "method": args.method,
-                        "criterion": key, "disturbance_V": disturbance,
-                        **experiment.describe(), "schedule": experiment.loop.schedule,
-                        "windows": experiment.windows, "stop_reason": res.stop_reason,
-                        "result": {"Kp2": res.point.Kp2, "D2": res.point.D2, "J": res.J}}
-            path = _save(args, params, tag, where, run, experiment=plain(settings),
+            settings = experiment.record_settings(
+                method=args.method, stop_reason=res.stop_reason,
+                result={"Kp2": res.point.Kp2, "D2": res.point.D2, "J": res.J})
+            path = _save(args, params, tag, where, run, experiment=settings,
                          controller={"type": "pd", "K1": params.payload.K1,
                                      "D1": params.payload.D1, "Kp2": "tuned", "D2": "tuned"},
                          label=label, nonideal=nonideal)

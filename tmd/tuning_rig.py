@@ -416,6 +416,16 @@ class RigExperiment:
         (m,) = self.measure([Point(0.0, 0.0)])
         return m
 
+    def record_settings(self, **extra) -> dict:
+        """What a run file of this tuning holds as its experiment: the settings, the
+        schedule of gain changes (first sample, gains, settle and window samples), the
+        measuring windows and `extra` (the result, the stop reason...)."""
+        from ._io import plain
+
+        return plain({"kind": "tune", "freq_hz": self.nominal_freq, **self.describe(),
+                      "schedule": self.loop.schedule if self.loop else [],
+                      "windows": self.windows, **extra})
+
     def describe(self) -> dict:
         return {"runner": "rig", "criterion": self.key, "window_s": self.window,
                 "delay_samples": self.delay,

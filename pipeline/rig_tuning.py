@@ -1,0 +1,239 @@
+"""Chapter 5.5 and beyond: energy experiments and self-tuning on the virtual rig.
+
+Everything here runs through the E-box interface on the virtual rig with all its
+non-idealities (the same code drives a connected E/BOX), with the machine in the
+loop: one run per experiment series, the gains changed live, each window
+measured by a lock-in on the disturbance (`tmd.tuning_rig`).
+
+- Figs 5.7, 5.8 (5.5): at 33 Hz, D2 swept at the Kp2 that puts the TMD's
+  anti-resonance on the disturbance, then Kp2 swept at the D2 of maximal
+  dissipation; the dissipation of all dissipative elements (the controller's,
+  from the shunt, and the rod's d2) and rms theta1. The runs are recorded.
+- The noise study: the Newton tuner on the virtual rig with 20 seeds at 30 Hz,
+  the spread of its results beside the optimum of the sampled twin (the E-box's
+  loop, modelled) and of the continuous model of chapter 4.
+- A drifting disturbance, 30 to 36 Hz over a minute: the tuner, restarted from
+  where it ended each time it converges, follows it.
+"""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+import tqdm
+
+import tmd
+from tmd import models, runs, tuning, tuning_rig
+from tmd.simulate import Protocol
+from tmd.virtual import Nonidealities, VirtualRig
+
+from .rig_runs import RUNS
+from .stage import Context, run_stage
+
+SEED = 1
+V = 1.5  # disturbance on DAC 1 [V]: half the amplifiers' range
+F_55 = 33.0  # Hz, the experiments of 5.5 (the amplifiers saturate at 5, 30 and 70 Hz)
+D2_SWEEP = np.geomspace(1e-5, 3e-2, 25)  # V s/rad
+KP_SWEEP_SPAN = 0.25  # Kp2 swept over +-25 % of the tuned stiffness
+F_NOISE, CRITERION_NOISE, SEEDS = 30.0, "extracted", 20
+DRIFT = (30.0, 36.0, 60.0)  # from, to [Hz], over [s]
+TRACK_WINDOW, TRACK_SETTLE = 0.5, 0.5  # s: shorter experiments to follow the drift
+
+
+def _rig(params, seed):
+    return VirtualRig(params, "tmd", nonideal=Nonidealities(), seed=seed)
+
+
+def _record(ctx, params, name, ex, **extra):
+    path = runs.save_run(RUNS / f"{name}.h5", ex.run, experiment=ex.record_settings(**extra),
+                         controller={"type": "pd", "K1": params.payload.K1,
+                                     "D1": params.payload.D1, "Kp2": "swept", "D2": "swept"},
+                         backend="virtual:tmd", seed=SEED, params=params,
+                         nonidealities=Nonidealities().as_dict(), rrd=True, if_exists="replace",
+                         timestamp=False)
+    ctx.add_output(path)
+    ctx.add_output(path.with_suffix(".rrd"))
+    return path
+
+
+def _sweep_panel(ax, x, ms, xlabel, log):
+    E = [m.criteria["J_total"] * m.criteria["p_in"] for m in ms]
+    rms = [m.rms_theta1 for m in ms]
+    ax.plot(x, E, "o-", ms=3, color="C0", label="total dissipation (5.2)")
+    ax.set_ylabel("mean dissipated power [W]", color="C0")
+    ax.set_xlabel(xlabel)
+    if log:
+        ax.set_xscale("log")
+    ax2 = ax.twinx()
+    ax2.plot(x, rms, "s--", ms=3, color="C3", label=r"rms $\theta_1$")
+    ax2.set_ylabel(r"rms $\theta_1$ [rad]", color="C3")
+    i, j = int(np.argmax(E)), int(np.argmin(rms))
+    ax.axvline(x[i], color="C0", lw=0.8, ls=":")
+    ax2.axvline(x[j], color="C3", lw=0.8, ls=":")
+    return i, j, E, rms
+
+
+def section55(ctx, params):
+    """Figs 5.7 and 5.8: two sweeps at 33 Hz, the machine in the loop."""
+    g, t = params.gain, params.tmd
+    k_tuned = t.I2 * (2 * np.pi * F_55) ** 2
+    kp0 = float(models.kp_for_stiffness(k_tuned, t.k_rod, g))
+    safety = tuning.Safety(params, F_55, V, delay=1)
+    ctx.number("f_disturbance", F_55)
+    ctx.number("kp_at_antiresonance", kp0)
+    pts = [tuning.Point(kp0, d) for d in D2_SWEEP]
+    pts = [p for p in pts if not safety.check(p)]
+    with tuning_rig.RigExperiment(params, _rig(params, SEED), F_55, "total",
+                                  disturbance_V=V) as ex:
+        ms = ex.measure(pts)
+        D = np.array([p.D2 for p in pts])
+        fig, ax = plt.subplots(figsize=(6.4, 4.0))
+        i, j, E, rms = _sweep_panel(ax, D, ms, r"$D_2$ [V s/rad]", log=True)
+        ax.set_title(f"{F_55:g} Hz, Kp2 = {kp0:.3g} V/rad: D2 swept on the virtual rig",
+                     fontsize=9)
+        fig.tight_layout()
+        ctx.savefig(fig, "fig-5-7")
+        d_best = pts[i].D2
+        ctx.number("sweep_d2_E_max", E[i])
+        ctx.number("sweep_d2_rms_at_E_max", rms[i])
+        ctx.number("sweep_d2_D2_at_E_max", d_best)
+        ctx.number("sweep_d2_d_eff_at_E_max", d_best * g)
+        ctx.number("sweep_d2_D2_at_rms_min", pts[j].D2)
+        ctx.number("sweep_d2_rms_min", rms[j])
+        span = KP_SWEEP_SPAN * k_tuned / g
+        kps = np.linspace(kp0 - span, kp0 + span, 25)
+        pts2 = [p for p in (tuning.Point(k, d_best) for k in kps) if not safety.check(p)]
+        ms2 = ex.measure(pts2)
+    _record(ctx, params, "sweeps-33hz", ex, figures="5.7, 5.8", points_d2=len(pts),
+            points_kp2=len(pts2))
+    K = np.array([p.Kp2 for p in pts2])
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    i, j, E, rms = _sweep_panel(ax, K, ms2, r"$K_{p2}$ [V/rad]", log=False)
+    ax.set_title(f"{F_55:g} Hz, D2 = {d_best:.3g} V s/rad: Kp2 swept on the virtual rig",
+                 fontsize=9)
+    fig.tight_layout()
+    ctx.savefig(fig, "fig-5-8")
+    ctx.number("sweep_kp_E_max", E[i])
+    ctx.number("sweep_kp_rms_at_E_max", rms[i])
+    ctx.number("sweep_kp_Kp2_at_E_max", pts2[i].Kp2)
+    ctx.number("sweep_kp_Kp2_at_rms_min", pts2[j].Kp2)
+    ctx.number("sweep_kp_rms_min", rms[j])
+
+
+def noise_study(ctx, params):
+    """20 seeds of the Newton tuner on the virtual rig, against the twin and the model."""
+    f = F_NOISE
+    safety = tuning.Safety(params, f, V, delay=1)
+    twin = tuning.tune(tuning_rig.SampledModelExperiment(params, f, CRITERION_NOISE,
+                                                         disturbance_V=V, delay=1), safety)
+    steady = Protocol.parse("steady", amplitude=V * params.gain)
+    cont = tuning.tune(tuning.ModelExperiment(params, f, steady, CRITERION_NOISE), safety)
+    res = []
+    for seed in tqdm.trange(SEEDS, desc="noise study", unit="seed"):
+        with tuning_rig.RigExperiment(params, _rig(params, seed), f, CRITERION_NOISE,
+                                      disturbance_V=V) as ex:
+            off = ex.controller_off()
+            r = tuning.tune(ex, safety, newton=tuning.NewtonSettings.for_rig())
+        res.append((r.k_eff, r.d_eff, r.J, r.rms_theta1, off.rms_theta1, len(r.experiments),
+                    r.rig_seconds, r.stop_reason == "converged"))
+    a = np.array(res, dtype=float)
+    names = ("k_eff", "d_eff", "J", "rms_theta1", "rms_off", "experiments", "rig_seconds",
+             "converged")
+    for col, name in enumerate(names):
+        ctx.number(f"noise_{name}_mean", float(a[:, col].mean()))
+        ctx.number(f"noise_{name}_std", float(a[:, col].std(ddof=1)))
+    for name, r in (("twin", twin), ("model", cont)):
+        ctx.number(f"{name}_k_eff", r.k_eff)
+        ctx.number(f"{name}_d_eff", r.d_eff)
+        ctx.number(f"{name}_J", r.J)
+        ctx.number(f"{name}_rms_theta1", r.rms_theta1)
+    ctx.number("tuned_stiffness_30hz", params.tmd.I2 * (2 * np.pi * f) ** 2)
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4))
+    axs[0].plot(a[:, 0], a[:, 1], "o", ms=4, label=f"virtual rig, {SEEDS} seeds")
+    for name, r, m in (("sampled twin", twin, "X"), ("continuous model", cont, "*")):
+        axs[0].plot([r.k_eff], [r.d_eff], m, ms=10, label=name)
+    axs[0].axvline(params.tmd.I2 * (2 * np.pi * f) ** 2, color="0.5", ls=":",
+                   label=r"$I_2\omega^2$")
+    axs[0].set_xlabel(r"$k_{eff}$ [N m/rad]")
+    axs[0].set_ylabel(r"$d_{eff}$ [N m s/rad]")
+    axs[0].set_yscale("log")
+    axs[0].set_title(f"Tuned at {f:g} Hz on the {CRITERION_NOISE} power", fontsize=9)
+    axs[0].legend(fontsize=7)
+    axs[1].hist(a[:, 3], bins=8, alpha=0.7, label="tuned")
+    axs[1].hist(a[:, 4], bins=8, alpha=0.7, label="controller off")
+    axs[1].set_xlabel(r"rms $\theta_1$ [rad]")
+    axs[1].set_ylabel("seeds")
+    axs[1].legend(fontsize=7)
+    axs[1].set_title("Payload motion over the seeds", fontsize=9)
+    fig.tight_layout()
+    ctx.savefig(fig, "fig-tuning-noise")
+
+
+def drift(ctx, params):
+    """A disturbance drifting from 30 to 36 Hz over a minute: the tuner, restarted from
+    where it ended whenever it converges, follows it; beside it, the optimum the same
+    tuner reaches at a fixed 30, 33 and 36 Hz on the same rig."""
+    f0, f1, T = DRIFT
+
+    def freq(t):
+        return f0 + (f1 - f0) * np.clip(t / T, 0.0, 1.0)
+
+    fast = dict(window=TRACK_WINDOW, settle_max=TRACK_SETTLE)
+    safety = tuning.Safety(params, 0.5 * (f0 + f1), V, delay=1)
+    fixed = {}
+    for f in (f0, 0.5 * (f0 + f1), f1):
+        with tuning_rig.RigExperiment(params, _rig(params, SEED), f, CRITERION_NOISE,
+                                      disturbance_V=V, **fast) as ex:
+            fixed[f] = tuning.tune(ex, tuning.Safety(params, f, V, delay=1),
+                                   newton=tuning.NewtonSettings.for_rig()).k_eff
+    laps = 0
+    with tuning_rig.RigExperiment(params, _rig(params, SEED), freq, CRITERION_NOISE,
+                                  disturbance_V=V, nominal_freq=f0, max_seconds=T + 40,
+                                  **fast) as ex:
+        start = None
+        while ex.loop.k / params.ebox.sample_rate < T + 30:
+            r = tuning.tune(ex, safety, start=start, newton=tuning.NewtonSettings.for_rig(),
+                            iterations=3)
+            laps += 1
+            start = r.point
+            if r.stop_reason not in ("converged", "iterations", "no-progress"):
+                break
+    _record(ctx, params, "drift-30-36hz", ex, figures="tracking", laps=laps)
+    sched = ex.loop.schedule
+    ts = np.array([s["sample"] for s in sched]) / params.ebox.sample_rate
+    k_eff = np.array([models.effective_stiffness(params.tmd.k_rod, s["Kp2"], params.gain)
+                      for s in sched])
+    tt = np.linspace(0, ts[-1], 200)
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    ax.plot(ts, k_eff, ".", ms=3, label=r"commanded $k_{eff}$ (every experiment)")
+    ax.plot(tt, params.tmd.I2 * (2 * np.pi * freq(tt)) ** 2, "-", lw=1,
+            label=r"$I_2\omega(t)^2$ of the disturbance")
+    for f, k in fixed.items():
+        t_at = T * (f - f0) / (f1 - f0)
+        ax.plot([t_at], [k], "D", ms=7, mfc="none", color="k",
+                label="tuned at a fixed 30, 33, 36 Hz" if f == f0 else None)
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel(r"$k_{eff}$ [N m/rad]")
+    ax.set_title(f"Tracking a disturbance drifting {f0:g} to {f1:g} Hz over {T:g} s "
+                 f"({CRITERION_NOISE} power)", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    ctx.savefig(fig, "fig-tuning-drift")
+    late = ts > T
+    ctx.number("drift_laps", laps)
+    ctx.number("drift_final_k_eff", float(np.median(k_eff[late])))
+    ctx.number("drift_fixed_k_eff_36hz", float(fixed[f1]))
+    ctx.number("drift_fixed_k_eff_30hz", float(fixed[f0]))
+    ctx.number("drift_start_k_eff", float(k_eff[0]))
+
+
+def main(ctx: Context) -> None:
+    params = tmd.load_params()
+    section55(ctx, params)
+    noise_study(ctx, params)
+    drift(ctx, params)
+
+
+
+if __name__ == "__main__":
+    run_stage("rig_tuning", main)
