@@ -75,6 +75,7 @@ bench: | $(VENV_STAMP)
 	$(PY) tests/bench_energy.py
 	$(PY) tests/bench_rig.py
 	$(PY) tests/bench_ebox.py
+	$(PY) tests/bench_tuning.py
 
 clean:
 	rm -rf build

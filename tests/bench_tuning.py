@@ -1,0 +1,107 @@
+"""Benchmark of the self-tuning (run by `make bench`; not a test).
+
+Per frequency and update law: the experiments and the rig-seconds the tuner
+needs to come within 1 % of the optimal J, against the thesis's roughly 10
+iterations of 3 experiments (30 experiments), and the wall time of a whole
+tuning on the model. On the model the optimum is the best safe point of a
+61 x 61 grid of the same criterion; on the virtual rig (30 Hz) it is the best J
+the Newton tuner measured there. Writes "tuning" in build/bench.json.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+from _bench import write_section
+
+import tmd
+from tmd import models, study, tuning, tuning_rig
+from tmd.simulate import Protocol
+from tmd.virtual import VirtualRig
+
+V = 1.5
+PROTOCOL = "rest-5s"
+CRITERION = "mean"
+
+
+def _to_within(experiments, J_opt, rel=0.01):
+    """Experiments and rig-seconds until one measured J is within `rel` of J_opt."""
+    seconds = 0.0
+    for n, m in enumerate(experiments, 1):
+        seconds += m.seconds
+        if np.isfinite(m.J) and m.J >= J_opt - rel * abs(J_opt):
+            return n, seconds
+    return None, seconds
+
+
+def model_rows(params):
+    rows = {}
+    for f in (5.0, 30.0, 70.0, 45.0):
+        proto = Protocol.parse(PROTOCOL, amplitude=V * params.gain)
+        ex = tuning.ModelExperiment(params, f, proto, CRITERION, d2=0.0)
+        safety = tuning.Safety(params, f, V, d2=0.0)
+        kp, D = study.default_active_axes(params, f, 61)
+        st = study.active_study(params, f, proto, kp, D, d2=0.0)
+        KP, DD = np.meshgrid(kp, D, indexing="ij")
+        J_opt = float(np.nanmax(np.where(safety.safe(KP, DD), st.maps["J_ctrl_mean"], np.nan)))
+        for method in tuning.METHODS:
+            t0 = time.perf_counter()
+            r = tuning.tune(ex, safety, method=method, iterations=15)
+            wall = time.perf_counter() - t0
+            n, secs = _to_within(r.experiments, J_opt)
+            rows[f"model {f:g} Hz {method}"] = {
+                "experiments_to_1pct": n, "rig_seconds_to_1pct": secs if n else None,
+                "iterations": len(r.iterations), "experiments": len(r.experiments),
+                "stop_reason": r.stop_reason, "J": r.J, "J_opt": J_opt, "wall_s": wall}
+    return rows
+
+
+def rig_rows(params):
+    rows = {}
+    f = 30.0
+    safety = tuning.Safety(params, f, V, delay=1)
+    w = 2 * np.pi * f
+    # a start far from the optimum: 60 % of the tuned stiffness, 10 % damping
+    start = tuning.Point(float(models.kp_for_stiffness(0.6 * params.tmd.I2 * w * w,
+                                                       params.tmd.k_rod, params.gain)),
+                         float(models.d_for_damping(0.2 * params.tmd.I2 * w, params.gain)))
+    results = {}
+    for method in tuning.METHODS:
+        with tuning_rig.RigExperiment(params, VirtualRig(params, "tmd", seed=1), f, "extracted",
+                                      disturbance_V=V) as ex:
+            t0 = time.perf_counter()
+            results[method] = (tuning.tune(ex, safety, method=method, iterations=15, start=start,
+                                           newton=tuning.NewtonSettings.for_rig()),
+                               time.perf_counter() - t0)
+    J_opt = max(m.J for m in results["newton"][0].experiments if np.isfinite(m.J))
+    for method, (r, wall) in results.items():
+        n, secs = _to_within(r.experiments, J_opt)
+        rows[f"virtual rig {f:g} Hz {method}"] = {
+            "experiments_to_1pct": n, "rig_seconds_to_1pct": secs if n else None,
+            "iterations": len(r.iterations), "experiments": len(r.experiments),
+            "stop_reason": r.stop_reason, "J": r.J, "J_opt": J_opt, "wall_s": wall,
+            "rig_seconds": r.rig_seconds, "J_start": r.experiments[0].J}
+    return rows
+
+
+def main() -> int:
+    params = tmd.load_params()
+    rows = {**model_rows(params), **rig_rows(params)}
+    print("tuning: experiments and rig-seconds to within 1 % of the optimal J "
+          "(the thesis: ~10 iterations x 3 experiments)")
+    for name, r in rows.items():
+        n = r["experiments_to_1pct"]
+        reach = (f"{n:3d} experiments, {r['rig_seconds_to_1pct']:6.1f} rig-s" if n
+                 else "never within 1 %")
+        start = f", J at the start {r['J_start'] / r['J_opt']:.3f} of the best" \
+            if "J_start" in r else ""
+        print(f"  {name:28s} {reach}; {r['iterations']:2d} iterations, stop "
+              f"{r['stop_reason']}, wall {r['wall_s']:.2f} s{start}")
+    write_section("tuning", rows)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
