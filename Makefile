@@ -3,6 +3,7 @@
 #
 #   make            every figure (build/figures) and build/numbers.json
 #   make numbers    build/numbers.json, and print the ledger table
+#   make stages     the stages alone (STAGES="..." picks some), without the ledger
 #   make data       record the runs the rig figures need (data/runs)
 #   make book       the Jupyter Book report, HTML in build/book/
 #   make test       the pipeline, then the test suite
@@ -30,7 +31,7 @@ STAGE_OUTPUTS :=
 PARAM_FILES := $(wildcard data/params/*.toml)
 BOOK_SOURCES := $(shell find book -type f -not -name '*.pyc' 2>/dev/null)
 
-.PHONY: all numbers data book test bench clean help venv
+.PHONY: all stages numbers data book test bench clean help venv
 
 all: $(STAGE_JSONS) build/numbers.json
 
@@ -56,6 +57,10 @@ all: $(STAGE_OUTPUTS)
 build/numbers.json: $(STAGE_JSONS) data/published.toml pipeline/numbers.py pipeline/ledger.py \
 		$(PARAM_FILES) | $(VENV_STAMP)
 	$(PY) -m pipeline.numbers
+
+# Only the stages, without the ledger: `make STAGES="ch2_models conversions" stages`
+# builds those (and what they read).
+stages: $(STAGE_JSONS) $(STAGE_OUTPUTS)
 
 data: build/numbers/rig_runs.json
 

@@ -23,6 +23,7 @@ from tmd.virtual import VirtualRig
 
 V = 1.5
 PROTOCOL = "rest-5s"
+ESC_SECONDS = 300.0  # of extremum seeking on the virtual rig
 CRITERION = "mean"
 
 
@@ -76,6 +77,16 @@ def rig_rows(params):
                                            newton=tuning.NewtonSettings.for_rig()),
                                time.perf_counter() - t0)
     J_opt = max(m.J for m in results["newton"][0].experiments if np.isfinite(m.J))
+    t0 = time.perf_counter()
+    esc = tuning_rig.esc_tune(params, VirtualRig(params, "tmd", seed=1), f, "extracted", safety,
+                              disturbance_V=V, start=start,
+                              settings=tuning_rig.ESCSettings(seconds=ESC_SECONDS))
+    reach = esc.seconds_to_within(J_opt)
+    rows[f"virtual rig {f:g} Hz esc"] = {
+        "experiments_to_1pct": None, "rig_seconds_to_1pct": reach, "iterations": 0,
+        "experiments": 0, "stop_reason": esc.stop_reason, "J": esc.J, "J_opt": J_opt,
+        "wall_s": time.perf_counter() - t0, "rig_seconds": ESC_SECONDS,
+        "J_start": esc.trajectory["J"][0]}
     for method, (r, wall) in results.items():
         n, secs = _to_within(r.experiments, J_opt)
         rows[f"virtual rig {f:g} Hz {method}"] = {
@@ -92,9 +103,9 @@ def main() -> int:
     print("tuning: experiments and rig-seconds to within 1 % of the optimal J "
           "(the thesis: ~10 iterations x 3 experiments)")
     for name, r in rows.items():
-        n = r["experiments_to_1pct"]
-        reach = (f"{n:3d} experiments, {r['rig_seconds_to_1pct']:6.1f} rig-s" if n
-                 else "never within 1 %")
+        n, secs = r["experiments_to_1pct"], r["rig_seconds_to_1pct"]
+        reach = (f"{n:3d} experiments, {secs:6.1f} rig-s" if n else
+                 f"continuous,      {secs:6.1f} rig-s" if secs else "never within 1 %")
         start = f", J at the start {r['J_start'] / r['J_opt']:.3f} of the best" \
             if "J_start" in r else ""
         print(f"  {name:28s} {reach}; {r['iterations']:2d} iterations, stop "

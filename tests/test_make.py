@@ -14,8 +14,15 @@ ROOT = Path(__file__).resolve().parent.parent
 VENV = Path(sys.prefix)  # the virtual environment running the tests
 
 
+# The stages these tests build: the chain that make -j once broke (energy_active reads
+# energy_passive, both read conversions) and the model stages; the rig stages are left
+# out to keep the suite short (their dependencies work the same way).
+SUBSET = "STAGES=ch2_models conversions energy_passive energy_active"
+
+
 def _make(cwd, *args):
-    return subprocess.run(["make", f"VENV={VENV}", *args], cwd=cwd, capture_output=True, text=True)
+    return subprocess.run(["make", f"VENV={VENV}", SUBSET, *args], cwd=cwd, capture_output=True,
+                          text=True)
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +35,7 @@ def tree(tmp_path_factory):
         if (ROOT / f).is_file():
             (dst / f).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(ROOT / f, dst / f)
-    proc = _make(dst, "-j2", "all")  # from clean, in parallel: the stage order is declared
+    proc = _make(dst, "-j2", "stages")  # from clean, in parallel: the stage order is declared
     assert proc.returncode == 0, proc.stdout + proc.stderr
     return dst
 
@@ -43,38 +50,37 @@ def _touch(path):
 
 
 def test_second_make_does_nothing(tree):
-    assert _make(tree, "-q", "all").returncode == 0
-    proc = _make(tree, "all")
+    assert _make(tree, "-q", "stages").returncode == 0
+    proc = _make(tree, "stages")
     assert "Nothing to be done" in proc.stdout
 
 
 def test_touching_a_stage_rebuilds_only_its_outputs(tree):
     _touch(tree / "pipeline" / "conversions.py")
-    out = _make(tree, "all").stdout
+    out = _make(tree, "stages").stdout
     assert "pipeline.run conversions" in out
     assert "pipeline.run ch2_models" not in out
-    assert "pipeline.numbers" in out
-    assert _make(tree, "-q", "all").returncode == 0
+    assert _make(tree, "-q", "stages").returncode == 0
 
 
 def test_touching_a_parameter_file_rebuilds_its_readers(tree):
     _touch(tree / "data" / "params" / "pato.toml")
-    out = _make(tree, "all").stdout
+    out = _make(tree, "stages").stdout
     assert "pipeline.run ch2_models" in out and "pipeline.run conversions" in out
 
 
 def test_touching_a_library_module_rebuilds_its_importers(tree):
     _touch(tree / "tmd" / "modes.py")  # imported by ch2_models only
-    out = _make(tree, "all").stdout
+    out = _make(tree, "stages").stdout
     assert "pipeline.run ch2_models" in out
     assert "pipeline.run conversions" not in out
 
 
 def test_a_deleted_figure_is_remade(tree):
-    (tree / "build" / "figures" / "fig-2-8.svg").unlink()
-    assert _make(tree, "-q", "all").returncode != 0
-    assert _make(tree, "all").returncode == 0
-    assert (tree / "build" / "figures" / "fig-2-8.svg").exists()
+    (tree / "build" / "figures" / "fig-2-13.svg").unlink()
+    assert _make(tree, "-q", "stages").returncode != 0
+    assert _make(tree, "stages").returncode == 0
+    assert (tree / "build" / "figures" / "fig-2-13.svg").exists()
 
 
 def test_figures_are_byte_identical_on_rerun(tree, pipeline_built):
@@ -82,7 +88,8 @@ def test_figures_are_byte_identical_on_rerun(tree, pipeline_built):
     build give the same bytes, figure by figure."""
     before = _digest(tree / "build" / "figures")
     assert len(before) >= 14
-    assert _digest(pipeline_built / "figures") == before
+    main = _digest(pipeline_built / "figures")
+    assert {k: main[k] for k in before} == before
 
 
 def test_an_undeclared_read_of_another_stage_is_refused(tmp_path, pipeline_built):

@@ -186,3 +186,20 @@ def test_tuned_on_the_noisy_rig_within_the_spread_of_the_twins_optimum():
     assert abs(J.mean() - twin.J) < 3 * spread
     assert np.all(np.abs(k / twin.k_eff - 1) < 0.12)
     assert np.all((d > twin.d_eff / 3) & (d < twin.d_eff * 3))
+
+
+def test_extremum_seeking_runs_safely_and_climbs():
+    """Classic ESC on the virtual rig: every dithered set safe, the run kept, J's estimate
+    above where it started after a while."""
+    f = 30.0
+    safety = tuning.Safety(PARAMS, f, V, delay=1)
+    start = tuning.default_start(PARAMS, f, safety=safety)
+    r = tuning_rig.esc_tune(PARAMS, _rig(1, NOISY), f, "extracted", safety, disturbance_V=V,
+                            start=start, settings=tuning_rig.ESCSettings(seconds=40.0))
+    J = np.array(r.trajectory["J"])
+    assert r.stop_reason == "seconds" and not r.run.aborted
+    assert np.mean(J[-100:]) > np.mean(J[:100])
+    assert not safety.check(r.point)
+    with pytest.raises(tuning.TuningError, match="start point is not safe"):
+        tuning_rig.esc_tune(PARAMS, _rig(), f, "extracted", safety, disturbance_V=V,
+                            start=tuning.Point(-20.0, 1e-3))

@@ -155,6 +155,11 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         if k_rod != t.k_rod:
             raise tuning.TuningError("--k-rod: the rod of a rig is the rig's own (tmd.toml)")
         _runs_dir(args)
+    if args.method == "esc":
+        if args.rig == "model":
+            raise tuning.TuningError("--method esc needs a rig (--rig virtual or ebox): "
+                                     "extremum seeking dithers the gains of a running loop")
+        return _tune_esc(args, params, safety, disturbance, start, d2, proto)
     tag = f"tune-{args.method}-{args.criterion}-{args.freq:g}hz"
     log = None
     if args.rrd is not None or args.live:
@@ -253,6 +258,47 @@ def _cmd_tune(args: argparse.Namespace) -> int:
               f"{opt['rms_theta1']:.4g} rad; least payload motion at Kp2 = {low['Kp2']:.5g}, "
               f"D2 = {low['D2']:.4g}: {low['rms_theta1']:.4g} rad")
     return 0 if res.stop_reason in ("converged", "iterations") else 1
+
+
+def _tune_esc(args, params, safety, disturbance, start, d2, proto) -> int:
+    """tmd tune --method esc: classic extremum seeking on a rig, for comparison."""
+    import dataclasses
+
+    from . import models, tuning
+    from .tuning_rig import RIG_CRITERIA, ESCSettings, esc_tune
+
+    _runs_dir(args)
+    backend, label, where, nonideal = _open_rig(args, params, {"config": "tmd"})
+    safety.delay = getattr(backend, "delay_samples", 1)
+    start = start or tuning.default_start(params, args.freq, safety=safety)
+    settings = ESCSettings(seconds=args.max_seconds)
+    res = esc_tune(params, backend, args.freq, args.criterion, safety, disturbance_V=disturbance,
+                   start=start, settings=settings, d2=d2, realtime=args.realtime)
+    key = RIG_CRITERIA[args.criterion]
+    path = _save(args, params, f"tune-esc-{args.criterion}-{args.freq:g}hz", where, res.run,
+                 experiment=plain({"kind": "tune", "method": "esc", "freq_hz": args.freq,
+                                   "criterion": key, "settings": dataclasses.asdict(settings),
+                                   "trajectory": res.trajectory}),
+                 controller={"type": "pd", "K1": params.payload.K1, "D1": params.payload.D1,
+                             "Kp2": "dithered", "D2": "dithered"},
+                 label=label, nonideal=nonideal)
+    g = params.gain
+    out = {"freq_hz": args.freq, "rig": args.rig, "method": "esc", "criterion": key,
+           "Kp2": res.point.Kp2, "D2": res.point.D2,
+           "k_eff": float(models.effective_stiffness(safety.k_rod, res.point.Kp2, g)),
+           "d_eff": float(models.active_damping(res.point.D2, g)), "J": res.J,
+           "stop_reason": res.stop_reason, "refused_updates": res.refused,
+           "rig_seconds": res.run.y.shape[0] / params.ebox.sample_rate,
+           "iterations": [], "experiments": [], "trajectory": res.trajectory,
+           "start": dataclasses.asdict(start), "run": str(path), "backend": label,
+           "settings": dataclasses.asdict(settings), "disturbance_V": disturbance}
+    write_json(args.json, out)
+    if str(args.json) != "-":
+        print(f"tune esc on the {args.rig} at {args.freq:g} Hz ({key}): {out['rig_seconds']:.0f} "
+              f"rig-seconds -> {args.json}")
+        print(f"  Kp2 = {res.point.Kp2:.5g} V/rad, D2 = {res.point.D2:.4g} V s/rad: {key} = "
+              f"{res.J:.5g}; run {path}")
+    return 0 if res.stop_reason in ("seconds", "ended") else 1
 
 
 def _ebox_backend(args, params, rig=None):
@@ -547,7 +593,8 @@ def build_parser() -> argparse.ArgumentParser:
         "amplifiers below their current limit at the disturbance.",
         epilog="methods: thesis (the printed Gauss-Newton law 4.3-4.10, 3 experiments an "
         "iteration; it steps toward J = 0), newton (a trust-region Newton maximizer, 5-6 "
-        "experiments an iteration). Exit status 0 when it converged or ran its iterations, 1 "
+        "experiments an iteration), esc (classic extremum seeking: sinusoidal dither of the "
+        "gains, high-pass, demodulation, integrator; a rig only). Exit status 0 when it converged or ran its iterations, 1 "
         "when it stopped for another reason (stop_reason in the JSON), 2 on bad input.")
     p.add_argument("--rig", choices=["model", "virtual", "ebox"], default="model",
                    help="where the experiments run (default model)")
@@ -555,8 +602,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="disturbance frequency [Hz], 0 < F < Nyquist")
     p.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
                    help=f"parameter directory (default: {DEFAULT_DIR})")
-    p.add_argument("--method", choices=["thesis", "newton"], default="newton",
-                   help="the update law (default newton)")
+    p.add_argument("--method", choices=["thesis", "newton", "esc"], default="newton",
+                   help="the update law (default newton); esc, classic extremum seeking, runs "
+                   "on a rig for --max-seconds")
     p.add_argument("--criterion", choices=list(CRITERIA), default="mean",
                    help="what is maximized (default mean, the thesis's 4.1): "
                    + "; ".join(f"{k}: {v[1]}" for k, v in CRITERIA.items()))

@@ -715,8 +715,9 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
     TuneResult
         The stop reason is one of "converged", "iterations", "no-progress",
         "nan" (a measurement failed), "refused" (the law asked for a set the
-        safety check refused), "limit" (a run hit the amplifiers' limit) or
-        "aborted" (the rig stopped).
+        safety check refused), "limit" (a run hit the amplifiers' limit),
+        "aborted" (the rig stopped) or "interrupted" (Ctrl-C; on a rig the loop then
+        ramps its outputs to 0 V and the run is kept).
     """
     if method not in METHODS:
         raise TuningError(f"--method: unknown method {method!r}; choose from {', '.join(METHODS)}")
@@ -769,9 +770,11 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
             points = law.send(out)
     except StopIteration as done:
         stop, point = done.value
+    except KeyboardInterrupt:  # Ctrl-C: the tuning ends where it is, its result kept
+        stop = "interrupted"
     finally:
         law.close()
-    if stop in ("aborted", "limit") and history:
+    if stop in ("aborted", "limit", "interrupted") and history:
         point = Point(history[-1]["Kp2"], history[-1]["D2"])
     if progress is not None:
         for rec in history[reported:]:

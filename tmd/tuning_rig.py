@@ -432,3 +432,159 @@ class RigExperiment:
                 "settle_max_s": self.settle_max, "disturbance_V": self.disturbance_V,
                 "d2": self.d2, "realtime": self.realtime,
                 "blocking_between_experiments": self.block}
+
+
+# ------------------------------------------------------------ extremum seeking
+
+
+@dataclasses.dataclass(frozen=True)
+class ESCSettings:
+    """Classic extremum-seeking control of the two gains, for comparison.
+
+    The gains are dithered sinusoidally about their estimate, in the scaled
+    coordinates of the Newton tuner (effective stiffness over I2 omega^2, and
+    log10 D2), each at its own frequency; the criterion, estimated continuously
+    by a lock-in with a low-pass of `lowpass` Hz, is high-passed (`highpass` Hz),
+    demodulated by each dither and integrated into the estimate.
+    """
+
+    dither: tuple = (0.03, 0.15)  # amplitudes: stiffness share, decades of D2
+    freqs: tuple = (0.2, 0.13)  # Hz, distinct so the two gradients separate
+    gain: float = 0.5  # integrator gain per unit of J's relative change [1/s]
+    highpass: float = 0.03  # Hz
+    lowpass: float = 2.0  # Hz, of the criterion's lock-in (two poles)
+    update: int = 16  # samples between updates of the estimate
+    seconds: float = 120.0  # length of the run
+
+
+@dataclasses.dataclass
+class ESCResult:
+    point: Point
+    J: float
+    trajectory: dict  # t [s], Kp2, D2, J (the estimate, at each update)
+    refused: int  # updates the safety check held back
+    stop_reason: str
+    run: object = None
+
+    def seconds_to_within(self, J_opt: float, rel: float = 0.01) -> float | None:
+        """Rig-seconds until the lock-in estimate of J stays within `rel` of J_opt."""
+        J = np.asarray(self.trajectory["J"])
+        t = np.asarray(self.trajectory["t"])
+        ok = J >= J_opt - rel * abs(J_opt)
+        if not ok[-1]:
+            return None
+        bad = np.flatnonzero(~ok)
+        return float(t[bad[-1] + 1]) if bad.size else float(t[0])
+
+
+class _ESCLoop:
+    """The controller of an extremum-seeking run."""
+
+    def __init__(self, params, safety, freq, key, settings, start, phase, exc1, d2, delay):
+        from .tuning import _scales
+
+        p = params.payload
+        self.params, self.safety, self.key, self.s = params, safety, key, settings
+        self.pd = pd_controller(K1=p.K1, D1=p.D1, Kp2=start.Kp2, D2=start.D2)
+        self.to_z, self.to_point = _scales(freq, safety.I2, safety.k_rod, params.gain)
+        self.z = self.to_z(start)
+        self.phase_ref, self.exc1 = phase, exc1
+        self.d2, self.delay = d2, delay
+        self.fs = float(params.ebox.sample_rate)
+        self.alpha = 1 - math.exp(-2 * math.pi * settings.lowpass / self.fs)
+        self.P = np.zeros(5, dtype=complex)  # theta1, theta2, u2, u_shunt, exc
+        self.P1 = np.zeros(5, dtype=complex)  # the first of the lock-in's two poles
+        self.w = 2 * math.pi * freq
+        self.checked = None  # the estimate around which every dithered set was found safe
+        self.k = 0
+        self.J_lp = None
+        self.J_hp = 0.0
+        self.last = None
+        self.refused = 0
+        self.traj = {"t": [], "Kp2": [], "D2": [], "J": []}
+        self.point = start
+
+    def reset(self, fs):
+        self.pd.reset(fs)
+
+    def __call__(self, y, fs):
+        u = self.pd(y, fs)
+        k = min(self.k, self.exc1.size - 1)
+        phi = self.phase_ref[k]
+        x = np.array([y[0], y[1], u[1], y[2], self.exc1[k]])
+        self.P1 += self.alpha * (2.0 * x * np.exp(-1j * phi) - self.P1)
+        self.P += self.alpha * (self.P1 - self.P)
+        self.k += 1
+        if self.k % self.s.update:
+            return u
+        t = self.k / fs
+        if t < 1.0:  # let the lock-in fill and the start settle
+            return u
+        crit = phasor_criteria(self.params, self.w, *self.P, delay=self.delay, d2=self.d2)
+        J = crit[self.key] if crit["p_in"] > 0 else math.nan
+        if not math.isfinite(J):
+            raise EndRun(f"the criterion is not finite at t = {t:.2f} s")
+        dt = self.s.update / fs
+        if self.J_lp is None:
+            self.J_lp, self.last = J, J
+        # washout: J_hp = J - (its slow mean)
+        beta = 1 - math.exp(-2 * math.pi * self.s.highpass * dt)
+        self.J_lp += beta * (J - self.J_lp)
+        self.J_hp = J - self.J_lp
+        a = np.array(self.s.dither)
+        wd = 2 * math.pi * np.array(self.s.freqs)
+        grad = 2.0 / a * self.J_hp / max(abs(self.J_lp), 1e-12) * np.sin(wd * t)
+        z_new = self.z + self.s.gain * dt * grad * a  # a step of gain x dither per unit gradient
+        if self.checked is None or np.any(np.abs(z_new - self.checked) > 0.25 * a):
+            # every set the dither reaches around the new estimate, checked before use
+            box = [z_new + a * np.array(c) for c in ((1.5, 1.5), (1.5, -1.5), (-1.5, 1.5),
+                                                     (-1.5, -1.5))]
+            if all(not self.safety.check(self.to_point(b)) for b in box):
+                self.checked = z_new
+            else:
+                self.refused += 1  # hold the estimate where it was
+                z_new = self.z
+        self.z = z_new
+        cmd = self.to_point(self.z + a * np.sin(wd * (t + dt)))
+        self.point = cmd
+        self.pd.set(Kp2=cmd.Kp2, D2=cmd.D2)
+        est = self.to_point(self.z)
+        self.traj["t"].append(t)
+        self.traj["Kp2"].append(est.Kp2)
+        self.traj["D2"].append(est.D2)
+        self.traj["J"].append(float(J))
+        return u
+
+
+def esc_tune(params: RigParams, backend, freq: float, criterion: str, safety, *,
+             disturbance_V: float, start: Point, settings: ESCSettings = ESCSettings(),
+             d2=None, realtime: bool = False) -> ESCResult:
+    """Classic extremum-seeking control of (Kp2, D2) on a running E-box.
+
+    Every dithered set is checked by `safety` before it is commanded (an update
+    it refuses is held back). Returns the estimate at the end, the trajectory of
+    the estimate and of the criterion's lock-in estimate, and the run.
+    """
+    check_frequency(freq, float(params.ebox.sample_rate))
+    if criterion not in RIG_CRITERIA:
+        raise TuningError(f"--criterion: unknown criterion {criterion!r}; choose from "
+                          f"{', '.join(RIG_CRITERIA)}")
+    why = safety.check(start)
+    if why:
+        raise TuningError(f"the start point is not safe: {why}")
+    fs = float(params.ebox.sample_rate)
+    n = int(round(settings.seconds * fs))
+    phase = disturbance_phase(n, fs, freq)
+    exc = np.zeros((n, 2))
+    exc[:, 0] = disturbance_V * np.sin(phase)
+    box = EBox(backend, params)
+    box.check(settings.seconds, exc)
+    d2 = params.tmd.d2 if d2 is None else float(d2)
+    loop = _ESCLoop(params, safety, freq, RIG_CRITERIA[criterion], settings, start, phase,
+                    exc[:, 0], d2, int(getattr(backend, "delay_samples", 1)))
+    run = box.run(loop, settings.seconds, exc, per_sample=True, realtime=realtime)
+    est = loop.to_point(loop.z)
+    J = loop.traj["J"][-1] if loop.traj["J"] else math.nan
+    reason = "aborted" if run.aborted else ("ended" if "ended by the controller" in run.reason
+                                            else "seconds")
+    return ESCResult(est, J, loop.traj, loop.refused, reason, run)
