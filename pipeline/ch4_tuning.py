@@ -10,7 +10,9 @@ the controller's booked power over the input power (`mean`).
 - Figs 4.3, 4.5, 4.7: Kp2, D2 and J per iteration at 5, 30 and 70 Hz;
 - Figs 4.4, 4.6, 4.8: theta1 with the tuned TMD and without it;
 - Figs 5.2, 5.3: 5.2's simulation with the rod's damping d2 = 5e-5: tuning on
-  the total energy (5.2) against the controller's part alone (5.1).
+  the total energy (5.2) against the controller's part alone (5.1);
+- beyond the thesis, white-noise torque on the payload: the tuner against the
+  classic absorber tunings (fig-tuning-broadband).
 
 Every set is checked by `tmd.tuning.Safety` before it is simulated: the
 stability margins and the sampled loop with the E-box's delay of the real rig,
@@ -24,7 +26,8 @@ from __future__ import annotations
 import matplotlib.pyplot as plt
 import numpy as np
 
-from tmd import tuning
+import tmd
+from tmd import models, study, tuning
 from tmd.simulate import discretize, simulate, tmd_matrices
 
 from .ch3_setup import (AMPLITUDE, FREQS, chosen_protocol, published, simulation_params,
@@ -39,6 +42,7 @@ PUBLISHED = {5.0: ("ch4.kp_5hz", "ch4.d2_5hz"), 30.0: ("ch4.kp_30hz", "ch4.d2_30
 RESPONSE_SECONDS = 2.0  # of theta1 shown in Figs 4.4-4.8
 F_52 = 30.0  # 5.2 states no frequency; its rms of 0.012 rad matches the 30 Hz cases of 4.3
 D2_ROD = 5e-5  # N m s/rad, the rod's damping identified in 2.3.4 (5.2)
+BROADBAND_V = 0.1  # V: the current check's sine at the payload's resonance, for white noise
 
 
 def _safety(params, f, d2):
@@ -199,6 +203,63 @@ def section52(ctx, params, proto):
     ctx.savefig(fig, "fig-5-3")
 
 
+def broadband(ctx):
+    """Beyond the thesis: tuned under white-noise torque on the payload, against the
+    classic absorber tunings (Den Hartog, and the H2 optima of the payload's
+    displacement and velocity). White noise fixes the input power, so the largest
+    share the motor extracts is the least payload velocity variance."""
+    params = tmd.load_params()
+    t, g = params.tmd, params.gain
+    w1 = float(np.sqrt(t.k1 / t.I1))  # the payload's natural frequency [rad/s]
+    f1 = w1 / (2 * np.pi)
+    ex = tuning.WhiteNoiseExperiment(params, "extracted", d2=0.0)
+    safety = tuning.Safety(params, f1, BROADBAND_V, d2=0.0)
+    r = tuning.tune(ex, safety, start=tuning.default_start(params, f1, safety=safety))
+    mu = t.I2 / t.I1
+    classic = {name: (t.I2 * (f * w1) ** 2, 2 * z * t.I2 * f * w1)
+               for name, (f, z) in models.classic_tunings(mu).items()}
+    k_dh, d_dh = classic["den_hartog"]
+    k = np.linspace(0.3, 1.6, 161) * k_dh
+    d = np.geomspace(0.2, 30.0, 121) * d_dh
+    K, D = np.meshgrid(k, d, indexing="ij")
+    wn = study.white_noise_response(params, k_rod=t.k_rod, d2=0.0, k_act=K - t.k_rod, d_act=D)
+    i_j = np.unravel_index(np.nanargmax(wn["J_extracted"]), K.shape)
+    i_v = np.unravel_index(np.nanargmin(wn["var_omega1"]), K.shape)
+    i_x = np.unravel_index(np.nanargmin(wn["var_theta1"]), K.shape)
+    ctx.number("broadband_stop", r.stop_reason)
+    ctx.number("broadband_iterations", len(r.iterations))
+    ctx.number("broadband_k_eff", r.k_eff)
+    ctx.number("broadband_d_eff", r.d_eff)
+    ctx.number("broadband_J", r.J)
+    for name, (kc, dc) in classic.items():
+        ctx.number(f"broadband_{name}_k", kc)
+        ctx.number(f"broadband_{name}_d", dc)
+    ctx.number("broadband_grid_max_J_k", float(K[i_j]))
+    ctx.number("broadband_grid_min_var_omega1_k", float(K[i_v]))
+    ctx.number("broadband_grid_max_J_d", float(D[i_j]))
+    ctx.number("broadband_grid_min_var_omega1_d", float(D[i_v]))
+    ctx.number("broadband_grid_min_var_theta1_k", float(K[i_x]))
+    ctx.number("broadband_grid_min_var_theta1_d", float(D[i_x]))
+    fig, ax = plt.subplots(figsize=(6.4, 4.6))
+    cs = ax.contourf(K / k_dh, D / d_dh, wn["J_extracted"], levels=30, cmap="viridis")
+    fig.colorbar(cs, ax=ax, label="extracted power over the input power [-]")
+    ax.contour(K / k_dh, D / d_dh, wn["var_theta1"] / np.nanmin(wn["var_theta1"]),
+               levels=[1.01, 1.05, 1.2], colors="w", linewidths=0.7)
+    for name, (kc, dc), m in zip(classic, classic.values(), ("s", "^", "v")):
+        ax.plot([kc / k_dh], [dc / d_dh], m, mfc="none", mec="r", ms=9, label=name)
+    ax.plot([r.k_eff / k_dh], [r.d_eff / d_dh], "X", color="w", mec="k", ms=10,
+            label="tuned (Newton, extracted power)")
+    ax.plot([K[i_x] / k_dh], [D[i_x] / d_dh], "o", color="w", mec="k", ms=6,
+            label=r"least var $\theta_1$ (white contours: +1, 5, 20 %)")
+    ax.set_yscale("log")
+    ax.set_xlabel(r"$k_{eff}$ / Den Hartog's")
+    ax.set_ylabel(r"$d_{eff}$ / Den Hartog's")
+    ax.set_title(f"White-noise torque on the payload (mass ratio {mu:.3f})", fontsize=9)
+    ax.legend(fontsize=7, loc="upper right")
+    fig.tight_layout()
+    ctx.savefig(fig, "fig-tuning-broadband")
+
+
 def main(ctx: Context) -> None:
     params = simulation_params()
     proto = chosen_protocol()
@@ -206,6 +267,7 @@ def main(ctx: Context) -> None:
     ctx.number("protocol", proto.name)
     chapter4(ctx, params, proto)
     section52(ctx, params, proto)
+    broadband(ctx)
 
 
 if __name__ == "__main__":

@@ -14,6 +14,8 @@ measured by a lock-in on the disturbance (`tmd.tuning_rig`).
   loop, modelled) and of the continuous model of chapter 4.
 - A drifting disturbance, 30 to 36 Hz over a minute: the tuner, restarted from
   where it ended each time it converges, follows it.
+- The printed law, the Newton tuner and classic extremum seeking from one start:
+  rig-seconds to within 1 % of the best J.
 """
 
 from __future__ import annotations
@@ -38,6 +40,7 @@ KP_SWEEP_SPAN = 0.25  # Kp2 swept over +-25 % of the tuned stiffness
 F_NOISE, CRITERION_NOISE, SEEDS = 30.0, "extracted", 20
 DRIFT = (30.0, 36.0, 60.0)  # from, to [Hz], over [s]
 TRACK_WINDOW, TRACK_SETTLE = 0.5, 0.5  # s: shorter experiments to follow the drift
+ESC_SECONDS = 300.0  # of extremum seeking in the comparison
 
 
 def _rig(params, seed):
@@ -227,11 +230,53 @@ def drift(ctx, params):
     ctx.number("drift_start_k_eff", float(k_eff[0]))
 
 
+def comparison(ctx, params):
+    """The printed law, the Newton tuner and classic extremum seeking from the same far
+    start on the same rig (30 Hz, the total dissipation of 5.2): rig-seconds until J is
+    within 1 % of the best the Newton tuner measured."""
+    f = F_NOISE
+    safety = tuning.Safety(params, f, V, delay=1)
+    w = 2 * np.pi * f
+    start = tuning.Point(float(models.kp_for_stiffness(0.6 * params.tmd.I2 * w * w,
+                                                       params.tmd.k_rod, params.gain)),
+                         float(models.d_for_damping(0.2 * params.tmd.I2 * w, params.gain)))
+    laws = {}
+    for method in tuning.METHODS:
+        with tuning_rig.RigExperiment(params, _rig(params, SEED), f, "total",
+                                      disturbance_V=V) as ex:
+            laws[method] = tuning.tune(ex, safety, method=method, start=start, iterations=15,
+                                       newton=tuning.NewtonSettings.for_rig())
+    esc = tuning_rig.esc_tune(params, _rig(params, SEED), f, "total", safety, disturbance_V=V,
+                              start=start, settings=tuning_rig.ESCSettings(seconds=ESC_SECONDS))
+    J_opt = max(m.J for m in laws["newton"].experiments if np.isfinite(m.J))
+    ctx.number("compare_J_opt", J_opt)
+    ctx.number("compare_J_start", laws["newton"].experiments[0].J)
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    for method, r in laws.items():
+        n, secs = r.to_within(J_opt)
+        ctx.number(f"compare_{method}_experiments_to_1pct", n)
+        ctx.number(f"compare_{method}_seconds_to_1pct", secs)
+        t = np.cumsum([m.seconds for m in r.experiments])
+        ax.plot(t, [m.J for m in r.experiments], ".-", ms=3, lw=0.8,
+                label=f"{'printed law' if method == 'thesis' else method}, per experiment")
+    ctx.number("compare_esc_seconds_to_1pct", esc.seconds_to_within(J_opt))
+    ax.plot(esc.trajectory["t"], esc.trajectory["J"], lw=0.8, label="extremum seeking (lock-in)")
+    ax.axhline(J_opt * 0.99, color="0.4", ls=":", lw=0.8, label="1 % below the best")
+    ax.set_xscale("log")
+    ax.set_xlabel("rig-seconds")
+    ax.set_ylabel("total dissipation over the input [-]")
+    ax.set_title(f"Three tuners from one start on the virtual rig, {f:g} Hz", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    ctx.savefig(fig, "fig-tuning-esc")
+
+
 def main(ctx: Context) -> None:
     params = tmd.load_params()
     section55(ctx, params)
     noise_study(ctx, params)
     drift(ctx, params)
+    comparison(ctx, params)
 
 
 

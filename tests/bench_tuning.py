@@ -24,17 +24,8 @@ from tmd.virtual import VirtualRig
 V = 1.5
 PROTOCOL = "rest-5s"
 ESC_SECONDS = 300.0  # of extremum seeking on the virtual rig
+RIG_CRITERION = "total"  # 5.2: the controller and the rod together
 CRITERION = "mean"
-
-
-def _to_within(experiments, J_opt, rel=0.01):
-    """Experiments and rig-seconds until one measured J is within `rel` of J_opt."""
-    seconds = 0.0
-    for n, m in enumerate(experiments, 1):
-        seconds += m.seconds
-        if np.isfinite(m.J) and m.J >= J_opt - rel * abs(J_opt):
-            return n, seconds
-    return None, seconds
 
 
 def model_rows(params):
@@ -51,9 +42,9 @@ def model_rows(params):
             t0 = time.perf_counter()
             r = tuning.tune(ex, safety, method=method, iterations=15)
             wall = time.perf_counter() - t0
-            n, secs = _to_within(r.experiments, J_opt)
+            n, secs = r.to_within(J_opt)
             rows[f"model {f:g} Hz {method}"] = {
-                "experiments_to_1pct": n, "rig_seconds_to_1pct": secs if n else None,
+                "experiments_to_1pct": n, "rig_seconds_to_1pct": secs,
                 "iterations": len(r.iterations), "experiments": len(r.experiments),
                 "stop_reason": r.stop_reason, "J": r.J, "J_opt": J_opt, "wall_s": wall}
     return rows
@@ -70,16 +61,16 @@ def rig_rows(params):
                          float(models.d_for_damping(0.2 * params.tmd.I2 * w, params.gain)))
     results = {}
     for method in tuning.METHODS:
-        with tuning_rig.RigExperiment(params, VirtualRig(params, "tmd", seed=1), f, "extracted",
-                                      disturbance_V=V) as ex:
+        rig = VirtualRig(params, "tmd", seed=1)
+        with tuning_rig.RigExperiment(params, rig, f, RIG_CRITERION, disturbance_V=V) as ex:
             t0 = time.perf_counter()
             results[method] = (tuning.tune(ex, safety, method=method, iterations=15, start=start,
                                            newton=tuning.NewtonSettings.for_rig()),
                                time.perf_counter() - t0)
     J_opt = max(m.J for m in results["newton"][0].experiments if np.isfinite(m.J))
     t0 = time.perf_counter()
-    esc = tuning_rig.esc_tune(params, VirtualRig(params, "tmd", seed=1), f, "extracted", safety,
-                              disturbance_V=V, start=start,
+    esc = tuning_rig.esc_tune(params, VirtualRig(params, "tmd", seed=1), f, RIG_CRITERION,
+                              safety, disturbance_V=V, start=start,
                               settings=tuning_rig.ESCSettings(seconds=ESC_SECONDS))
     reach = esc.seconds_to_within(J_opt)
     rows[f"virtual rig {f:g} Hz esc"] = {
@@ -88,9 +79,9 @@ def rig_rows(params):
         "wall_s": time.perf_counter() - t0, "rig_seconds": ESC_SECONDS,
         "J_start": esc.trajectory["J"][0]}
     for method, (r, wall) in results.items():
-        n, secs = _to_within(r.experiments, J_opt)
+        n, secs = r.to_within(J_opt)
         rows[f"virtual rig {f:g} Hz {method}"] = {
-            "experiments_to_1pct": n, "rig_seconds_to_1pct": secs if n else None,
+            "experiments_to_1pct": n, "rig_seconds_to_1pct": secs,
             "iterations": len(r.iterations), "experiments": len(r.experiments),
             "stop_reason": r.stop_reason, "J": r.J, "J_opt": J_opt, "wall_s": wall,
             "rig_seconds": r.rig_seconds, "J_start": r.experiments[0].J}

@@ -391,8 +391,11 @@ def white_noise_response(params: RigParams, *, k_rod, d2, k_act=0.0, d_act=0.0, 
     Returns
     -------
     dict of ndarray
-        ``J`` (share of the input power dissipated in d2), ``var_theta1``
-        [rad^2], ``var_omega1`` [rad^2/s^2], ``p_in`` [W].
+        ``J`` (share of the input power dissipated in d2), ``J_ctrl_mean`` and
+        ``J_extracted`` (the motor's booked and extracted power over the input
+        power), ``J_total``, ``var_theta1`` [rad^2], ``var_omega1``
+        [rad^2/s^2], ``rms_theta1`` [rad], ``p_in`` [W], each NaN where the set
+        is unstable (no stationary response), and ``stable``.
     """
     t = params.tmd
     I2 = t.I2 if I2 is None else I2
@@ -407,7 +410,18 @@ def white_noise_response(params: RigParams, *, k_rod, d2, k_act=0.0, d_act=0.0, 
     rhs = -(intensity * B @ np.swapaxes(B, -1, -2)).reshape(shape + (n * n,))
     P = np.linalg.solve(L, rhs[..., None])[..., 0].reshape(shape + (n, n))
     d2b = np.broadcast_to(d2, shape)
+    ka, da = np.broadcast_to(k_act, shape), np.broadcast_to(d_act, shape)
     var_e = P[..., 2, 2] + P[..., 3, 3] - 2 * P[..., 2, 3]
     p_in = intensity / (2 * t.I1)
-    return {"J": d2b * var_e / p_in, "var_theta1": P[..., 0, 0], "var_omega1": P[..., 2, 2],
-            "p_in": np.full(shape, p_in)}
+    # the motor's torque tau = k_act (th1 - th2) + d_act (w1 - w2): its booked power
+    # E[tau (w1 - w2)] and the power it takes out, E[-tau w2]
+    booked = ka * (P[..., 0, 2] - P[..., 0, 3] - P[..., 1, 2] + P[..., 1, 3]) + da * var_e
+    extracted = -(ka * (P[..., 0, 3] - P[..., 1, 3]) + da * (P[..., 2, 3] - P[..., 3, 3]))
+    stable = is_stable(A)
+    out = {"J": d2b * var_e / p_in, "J_ctrl_mean": booked / p_in,
+           "J_extracted": extracted / p_in, "J_total": (d2b * var_e + booked) / p_in,
+           "var_theta1": P[..., 0, 0], "var_omega1": P[..., 2, 2],
+           "rms_theta1": np.sqrt(np.abs(P[..., 0, 0])), "p_in": np.full(shape, p_in)}
+    out = {k: np.where(stable, v, np.nan) for k, v in out.items()}  # no stationary state
+    out["stable"] = stable
+    return out

@@ -45,6 +45,7 @@ __all__ = [
     "Measurement",
     "Safety",
     "ModelExperiment",
+    "WhiteNoiseExperiment",
     "ThesisSettings",
     "NewtonSettings",
     "thesis_law",
@@ -366,6 +367,41 @@ class ModelExperiment:
                 "k_rod": self.k_rod, "d2": self.d2, "I2": self.I2}
 
 
+class WhiteNoiseExperiment:
+    """Experiments under white-noise torque on the payload (beyond the thesis's single
+    tones): the stationary response (:func:`tmd.study.white_noise_response`), each
+    criterion as a share of the input power, which white noise fixes at W / (2 I1).
+
+    Parameters as :class:`ModelExperiment`; `seconds` is what one experiment would
+    take on a rig (a long window: a broadband criterion averages slowly).
+    """
+
+    def __init__(self, params: RigParams, criterion: str = "extracted", *, k_rod=None, d2=None,
+                 I2=None, seconds: float = 20.0):
+        self.params, self.criterion = params, criterion
+        self.key = study.criterion_key(criterion)
+        if self.key == "J_ctrl_rms":
+            raise TuningError("--criterion rms: white noise gives no rms of the power here")
+        t = params.tmd
+        self.k_rod = t.k_rod if k_rod is None else float(k_rod)
+        self.d2 = t.d2 if d2 is None else float(d2)
+        self.I2 = t.I2 if I2 is None else float(I2)
+        self.seconds = seconds
+        self.protocol = None
+
+    def measure(self, points: list[Point]) -> list[Measurement]:
+        if not points:
+            return []
+        g = self.params.gain
+        kp = np.array([p.Kp2 for p in points])
+        dd = np.array([p.D2 for p in points])
+        r = study.white_noise_response(self.params, k_rod=self.k_rod, d2=self.d2, k_act=kp * g,
+                                       d_act=dd * g, I2=self.I2)
+        return [Measurement(p, float(r[self.key][i]), float(r["rms_theta1"][i]), self.seconds,
+                            {k: float(v[i]) for k, v in r.items() if k != "stable"})
+                for i, p in enumerate(points)]
+
+
 # ----------------------------------------------------------------- update laws
 
 
@@ -635,6 +671,16 @@ class TuneResult:
     @property
     def rig_seconds(self) -> float:
         return float(sum(m.seconds for m in self.experiments))
+
+    def to_within(self, J_opt: float, rel: float = 0.01) -> tuple[int | None, float | None]:
+        """Experiments and rig-seconds until a measured J came within `rel` of `J_opt`
+        (None, None if none did)."""
+        seconds = 0.0
+        for n, m in enumerate(self.experiments, 1):
+            seconds += m.seconds
+            if math.isfinite(m.J) and m.J >= J_opt - rel * abs(J_opt):
+                return n, seconds
+        return None, None
 
     def as_dict(self) -> dict:
         return {"method": self.method, "Kp2": self.point.Kp2, "D2": self.point.D2,
