@@ -236,10 +236,7 @@ def comparison(ctx, params):
     within 1 % of the best the Newton tuner measured."""
     f = F_NOISE
     safety = tuning.Safety(params, f, V, delay=1)
-    w = 2 * np.pi * f
-    start = tuning.Point(float(models.kp_for_stiffness(0.6 * params.tmd.I2 * w * w,
-                                                       params.tmd.k_rod, params.gain)),
-                         float(models.d_for_damping(0.2 * params.tmd.I2 * w, params.gain)))
+    start = tuning.absorber_point(params, f, stiffness=0.6, zeta=0.1)  # far from the optimum
     laws = {}
     for method in tuning.METHODS:
         with tuning_rig.RigExperiment(params, _rig(params, SEED), f, "total",

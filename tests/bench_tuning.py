@@ -17,7 +17,7 @@ import numpy as np
 from _bench import write_section
 
 import tmd
-from tmd import models, study, tuning, tuning_rig
+from tmd import study, tuning, tuning_rig
 from tmd.simulate import Protocol
 from tmd.virtual import VirtualRig
 
@@ -54,11 +54,7 @@ def rig_rows(params):
     rows = {}
     f = 30.0
     safety = tuning.Safety(params, f, V, delay=1)
-    w = 2 * np.pi * f
-    # a start far from the optimum: 60 % of the tuned stiffness, 10 % damping
-    start = tuning.Point(float(models.kp_for_stiffness(0.6 * params.tmd.I2 * w * w,
-                                                       params.tmd.k_rod, params.gain)),
-                         float(models.d_for_damping(0.2 * params.tmd.I2 * w, params.gain)))
+    start = tuning.absorber_point(params, f, stiffness=0.6, zeta=0.1)  # far from the optimum
     results = {}
     for method in tuning.METHODS:
         rig = VirtualRig(params, "tmd", seed=1)

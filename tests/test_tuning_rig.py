@@ -193,9 +193,7 @@ def test_extremum_seeking_runs_safely_and_climbs():
     above where it started after a while."""
     f = 30.0
     safety = tuning.Safety(PARAMS, f, V, delay=1)
-    w = 2 * np.pi * f
-    start = tuning.Point((0.6 * PARAMS.tmd.I2 * w * w - PARAMS.tmd.k_rod) / PARAMS.gain,
-                         0.2 * PARAMS.tmd.I2 * w / PARAMS.gain)  # far from the optimum
+    start = tuning.absorber_point(PARAMS, f, stiffness=0.6, zeta=0.1)  # far from the optimum
     r = tuning_rig.esc_tune(PARAMS, _rig(1, NOISY), f, "extracted", safety, disturbance_V=V,
                             start=start, settings=tuning_rig.ESCSettings(seconds=40.0))
     J = np.array(r.trajectory["J"])

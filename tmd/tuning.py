@@ -54,6 +54,7 @@ __all__ = [
     "TuneResult",
     "tune",
     "default_start",
+    "absorber_point",
     "sampled_closed_loop",
     "settle_time",
 ]
@@ -303,7 +304,25 @@ class Safety:
 # ----------------------------------------------------------------- experiments
 
 
-class ModelExperiment:
+class _ModelBase:
+    """What the model experiments share: the rod and TMD inertia, the criterion, and
+    the gains of a list of points as the motor's stiffness and damping."""
+
+    def __init__(self, params, criterion, k_rod, d2, I2):
+        t = params.tmd
+        self.params, self.criterion = params, criterion
+        self.key = study.criterion_key(criterion)
+        self.k_rod = t.k_rod if k_rod is None else float(k_rod)
+        self.d2 = t.d2 if d2 is None else float(d2)
+        self.I2 = t.I2 if I2 is None else float(I2)
+
+    def _motor(self, points):
+        """k_act = Kp2 ampl Ke and d_act = D2 ampl Ke of each point [N m/rad, N m s/rad]."""
+        g = self.params.gain
+        return (np.array([p.Kp2 for p in points]) * g, np.array([p.D2 for p in points]) * g)
+
+
+class ModelExperiment(_ModelBase):
     """Experiments on the model: each a simulation under `protocol` (chapter 4).
 
     Parameters
@@ -326,13 +345,8 @@ class ModelExperiment:
     def __init__(self, params: RigParams, freq: float, protocol: Protocol, criterion: str = "mean",
                  *, k_rod=None, d2=None, I2=None):
         check_frequency(freq, params.ebox.sample_rate)
-        self.params, self.freq, self.protocol = params, float(freq), protocol
-        self.criterion = criterion
-        self.key = study.criterion_key(criterion)
-        t = params.tmd
-        self.k_rod = t.k_rod if k_rod is None else float(k_rod)
-        self.d2 = t.d2 if d2 is None else float(d2)
-        self.I2 = t.I2 if I2 is None else float(I2)
+        _ModelBase.__init__(self, params, criterion, k_rod, d2, I2)
+        self.freq, self.protocol = float(freq), protocol
         # what one experiment costs on a rig: a run from rest of the protocol's length, or
         # for the steady state, settling from the last set plus one period
         self._seconds = protocol.duration if protocol.start == "rest" else None
@@ -341,11 +355,9 @@ class ModelExperiment:
         """Measure every point (one batched simulation)."""
         if not points:
             return []
-        g = self.params.gain
-        kp = np.array([p.Kp2 for p in points])
-        dd = np.array([p.D2 for p in points])
+        k_act, d_act = self._motor(points)
         r = study.evaluate(self.params, self.freq, self.protocol, k_rod=self.k_rod, d2=self.d2,
-                           k_act=kp * g, d_act=dd * g, I2=self.I2,
+                           k_act=k_act, d_act=d_act, I2=self.I2,
                            rms_power=self.key == "J_ctrl_rms")
         out = []
         for i, p in enumerate(points):
@@ -367,7 +379,7 @@ class ModelExperiment:
                 "k_rod": self.k_rod, "d2": self.d2, "I2": self.I2}
 
 
-class WhiteNoiseExperiment:
+class WhiteNoiseExperiment(_ModelBase):
     """Experiments under white-noise torque on the payload (beyond the thesis's single
     tones): the stationary response (:func:`tmd.study.white_noise_response`), each
     criterion as a share of the input power, which white noise fixes at W / (2 I1).
@@ -378,25 +390,18 @@ class WhiteNoiseExperiment:
 
     def __init__(self, params: RigParams, criterion: str = "extracted", *, k_rod=None, d2=None,
                  I2=None, seconds: float = 20.0):
-        self.params, self.criterion = params, criterion
-        self.key = study.criterion_key(criterion)
+        super().__init__(params, criterion, k_rod, d2, I2)
         if self.key == "J_ctrl_rms":
             raise TuningError("--criterion rms: white noise gives no rms of the power here")
-        t = params.tmd
-        self.k_rod = t.k_rod if k_rod is None else float(k_rod)
-        self.d2 = t.d2 if d2 is None else float(d2)
-        self.I2 = t.I2 if I2 is None else float(I2)
         self.seconds = seconds
         self.protocol = None
 
     def measure(self, points: list[Point]) -> list[Measurement]:
         if not points:
             return []
-        g = self.params.gain
-        kp = np.array([p.Kp2 for p in points])
-        dd = np.array([p.D2 for p in points])
-        r = study.white_noise_response(self.params, k_rod=self.k_rod, d2=self.d2, k_act=kp * g,
-                                       d_act=dd * g, I2=self.I2)
+        k_act, d_act = self._motor(points)
+        r = study.white_noise_response(self.params, k_rod=self.k_rod, d2=self.d2, k_act=k_act,
+                                       d_act=d_act, I2=self.I2)
         return [Measurement(p, float(r[self.key][i]), float(r["rms_theta1"][i]), self.seconds,
                             {k: float(v[i]) for k, v in r.items() if k != "stable"})
                 for i, p in enumerate(points)]
@@ -691,6 +696,18 @@ class TuneResult:
                 "n_experiments": len(self.experiments), "rig_seconds": self.rig_seconds}
 
 
+def absorber_point(params: RigParams, freq: float, stiffness: float = 1.0, zeta: float = 0.05,
+                   *, k_rod=None, I2=None) -> Point:
+    """The gains that make the TMD an absorber with `stiffness` times the tuned stiffness
+    I2 (2 pi f)^2 and the relative damping `zeta` at that frequency."""
+    t, g = params.tmd, params.gain
+    k_rod = t.k_rod if k_rod is None else k_rod
+    I2 = t.I2 if I2 is None else I2
+    w = 2 * math.pi * freq
+    return Point(float(models.kp_for_stiffness(stiffness * I2 * w * w, k_rod, g)),
+                 float(models.d_for_damping(2 * zeta * I2 * w, g)))
+
+
 def default_start(params: RigParams, freq: float, *, k_rod=None, I2=None,
                   safety: "Safety | None" = None) -> Point:
     """A start for the tuner that assumes nothing but the disturbance frequency: the
@@ -704,15 +721,10 @@ def default_start(params: RigParams, freq: float, *, k_rod=None, I2=None,
     TuningError
         If no such set is safe.
     """
-    t, g = params.tmd, params.gain
-    k_rod = t.k_rod if k_rod is None else k_rod
-    I2 = t.I2 if I2 is None else I2
-    w = 2 * math.pi * freq
     tried = []
     for stiffness in (0.8, 0.9, 1.0):
         for zeta in (0.05, 0.1, 0.2, 0.4, 0.02, 0.01, 0.005):
-            p = Point(float(models.kp_for_stiffness(stiffness * I2 * w * w, k_rod, g)),
-                      float(models.d_for_damping(2 * zeta * I2 * w, g)))
+            p = absorber_point(params, freq, stiffness, zeta, k_rod=k_rod, I2=I2)
             why = safety.check(p) if safety is not None else ""
             if not why:
                 return p
