@@ -1,9 +1,13 @@
 """The book builds offline, with its figures, and its math renders."""
 
+import html as html_lib
+import json
 import re
 import shutil
 import subprocess
 import sys
+from pathlib import Path
+from urllib.parse import unquote, urlparse
 
 import pytest
 
@@ -51,3 +55,85 @@ def test_math_renders_in_a_headless_browser(html, tmp_path):
     dom = subprocess.run(cmd, capture_output=True, text=True, timeout=120).stdout
     # MathJax replaces each formula by an <mjx-container>; without it the TeX stays as text.
     assert dom.count("<mjx-container") > 20
+
+
+CHROMIUM = ["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+            "--no-first-run", "--disable-background-networking", "--disable-component-update",
+            "--disable-sync", "--disable-extensions", "--allow-file-access-from-files"]
+
+# Loads every page in an iframe (same origin under file:// with the flag above) and
+# reports, per page, its images, its links, its anchors, MathJax's output and errors,
+# and every resource the page fetched (the Resource Timing API).
+HARNESS = """<!doctype html><html><body><pre id="out">running</pre><script>
+const pages = %s;
+async function run() {
+  const results = {};
+  for (const p of pages) {
+    const f = document.createElement('iframe');
+    f.style.width = '1200px'; f.style.height = '900px';
+    document.body.appendChild(f);
+    await new Promise(r => { f.onload = r; f.src = p; });
+    await new Promise(r => setTimeout(r, 3000));
+    const d = f.contentDocument;
+    results[p] = {
+      imgs: [...d.images].map(i => [i.getAttribute('src'), i.complete && i.naturalWidth > 0]),
+      links: [...d.querySelectorAll('a[href]')].map(a => a.getAttribute('href')),
+      anchors: [...d.querySelectorAll('[id]')].map(e => e.id),
+      mjx: d.querySelectorAll('mjx-container').length,
+      merror: d.querySelectorAll('mjx-merror').length,
+      resources: f.contentWindow.performance.getEntriesByType('resource').map(e => e.name),
+    };
+    f.remove();
+  }
+  document.getElementById('out').textContent = 'RESULT' + JSON.stringify(results) + 'END';
+}
+run();
+</script></body></html>"""
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed")
+def test_every_page_in_a_real_browser(html, tmp_path):
+    """Every page of the built book, in headless Chromium: every image loaded, every
+    internal link and anchor resolves, the math was typeset without a MathJax error,
+    and nothing was fetched from outside the book's folder. A screenshot of each
+    page's first screen goes to build/book-screens for a reviewer."""
+    pages = sorted(p for p in html.glob("*.html") if p.name not in ("genindex.html",
+                                                                   "search.html"))
+    assert len(pages) >= 7
+    harness = tmp_path / "harness.html"
+    harness.write_text(HARNESS % json.dumps([p.as_uri() for p in pages]))
+    dom = subprocess.run([*CHROMIUM, f"--user-data-dir={tmp_path / 'profile'}",
+                          "--virtual-time-budget=60000", "--dump-dom", harness.as_uri()],
+                         capture_output=True, text=True, timeout=300).stdout
+    found = re.search(r'<pre id="out">RESULT(.*?)END</pre>', dom, re.S)
+    assert found, dom[-2000:]
+    results = json.loads(html_lib.unescape(found.group(1)))
+    anchors = {Path(unquote(urlparse(u).path)).name: set(r["anchors"]) for u, r in results.items()}
+    root = html.resolve()
+    for url, r in results.items():
+        page = Path(unquote(urlparse(url).path))
+        bad = [src for src, ok in r["imgs"] if not ok]
+        assert not bad, (page.name, bad)
+        for href in r["links"]:
+            if re.match(r"^[a-z]+:", href) or href == "#":
+                continue  # an external link is not fetched; requests are checked below
+            target, _, frag = href.partition("#")
+            name = Path(target).name if target else page.name
+            if target:
+                assert (page.parent / target).exists(), (page.name, href)
+            if frag and name in anchors:
+                assert frag in anchors[name], (page.name, href)
+        assert r["merror"] == 0, page.name
+        if "math notranslate" in page.read_text():
+            assert r["mjx"] > 0, f"{page.name}: the math was not typeset"
+        for res in r["resources"]:
+            where = Path(unquote(urlparse(res).path)).resolve()
+            assert res.startswith("file://") and root in where.parents, (page.name, res)
+    shots = root.parent / "book-screens"
+    shots.mkdir(exist_ok=True)
+    for p in pages:
+        subprocess.run([*CHROMIUM, f"--user-data-dir={tmp_path / 'shots'}",
+                        "--window-size=1200,900", "--virtual-time-budget=5000",
+                        f"--screenshot={shots / (p.stem + '.png')}", p.as_uri()],
+                       capture_output=True, timeout=120)
+        assert (shots / f"{p.stem}.png").stat().st_size > 10_000, p.name
