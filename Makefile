@@ -6,6 +6,7 @@
 #   make stages     the stages alone (STAGES="..." picks some), without the ledger
 #   make data       record the runs the rig figures need (data/runs)
 #   make book       the Jupyter Book report, HTML in build/book/
+#   make pdf        the same as build/book.pdf, where a TeX installation is present
 #   make test       the pipeline, then the test suite
 #   make bench      benchmarks, printed and written to build/bench.json
 #   make clean      remove build/
@@ -31,7 +32,7 @@ STAGE_OUTPUTS :=
 PARAM_FILES := $(wildcard data/params/*.toml)
 BOOK_SOURCES := $(shell find book -type f -not -name '*.pyc' 2>/dev/null)
 
-.PHONY: all stages numbers data book test bench clean help venv
+.PHONY: all stages numbers data book pdf test bench clean help venv
 
 all: $(STAGE_JSONS) build/numbers.json
 
@@ -72,6 +73,10 @@ build/book/index.html: build/numbers.json $(STAGE_JSONS) $(STAGE_OUTPUTS) $(BOOK
 	$(PY) -m pipeline.book
 
 book: build/book/index.html
+
+# The book as a PDF through LaTeX; without a TeX installation it says what to install.
+pdf: build/numbers.json $(STAGE_JSONS) $(STAGE_OUTPUTS) | $(VENV_STAMP)
+	$(PY) -m pipeline.book --pdf
 
 test: all
 	$(PY) -m pytest

@@ -127,10 +127,38 @@ def build() -> None:
     print(f"book: {OUTPUT / 'index.html'}")
 
 
-def main() -> int:
+PDF = BUILD / "book.pdf"
+TEX_HINT = ("a PDF needs a TeX installation with latexmk, for example on Debian: apt-get install "
+            "latexmk texlive-latex-extra texlive-fonts-extra texlive-xetex fonts-freefont-otf")
+
+
+def build_pdf() -> None:
+    """The book as a PDF through LaTeX (Jupyter Book's pdflatex builder), to build/book.pdf."""
+    work = BUILD / ".book-pdf"
+    if work.exists():
+        shutil.rmtree(work)
+    cmd = [str(Path(sys.executable).parent / "jupyter-book"), "build", str(ASSEMBLED),
+           "--path-output", str(work), "--builder", "pdflatex"]
+    subprocess.run(cmd, check=True)
+    pdfs = sorted((work / "_build" / "latex").glob("*.pdf"))
+    if not pdfs:
+        raise subprocess.CalledProcessError(1, cmd)
+    shutil.copyfile(pdfs[0], PDF.with_suffix(".pdf.tmp"))
+    PDF.with_suffix(".pdf.tmp").replace(PDF)
+    shutil.rmtree(work)
+    print(f"book: {PDF}")
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    pdf = "--pdf" in argv
+    if pdf and not (shutil.which("latexmk") and (shutil.which("xelatex")
+                                                 or shutil.which("pdflatex"))):
+        print(f"book: {TEX_HINT}; nothing was built", file=sys.stderr)
+        return 1
     assemble()
     try:
-        build()
+        build_pdf() if pdf else build()
     except subprocess.CalledProcessError as exc:
         print(f"book: jupyter-book failed (exit {exc.returncode})", file=sys.stderr)
         return 1

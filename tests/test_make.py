@@ -104,3 +104,21 @@ def test_an_undeclared_read_of_another_stage_is_refused(tmp_path, pipeline_built
     stage.check_reads("energy_active", deps)  # declared: fine
     with pytest.raises(stage.StageOrderError, match="energy_passive.*stages.mk"):
         stage.check_reads("rig_frf", deps)
+
+
+def test_pdf_without_tex_says_what_to_install(tmp_path):
+    """Without latexmk and a LaTeX engine, `make pdf` stops with what to install."""
+    import os
+
+    bin_dir = tmp_path / "bin"  # a PATH with the tools make needs, and no TeX
+    bin_dir.mkdir()
+    for tool in ("make", "sh", "bash", "env"):
+        src = shutil.which(tool)
+        if src:
+            (bin_dir / tool).symlink_to(src)
+    proc = subprocess.run([sys.executable, "-m", "pipeline.book", "--pdf"], cwd=ROOT,
+                          capture_output=True, text=True,
+                          env={**os.environ, "PATH": str(bin_dir)})
+    assert proc.returncode == 1
+    assert "apt-get install latexmk" in proc.stderr and "nothing was built" in proc.stderr
+    assert "Traceback" not in proc.stderr
