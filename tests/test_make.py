@@ -107,7 +107,7 @@ def test_an_undeclared_read_of_another_stage_is_refused(tmp_path, pipeline_built
 
 
 def test_pdf_without_tex_says_what_to_install(tmp_path):
-    """Without latexmk and a LaTeX engine, `make pdf` stops with what to install."""
+    """Without latexmk and a LaTeX engine, what `make pdf` runs stops with what to install."""
     import os
 
     bin_dir = tmp_path / "bin"  # a PATH with the tools make needs, and no TeX
