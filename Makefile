@@ -56,7 +56,7 @@ $(foreach s,$(STAGES),$(eval build/numbers/$(s).json: $(patsubst %,build/numbers
 all: $(STAGE_OUTPUTS)
 
 build/numbers.json: $(STAGE_JSONS) data/published.toml pipeline/numbers.py pipeline/ledger.py \
-		$(PARAM_FILES) | $(VENV_STAMP)
+		$(PARAM_FILES) $(wildcard data/scenarios/*.toml) | $(VENV_STAMP)
 	$(PY) -m pipeline.numbers
 
 # Only the stages, without the ledger: `make STAGES="ch2_models conversions" stages`

@@ -51,8 +51,8 @@ def fmt(x) -> str:
 
 def ledger_table(records: list[dict], label: str) -> str:
     lines = [
-        "| id | quantity (section, where) | published | reproduced | error | status |",
-        "|---|---|--:|--:|--:|---|",
+        "| id | quantity (section, where) | published | reproduced | error | status | scenario |",
+        "|---|---|--:|--:|--:|---|---|",
     ]
     notes = []
     for r in records:
@@ -63,8 +63,13 @@ def ledger_table(records: list[dict], label: str) -> str:
             status += f" [^{label}-{len(notes)}]"
         quantity = r["quantity"].replace("|", "/")
         unit = "" if r["unit"] == "1" else f" {r['unit']}"
+        scen = ""
+        for sc in r.get("scenarios") or ():
+            mark = "explains" if sc["explains"] else "off"
+            scen += f"{sc['name']}: {fmt(sc['value'])} ({100 * sc['rel_error']:.2g} %, {mark}) "
         lines.append(f"| `{r['id']}` | {quantity} ({r['section']}, {r['where']}) | "
-                     f"{r['published']:.6g}{unit} | {fmt(r['reproduced'])} | {rel} | {status} |")
+                     f"{r['published']:.6g}{unit} | {fmt(r['reproduced'])} | {rel} | {status} | "
+                     f"{scen.strip()} |")
     body = "\n".join(lines) + "\n"
     if notes:
         body += "\n" + "\n".join(f"[^{label}-{i}]: {n}" for i, n in enumerate(notes, 1)) + "\n"

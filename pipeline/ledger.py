@@ -104,9 +104,40 @@ def _stage_number(key: str, cache: dict):
         raise LedgerError(f"stage {stage} wrote no number {name!r}") from None
 
 
+SCENARIOS = ROOT / "data" / "scenarios"
+
+
+def scenario_claims() -> dict[str, list[str]]:
+    """Each scenario of data/scenarios (by name) -> the ledger ids it claims."""
+    out = {}
+    for path in sorted(SCENARIOS.glob("*.toml")):
+        with open(path, "rb") as f:
+            s = tomllib.load(f)
+        out[s["name"]] = list(s.get("claims", {}))
+    return out
+
+
+def _scenarios(rec: dict, e: Entry, claims: dict, cache: dict) -> None:
+    """Each scenario that claims the row: its value, error, and whether it explains it
+    (within the row's tolerance, or 1 % where that is tighter than the scenario's
+    grids); the best one that does."""
+    found = []
+    for name, ids in claims.items():
+        if e.id in ids:
+            value = _stage_number(f"forensics.{name}.{e.id}", cache)
+            rel = abs(value - e.value) / abs(e.value)
+            found.append({"name": name, "value": value, "rel_error": rel,
+                          "explains": rel <= max(e.rtol or 0.0, 0.01)})
+    rec["scenarios"] = found
+    good = [f for f in found if f["explains"]]
+    rec["best_scenario"] = min(good, key=lambda f: f["rel_error"])["name"] if good else None
+
+
 def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
-    """One record per entry: published, reproduced, rel_error, tolerance, status."""
+    """One record per entry: published, reproduced, rel_error, tolerance, status, and
+    the scenarios that claim it (`scenarios`, `best_scenario`)."""
     cache: dict = {}
+    claims = scenario_claims()
     records = []
     for e in entries:
         rec = {"id": e.id, "section": e.section, "where": e.where, "quantity": e.quantity,
@@ -128,5 +159,6 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
             else:
                 rec["status"] = BASES[e.basis] if ok else "deviates"
                 rec["expected"] = BASES[e.basis] if e.expect == "reproduced" else e.expect
+        _scenarios(rec, e, claims, cache)
         records.append(rec)
     return records

@@ -7,9 +7,9 @@
 #
 #   <stage>_READS := <stages whose outputs it reads>
 
-STAGES := ch2_models conversions energy_passive energy_active ch4_tuning rig_runs rig_frf \
+STAGES := diagrams ch2_models conversions energy_passive energy_active ch4_tuning rig_runs rig_frf \
           rig_tuning \
-          rig_torque
+          rig_torque forensics
 
 energy_passive_READS := conversions
 energy_active_READS := conversions energy_passive
