@@ -1,8 +1,13 @@
 format: jb-book
 root: intro
 chapters:
+  - file: chapter-1
   - file: chapter-2
   - file: chapter-3
   - file: chapter-4
   - file: chapter-5
+  - file: chapter-6
+  - file: appendix-a
+  - file: appendix-b
+  - file: appendix-c
   - file: findings
