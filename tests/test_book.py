@@ -137,3 +137,13 @@ def test_every_page_in_a_real_browser(html, tmp_path):
                         f"--screenshot={shots / (p.stem + '.png')}", p.as_uri()],
                        capture_output=True, timeout=120)
         assert (shots / f"{p.stem}.png").stat().st_size > 10_000, p.name
+
+
+DIAGRAMS = ["dia-1-3", "dia-2-3", "dia-2-10", "dia-2-11", "dia-2-16", "dia-3-1", "dia-3-13",
+            "dia-4-1", "dia-4-2", "dia-5-4", "dia-C-1"]
+
+
+def test_the_drawn_diagrams_are_in_the_book(html):
+    """The eleven diagrams of pipeline/diagrams.py are among the built book's images."""
+    shown = {p.stem for p in (html / "_images").glob("dia-*.png")}
+    assert set(DIAGRAMS) <= shown, sorted(set(DIAGRAMS) - shown)
