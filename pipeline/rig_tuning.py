@@ -59,7 +59,10 @@ def _record(ctx, params, name, ex, **extra):
     return path
 
 
-def _sweep_panel(ax, x, ms, xlabel, log):
+def _sweep_figure(ctx, stem, title, x, ms, xlabel, log):
+    """Total dissipation [W] and rms theta1 over a sweep; returns the indices of the
+    largest dissipation and of the least motion, and both series."""
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
     E = [m.criteria["J_total"] * m.criteria["p_in"] for m in ms]
     rms = [m.rms_theta1 for m in ms]
     ax.plot(x, E, "o-", ms=3, color="C0", label="total dissipation (5.2)")
@@ -73,6 +76,9 @@ def _sweep_panel(ax, x, ms, xlabel, log):
     i, j = int(np.argmax(E)), int(np.argmin(rms))
     ax.axvline(x[i], color="C0", lw=0.8, ls=":")
     ax2.axvline(x[j], color="C3", lw=0.8, ls=":")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    ctx.savefig(fig, stem)
     return i, j, E, rms
 
 
@@ -90,12 +96,9 @@ def section55(ctx, params):
                                   disturbance_V=V) as ex:
         ms = ex.measure(pts)
         D = np.array([p.D2 for p in pts])
-        fig, ax = plt.subplots(figsize=(6.4, 4.0))
-        i, j, E, rms = _sweep_panel(ax, D, ms, r"$D_2$ [V s/rad]", log=True)
-        ax.set_title(f"{F_55:g} Hz, Kp2 = {kp0:.3g} V/rad: D2 swept on the virtual rig",
-                     fontsize=9)
-        fig.tight_layout()
-        ctx.savefig(fig, "fig-5-7")
+        i, j, E, rms = _sweep_figure(
+            ctx, "fig-5-7", f"{F_55:g} Hz, Kp2 = {kp0:.3g} V/rad: D2 swept on the virtual rig",
+            D, ms, r"$D_2$ [V s/rad]", log=True)
         d_best = pts[i].D2
         ctx.number("sweep_d2_E_max", E[i])
         ctx.number("sweep_d2_rms_at_E_max", rms[i])
@@ -110,12 +113,9 @@ def section55(ctx, params):
     _record(ctx, params, "sweeps-33hz", ex, figures="5.7, 5.8", points_d2=len(pts),
             points_kp2=len(pts2))
     K = np.array([p.Kp2 for p in pts2])
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
-    i, j, E, rms = _sweep_panel(ax, K, ms2, r"$K_{p2}$ [V/rad]", log=False)
-    ax.set_title(f"{F_55:g} Hz, D2 = {d_best:.3g} V s/rad: Kp2 swept on the virtual rig",
-                 fontsize=9)
-    fig.tight_layout()
-    ctx.savefig(fig, "fig-5-8")
+    i, j, E, rms = _sweep_figure(
+        ctx, "fig-5-8", f"{F_55:g} Hz, D2 = {d_best:.3g} V s/rad: Kp2 swept on the virtual rig",
+        K, ms2, r"$K_{p2}$ [V/rad]", log=False)
     ctx.number("sweep_kp_E_max", E[i])
     ctx.number("sweep_kp_rms_at_E_max", rms[i])
     ctx.number("sweep_kp_Kp2_at_E_max", pts2[i].Kp2)
