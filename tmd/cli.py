@@ -584,8 +584,33 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", required=True, metavar="OUT", help="output file ('-': stdout)")
     p.set_defaults(func=_cmd_study)
 
+    # the options of every command that records a run on a rig (identify, tune)
+    rig_options = argparse.ArgumentParser(add_help=False)
+    rig_options.add_argument("--ifname", metavar="IF",
+                             help="--rig ebox: the E/BOX's network interface")
+    rig_options.add_argument("--emulate", action="store_true",
+                             help="--rig ebox: the emulated E/BOX (bytes over the virtual rig)")
+    rig_options.add_argument("--recover", action="store_true",
+                             help="--rig ebox: when the box leaves OP, acknowledge and bring it back "
+                             "(default: stop the run with 0 V on the outputs)")
+    rig_options.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
+                             help=f"parameter directory (default: {DEFAULT_DIR})")
+    rig_options.add_argument("--seed", type=int, default=0,
+                             help="seed of the excitation and the noise")
+    rig_options.add_argument("--ideal", action="store_true",
+                             help="switch the rig's non-idealities off (the rod's damping stays)")
+    rig_options.add_argument("--realtime", action="store_true",
+                             help="pace the virtual rig to the sample rate (default: as fast as it runs)")
+    rig_options.add_argument("--runs", default="data/runs", metavar="DIR",
+                             help="where the run file goes (default data/runs)")
+    rig_options.add_argument("--no-rrd", action="store_true",
+                             help="do not write the .rrd for the viewer")
+    rig_options.add_argument("--overwrite", action="store_true",
+                             help="replace the run file of the same name (default: a recording never "
+                             "replaces another; it gets the next free name, NAME-2.h5, ...)")
     p = sub.add_parser(
-        "tune", help="self-tune the TMD controller (Kp2, D2) to maximal dissipation",
+        "tune", parents=[rig_options],
+        help="self-tune the TMD controller (Kp2, D2) to maximal dissipation",
         description="Tune the TMD's PD gains so that an energy criterion is maximal, with "
         "experiments on the model (chapter 4: each a simulation under --protocol) or on a rig. "
         "Every set is checked before it is commanded: the effective stiffness stays above "
@@ -600,8 +625,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the experiments run (default model)")
     p.add_argument("--freq", type=float, required=True, metavar="F",
                    help="disturbance frequency [Hz], 0 < F < Nyquist")
-    p.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
-                   help=f"parameter directory (default: {DEFAULT_DIR})")
     p.add_argument("--method", choices=["thesis", "newton", "esc"], default="newton",
                    help="the update law (default newton); esc, classic extremum seeking, runs "
                    "on a rig for --max-seconds")
@@ -622,7 +645,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rod stiffness k_rod [N m/rad] (default from tmd.toml)")
     p.add_argument("--d2", type=float, metavar="D",
                    help="rod damping d2 [N m s/rad] (default from tmd.toml)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the virtual rig's noise")
     p.add_argument("--window", type=float, default=1.0, metavar="S",
                    help="a rig: the measuring window of each experiment [s] (1, at least 10 "
                    "periods)")
@@ -631,21 +653,6 @@ def build_parser() -> argparse.ArgumentParser:
                    "slowest mode's decay to 1 %% from the identified damping")
     p.add_argument("--max-seconds", type=float, default=600.0, metavar="S",
                    help="a rig: the run's planned length at most [s] (600)")
-    p.add_argument("--ifname", metavar="IF", help="--rig ebox: the E/BOX's network interface")
-    p.add_argument("--emulate", action="store_true",
-                   help="--rig ebox: the emulated E/BOX (bytes over the virtual rig)")
-    p.add_argument("--recover", action="store_true",
-                   help="--rig ebox: when the box leaves OP, acknowledge and bring it back")
-    p.add_argument("--ideal", action="store_true",
-                   help="--rig virtual: switch the rig's non-idealities off (the rod's damping "
-                   "stays)")
-    p.add_argument("--realtime", action="store_true",
-                   help="pace the virtual rig to the sample rate (the E/BOX always is)")
-    p.add_argument("--runs", default="data/runs", metavar="DIR",
-                   help="where a rig's run file goes (default data/runs)")
-    p.add_argument("--no-rrd", action="store_true", help="no .rrd beside the run file")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace a run file of the same name (default: a new name)")
     p.add_argument("--rrd", metavar="PATH",
                    help="log the tuning (iterations, experiments, signals) to this .rrd")
     p.add_argument("--live", action="store_true",
@@ -659,28 +666,9 @@ def build_parser() -> argparse.ArgumentParser:
                        "and recorded under data/runs (HDF5, with a .rrd for the viewer).")
     from .ebox import MAX_SATURATION
 
-    common = argparse.ArgumentParser(add_help=False)
+    common = argparse.ArgumentParser(add_help=False, parents=[rig_options])
     common.add_argument("--rig", choices=["virtual", "ebox"], default="virtual",
                         help="the virtual rig (default) or a connected E/BOX")
-    common.add_argument("--ifname", metavar="IF", help="--rig ebox: the E/BOX's network interface")
-    common.add_argument("--emulate", action="store_true",
-                        help="--rig ebox: the emulated E/BOX (bytes over the virtual rig)")
-    common.add_argument("--recover", action="store_true",
-                        help="--rig ebox: when the box leaves OP, acknowledge and bring it back "
-                        "(default: stop the run with 0 V on the outputs)")
-    common.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
-                        help=f"parameter directory (default: {DEFAULT_DIR})")
-    common.add_argument("--seed", type=int, default=0, help="seed of the excitation and the noise")
-    common.add_argument("--ideal", action="store_true",
-                        help="switch the rig's non-idealities off (the rod's damping stays)")
-    common.add_argument("--realtime", action="store_true",
-                        help="pace the virtual rig to the sample rate (default: as fast as it runs)")
-    common.add_argument("--runs", default="data/runs", metavar="DIR",
-                        help="where the run file goes (default data/runs)")
-    common.add_argument("--no-rrd", action="store_true", help="do not write the .rrd for the viewer")
-    common.add_argument("--overwrite", action="store_true",
-                        help="replace the run file of the same name (default: a recording never "
-                        "replaces another; it gets the next free name, NAME-2.h5, ...)")
     common.add_argument("--max-saturation", type=float, default=MAX_SATURATION, metavar="F",
                         help="share of the samples at the amplifiers' current limit beyond which "
                         f"the run is invalid (default {MAX_SATURATION:g}); an excitation that "
