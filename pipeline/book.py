@@ -58,8 +58,9 @@ def ledger_table(records: list[dict], label: str) -> str:
     for r in records:
         rel = "" if r["rel_error"] is None else f"{100 * r['rel_error']:.2g} %"
         status = r["status"]
-        if r["status"] in ("deviates", "not-reproducible") and r["note"]:
-            notes.append(r["note"])
+        if r["status"] in ("deviates", "not-reproducible") and (r["note"] or r.get("verdict")):
+            notes.append(" ".join(filter(None, (r["note"], r.get("verdict") and
+                                                f"Against the scenarios: {r['verdict']}."))))
             status += f" [^{label}-{len(notes)}]"
         quantity = r["quantity"].replace("|", "/")
         unit = "" if r["unit"] == "1" else f" {r['unit']}"

@@ -131,6 +131,23 @@ def _scenarios(rec: dict, e: Entry, claims: dict, cache: dict) -> None:
     rec["scenarios"] = found
     good = [f for f in found if f["explains"]]
     rec["best_scenario"] = min(good, key=lambda f: f["rel_error"])["name"] if good else None
+    rec["verdict"] = verdict(rec)
+
+
+def verdict(rec: dict) -> str:
+    """One line on a deviating row against the scenarios: which explains it, with its
+    error, or that it contradicts every one tried, with each value and error."""
+    if rec["status"] not in ("deviates", "not-reproducible") or not rec["scenarios"]:
+        return ""
+
+    def signed(sc):
+        return f"{sc['value']:.4g}, {100 * (sc['value'] / rec['published'] - 1):+.2g} %"
+
+    if rec["best_scenario"]:
+        sc = next(f for f in rec["scenarios"] if f["name"] == rec["best_scenario"])
+        return f"explained by scenario {sc['name']} ({signed(sc)})"
+    tried = "; ".join(f"{sc['name']} {signed(sc)}" for sc in rec["scenarios"])
+    return f"contradicts every scenario tried: {tried}"
 
 
 def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:

@@ -16,3 +16,4 @@ energy_active_READS := conversions energy_passive
 rig_frf_READS := rig_runs
 rig_torque_READS := rig_runs
 ch4_tuning_READS := conversions energy_passive
+forensics_READS := conversions energy_passive energy_active ch4_tuning
