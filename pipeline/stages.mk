@@ -9,7 +9,7 @@
 
 STAGES := diagrams ch2_models conversions energy_passive energy_active ch4_tuning rig_runs rig_frf \
           rig_tuning \
-          rig_torque forensics
+          rig_torque forensics hypothesis_map
 
 energy_passive_READS := conversions
 energy_active_READS := conversions energy_passive
@@ -17,3 +17,4 @@ rig_frf_READS := rig_runs
 rig_torque_READS := rig_runs
 ch4_tuning_READS := conversions energy_passive
 forensics_READS := conversions energy_passive energy_active ch4_tuning
+hypothesis_map_READS := energy_passive

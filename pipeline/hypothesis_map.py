@@ -1,0 +1,184 @@
+"""The thesis's hypothesis over frequency: does maximal dissipation give the least payload motion?
+
+The thesis tests it at 5, 30 and 70 Hz. Here it is mapped from 2 to 150 Hz on the
+rig as stated (its parameters, the rod with its own damping), for the passive TMD
+over (K_rod, d2) and for the active one with its grounded motor over (Kp2, D2).
+At each frequency, under the protocol the passive stage chose:
+
+- where each criterion peaks: for the passive TMD the normalized fraction
+  E_d2 / E_in and the plain mean power in d2; for the active one the thesis's
+  booking of the controller's power (relative velocity, normalized and not) and
+  the power the motor really extracts from the TMD mass;
+- where the payload moves least, under the protocol and in the steady state;
+- the payload's rms at each criterion's peak over its least.
+
+The hypothesis holds at a frequency where that ratio is within HOLDS of 1.
+"""
+
+from __future__ import annotations
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+import tmd
+from tmd import models, study
+from tmd.simulate import Protocol
+
+from .ch3_setup import AMPLITUDE, chosen_protocol
+from .stage import Context, run_stage
+
+FREQS = np.unique(np.round(np.concatenate([np.geomspace(2.0, 150.0, 41),
+                                           [5.0, 30.0, 45.0, 70.0]]), 3))
+K_SPAN = 2.0       # stiffness from I2 w^2 / K_SPAN to K_SPAN I2 w^2
+D_SPAN = (1e-3, 3.0)  # damping from 1e-3 to 3 times I2 w
+N = (81, 61)
+HOLDS = 1.05       # rms at the criterion's peak within 5 % of the least
+
+PASSIVE = {"J": "normalized fraction $E_{d2}/E_{in}$", "power": "mean power in $d_2$ [W]"}
+ACTIVE = {"J_ctrl_mean": "booked controller power, normalized",
+          "ctrl_power": "booked controller power [W]",
+          "J_extracted": "power the motor extracts, normalized"}
+MAIN = {"passive": "J", "active": "J_ctrl_mean"}
+
+
+def _axes(p, f):
+    w = 2 * np.pi * f
+    k0, c0 = p.tmd.I2 * w * w, p.tmd.I2 * w
+    return (np.geomspace(k0 / K_SPAN, k0 * K_SPAN, N[0]),
+            np.geomspace(D_SPAN[0] * c0, D_SPAN[1] * c0, N[1]), k0, c0)
+
+
+def _point(st, Z, k_map, d_map, sign=1.0):
+    """Stiffness, damping and rms theta1 at the stable maximum of sign * Z, and whether it
+    lies on the grid's boundary (then the criterion has no peak inside the grid)."""
+    z = np.where(st.maps["stable"], sign * Z, np.nan)
+    i = np.unravel_index(np.nanargmax(z), z.shape)
+    edge = any(ix in (0, n - 1) for ix, n in zip(i, z.shape))
+    return float(k_map[i]), float(d_map[i]), float(st.maps["rms_theta1"][i]), edge
+
+
+def map_setup(p, kind: str, proto: Protocol, steady: Protocol) -> dict:
+    """For each frequency: the peaks of each criterion and the least motion (relative
+    stiffness k / I2 w^2 and damping d / I2 w), and the rms at each peak over the least."""
+    crit = PASSIVE if kind == "passive" else ACTIVE
+    out = {"k": {c: [] for c in (*crit, "least", "least_steady")},
+           "d": {c: [] for c in (*crit, "least", "least_steady")},
+           "ratio": {c: [] for c in crit}, "edge": {c: [] for c in crit}}
+    g = p.gain
+    for f in FREQS:
+        k, d, k0, c0 = _axes(p, f)
+        runs = {}
+        for name, pr in (("protocol", proto), ("steady", steady)):
+            if kind == "passive":
+                st = study.passive_study(p, f, pr, k, d)
+                K, D = np.meshgrid(k, d, indexing="ij")
+            else:
+                kp = models.kp_for_stiffness(k, p.tmd.k_rod, g)
+                st = study.active_study(p, f, pr, kp, models.d_for_damping(d, g))
+                K, D = st.maps["k_eff"], st.maps["d_eff"]
+            runs[name] = (st, K, D)
+        st, K, D = runs["protocol"]
+        maps = dict(st.maps)
+        maps["power"] = st.maps["J"] * st.maps["p_in"]
+        maps["ctrl_power"] = st.maps["J_ctrl_mean"] * st.maps["p_in"]
+        least = _point(st, st.maps["rms_theta1"], K, D, -1.0)
+        for c in crit:
+            kc, dc, rms, edge = _point(st, maps[c], K, D)
+            out["edge"][c].append(edge)
+            out["k"][c].append(kc / k0)
+            out["d"][c].append(dc / c0)
+            out["ratio"][c].append(rms / least[2])
+        out["k"]["least"].append(least[0] / k0)
+        out["d"]["least"].append(least[1] / c0)
+        st_s, K_s, D_s = runs["steady"]
+        ls = _point(st_s, st_s.maps["rms_theta1"], K_s, D_s, -1.0)
+        out["k"]["least_steady"].append(ls[0] / k0)
+        out["d"]["least_steady"].append(ls[1] / c0)
+    return {a: {c: np.array(v) for c, v in b.items()} for a, b in out.items()}
+
+
+def bands(holds: np.ndarray) -> list[list[float]]:
+    """The frequency ranges [first, last] of consecutive points where `holds`."""
+    out, start = [], None
+    for i, h in enumerate(holds):
+        if h and start is None:
+            start = i
+        if start is not None and (not h or i == len(holds) - 1):
+            end = i if h else i - 1
+            out.append([float(FREQS[start]), float(FREQS[end])])
+            start = None
+    return out
+
+
+def _figure(ctx, kind, res, proto):
+    crit = PASSIVE if kind == "passive" else ACTIVE
+    fig, axs = plt.subplots(3, 1, sharex=True, figsize=(7.2, 8.4))
+    styles = {c: dict(color=f"C{i}", marker="os^"[i], ms=3, lw=1) for i, c in enumerate(crit)}
+    for c, label in crit.items():
+        axs[0].plot(FREQS, res["k"][c], label=f"peak: {label}", **styles[c])
+        axs[1].plot(FREQS, res["d"][c], **styles[c])
+        axs[2].plot(FREQS, res["ratio"][c], label=label, **styles[c])
+        e = res["edge"][c]
+        for ax, key in zip(axs, ("k", "d", "ratio")):  # peaks on the grid's edge: ringed
+            ax.plot(FREQS[e], res[key][c][e], ls="none", marker="o", ms=7, mfc="none",
+                    color=styles[c]["color"])
+    for key, style, label in (("least", dict(color="k", lw=2), f"least motion, {proto.name}"),
+                              ("least_steady", dict(color="0.5", ls="--", lw=1.5),
+                               "least motion, steady state")):
+        axs[0].plot(FREQS, res["k"][key], label=label, **style)
+        axs[1].plot(FREQS, res["d"][key], **style)
+    axs[0].axhline(1.0, color="0.7", lw=0.8)
+    stiff = "$K_{rod}$" if kind == "passive" else r"$k_{eff} = K_{rod} + K_{p2} a K_e$"
+    damp = "$d_2$" if kind == "passive" else r"$D_2 a K_e$ (rod: $d_2$ as built)"
+    axs[0].set_ylabel(f"{stiff} / $I_2\\omega^2$")
+    axs[0].set_yscale("log")
+    axs[1].set_ylabel(f"{damp} / $I_2\\omega$")
+    axs[1].set_yscale("log")
+    axs[2].set_ylabel(r"rms $\theta_1$ at the peak / least")
+    axs[2].set_yscale("log")
+    axs[2].axhline(HOLDS, color="k", lw=0.8, ls=":")
+    holds = res["ratio"][MAIN[kind]] <= HOLDS
+    for lo, hi in bands(holds):
+        for ax in axs:
+            ax.axvspan(lo, hi, color="C2", alpha=0.12, lw=0)
+    axs[0].legend(fontsize=6.5, loc="best")
+    axs[2].set_xscale("log")
+    axs[2].set_xlabel("disturbance frequency [Hz]")
+    axs[0].set_title(f"{kind} TMD, {proto.name}. Green: the {crit[MAIN[kind]].split(',')[0]} "
+                     f"peak moves the payload within {100 * (HOLDS - 1):.0f} % of its least.\n"
+                     "Ringed: the peak is on the grid's edge.", fontsize=8.5)
+    fig.tight_layout()
+    ctx.savefig(fig, f"fig-hypothesis-{kind}")
+
+
+def main(ctx: Context) -> None:
+    p = tmd.load_params()
+    proto = chosen_protocol()
+    steady = Protocol.parse("steady", amplitude=AMPLITUDE)
+    ctx.number("protocol", proto.name)
+    ctx.number("freq_lo_hz", float(FREQS[0]))
+    ctx.number("freq_hi_hz", float(FREQS[-1]))
+    ctx.number("freq_points", int(FREQS.size))
+    ctx.number("holds_within", HOLDS - 1.0)
+    for kind in ("passive", "active"):
+        res = map_setup(p, kind, proto, steady)
+        crit = PASSIVE if kind == "passive" else ACTIVE
+        for c in crit:
+            ratio = res["ratio"][c]
+            holds = ratio <= HOLDS
+            ctx.number(f"{kind}.{c}.holds_share", float(np.mean(holds)))
+            ctx.number(f"{kind}.{c}.bands_hz", bands(holds))
+            ctx.number(f"{kind}.{c}.worst_ratio", float(np.max(ratio)))
+            ctx.number(f"{kind}.{c}.worst_hz", float(FREQS[np.argmax(ratio)]))
+            ctx.number(f"{kind}.{c}.edge_share", float(np.mean(res["edge"][c])))
+        for f in (5.0, 30.0, 45.0, 70.0):
+            i = int(np.flatnonzero(FREQS == f)[0])
+            for c in crit:
+                ctx.number(f"{kind}.{c}.k_rel_{f:g}hz", float(res["k"][c][i]))
+                ctx.number(f"{kind}.{c}.ratio_{f:g}hz", float(res["ratio"][c][i]))
+            ctx.number(f"{kind}.least.k_rel_{f:g}hz", float(res["k"]["least"][i]))
+        _figure(ctx, kind, res, proto)
+
+
+if __name__ == "__main__":
+    run_stage("hypothesis_map", main)
