@@ -55,7 +55,7 @@ $(foreach s,$(STAGES),$(eval build/numbers/$(s).json: $(patsubst %,build/numbers
 
 all: $(STAGE_OUTPUTS)
 
-build/numbers.json: $(STAGE_JSONS) data/published.toml pipeline/numbers.py pipeline/ledger.py \
+build/numbers.json: $(STAGE_JSONS) data/published.toml data/claims.toml pipeline/numbers.py pipeline/ledger.py pipeline/claims.py \
 		$(PARAM_FILES) $(wildcard data/scenarios/*.toml) | $(VENV_STAMP)
 	$(PY) -m pipeline.numbers
 

@@ -10,4 +10,5 @@ chapters:
   - file: appendix-a
   - file: appendix-b
   - file: appendix-c
+  - file: report
   - file: findings

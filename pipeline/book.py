@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -93,11 +94,162 @@ def summary_table(records: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _signed(r) -> str:
+    if r["reproduced"] is None or isinstance(r["reproduced"], str):
+        return "not computed"
+    return f"{fmt(r['reproduced'])} ({100 * (r['reproduced'] / r['published'] - 1):+.2g} %)"
+
+
+def deviations_list(records: list[dict]) -> str:
+    """Every deviating and not-reproducible row with its reason and verdict, by chapter."""
+    out = []
+    for chapter in _chapters(records):
+        rows = [r for r in records if _chapter(r) == chapter
+                and r["status"] in ("deviates", "not-reproducible")]
+        if not rows:
+            continue
+        out.append(f"### {'Chapter ' + chapter if chapter.isdigit() else 'Appendix ' + chapter}"
+                   f" ({len(rows)})\n")
+        for r in rows:
+            unit = "" if r["unit"] == "1" else f" {r['unit']}"
+            line = (f"- **`{r['id']}`** {r['quantity']} ({r['section']}, {r['where']}), "
+                    f"*{r['status']}*: published {r['published']:.6g}{unit}, reproduced "
+                    f"{_signed(r)}. {r['note']}")
+            if r.get("verdict"):
+                line += f" **Against the scenarios:** {r['verdict']}."
+            out.append(line)
+        out.append("")
+    return "\n".join(out) + "\n"
+
+
+def all_rows_table(records: list[dict]) -> str:
+    """Every ledger row, one line each: where it is, its status and best scenario."""
+    lines = ["| id | where | status | best scenario |", "|---|---|---|---|"]
+    for r in records:
+        lines.append(f"| `{r['id']}` | {r['section']}, {r['where']} | {r['status']} | "
+                     f"{r.get('best_scenario') or ''} |")
+    return "\n".join(lines) + "\n"
+
+
+def claims_list(claims: list[dict]) -> str:
+    """The thesis's conclusions with their verdict and the evidence for it."""
+    out = []
+    for c in claims:
+        out.append(f"- **{c['section']} ({c['id']})**: {c['text']} "
+                   f"**Verdict: {c['verdict']}.**")
+        for k in c["checks"]:
+            mark = "holds" if k["ok"] else "fails"
+            value = f"{k['value']:.4g}" if isinstance(k["value"], float) else k["value"]
+            out.append(f"  - {k['what']}: `{k['of']}` = {value}, needs "
+                       f"{k['bound']}: {mark}.")
+        for cav in c["caveats"]:
+            out.append(f"  - Caveat: {cav}.")
+        if c["untested"]:
+            out.append(f"  - Not tested: {c['untested']}.")
+    return "\n".join(out) + "\n"
+
+
+def scenarios_section(records: list[dict]) -> str:
+    """Per scenario: its hypothesis and source, the rows it explains and contradicts, and
+    its figure (and its fit's, where it has a free parameter)."""
+    from .forensics import load_scenarios
+
+    out = []
+    for s in load_scenarios():
+        rows = [(r, sc) for r in records for sc in r.get("scenarios") or ()
+                if sc["name"] == s["name"]]
+        good = [(r, sc) for r, sc in rows if sc["explains"]]
+        bad = [(r, sc) for r, sc in rows if not sc["explains"]]
+        out += [f"### {s['name']}\n", f"*Hypothesis:* {s['hypothesis']}\n",
+                f"*Source in the thesis:* {s['source']}\n",
+                f"It is evaluated on {len(rows)} rows: it explains {len(good)} and "
+                f"contradicts {len(bad)}.\n"]
+        for title, group in (("Explains", good), ("Contradicts", bad)):
+            if group:
+                items = ", ".join(f"`{r['id']}` ({100 * (sc['value'] / r['published'] - 1):+.2g} %)"
+                                  for r, sc in group)
+                out.append(f"{title}: {items}.\n")
+        out.append(f"```{{figure}} figures/fig-forensics-{s['name']}.png\n"
+                   f":name: fig-forensics-{s['name']}\n:width: 85%\n\n"
+                   f"The rows of scenario {s['name']}: each published number against the main "
+                   "reproduction (the thesis as printed, under the fitted protocol) and against "
+                   "the scenario (green diamonds within 1 % or the row's tolerance). Stage "
+                   "`pipeline/forensics.py`.\n```\n")
+        if "fit" in s:
+            out.append(f"```{{figure}} figures/fig-forensics-fit-{s['name']}.png\n"
+                       f":name: fig-forensics-fit-{s['name']}\n:width: 75%\n\n"
+                       f"The least-squares fit of `{s['fit']['param']}` over the rows "
+                       f"{', '.join(f'`{r}`' for r in s['fit']['rows'])}: each row's "
+                       "residual and their sum of squares against the parameter, the fit "
+                       "and its one-sigma interval shaded. Stage `pipeline/forensics.py`.\n```\n")
+    return "\n".join(out) + "\n"
+
+
+def _chapter(r) -> str:
+    return r["section"].split(".")[0]
+
+
+def _chapters(records):
+    return sorted({_chapter(r) for r in records}, key=lambda c: (not c.isdigit(), c.zfill(2)))
+
+
+# ---- under each thesis figure: where it came from, and its ledger rows ------------------
+
+_FIGURE_BLOCK = re.compile(r"^```\{figure\} figures/(fig-([0-9A-C]+)-(\d+))\.png\n.*?^```\n",
+                           re.M | re.S)
+
+
+def figure_numbers(where: str) -> set[str]:
+    """The thesis figures a ledger row's `where` names: "Figs 2.6, 2.7" -> {"2-6", "2-7"}."""
+    if not where.startswith("Fig"):
+        return set()
+    return {f"{a}-{b}" for a, b in re.findall(r"([0-9A-C]+)\.(\d+)[a-z]?", where)}
+
+
+def provenance() -> dict[str, tuple[str, list[str]]]:
+    """Figure stem -> (the stage that draws it, the recorded runs that stage reads), from
+    the dependency files the stages write."""
+    out = {}
+    for dep in sorted((BUILD / "deps").glob("*.d")):
+        stage = dep.stem
+        for line in dep.read_text().splitlines():
+            if " &: " not in line:
+                continue
+            targets, _, rest = line.partition(" &: ")
+            inputs = rest.split("|")[0].split()
+            runs = sorted(Path(p).name for p in inputs if p.startswith("data/runs/"))
+            for t in targets.split():
+                if t.startswith("build/figures/") and t.endswith(".png"):
+                    out[Path(t).stem] = (stage, runs)
+    return out
+
+
+def annotate_figures(text: str, records: list[dict], made_by: dict) -> str:
+    """After each thesis figure: the stage and runs it came from, and its ledger rows."""
+    def add(m):
+        stem, number = m.group(1), f"{m.group(2)}-{m.group(3)}"
+        parts = [m.group(0)]
+        stage, runs = made_by.get(stem, (None, []))
+        if stage:
+            src = f"Made by `pipeline/{stage}.py`"
+            src += (", which reads the recorded runs " + ", ".join(f"`data/runs/{r}`"
+                                                                   for r in runs)
+                    if runs else " from the models alone (no recorded run)")
+            parts.append(f"\n<small>Thesis Fig. {number.replace('-', '.')}. {src}.</small>\n")
+        rows = [r for r in records if number in figure_numbers(r["where"])]
+        if rows:
+            parts.append("\n" + ledger_table(rows, f"rows-{number}"))
+        return "".join(parts)
+
+    return _FIGURE_BLOCK.sub(add, text)
+
+
 def substitutions() -> dict:
     numbers = {}
     for path in sorted((BUILD / "numbers").glob("*.json")):
         record = json.loads(path.read_text())
         numbers[record["stage"]] = {k: fmt(v) for k, v in record["numbers"].items()}
+    numbers["ledger"] = {"rows": len(json.loads((BUILD / "numbers.json").read_text())["entries"])}
     return {"n": numbers}
 
 
@@ -110,6 +262,18 @@ def assemble() -> None:
     for name, keep in TABLES.items():
         atomic_write(ASSEMBLED / "tables" / f"{name}.md", ledger_table([r for r in records if keep(r)], name))
     atomic_write(ASSEMBLED / "tables" / "ledger-summary.md", summary_table(records))
+    claims = json.loads((BUILD / "numbers.json").read_text()).get("claims", [])
+    for name, body in (("report-claims", claims_list(claims)),
+                       ("report-deviations", deviations_list(records)),
+                       ("report-scenarios", scenarios_section(records)),
+                       ("report-all", all_rows_table(records))):
+        atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
+    made_by = provenance()
+    for page in sorted(ASSEMBLED.glob("*.md")):
+        text = page.read_text()
+        new_text = annotate_figures(text, records, made_by)
+        if new_text != text:
+            page.write_text(new_text)
     config_path = ASSEMBLED / "_config.yml"
     config = yaml.safe_load(config_path.read_text())
     parse = config.setdefault("parse", {})

@@ -171,6 +171,13 @@ def main(ctx: Context) -> None:
             ctx.number(f"{kind}.{c}.worst_ratio", float(np.max(ratio)))
             ctx.number(f"{kind}.{c}.worst_hz", float(FREQS[np.argmax(ratio)]))
             ctx.number(f"{kind}.{c}.edge_share", float(np.mean(res["edge"][c])))
+            where = ", ".join(f"{lo:.3g}-{hi:.3g} Hz" if lo != hi else f"{lo:.3g} Hz"
+                              for lo, hi in bands(holds))
+            ctx.number(f"{kind}.{c}.verdict",
+                       f"holds at {int(holds.sum())} of {holds.size} frequencies"
+                       + (f" ({where})" if where else "")
+                       + f"; at worst the payload moves {float(np.max(ratio)):.3g} times its "
+                       f"least ({float(FREQS[np.argmax(ratio)]):.3g} Hz)")
         for f in (5.0, 30.0, 45.0, 70.0):
             i = int(np.flatnonzero(FREQS == f)[0])
             for c in crit:

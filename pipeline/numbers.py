@@ -13,6 +13,7 @@ import sys
 
 import tmd
 
+from . import claims
 from .ledger import STATUSES, compare, load_ledger
 from .stage import BUILD, atomic_write
 
@@ -47,9 +48,13 @@ def main(argv=None) -> int:
         table(json.loads(NUMBERS.read_text())["entries"])
         return 0
     records = compare(load_ledger(), tmd.load_params())
-    atomic_write(NUMBERS, json.dumps({"entries": records}, indent=1) + "\n")
+    judged = claims.evaluate(claims.load_claims())
+    atomic_write(NUMBERS, json.dumps({"entries": records, "claims": judged}, indent=1) + "\n")
     unexpected = [r["id"] for r in records if r["expected"] not in (None, r["status"])]
-    print(f"numbers: {len(records)} ledger entries, {len(unexpected)} unexpected -> {NUMBERS}")
+    verdicts = collections.Counter(c["verdict"] for c in judged)
+    print(f"numbers: {len(records)} ledger entries, {len(unexpected)} unexpected; "
+          f"{len(judged)} claims: " + ", ".join(f"{n} {v}" for v, n in verdicts.items())
+          + f" -> {NUMBERS}")
     return 0
 
 

@@ -147,3 +147,55 @@ def test_the_drawn_diagrams_are_in_the_book(html):
     """The eleven diagrams of pipeline/diagrams.py are among the built book's images."""
     shown = {p.stem for p in (html / "_images").glob("dia-*.png")}
     assert set(DIAGRAMS) <= shown, sorted(set(DIAGRAMS) - shown)
+
+
+THESIS_FIGURES = (["2-5", "2-6", "2-7", "2-8", "2-12", "2-13", "2-14", "2-17", "2-18", "2-19"]
+                  + [f"3-{i}" for i in (2, 3, 4, 5, 6, 7, 9, 10, 11, 12, 14, 15, 17, 19, 20, 21)]
+                  + [f"4-{i}" for i in range(3, 9)] + ["5-2", "5-3", "5-5", "5-6", "5-7", "5-8"]
+                  + ["A-1", "A-2", "B-1", "B-2"])
+
+
+def test_every_thesis_figure_has_its_label_provenance_and_ledger_rows(html):
+    assert len(THESIS_FIGURES) == 42
+    records = json.loads((book.BUILD / "numbers.json").read_text())["entries"]
+    pages = {p.name: p.read_text() for p in html.glob("*.html")}
+    for number in THESIS_FIGURES:
+        label = f"fig-{number}".lower()  # Sphinx lower-cases the ids
+        page = [t for t in pages.values() if f'id="{label}"' in t]
+        assert len(page) == 1, label  # the label carries the thesis's number, once
+        text = page[0]
+        after = text[text.index(f'id="{label}"'):]
+        dotted = number.replace("-", ".")
+        assert f"Thesis Fig. {dotted}. Made by" in after[:4000], label
+        rows = [r["id"] for r in records if number in book.figure_numbers(r["where"])]
+        for rid in rows:  # its ledger rows follow it
+            assert rid in after[:20000], (label, rid)
+    # a run-based figure names its runs, a model-based one says it has none
+    assert "data/runs/frf-pato.h5" in pages["chapter-2.html"]
+    assert "from the models alone" in pages["chapter-3.html"]
+
+
+def test_figure_numbers_reads_the_ledger_where():
+    assert book.figure_numbers("Figs 2.6, 2.7") == {"2-6", "2-7"}
+    assert book.figure_numbers("Fig. 3.14a") == {"3-14"}
+    assert book.figure_numbers("Fig. B.1b") == {"B-1"}
+    assert book.figure_numbers("eq. 2.15") == set()
+
+
+def test_the_report_accounts_for_every_row_and_claim(html):
+    data = json.loads((book.BUILD / "numbers.json").read_text())
+    page = html_lib.unescape(re.sub(r"<[^>]+>", "", (html / "report.html").read_text()))
+    for r in data["entries"]:
+        assert r["id"] in page, r["id"]
+    deviations = (book.ASSEMBLED / "tables" / "report-deviations.md").read_text()
+    for r in data["entries"]:
+        listed = f"**`{r['id']}`**" in deviations
+        assert listed == (r["status"] in ("deviates", "not-reproducible")), r["id"]
+    all_rows = (book.ASSEMBLED / "tables" / "report-all.md").read_text()
+    assert all_rows.count("\n| `") == len(data["entries"])
+    assert len(data["claims"]) >= 8
+    for c in data["claims"]:
+        assert f"({c['id']})" in page and f"Verdict: {c['verdict']}." in page
+    for name in ("inferred-I2", "payload-alone-d1", "unnormalized-power"):
+        assert f"fig-forensics-{name}" in (html / "report.html").read_text()
+    assert "{{" not in page

@@ -1,0 +1,114 @@
+"""The thesis's conclusions (data/claims.toml) judged on the stages' numbers.
+
+Each claim is decided by its checks, bounds on numbers or ratios of numbers the
+stages wrote: it is *not reproduced* if a check fails, *reproduced with a
+caveat* if all pass and a caveat's condition holds, *reproduced* otherwise, and
+*not tested* where it needs what this reproduction does not have (a real rig).
+"""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+from .stage import BUILD, ROOT
+
+CLAIMS = ROOT / "data" / "claims.toml"
+VERDICTS = ("reproduced", "reproduced with a caveat", "not reproduced", "not tested")
+_BOUNDS = ("min", "max", "equals")
+
+
+class ClaimError(ValueError):
+    """data/claims.toml breaks its schema, or names a number no stage wrote."""
+
+
+def load_claims(path: Path = CLAIMS) -> list[dict]:
+    with open(path, "rb") as f:
+        claims = tomllib.load(f).get("claim", [])
+    seen = set()
+    for c in claims:
+        where = f"{path}: claim {c.get('id', '?')}"
+        for key in ("id", "section", "text"):
+            if not c.get(key):
+                raise ClaimError(f"{where}: needs {key!r}")
+        if c["id"] in seen:
+            raise ClaimError(f"{where}: duplicate id")
+        seen.add(c["id"])
+        if bool(c.get("checks")) == bool(c.get("untested")):
+            raise ClaimError(f"{where}: needs checks, or untested with the reason")
+        for chk in c.get("checks", []) + c.get("caveats", []):
+            if chk.get("always"):
+                continue
+            if ("number" in chk) == ("ratio" in chk) or not any(b in chk for b in _BOUNDS):
+                raise ClaimError(f"{where}: a check needs one of number or ratio, and a bound "
+                                 f"(min, max or equals): {chk}")
+        for cav in c.get("caveats", []):
+            if not cav.get("text"):
+                raise ClaimError(f"{where}: a caveat needs a text")
+    return claims
+
+
+def _value(key: str, cache: dict):
+    stage, _, name = key.partition(".")
+    if stage not in cache:
+        path = BUILD / "numbers" / f"{stage}.json"
+        if not path.exists():
+            raise ClaimError(f"stage {stage} has not run: {path} is missing")
+        cache[stage] = json.loads(path.read_text())["numbers"]
+    if name not in cache[stage]:
+        raise ClaimError(f"stage {stage} wrote no number {name!r}")
+    return cache[stage][name]
+
+
+def _check(chk: dict, cache: dict) -> tuple[object, bool]:
+    if chk.get("always"):
+        return None, True
+    if "ratio" in chk:
+        a, b = (_value(k, cache) for k in chk["ratio"])
+        value = a / b
+    else:
+        value = _value(chk["number"], cache)
+    ok = True
+    if "equals" in chk:
+        ok = value == chk["equals"]
+    if "min" in chk:
+        ok = ok and value is not None and value >= chk["min"]
+    if "max" in chk:
+        ok = ok and value is not None and value <= chk["max"]
+    return value, bool(ok)
+
+
+def _bound(chk: dict) -> str:
+    parts = []
+    if "min" in chk:
+        parts.append(f">= {chk['min']:g}")
+    if "max" in chk:
+        parts.append(f"<= {chk['max']:g}")
+    if "equals" in chk:
+        parts.append(f"= {chk['equals']}")
+    return " and ".join(parts)
+
+
+def evaluate(claims: list[dict]) -> list[dict]:
+    """One record per claim: its checks with values, the caveats that hold, the verdict."""
+    cache: dict = {}
+    out = []
+    for c in claims:
+        checks = []
+        for chk in c.get("checks", []):
+            value, ok = _check(chk, cache)
+            checks.append({"what": chk.get("what", ""), "of": chk.get("number") or
+                           " / ".join(chk["ratio"]), "value": value, "bound": _bound(chk),
+                           "ok": ok})
+        caveats = [cav["text"] for cav in c.get("caveats", []) if _check(cav, cache)[1]]
+        if c.get("untested"):
+            verdict = "not tested"
+        elif not all(k["ok"] for k in checks):
+            verdict = "not reproduced"
+        else:
+            verdict = "reproduced with a caveat" if caveats else "reproduced"
+        out.append({"id": c["id"], "section": c["section"], "text": c["text"],
+                    "verdict": verdict, "checks": checks, "caveats": caveats,
+                    "untested": c.get("untested", "")})
+    return out
