@@ -11,4 +11,5 @@ chapters:
   - file: appendix-b
   - file: appendix-c
   - file: report
+  - file: guide
   - file: findings

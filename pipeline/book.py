@@ -207,35 +207,44 @@ def figure_numbers(where: str) -> set[str]:
 
 
 def provenance() -> dict[str, tuple[str, list[str]]]:
-    """Figure stem -> (the stage that draws it, the recorded runs that stage reads), from
-    the dependency files the stages write."""
+    """Figure stem -> (the stage that draws it, the recorded runs it shows): the runs the
+    stage named for the figure, else every run the stage read or recorded (from the
+    dependency files the stages write)."""
     out = {}
     for dep in sorted((BUILD / "deps").glob("*.d")):
         stage = dep.stem
+        named = json.loads((BUILD / "numbers" / f"{stage}.json").read_text()).get(
+            "figure_runs", {})
         for line in dep.read_text().splitlines():
             if " &: " not in line:
                 continue
             targets, _, rest = line.partition(" &: ")
-            inputs = rest.split("|")[0].split()
-            runs = sorted(Path(p).name for p in inputs if p.startswith("data/runs/"))
+            files = rest.split("|")[0].split() + targets.split()
+            runs = sorted({Path(p).name for p in files
+                           if p.startswith("data/runs/") and p.endswith(".h5")})
             for t in targets.split():
                 if t.startswith("build/figures/") and t.endswith(".png"):
-                    out[Path(t).stem] = (stage, runs)
+                    stem = Path(t).stem
+                    out[stem] = (stage, named.get(stem, runs))
     return out
 
 
 def annotate_figures(text: str, records: list[dict], made_by: dict) -> str:
-    """After each thesis figure: the stage and runs it came from, and its ledger rows."""
+    """Each thesis figure's caption gains the stage and the runs it came from; its ledger
+    rows follow it."""
     def add(m):
         stem, number = m.group(1), f"{m.group(2)}-{m.group(3)}"
-        parts = [m.group(0)]
+        block = m.group(0)
         stage, runs = made_by.get(stem, (None, []))
         if stage:
             src = f"Made by `pipeline/{stage}.py`"
-            src += (", which reads the recorded runs " + ", ".join(f"`data/runs/{r}`"
-                                                                   for r in runs)
-                    if runs else " from the models alone (no recorded run)")
-            parts.append(f"\n<small>Thesis Fig. {number.replace('-', '.')}. {src}.</small>\n")
+            src += (" from the recorded run" + ("s " if len(runs) > 1 else " ")
+                    + ", ".join(f"`data/runs/{r}`" for r in runs) if runs
+                    else " (no recorded run)")
+            # a last paragraph inside the figure: its legend, under the caption
+            block = (block[:-len("```\n")].rstrip("\n")
+                     + f"\n\n*Thesis Fig. {number.replace('-', '.')}. {src}.*\n```\n")
+        parts = [block]
         rows = [r for r in records if number in figure_numbers(r["where"])]
         if rows:
             parts.append("\n" + ledger_table(rows, f"rows-{number}"))

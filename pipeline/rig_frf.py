@@ -91,7 +91,7 @@ def payload(ctx, params, frfs):
     bode_curve(ax_m, ax_p, f[band], H_model, label="model (2.23)", color="C0")
     mark_frequencies((ax_m, ax_p), {"10 Hz": 10.0})
     ax_m.legend(loc="lower left")
-    ctx.savefig(fig, "fig-2-12")
+    ctx.savefig(fig, "fig-2-12", runs=["frf-payload-pd"])
 
     p = params.payload
     lead = np.degrees(np.arctan2(p.D1 * 2 * np.pi * p.f0, p.K1))
@@ -106,7 +106,7 @@ def payload(ctx, params, frfs):
                    label=f"recorded, {name}")
         bode_curve(ax_m, ax_p, f[band], model, color=color[1], label=f"model (2.32), {name}")
     ax_m.legend(loc="lower left", fontsize=7)
-    ctx.savefig(fig, "fig-2-14")
+    ctx.savefig(fig, "fig-2-14", runs=["frf-payload-pd", "frf-payload-leadlag"])
 
 
 def main(ctx: Context) -> None:
@@ -154,7 +154,7 @@ def main(ctx: Context) -> None:
                    label="parametric model", color="C0")
         mark_frequencies((ax_m, ax_p), {"SNR limit of the thesis": 150.0})
         ax_m.legend(loc="lower left")
-        ctx.savefig(fig, stem)
+        ctx.savefig(fig, stem, runs=[run])
 
 
 if __name__ == "__main__":

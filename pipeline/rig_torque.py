@@ -44,7 +44,7 @@ def stiffness(ctx, params):
     ax.set_ylabel("torque from the force sensor [N m]")
     ax.set_title("Angle-torque test of the rod")
     ax.legend()
-    ctx.savefig(fig, "fig-2-5")
+    ctx.savefig(fig, "fig-2-5", runs=["static-stiffness"])
 
 
 def static_torque(ctx, params):
@@ -60,7 +60,7 @@ def static_torque(ctx, params):
     ax.set_ylabel("torque [N m]")
     ax.set_title(f"Static torque, TMD mass held: force over current = {slope:.4f}")
     ax.legend(markerscale=10)
-    ctx.savefig(fig, "fig-3-17")
+    ctx.savefig(fig, "fig-3-17", runs=["static-torque"])
 
 
 def dynamic_torque(ctx, params):
@@ -86,7 +86,7 @@ def dynamic_torque(ctx, params):
         mark_frequencies((ax_m, ax_p), {"within 0.5 dB to": limit})
         ax_m.set_ylim(-10, 20)
         ax_m.legend(loc="upper left")
-        ctx.savefig(fig, stem)
+        ctx.savefig(fig, stem, runs=[f"torque-{bw:g}hz"])
         if bw == TORQUE_BANDWIDTHS[-1]:  # the widest excitation shows the most
             amp, enc = F["amplifier"], F["encoder"]
             gain0 = np.abs(amp.H[(amp.f_hz > 1) & (amp.f_hz < 10)]).mean()
@@ -112,7 +112,7 @@ def dynamic_torque(ctx, params):
             axs[1].set_ylabel("magnitude [dB] (rad/V)")
             axs[1].set_xlabel("frequency [Hz]")
             fig.tight_layout()
-            ctx.savefig(fig, "fig-3-21")
+            ctx.savefig(fig, "fig-3-21", runs=[f"torque-{bw:g}hz"])
 
 
 def main(ctx: Context) -> None:

@@ -59,7 +59,7 @@ def _record(ctx, params, name, ex, **extra):
     return path
 
 
-def _sweep_figure(ctx, stem, title, x, ms, xlabel, log):
+def _sweep_figure(ctx, stem, title, x, ms, xlabel, log, run):
     """Total dissipation [W] and rms theta1 over a sweep; returns the indices of the
     largest dissipation and of the least motion, and both series."""
     fig, ax = plt.subplots(figsize=(6.4, 4.0))
@@ -78,7 +78,7 @@ def _sweep_figure(ctx, stem, title, x, ms, xlabel, log):
     ax2.axvline(x[j], color="C3", lw=0.8, ls=":")
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
-    ctx.savefig(fig, stem)
+    ctx.savefig(fig, stem, runs=[run])
     return i, j, E, rms
 
 
@@ -98,7 +98,7 @@ def section55(ctx, params):
         D = np.array([p.D2 for p in pts])
         i, j, E, rms = _sweep_figure(
             ctx, "fig-5-7", f"{F_55:g} Hz, Kp2 = {kp0:.3g} V/rad: D2 swept on the virtual rig",
-            D, ms, r"$D_2$ [V s/rad]", log=True)
+            D, ms, r"$D_2$ [V s/rad]", log=True, run="sweeps-33hz")
         d_best = pts[i].D2
         ctx.number("sweep_d2_E_max", E[i])
         ctx.number("sweep_d2_rms_at_E_max", rms[i])
@@ -115,7 +115,7 @@ def section55(ctx, params):
     K = np.array([p.Kp2 for p in pts2])
     i, j, E, rms = _sweep_figure(
         ctx, "fig-5-8", f"{F_55:g} Hz, D2 = {d_best:.3g} V s/rad: Kp2 swept on the virtual rig",
-        K, ms2, r"$K_{p2}$ [V/rad]", log=False)
+        K, ms2, r"$K_{p2}$ [V/rad]", log=False, run="sweeps-33hz")
     ctx.number("sweep_kp_E_max", E[i])
     ctx.number("sweep_kp_rms_at_E_max", rms[i])
     ctx.number("sweep_kp_Kp2_at_E_max", pts2[i].Kp2)
@@ -169,7 +169,7 @@ def noise_study(ctx, params):
     axs[1].legend(fontsize=7)
     axs[1].set_title("Payload motion over the seeds", fontsize=9)
     fig.tight_layout()
-    ctx.savefig(fig, "fig-tuning-noise")
+    ctx.savefig(fig, "fig-tuning-noise", runs=[])
 
 
 def drift(ctx, params):
@@ -221,7 +221,7 @@ def drift(ctx, params):
                  f"({CRITERION_NOISE} power)", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    ctx.savefig(fig, "fig-tuning-drift")
+    ctx.savefig(fig, "fig-tuning-drift", runs=["drift-30-36hz"])
     late = ts > T
     ctx.number("drift_laps", laps)
     ctx.number("drift_final_k_eff", float(np.median(k_eff[late])))
@@ -265,7 +265,7 @@ def comparison(ctx, params):
     ax.set_title(f"Three tuners from one start on the virtual rig, {f:g} Hz", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
-    ctx.savefig(fig, "fig-tuning-esc")
+    ctx.savefig(fig, "fig-tuning-esc", runs=[])
 
 
 def main(ctx: Context) -> None:

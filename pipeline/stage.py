@@ -53,6 +53,7 @@ class Context:
         self.outputs: list[Path] = []
         self.inputs: list[Path] = []
         self.numbers: dict[str, float | list | dict] = {}
+        self.figure_runs: dict[str, list[str]] = {}
 
     def add_output(self, path: Path) -> Path:
         """Declare a file the stage wrote (besides figures and numbers)."""
@@ -70,9 +71,15 @@ class Context:
             raise ValueError(f"stage {self.name}: number {key!r} recorded twice")
         self.numbers[key] = value.item() if hasattr(value, "item") else value
 
-    def savefig(self, fig, stem: str) -> None:
-        """Save `fig` as ``build/figures/<stem>.png`` and ``.svg``, byte-reproducibly."""
+    def savefig(self, fig, stem: str, runs=None) -> None:
+        """Save `fig` as ``build/figures/<stem>.png`` and ``.svg``, byte-reproducibly.
+
+        `runs`: the recorded runs (paths or names) the figure shows, read or recorded by
+        the stage; the book names them under the figure. An empty list says "none"."""
         import matplotlib.pyplot as plt
+
+        if runs is not None:
+            self.figure_runs[stem] = sorted(Path(r).with_suffix(".h5").name for r in runs)
 
         for ext, metadata in (("png", {"Software": None}), ("svg", {"Date": None, "Creator": None})):
             buf = io.BytesIO()
@@ -192,6 +199,8 @@ def run_stage(name: str, main: Callable[[Context], None]) -> None:
     lines += [f"{d}:" for d in deps]  # like gcc -MP: a removed file is no error
     atomic_write(BUILD / "deps" / f"{name}.d", "\n".join(lines) + "\n")
     record = {"stage": name, "numbers": ctx.numbers}
+    if ctx.figure_runs:
+        record["figure_runs"] = ctx.figure_runs
     atomic_write(numbers_path, json.dumps(record, indent=2, sort_keys=True) + "\n")
     print(f"stage {name}: {len(ctx.outputs)} files, {len(ctx.numbers)} numbers "
           f"in {time.perf_counter() - t0:.1f} s")

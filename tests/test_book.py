@@ -171,8 +171,10 @@ def test_every_thesis_figure_has_its_label_provenance_and_ledger_rows(html):
         for rid in rows:  # its ledger rows follow it
             assert rid in after[:20000], (label, rid)
     # a run-based figure names its runs, a model-based one says it has none
-    assert "data/runs/frf-pato.h5" in pages["chapter-2.html"]
-    assert "from the models alone" in pages["chapter-3.html"]
+    ch2 = pages["chapter-2.html"]
+    fig = ch2[ch2.index('id="fig-2-6"'):ch2.index('id="fig-2-7"')]
+    assert "data/runs/frf-pato.h5" in fig and "frf-tmd.h5" not in fig  # its own run only
+    assert "(no recorded run)" in pages["chapter-3.html"]
 
 
 def test_figure_numbers_reads_the_ledger_where():
@@ -199,3 +201,21 @@ def test_the_report_accounts_for_every_row_and_claim(html):
     for name in ("inferred-I2", "payload-alone-d1", "unnormalized-power"):
         assert f"fig-forensics-{name}" in (html / "report.html").read_text()
     assert "{{" not in page
+
+
+def test_the_guides_commands_are_ones_the_cli_accepts():
+    """Every `$ tmd ...` line of the experimenter's guide parses with the real CLI."""
+    import shlex
+
+    from tmd.cli import build_parser
+
+    lines = [ln.split("$ ", 1)[1].split("  #")[0].strip()
+             for ln in (book.SOURCE / "guide.md").read_text().splitlines()
+             if ln.startswith("$ tmd ")]
+    assert len(lines) >= 8
+    for line in lines:
+        argv = shlex.split(line)[1:]
+        try:
+            build_parser().parse_args(argv)
+        except SystemExit as exc:  # argparse's way of saying no
+            pytest.fail(f"the guide's command is refused: {line} ({exc})")
