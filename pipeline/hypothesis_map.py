@@ -151,6 +151,23 @@ def _figure(ctx, kind, res, proto):
     ctx.savefig(fig, f"fig-hypothesis-{kind}")
 
 
+def example_45hz(ctx, p) -> None:
+    """The active criteria at 45 Hz from rest for 5 s on the rig as stated, over a fine
+    grid of k_eff and D2: with the rod's own damping they part, with d2 = 0 they meet."""
+    f = 45.0
+    k0 = p.tmd.I2 * (2 * np.pi * f) ** 2
+    k = np.linspace(0.75 * k0, min(1.3 * k0, p.tmd.k_rod), 111)
+    kp = models.kp_for_stiffness(k, p.tmd.k_rod, p.gain)
+    D2 = np.logspace(-6, -1, 61)
+    ctx.number("example_45hz.I2_w2", float(k0))
+    ctx.number("example_45hz.d2", float(p.tmd.d2))
+    for tag, d2 in (("rod", p.tmd.d2), ("no_d2", 0.0)):
+        st = study.active_study(p, f, Protocol.parse("rest-5s"), kp, D2, d2=d2)
+        ctx.number(f"example_45hz.{tag}.booked_k_eff", st.optimum("J_ctrl_mean")["k_eff"])
+        ctx.number(f"example_45hz.{tag}.extracted_k_eff", st.optimum("J_extracted")["k_eff"])
+        ctx.number(f"example_45hz.{tag}.least_k_eff", st.min_rms()["k_eff"])
+
+
 def main(ctx: Context) -> None:
     p = tmd.load_params()
     proto = chosen_protocol()
@@ -185,6 +202,7 @@ def main(ctx: Context) -> None:
                 ctx.number(f"{kind}.{c}.ratio_{f:g}hz", float(res["ratio"][c][i]))
             ctx.number(f"{kind}.least.k_rel_{f:g}hz", float(res["k"]["least"][i]))
         _figure(ctx, kind, res, proto)
+    example_45hz(ctx, p)
 
 
 if __name__ == "__main__":

@@ -48,6 +48,13 @@ def test_the_stage_maps_2_to_150_hz_and_agrees_at_45_hz(numbers, pipeline_built)
     assert numbers["active.J_ctrl_mean.k_rel_45hz"] * k0 == pytest.approx(0.227, abs=0.004)
     assert numbers["active.J_extracted.k_rel_45hz"] * k0 == pytest.approx(0.193, abs=0.004)
     assert numbers["active.least.k_rel_45hz"] * k0 == pytest.approx(0.204, abs=0.004)
+    # the stage's own example, from rest for 5 s: with the rod's damping they part,
+    # without it they meet at I2 w^2
+    assert numbers["example_45hz.rod.booked_k_eff"] == pytest.approx(0.227, abs=0.002)
+    assert numbers["example_45hz.rod.extracted_k_eff"] == pytest.approx(0.193, abs=0.002)
+    assert numbers["example_45hz.rod.least_k_eff"] == pytest.approx(0.204, abs=0.002)
+    for c in ("booked", "extracted", "least"):
+        assert numbers[f"example_45hz.no_d2.{c}_k_eff"] == pytest.approx(k0, rel=0.01)
     for kind in ("passive", "active"):
         assert (pipeline_built / "figures" / f"fig-hypothesis-{kind}.png").stat().st_size > 0
 
