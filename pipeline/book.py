@@ -50,6 +50,11 @@ def fmt(x) -> str:
     return f"{x / 10**exp:.3g}e{exp}"
 
 
+def plain(text: str) -> str:
+    """Ledger prose as Markdown text: its identifiers' underscores and stars stay literal."""
+    return text.replace("\\", "\\\\").replace("_", "\\_").replace("*", "\\*")
+
+
 def ledger_table(records: list[dict], label: str) -> str:
     lines = [
         "| id | quantity (section, where) | published | reproduced | error | status | scenario |",
@@ -60,10 +65,10 @@ def ledger_table(records: list[dict], label: str) -> str:
         rel = "" if r["rel_error"] is None else f"{100 * r['rel_error']:.2g} %"
         status = r["status"]
         if r["status"] in ("deviates", "not-reproducible") and (r["note"] or r.get("verdict")):
-            notes.append(" ".join(filter(None, (r["note"], r.get("verdict") and
-                                                f"Against the scenarios: {r['verdict']}."))))
+            notes.append(plain(" ".join(filter(None, (r["note"], r.get("verdict") and
+                                                      f"Against the scenarios: {r['verdict']}.")))))
             status += f" [^{label}-{len(notes)}]"
-        quantity = r["quantity"].replace("|", "/")
+        quantity = plain(r["quantity"].replace("|", "/"))
         unit = "" if r["unit"] == "1" else f" {r['unit']}"
         scen = ""
         for sc in r.get("scenarios") or ():
@@ -112,11 +117,11 @@ def deviations_list(records: list[dict]) -> str:
                    f" ({len(rows)})\n")
         for r in rows:
             unit = "" if r["unit"] == "1" else f" {r['unit']}"
-            line = (f"- **`{r['id']}`** {r['quantity']} ({r['section']}, {r['where']}), "
+            line = (f"- **`{r['id']}`** {plain(r['quantity'])} ({r['section']}, {r['where']}), "
                     f"*{r['status']}*: published {r['published']:.6g}{unit}, reproduced "
-                    f"{_signed(r)}. {r['note']}")
+                    f"{_signed(r)}. {plain(r['note'])}")
             if r.get("verdict"):
-                line += f" **Against the scenarios:** {r['verdict']}."
+                line += f" **Against the scenarios:** {plain(r['verdict'])}."
             out.append(line)
         out.append("")
     return "\n".join(out) + "\n"
@@ -182,6 +187,32 @@ def scenarios_section(records: list[dict]) -> str:
                        f"{', '.join(f'`{r}`' for r in s['fit']['rows'])}: each row's "
                        "residual and their sum of squares against the parameter, the fit "
                        "and its one-sigma interval shaded. Stage `pipeline/forensics.py`.\n```\n")
+    return "\n".join(out) + "\n"
+
+
+def chapter3_verdict(records: list[dict]) -> str:
+    """The chapter-3, A and B rows off the thesis as printed: which a scenario explains,
+    which contradict every scenario tried, which no scenario was tried on."""
+    rows = [r for r in records if _chapter(r) in ("3", "A", "B")
+            and r["status"] in ("deviates", "not-reproducible")]
+    explained = [r for r in rows if r.get("best_scenario")]
+    contradicted = [r for r in rows if r.get("scenarios") and not r.get("best_scenario")]
+    untried = [r for r in rows if not r.get("scenarios")]
+
+    def ids(group):
+        return ", ".join(f"`{r['id']}`" for r in group) or "none"
+
+    by = {}
+    for r in explained:
+        by.setdefault(r["best_scenario"], []).append(r)
+    out = [f"Of the {len(rows)} rows of chapter 3 and appendices A and B that the thesis as "
+           f"printed does not give, {len(explained)} are explained by a named scenario, "
+           f"{len(contradicted)} contradict every scenario tried, and {len(untried)} were "
+           "tried under none (each has its own reason "
+           "below).\n"]
+    out += [f"- Explained by *{name}*: {ids(group)}." for name, group in sorted(by.items())]
+    out += [f"- Contradicting every scenario tried: {ids(contradicted)}.",
+            f"- Tried under no scenario: {ids(untried)}."]
     return "\n".join(out) + "\n"
 
 
@@ -275,6 +306,7 @@ def assemble() -> None:
     for name, body in (("report-claims", claims_list(claims)),
                        ("report-deviations", deviations_list(records)),
                        ("report-scenarios", scenarios_section(records)),
+                       ("report-chapter3", chapter3_verdict(records)),
                        ("report-all", all_rows_table(records))):
         atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
     made_by = provenance()

@@ -8,11 +8,11 @@ caveat* if all pass and a caveat's condition holds, *reproduced* otherwise, and
 
 from __future__ import annotations
 
-import json
 import tomllib
 from pathlib import Path
 
-from .stage import BUILD, ROOT
+from .ledger import LedgerError, stage_number
+from .stage import ROOT
 
 CLAIMS = ROOT / "data" / "claims.toml"
 VERDICTS = ("reproduced", "reproduced with a caveat", "not reproduced", "not tested")
@@ -50,15 +50,10 @@ def load_claims(path: Path = CLAIMS) -> list[dict]:
 
 
 def _value(key: str, cache: dict):
-    stage, _, name = key.partition(".")
-    if stage not in cache:
-        path = BUILD / "numbers" / f"{stage}.json"
-        if not path.exists():
-            raise ClaimError(f"stage {stage} has not run: {path} is missing")
-        cache[stage] = json.loads(path.read_text())["numbers"]
-    if name not in cache[stage]:
-        raise ClaimError(f"stage {stage} wrote no number {name!r}")
-    return cache[stage][name]
+    try:
+        return stage_number(key, cache)
+    except LedgerError as exc:
+        raise ClaimError(str(exc)) from None
 
 
 def _check(chk: dict, cache: dict) -> tuple[object, bool]:

@@ -9,7 +9,8 @@ reproduces it best and the ones it contradicts. The thesis as printed stays the
 main reproduction; the scenarios stand beside it.
 
 A scenario's free parameter (``[fit]``) is fitted by least squares over the
-rows it names, with an uncertainty from the curvature of the residual sum.
+rows it names, with a one-sigma interval; the scenario's rows are then computed
+at the fitted value.
 
 Also computed here, as evidence for or against the hypotheses:
 
@@ -20,12 +21,13 @@ Also computed here, as evidence for or against the hypotheses:
 - the literal normalization by the integral of T theta1, whose sign is that of
   the payload's phase;
 - a loose variable-step solver (Runge-Kutta 4(5), RelTol 1e-3, MaxStep = run/50,
-  the defaults of Simulink's ode45) against the exact response at the optima.
+  the defaults of Simulink's ode45) against the exact response at the optima;
+- the 70 Hz optimum as the steady state's maximum power transfer: the TMD's
+  dynamic stiffness there should be minus the conjugate of the payload's, which
+  gives the payload's reactance and damping from the published optimum alone.
 """
 
 from __future__ import annotations
-
-import tomllib
 
 import matplotlib.pyplot as plt
 import numpy as np
@@ -35,35 +37,27 @@ import tmd
 from tmd import models, study
 from tmd.simulate import Protocol, harmonic_moments, tmd_matrices
 
+from . import scenarios as scenario_files
 from .ch3_setup import FREQS, chosen_protocol, published, simulation_params, stage_numbers
+from .energy_passive import CORNER_5HZ, K_RANGE
 from .ledger import load_ledger
-from .stage import ROOT, Context, run_stage
+from .scenarios import ScenarioError
+from .stage import Context, run_stage
 
-SCENARIOS = ROOT / "data" / "scenarios"
-K_RANGE = {5.0: (2e-3, 3e-3), 30.0: (0.065, 0.11), 70.0: (0.36, 0.60)}  # as energy_passive
-D_RANGE_STEADY = (1e-7, 1e-2)  # the steady-state rms minimum sits at larger damping
-RUN_LENGTHS = (1.0, 2.0, 3.0, 5.0, 7.0, 10.0)
+NORMALIZED_RUN_LENGTHS = (1.0, 2.0, 3.0, 5.0, 7.0, 10.0)  # s, from rest
 ACTIVE_FREQS = (30.0, 70.0)
-CORNER_5HZ = (0.002, 1e-6)  # the (K_rod, d2) the thesis compares the 5 Hz optimum with
-SCENARIO_KEYS = ("name", "hypothesis", "source", "criterion", "protocol", "claims")
+EXPLAINS_WITHIN = 0.01  # as the ledger: the row's tolerance, or 1 % where that is looser
 
 
-def load_scenarios() -> list[dict]:
-    """The scenarios of data/scenarios/*.toml, in name order."""
-    out = []
-    for path in sorted(SCENARIOS.glob("*.toml")):
-        with open(path, "rb") as f:
-            s = tomllib.load(f)
-        for key in SCENARIO_KEYS:
-            if key not in s:
-                raise ValueError(f"{path}: a scenario needs {key!r}")
+def load_scenarios(folder=None) -> list[dict]:
+    """The scenarios (pipeline/scenarios.py), each with a criterion this stage knows."""
+    out = scenario_files.load_scenarios(folder)
+    for s in out:
         if s["criterion"] not in CRITERIA:
-            raise ValueError(f"{path}: unknown criterion {s['criterion']!r}; "
-                             f"one of {', '.join(CRITERIA)}")
-        fit = s.get("fit")
-        if fit is not None and not set(fit.get("rows", ())) <= set(s["claims"]):
-            raise ValueError(f"{path}: [fit] rows must be rows the scenario claims")
-        out.append(s)
+            raise ScenarioError(f"{s['path']}: unknown criterion {s['criterion']!r}; "
+                                f"one of {', '.join(CRITERIA)}")
+        if s["criterion"] == "mean_power_d2" and "grid" not in s:
+            raise ScenarioError(f"{s['path']}: criterion mean_power_d2 needs a [grid]")
     return out
 
 
@@ -101,23 +95,23 @@ def _refined_argmax(x, y, Z, log_x=True):
 
 # ---- criteria: what a scenario computes -------------------------------------------------
 
-def _passive_axes(s, f, fine=False):
+def _passive_axes(s, f, for_fit=False):
     g = s["grid"]
     lo, hi, n = g["d2_70hz"] if f == 70.0 else g["d2"]
-    if fine:  # the fit: a coarser grid, the optimum refined between its points
+    if for_fit:  # the fit: fewer stiffnesses, the optimum refined between grid points
         return np.geomspace(*K_RANGE[f], 41), np.logspace(lo, hi, int(n))
     return np.geomspace(*K_RANGE[f], int(g["k_points"])), np.logspace(lo, hi, int(n))
 
 
-def _active_axes(p, f, fine=False):
+def _active_axes(p, f, for_fit=False):
     w = 2 * np.pi * f
     k0 = p.tmd.I2 * w * w
     kp = np.linspace(*models.kp_for_stiffness(np.array([k0 / 1.3, 1.3 * k0]), p.tmd.k_rod,
-                                              p.gain), 87 if fine else 261)
-    return kp, np.logspace(-6, -2, 41 if fine else 81)
+                                              p.gain), 87 if for_fit else 261)
+    return kp, np.logspace(-6, -2, 41 if for_fit else 81)
 
 
-def _mean_power_d2(p, s, fine=False):
+def _mean_power_d2(p, s, for_fit=False):
     """The plain mean power in d2 [W] as the criterion: its grid and sweep optima, the
     normalized fraction and the payload's rms there, and the unnormalized rms and mean
     forms of the controller's power over (Kp2, D2)."""
@@ -125,11 +119,11 @@ def _mean_power_d2(p, s, fine=False):
     out = {}
     for f in FREQS:
         tag = _tag(f)
-        k, d = _passive_axes(s, f, fine)
+        k, d = _passive_axes(s, f, for_fit)
         st = study.passive_study(p, f, proto, k, d)
         power = st.maps["J"] * st.maps["p_in"]
         k_opt, d_opt, idx = _refined_argmax(k, d, power)
-        if fine:
+        if for_fit:
             out[f"grid_k_opt_{tag}"], out[f"grid_d_opt_{tag}"] = k_opt, d_opt
             continue
         out[f"grid_k_opt_{tag}"], out[f"grid_d_opt_{tag}"] = float(k[idx[0]]), float(d[idx[1]])
@@ -148,14 +142,14 @@ def _mean_power_d2(p, s, fine=False):
             out["J_corner_5hz"] = float(corner)
             out["J_factor_5hz"] = float(st.maps["J"][idx] / corner)
     for f in ACTIVE_FREQS:
-        if fine and f != 30.0:
+        if for_fit and f != 30.0:
             continue
         tag = _tag(f)
-        kp, D2 = _active_axes(p, f, fine)
+        kp, D2 = _active_axes(p, f, for_fit)
         st = study.active_study(p, f, proto, kp, D2, d2=0.0)
         rms_power = st.maps["J_ctrl_rms"] * st.maps["p_in"]
         kp_opt, _, i = _refined_argmax(kp, D2, rms_power, log_x=False)
-        if fine:
+        if for_fit:
             out[f"active_kp_opt_{tag}"] = kp_opt
             continue
         out[f"active_kp_opt_{tag}"] = float(kp[i[0]])
@@ -168,27 +162,31 @@ def _mean_power_d2(p, s, fine=False):
     return out
 
 
-def _rms_payload_alone(p, s, fine=False):
-    """rms theta1 in the steady state, T = sin(2 pi f t) N m: the payload alone, and its
-    least value with the passive and the active TMD (the same model for both)."""
+def _rms_payload_alone(p, s, for_fit=False):
+    """rms theta1 in the steady state, T = sin(2 pi f t) N m: the payload alone, and the
+    least it can be with a TMD. In the steady state that least is zero: the undamped
+    absorber tuned to I2 w^2 (passive K_rod, or the active k_eff with d2 = D2 = 0) holds
+    the payload still, so the model has no finite least rms to compare."""
     proto = Protocol.parse(s["protocol"])
     out = {}
     for f in FREQS:
         tag = _tag(f)
-        st = study.passive_study(p, f, proto, np.geomspace(*K_RANGE[f], 81),
-                                 np.geomspace(*D_RANGE_STEADY, 81))
-        out[f"rms_none_{tag}"] = st.rms_none
-        out[f"rms_min_{tag}"] = st.min_rms()["rms_theta1"]
-        out[f"reduction_{tag}"] = 100 * (1 - out[f"rms_min_{tag}"] / st.rms_none)
-    for f in ACTIVE_FREQS:
-        tag = _tag(f)
-        st = study.active_study(p, f, proto, *_active_axes(p, f), d2=0.0)
-        out[f"active_rms_min_{tag}"] = st.min_rms()["rms_theta1"]
-        out[f"active_reduction_{tag}"] = 100 * (1 - out[f"active_rms_min_{tag}"] / st.rms_none)
+        none = study.rms_without_tmd(p, f, proto)
+        k0 = p.tmd.I2 * (2 * np.pi * f) ** 2
+        least = float(study.evaluate(p, f, proto, k_rod=k0, d2=0.0)["rms_theta1"])
+        out[f"rms_none_{tag}"] = none
+        out[f"rms_min_{tag}"] = least
+        out[f"reduction_{tag}"] = 100 * (1 - least / none)
+        if f in ACTIVE_FREQS:
+            kp = models.kp_for_stiffness(k0, p.tmd.k_rod, p.gain)
+            act = study.evaluate(p, f, proto, k_rod=p.tmd.k_rod, d2=0.0, k_act=kp * p.gain,
+                                 d_act=0.0)["rms_theta1"]
+            out[f"active_rms_min_{tag}"] = float(act)
+            out[f"active_reduction_{tag}"] = 100 * (1 - float(act) / none)
     return out
 
 
-def _antiresonance(p, s, fine=False):
+def _antiresonance(p, s, for_fit=False):
     """The anti-resonance sqrt(k / I2) / 2 pi of the rod and of the two printed tuned
     effective stiffnesses."""
     k30, k70 = published("ch3.active_k_eff_30hz", "B.active_k_eff_70hz")
@@ -201,54 +199,72 @@ CRITERIA = {"mean_power_d2": _mean_power_d2, "rms_payload_alone": _rms_payload_a
             "antiresonance": _antiresonance}
 
 
-def scenario_values(s: dict, params: tmd.RigParams | None = None, fine: bool = False) -> dict:
+def scenario_values(s: dict, params: tmd.RigParams | None = None, for_fit: bool = False) -> dict:
     """What scenario `s` computes, by name, on `params` (the rig's) with its overrides."""
     p = with_overrides(params or tmd.load_params(), s.get("params", {}))
-    return CRITERIA[s["criterion"]](p, s, fine)
+    return CRITERIA[s["criterion"]](p, s, for_fit)
 
 
 # ---- the fit ------------------------------------------------------------------------------
 
-def fit_parameter(values_at, targets: dict, xs) -> dict:
-    """Least squares over a scalar parameter on a log grid `xs`.
+def fit_parameter(values_at, targets: dict, xs, steps: int = 4) -> dict:
+    """Least squares over a scalar parameter x > 0, in u = log10 x.
 
-    ``values_at(x)`` gives the model's value for each key of `targets` at `x`. The
-    residuals are log(model / target); their sum of squares is fitted by a parabola in
-    log x around its least grid point, and the uncertainty is the standard error
-    sqrt(s^2 / a) with s^2 = SSR_min / (n - 1) and a the parabola's curvature.
-    Returns the fitted x, its one-sigma interval, the residuals (keys x points) and the
-    sum of squares.
+    ``values_at(x)`` gives the model's value for each key of `targets`; the residuals
+    are r = log(model / target). The grid `xs` finds the basin (its least sum of
+    squares); up to `steps` Gauss-Newton steps, du = -(J.r) / (J.J) with J = dr/du by
+    central differences, then find the minimum. The one-sigma interval is
+    sqrt(s^2 / J.J) in u, with s^2 = SSR / (n - 1). Returns the fit, its interval,
+    every point sampled with its residuals, and the sum of squares at the fit.
     """
     keys = list(targets)
-    xs = np.asarray(xs, dtype=float)
     if len(keys) < 2:
         raise ValueError("a fit needs at least two rows")
-    values = [values_at(x) for x in xs]
-    R = np.array([[np.log(v[k] / targets[k]) for k in keys] for v in values]).T
-    ssr = np.sum(R * R, axis=0)
-    i = int(np.clip(np.argmin(ssr), 1, xs.size - 2))
-    u = np.log10(xs[i - 1:i + 2])
-    a2, a1, a0 = np.polyfit(u, ssr[i - 1:i + 2], 2)
-    if not a2 > 0:
-        raise ValueError("the residual sum has no minimum inside the fit's range")
-    u0 = -a1 / (2 * a2)
-    ssr_min = max(a0 - a1 * a1 / (4 * a2), 0.0)
-    sigma = np.sqrt(ssr_min / (len(keys) - 1) / a2)
-    return {"x": float(10 ** u0), "x_lo": float(10 ** (u0 - sigma)),
-            "x_hi": float(10 ** (u0 + sigma)), "log10_sigma": float(sigma), "keys": keys,
-            "xs": xs, "residuals": R, "ssr": ssr, "ssr_min": float(ssr_min)}
+    pts: dict[float, np.ndarray] = {}
+
+    def r(u):
+        if u not in pts:
+            v = values_at(10.0 ** u)
+            pts[u] = np.array([np.log(v[k] / targets[k]) for k in keys])
+        return pts[u]
+
+    grid = np.log10(np.asarray(xs, dtype=float))
+    u = float(min(grid, key=lambda g: float(np.sum(r(float(g)) ** 2))))
+    h = 0.01  # decades, for the derivative
+    for _ in range(steps):
+        J = (r(u + h) - r(u - h)) / (2 * h)
+        if not np.dot(J, J) > 0:
+            break
+        du = float(np.clip(-np.dot(J, r(u)) / np.dot(J, J), -0.25, 0.25))
+        if np.sum(r(u + du) ** 2) >= np.sum(r(u) ** 2):
+            break  # no better: u is the least
+        u += du
+        if abs(du) < 1e-3:
+            break
+    J = (r(u + h) - r(u - h)) / (2 * h)
+    ssr = float(np.sum(r(u) ** 2))
+    sigma = float(np.sqrt(ssr / (len(keys) - 1) / np.dot(J, J))) if np.dot(J, J) > 0 \
+        else float("inf")
+    us = np.array(sorted(pts))
+    return {"x": float(10 ** u), "x_lo": float(10 ** (u - sigma)),
+            "x_hi": float(10 ** (u + sigma)), "log10_sigma": sigma, "keys": keys,
+            "xs": 10.0 ** us, "residuals": np.array([pts[v] for v in us]).T,
+            "ssr": np.array([np.sum(pts[v] ** 2) for v in us]), "ssr_min": ssr,
+            "at_fit": r(u)}
 
 
-def _fit_scenario(ctx, s):
+def fit_scenario(ctx, s) -> dict:
+    """Fit a scenario's free parameter over its [fit] rows; returns the scenario with
+    the fitted value among its parameters."""
     fit = s["fit"]
-    param = fit["param"]
+    param, rows = fit["param"], fit["rows"]
     lo, hi, n = fit["log10_range"]
-    rows = fit["rows"]
     targets = dict(zip(rows, published(*rows)))
     base = tmd.load_params()
 
     def values_at(x):
-        v = scenario_values({**s, "params": {**s["params"], param: float(x)}}, base, fine=True)
+        v = scenario_values({**s, "params": {**s.get("params", {}), param: float(x)}}, base,
+                            for_fit=True)
         return {r: v[s["claims"][r]] for r in rows}
 
     res = fit_parameter(values_at, targets, np.logspace(lo, hi, int(n)))
@@ -257,13 +273,11 @@ def _fit_scenario(ctx, s):
     ctx.number(f"{name}.fit.{param}.lo", res["x_lo"])
     ctx.number(f"{name}.fit.{param}.hi", res["x_hi"])
     ctx.number(f"{name}.fit.rms_residual", float(np.sqrt(res["ssr_min"] / len(rows))))
-    at_fit = values_at(res["x"])
-    ctx.number(f"{name}.fit.worst_row_error",
-               float(max(abs(at_fit[r] / targets[r] - 1) for r in rows)))
+    ctx.number(f"{name}.fit.worst_row_error", float(np.max(np.abs(np.expm1(res["at_fit"])))))
 
     fig, (ax, ax2) = plt.subplots(2, 1, sharex=True, figsize=(6.4, 6.4))
     for r, row in zip(rows, res["residuals"]):
-        ax.plot(res["xs"], 100 * (np.exp(row) - 1), "o-", ms=3, lw=1, label=r)
+        ax.plot(res["xs"], 100 * np.expm1(row), "o-", ms=3, lw=1, label=r)
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_ylabel("scenario / published - 1 [%]")
     ax.set_ylim(-60, 60)
@@ -280,7 +294,8 @@ def _fit_scenario(ctx, s):
     ax2.set_title(f"fit: {param} = {res['x']:.3g} ({res['x_lo']:.3g} .. {res['x_hi']:.3g}, "
                   "one sigma)", fontsize=9)
     fig.tight_layout()
-    ctx.savefig(fig, f"fig-forensics-fit-{name}")
+    ctx.savefig(fig, f"fig-forensics-fit-{name}", runs=[])
+    return {**s, "params": {**s.get("params", {}), param: res["x"]}}
 
 
 # ---- evidence without a scenario ----------------------------------------------------------
@@ -302,14 +317,14 @@ def _ode45_J(p, f, k, d, T, rtol=1e-3):
     return float(sol.y[4, -1] / sol.y[5, -1])
 
 
-def evidence(ctx, params):
+def evidence(ctx):
     """Numbers that speak for or against the hypotheses without a scenario."""
     sweep_5, grid_5 = published("ch3.J_krod_5hz", "ch3.grid_J_max_5hz")
     ctx.number("sweep_J_over_grid_J_max_5hz", sweep_5 / grid_5)
     p = simulation_params()
     for f in (30.0, 70.0):
         jmax = []
-        for T in RUN_LENGTHS:
+        for T in NORMALIZED_RUN_LENGTHS:
             st = study.passive_study(p, f, Protocol.parse(f"rest-{T:g}s"),
                                      np.geomspace(*K_RANGE[f], 61), np.logspace(-7, -3, 61))
             jmax.append(st.optimum()["J"])
@@ -317,74 +332,99 @@ def evidence(ctx, params):
 
     proto = chosen_protocol()
     main = stage_numbers("energy_passive")
+    t = p.tmd
     for f in FREQS:
         tag = _tag(f)
         k, d = main[f"grid_k_opt_{tag}"], main[f"grid_d_opt_{tag}"]
-        # the literal normalization: the window mean of T theta1 (not a power)
+        # the literal normalization: the window mean of T theta1 (not a power); the
+        # moments' second[..., 0, 4] is that mean of theta1 T
         K, D = np.meshgrid(np.geomspace(*K_RANGE[f], 41), np.logspace(-7, -3, 41), indexing="ij")
-        t = p.tmd
         A, B = tmd_matrices(t.I1, t.I2, t.k1, t.d1, K, D)
-        m = harmonic_moments(A, B, 2 * np.pi * f, proto)
-        T_theta1 = m.second[..., 0, 4]
+        T_theta1 = harmonic_moments(A, B, 2 * np.pi * f, proto).second[..., 0, 4]
         ctx.number(f"T_theta1_negative_share_{tag}", float(np.mean(T_theta1 < 0)))
         ctx.number(f"T_theta1_sign_{tag}", float(np.sign(np.median(T_theta1))))
         # a loose solver at the optimum of the main reproduction
         exact = main[f"grid_J_max_{tag}"]
         ctx.number(f"ode45_J_ratio_{tag}", _ode45_J(p, f, k, d, proto.duration) / exact)
 
+    # maximum power transfer at 70 Hz: the TMD's dynamic stiffness at the published
+    # optimum, K_t = -w^2 I2 (k + j w d) / (k + j w d - w^2 I2), against the payload's
+    # K_p = k1 - w^2 I1 + j w d1; power is largest where K_t = -conj(K_p)
+    k, d = published("A.k_rod_opt_70hz", "A.d2_opt_70hz")
+    w = 2 * np.pi * 70.0
+    z = k + 1j * w * d
+    K_t = -w * w * t.I2 * z / (z - w * w * t.I2)
+    ctx.number("conjugate_reactance_ratio_70hz", float(-K_t.real / (t.k1 - w * w * t.I1)))
+    ctx.number("conjugate_implied_d1_70hz", float(K_t.imag / w))
+
 
 # ---- the figure of each scenario ----------------------------------------------------------
 
-def _scenario_figure(ctx, s, got, as_printed):
+def _explains(value, published_value, rtol) -> bool:
+    return abs(value / published_value - 1) <= max(rtol, EXPLAINS_WITHIN)
+
+
+def _scenario_figure(ctx, s, got, as_printed, rtol):
     ids = list(s["claims"])
     pub = np.array(published(*ids))
     y = np.arange(len(ids))
-    fig, ax = plt.subplots(figsize=(6.8, 1.4 + 0.28 * len(ids)))
+    fig, ax = plt.subplots(figsize=(6.8, 1.6 + 0.28 * len(ids)))
     scen = np.array([got[i] for i in ids]) / pub
     ref = np.array([as_printed.get(i, np.nan) for i in ids]) / pub
+    ok = [_explains(got[i], v, rtol[i]) for i, v in zip(ids, pub)]
     ax.scatter(ref, y, marker="o", facecolors="none", edgecolors="0.4",
                label="as printed (main reproduction)")
-    ax.scatter(scen, y, marker="D", color=["C2" if abs(r - 1) <= 0.01 else "C3" for r in scen],
-               label=f"scenario {s['name']}", zorder=3)
+    floor = 1e-3  # a ratio below is drawn at the floor, as a left-pointing triangle
+    low = scen < floor
+    colors = np.array(["C2" if g else "C3" for g in ok])
+    ax.scatter(scen[~low], y[~low], marker="D", color=colors[~low],
+               label=f"scenario {s['name']} (green: explains)", zorder=3)
+    if low.any():
+        ax.scatter(np.full(low.sum(), floor), y[low], marker="<", color=colors[low], zorder=3,
+                   label=f"scenario below {floor:g} of published (about 0)")
     ax.axvline(1.0, color="k", lw=0.8)
-    ax.axvspan(0.99, 1.01, color="C2", alpha=0.15, label="within 1 %")
-    ax.set_xscale("log")
+    finite = np.concatenate([np.maximum(scen[np.isfinite(scen)], floor),
+                             ref[np.isfinite(ref) & (ref > 0)]])
+    if finite.max() / finite.min() > 3:
+        ax.set_xscale("log")
     ax.set_yticks(y, ids, fontsize=7)
     ax.invert_yaxis()
     ax.set_xlabel("reproduced / published")
-    ax.set_title(f"{s['name']}: {len(ids)} rows", fontsize=9)
-    ax.legend(fontsize=7, loc="best")
-    fig.tight_layout()
-    ctx.savefig(fig, f"fig-forensics-{s['name']}")
+    ax.set_title(f"{s['name']}: {sum(ok)} of {len(ids)} rows explained (within the row's "
+                 "tolerance or 1 %)", fontsize=9)
+    fig.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="lower center", ncol=3,
+               frameon=False)
+    fig.tight_layout(rect=(0, 0.45 / fig.get_figheight(), 1, 1))
+    ctx.savefig(fig, f"fig-forensics-{s['name']}", runs=[])
 
 
 def main(ctx: Context) -> None:
     params = tmd.load_params()
-    scenarios = load_scenarios()
-    sources = {e.id: e.output for e in load_ledger() if e.output}
+    entries = {e.id: e for e in load_ledger()}
     stage_cache: dict = {}
 
     def main_value(rid):
-        stage, _, key = (sources.get(rid) or "").partition(".")
+        stage, _, key = (entries[rid].output or "").partition(".")
         if not stage:
             return np.nan
         if stage not in stage_cache:
             stage_cache[stage] = stage_numbers(stage)
         return stage_cache[stage].get(key, np.nan)
 
-    for s in scenarios:
+    for s in load_scenarios():
+        if "fit" in s:
+            s = fit_scenario(ctx, s)
         values = scenario_values(s, params)
         got = {}
         for rid, key in s["claims"].items():
             if key not in values:
-                raise ValueError(f"scenario {s['name']}: criterion {s['criterion']} computes "
-                                 f"no {key!r} (for {rid})")
+                raise ScenarioError(f"scenario {s['name']}: criterion {s['criterion']} "
+                                    f"computes no {key!r} (for {rid})")
             got[rid] = values[key]
             ctx.number(f"{s['name']}.{rid}", got[rid])
-        _scenario_figure(ctx, s, got, {rid: main_value(rid) for rid in s["claims"]})
-        if "fit" in s:
-            _fit_scenario(ctx, s)
-    evidence(ctx, params)
+        _scenario_figure(ctx, s, got, {rid: main_value(rid) for rid in s["claims"]},
+                         {rid: entries[rid].rtol or 0.0 for rid in s["claims"]})
+    evidence(ctx)
 
 
 if __name__ == "__main__":

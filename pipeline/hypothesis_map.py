@@ -29,15 +29,17 @@ from .stage import Context, run_stage
 
 FREQS = np.unique(np.round(np.concatenate([np.geomspace(2.0, 150.0, 41),
                                            [5.0, 30.0, 45.0, 70.0]]), 3))
-K_SPAN = 2.0       # stiffness from I2 w^2 / K_SPAN to K_SPAN I2 w^2
-D_SPAN = (1e-3, 3.0)  # damping from 1e-3 to 3 times I2 w
-N = (81, 61)
+K_SPAN = 3.0       # stiffness from I2 w^2 / K_SPAN to K_SPAN I2 w^2
+D_SPAN = (1e-3, 10.0)  # damping from 1e-3 to 10 times I2 w
+N = (91, 61)
 HOLDS = 1.05       # rms at the criterion's peak within 5 % of the least
 
 PASSIVE = {"J": "normalized fraction $E_{d2}/E_{in}$", "power": "mean power in $d_2$ [W]"}
-ACTIVE = {"J_ctrl_mean": "booked controller power, normalized",
+ACTIVE = {"J_total": "total booked share ($d_2$ and controller)",
+          "J_ctrl_mean": "booked controller power, normalized",
           "ctrl_power": "booked controller power [W]",
-          "J_extracted": "power the motor extracts, normalized"}
+          "J_extracted": "power the motor extracts, normalized",
+          "extracted_power": "power the motor extracts [W]"}
 MAIN = {"passive": "J", "active": "J_ctrl_mean"}
 
 
@@ -61,9 +63,9 @@ def map_setup(p, kind: str, proto: Protocol, steady: Protocol) -> dict:
     """For each frequency: the peaks of each criterion and the least motion (relative
     stiffness k / I2 w^2 and damping d / I2 w), and the rms at each peak over the least."""
     crit = PASSIVE if kind == "passive" else ACTIVE
-    out = {"k": {c: [] for c in (*crit, "least", "least_steady")},
-           "d": {c: [] for c in (*crit, "least", "least_steady")},
-           "ratio": {c: [] for c in crit}, "edge": {c: [] for c in crit}}
+    points = (*crit, "least", "least_steady")
+    out = {"k": {c: [] for c in points}, "d": {c: [] for c in points},
+           "ratio": {c: [] for c in crit}, "edge": {c: [] for c in points}}
     g = p.gain
     for f in FREQS:
         k, d, k0, c0 = _axes(p, f)
@@ -81,6 +83,7 @@ def map_setup(p, kind: str, proto: Protocol, steady: Protocol) -> dict:
         maps = dict(st.maps)
         maps["power"] = st.maps["J"] * st.maps["p_in"]
         maps["ctrl_power"] = st.maps["J_ctrl_mean"] * st.maps["p_in"]
+        maps["extracted_power"] = st.maps["J_extracted"] * st.maps["p_in"]
         least = _point(st, st.maps["rms_theta1"], K, D, -1.0)
         for c in crit:
             kc, dc, rms, edge = _point(st, maps[c], K, D)
@@ -88,13 +91,19 @@ def map_setup(p, kind: str, proto: Protocol, steady: Protocol) -> dict:
             out["k"][c].append(kc / k0)
             out["d"][c].append(dc / c0)
             out["ratio"][c].append(rms / least[2])
-        out["k"]["least"].append(least[0] / k0)
-        out["d"]["least"].append(least[1] / c0)
         st_s, K_s, D_s = runs["steady"]
-        ls = _point(st_s, st_s.maps["rms_theta1"], K_s, D_s, -1.0)
-        out["k"]["least_steady"].append(ls[0] / k0)
-        out["d"]["least_steady"].append(ls[1] / c0)
+        for key, pt in (("least", least),
+                        ("least_steady", _point(st_s, st_s.maps["rms_theta1"], K_s, D_s, -1.0))):
+            out["k"][key].append(pt[0] / k0)
+            out["d"][key].append(pt[1] / c0)
+            out["edge"][key].append(pt[3])
     return {a: {c: np.array(v) for c, v in b.items()} for a, b in out.items()}
+
+
+def holds_at(res: dict, c: str) -> np.ndarray:
+    """Where criterion `c` peaks inside the grid and its peak moves the payload within
+    HOLDS of its least (a peak on the grid's edge is no peak: the criterion runs on)."""
+    return (res["ratio"][c] <= HOLDS) & ~res["edge"][c]
 
 
 def bands(holds: np.ndarray) -> list[list[float]]:
@@ -112,8 +121,8 @@ def bands(holds: np.ndarray) -> list[list[float]]:
 
 def _figure(ctx, kind, res, proto):
     crit = PASSIVE if kind == "passive" else ACTIVE
-    fig, axs = plt.subplots(3, 1, sharex=True, figsize=(7.2, 8.4))
-    styles = {c: dict(color=f"C{i}", marker="os^"[i], ms=3, lw=1) for i, c in enumerate(crit)}
+    fig, axs = plt.subplots(3, 1, sharex=True, figsize=(7.2, 9.6))
+    styles = {c: dict(color=f"C{i}", marker="os^vD"[i], ms=3, lw=1) for i, c in enumerate(crit)}
     for c, label in crit.items():
         axs[0].plot(FREQS, res["k"][c], label=f"peak: {label}", **styles[c])
         axs[1].plot(FREQS, res["d"][c], **styles[c])
@@ -127,6 +136,10 @@ def _figure(ctx, kind, res, proto):
                                "least motion, steady state")):
         axs[0].plot(FREQS, res["k"][key], label=label, **style)
         axs[1].plot(FREQS, res["d"][key], **style)
+        e = res["edge"][key]
+        for ax, k in zip(axs[:2], ("k", "d")):
+            ax.plot(FREQS[e], res[k][key][e], ls="none", marker="o", ms=7, mfc="none",
+                    color=style["color"])
     axs[0].axhline(1.0, color="0.7", lw=0.8)
     stiff = "$K_{rod}$" if kind == "passive" else r"$k_{eff} = K_{rod} + K_{p2} a K_e$"
     damp = "$d_2$" if kind == "passive" else r"$D_2 a K_e$ (rod: $d_2$ as built)"
@@ -137,18 +150,20 @@ def _figure(ctx, kind, res, proto):
     axs[2].set_ylabel(r"rms $\theta_1$ at the peak / least")
     axs[2].set_yscale("log")
     axs[2].axhline(HOLDS, color="k", lw=0.8, ls=":")
-    holds = res["ratio"][MAIN[kind]] <= HOLDS
+    holds = holds_at(res, MAIN[kind])
     for lo, hi in bands(holds):
         for ax in axs:
             ax.axvspan(lo, hi, color="C2", alpha=0.12, lw=0)
-    axs[0].legend(fontsize=6.5, loc="best")
+    fig.legend(*axs[0].get_legend_handles_labels(), fontsize=7, loc="lower center", ncol=2,
+               frameon=False)
     axs[2].set_xscale("log")
     axs[2].set_xlabel("disturbance frequency [Hz]")
-    axs[0].set_title(f"{kind} TMD, {proto.name}. Green: the {crit[MAIN[kind]].split(',')[0]} "
-                     f"peak moves the payload within {100 * (HOLDS - 1):.0f} % of its least.\n"
-                     "Ringed: the peak is on the grid's edge.", fontsize=8.5)
-    fig.tight_layout()
-    ctx.savefig(fig, f"fig-hypothesis-{kind}")
+    axs[0].set_title(f"{kind} TMD, {proto.name}. Green: the {crit[MAIN[kind]].split(',')[0]}\n"
+                     f"peaks inside the grid and moves the payload within "
+                     f"{100 * (HOLDS - 1):.0f} % of its least. Ringed: on the grid's edge.",
+                     fontsize=8.5)
+    fig.tight_layout(rect=(0, 0.95 / fig.get_figheight(), 1, 1))
+    ctx.savefig(fig, f"fig-hypothesis-{kind}", runs=[])
 
 
 def example_45hz(ctx, p) -> None:
@@ -182,7 +197,7 @@ def main(ctx: Context) -> None:
         crit = PASSIVE if kind == "passive" else ACTIVE
         for c in crit:
             ratio = res["ratio"][c]
-            holds = ratio <= HOLDS
+            holds = holds_at(res, c)
             ctx.number(f"{kind}.{c}.holds_share", float(np.mean(holds)))
             ctx.number(f"{kind}.{c}.bands_hz", bands(holds))
             ctx.number(f"{kind}.{c}.worst_ratio", float(np.max(ratio)))
@@ -190,9 +205,11 @@ def main(ctx: Context) -> None:
             ctx.number(f"{kind}.{c}.edge_share", float(np.mean(res["edge"][c])))
             where = ", ".join(f"{lo:.3g}-{hi:.3g} Hz" if lo != hi else f"{lo:.3g} Hz"
                               for lo, hi in bands(holds))
+            edges = int(np.sum(res["edge"][c]))
             ctx.number(f"{kind}.{c}.verdict",
                        f"holds at {int(holds.sum())} of {holds.size} frequencies"
                        + (f" ({where})" if where else "")
+                       + (f"; its peak is on the grid's edge at {edges}" if edges else "")
                        + f"; at worst the payload moves {float(np.max(ratio)):.3g} times its "
                        f"least ({float(FREQS[np.argmax(ratio)]):.3g} Hz)")
         for f in (5.0, 30.0, 45.0, 70.0):

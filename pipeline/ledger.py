@@ -11,6 +11,7 @@ from pathlib import Path
 
 import tmd
 
+from . import scenarios
 from .stage import BUILD, ROOT
 
 LEDGER = ROOT / "data" / "published.toml"
@@ -90,7 +91,8 @@ def load_ledger(path: Path = LEDGER) -> list[Entry]:
     return entries
 
 
-def _stage_number(key: str, cache: dict):
+def stage_number(key: str, cache: dict):
+    """The number ``<stage>.<name>`` a stage wrote (`cache` keeps the files read)."""
     stage, _, name = key.partition(".")
     if stage not in cache:
         path = BUILD / "numbers" / f"{stage}.json"
@@ -104,19 +106,6 @@ def _stage_number(key: str, cache: dict):
         raise LedgerError(f"stage {stage} wrote no number {name!r}") from None
 
 
-SCENARIOS = ROOT / "data" / "scenarios"
-
-
-def scenario_claims() -> dict[str, list[str]]:
-    """Each scenario of data/scenarios (by name) -> the ledger ids it claims."""
-    out = {}
-    for path in sorted(SCENARIOS.glob("*.toml")):
-        with open(path, "rb") as f:
-            s = tomllib.load(f)
-        out[s["name"]] = list(s.get("claims", {}))
-    return out
-
-
 def _scenarios(rec: dict, e: Entry, claims: dict, cache: dict) -> None:
     """Each scenario that claims the row: its value, error, and whether it explains it
     (within the row's tolerance, or 1 % where that is tighter than the scenario's
@@ -124,7 +113,7 @@ def _scenarios(rec: dict, e: Entry, claims: dict, cache: dict) -> None:
     found = []
     for name, ids in claims.items():
         if e.id in ids:
-            value = _stage_number(f"forensics.{name}.{e.id}", cache)
+            value = stage_number(f"forensics.{name}.{e.id}", cache)
             rel = abs(value - e.value) / abs(e.value)
             found.append({"name": name, "value": value, "rel_error": rel,
                           "explains": rel <= max(e.rtol or 0.0, 0.01)})
@@ -154,7 +143,7 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
     """One record per entry: published, reproduced, rel_error, tolerance, status, and
     the scenarios that claim it (`scenarios`, `best_scenario`)."""
     cache: dict = {}
-    claims = scenario_claims()
+    claims = scenarios.claims()
     records = []
     for e in entries:
         rec = {"id": e.id, "section": e.section, "where": e.where, "quantity": e.quantity,
@@ -163,7 +152,7 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
                "source": e.output or e.param, "basis": e.basis, "note": e.reason or e.note}
         if e.output or e.param:
             if e.output:
-                value = _stage_number(e.output, cache)
+                value = stage_number(e.output, cache)
             else:
                 group, _, key = e.param.partition(".")
                 value = getattr(params, group)[key].value

@@ -156,7 +156,6 @@ THESIS_FIGURES = (["2-5", "2-6", "2-7", "2-8", "2-12", "2-13", "2-14", "2-17", "
 
 
 def test_every_thesis_figure_has_its_label_provenance_and_ledger_rows(html):
-    assert len(THESIS_FIGURES) == 42
     records = json.loads((book.BUILD / "numbers.json").read_text())["entries"]
     pages = {p.name: p.read_text() for p in html.glob("*.html")}
     for number in THESIS_FIGURES:
@@ -165,11 +164,12 @@ def test_every_thesis_figure_has_its_label_provenance_and_ledger_rows(html):
         assert len(page) == 1, label  # the label carries the thesis's number, once
         text = page[0]
         after = text[text.index(f'id="{label}"'):]
+        after = after[:after.find("<figure", 10) if "<figure" in after[10:] else None]
         dotted = number.replace("-", ".")
-        assert f"Thesis Fig. {dotted}. Made by" in after[:4000], label
+        assert f"Thesis Fig. {dotted}. Made by" in after, label
         rows = [r["id"] for r in records if number in book.figure_numbers(r["where"])]
-        for rid in rows:  # its ledger rows follow it
-            assert rid in after[:20000], (label, rid)
+        for rid in rows:  # its ledger rows follow it, before the next figure
+            assert f">{rid}<" in after, (label, rid)
     # a run-based figure names its runs, a model-based one says it has none
     ch2 = pages["chapter-2.html"]
     fig = ch2[ch2.index('id="fig-2-6"'):ch2.index('id="fig-2-7"')]

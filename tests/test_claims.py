@@ -53,3 +53,14 @@ def test_a_check_on_a_number_no_stage_wrote_is_an_error(tmp_path, pipeline_built
                                             'checks = [{number = "ch4_tuning.nope", min = 0}]\n'))
     with pytest.raises(claims.ClaimError, match="wrote no number 'nope'"):
         claims.evaluate(c)
+
+
+def test_a_check_reads_numbers_ratios_and_bounds():
+    cache = {"s": {"a": 2.0, "b": 4.0, "word": "converged", "flag": False}}
+    assert claims._check({"number": "s.a", "min": 1.0, "max": 2.0}, cache) == (2.0, True)
+    assert claims._check({"number": "s.a", "max": 1.9}, cache) == (2.0, False)
+    assert claims._check({"ratio": ["s.a", "s.b"], "max": 0.5}, cache) == (0.5, True)
+    assert claims._check({"ratio": ["s.b", "s.a"], "max": 0.5}, cache)[1] is False
+    assert claims._check({"number": "s.word", "equals": "converged"}, cache)[1] is True
+    assert claims._check({"number": "s.flag", "equals": False}, cache)[1] is True
+    assert claims._check({"always": True}, cache) == (None, True)

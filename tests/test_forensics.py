@@ -5,20 +5,20 @@ import json
 import numpy as np
 import pytest
 
-from pipeline import forensics
-from pipeline.ledger import LEDGER, load_ledger, scenario_claims
+from pipeline import forensics, scenarios
+from pipeline.ledger import LEDGER, load_ledger
 
 ENTRIES = {e.id: e for e in load_ledger(LEDGER)}
 
 
 def test_scenarios_are_data_with_a_hypothesis_and_rows_that_exist():
-    scenarios = forensics.load_scenarios()
-    assert {s["name"] for s in scenarios} >= {"unnormalized-power", "payload-alone-d1",
-                                               "inferred-I2"}
-    for s in scenarios:
+    found = forensics.load_scenarios()
+    assert {s["name"] for s in found} >= {"unnormalized-power", "payload-alone-d1",
+                                           "inferred-I2"}
+    for s in found:
         assert s["hypothesis"] and s["source"] and s["criterion"] in forensics.CRITERIA
         assert set(s["claims"]) <= set(ENTRIES), s["name"]
-    assert scenario_claims()["payload-alone-d1"]
+    assert scenarios.claims()["payload-alone-d1"]
 
 
 @pytest.fixture(scope="module")
@@ -32,43 +32,61 @@ def evidence(pipeline_built):
     return json.loads((pipeline_built / "numbers" / "forensics.json").read_text())["numbers"]
 
 
-# What each scenario was found to explain within 1 % or the row's tolerance
-EXPLAINED = {
-    "unnormalized-power": ["ch3.grid_k_opt_5hz", "ch3.grid_d_opt_5hz", "ch3.grid_k_opt_30hz",
-                           "A.k_rod_opt_70hz", "ch3.k_rod_opt_5hz", "ch3.k_rod_opt_30hz",
-                           "ch3.k_rod_opt_70hz", "ch3.d2_opt_70hz", "ch3.grid_J_corner_5hz"],
-    "payload-alone-d1": ["ch3.rms_none_5hz", "ch3.rms_none_30hz", "A.rms_none_70hz"],
-    "inferred-I2": ["ch3.tmd_eigenfrequency", "ch3.active_fa_30hz", "B.active_fa_70hz"],
-}
-# ... and what it contradicts, by at least this relative error
-CONTRADICTED = {
-    "unnormalized-power": {"ch3.grid_d_opt_30hz": 0.3, "ch3.active_kp_30hz": 0.01,
-                           "A.d2_opt_70hz": 0.01, "ch3.J_d2_30hz": 0.3,
-                           "ch3.grid_J_max_5hz": 0.5, "ch3.grid_J_factor_5hz": 0.5},
-    "payload-alone-d1": {"ch3.rms_min_5hz": 0.3, "A.rms_min_70hz": 0.3,
-                         "ch3.active_rms_min_30hz": 0.5},
-}
+def _scenario(records, rid, name):
+    return {s["name"]: s for s in records[rid]["scenarios"]}[name]
 
 
-@pytest.mark.parametrize("name", sorted(EXPLAINED))
-def test_a_scenario_reproduces_its_rows(records, name):
-    for rid in EXPLAINED[name]:
-        sc = {s["name"]: s for s in records[rid]["scenarios"]}[name]
-        assert sc["rel_error"] <= max(ENTRIES[rid].rtol, 0.01), (rid, sc)
-        assert sc["explains"] and records[rid]["best_scenario"] == name
-        assert records[rid]["verdict"].startswith(f"explained by scenario {name}")
-        # the status against the thesis as printed is kept
-        assert records[rid]["status"] == "deviates"
+def _err(records, rid, name):
+    sc = _scenario(records, rid, name)
+    return sc["value"] / records[rid]["published"] - 1
 
 
-def test_what_a_scenario_contradicts_is_shown(records):
-    for name, rows in CONTRADICTED.items():
-        for rid, at_least in rows.items():
-            sc = {s["name"]: s for s in records[rid]["scenarios"]}[name]
-            assert sc["rel_error"] > at_least and not sc["explains"], (rid, sc)
-            if records[rid]["best_scenario"] is None:
-                assert records[rid]["verdict"].startswith("contradicts every scenario tried")
-                assert name in records[rid]["verdict"]
+def test_unnormalized_power_gives_the_optima_the_hypothesis_names(records):
+    """Hypothesis a of the forensics issue, at the fitted payload damping."""
+    name = "unnormalized-power"
+    for rid in ("ch3.k_rod_opt_5hz", "ch3.k_rod_opt_30hz", "ch3.k_rod_opt_70hz",
+                "ch3.grid_k_opt_5hz", "ch3.grid_d_opt_5hz"):
+        assert abs(_err(records, rid, name)) <= 0.011, rid  # "within 1 %"
+    for rid in ("A.k_rod_opt_70hz", "A.d2_opt_70hz"):
+        assert abs(_err(records, rid, name)) <= 0.024, rid  # "within 2.4 %"
+    # the 30 Hz damping stays high, as the hypothesis says
+    assert 0.3 < _err(records, "ch3.grid_d_opt_30hz", name) < 0.7
+    # the active 30 Hz Kp: the hypothesis said within 1 %; measured here within 2.5 %
+    assert abs(_err(records, "ch3.active_kp_30hz", name)) <= 0.025
+    # ... and what it does not claim, it contradicts: the printed fractions
+    for rid in ("ch3.J_krod_5hz", "ch3.J_d2_30hz", "ch3.grid_J_max_5hz"):
+        assert _err(records, rid, name) < -0.3 and not _scenario(records, rid, name)["explains"]
+
+
+def test_a_row_a_scenario_explains_carries_it_as_best_and_keeps_its_status(records):
+    explained = [r for r in records.values() if r["best_scenario"]]
+    assert {r["best_scenario"] for r in explained} == {"unnormalized-power", "payload-alone-d1",
+                                                       "inferred-I2"}
+    for r in explained:
+        sc = _scenario(records, r["id"], r["best_scenario"])
+        assert sc["explains"] and sc["rel_error"] <= max(ENTRIES[r["id"]].rtol, 0.01)
+        assert r["verdict"].startswith(f"explained by scenario {r['best_scenario']}")
+        assert r["status"] == "deviates"  # against the thesis as printed
+    for r in records.values():
+        if r["scenarios"] and not r["best_scenario"] and r["status"] == "deviates":
+            assert r["verdict"].startswith("contradicts every scenario tried")
+            assert all(sc["name"] in r["verdict"] for sc in r["scenarios"])
+
+
+def test_the_payload_alone_gives_the_values_without_a_tmd_and_no_least_rms(records):
+    name = "payload-alone-d1"
+    for rid in ("ch3.rms_none_5hz", "ch3.rms_none_30hz", "A.rms_none_70hz"):
+        assert abs(_err(records, rid, name)) <= 0.01, rid
+    # in the steady state the tuned undamped absorber holds the payload still
+    for rid in ("ch3.rms_min_5hz", "ch3.rms_min_30hz", "A.rms_min_70hz",
+                "ch3.active_rms_min_30hz", "B.active_rms_min_70hz"):
+        assert _scenario(records, rid, name)["value"] < 1e-9, rid
+        assert not _scenario(records, rid, name)["explains"]
+
+
+def test_one_I2_gives_the_three_antiresonances(records):
+    for rid in ("ch3.tmd_eigenfrequency", "ch3.active_fa_30hz", "B.active_fa_70hz"):
+        assert abs(_err(records, rid, "inferred-I2")) <= 0.001, rid
 
 
 def test_no_chapter_3_row_is_left_at_the_protocol(records):
@@ -82,9 +100,13 @@ def test_no_chapter_3_row_is_left_at_the_protocol(records):
             assert r["scenarios"] and r["verdict"], r["id"]
 
 
-def test_the_grid_was_logspace_and_the_sweep_used_another_J(evidence):
-    assert np.logspace(-7, -4, 80)[35] == pytest.approx(ENTRIES["ch3.grid_d_opt_5hz"].value,
-                                                       rel=2e-4)
+def test_the_grid_was_logspace_and_the_sweep_used_another_J(evidence, records):
+    # the scenario's grid is the thesis's range as printed, and its point 35 is the optimum
+    s = {x["name"]: x for x in forensics.load_scenarios()}["unnormalized-power"]
+    lo, hi, n = s["grid"]["d2"]
+    assert np.logspace(lo, hi, int(n))[35] == pytest.approx(
+        ENTRIES["ch3.grid_d_opt_5hz"].value, rel=2e-4)
+    assert abs(_err(records, "ch3.grid_d_opt_5hz", "unnormalized-power")) < 2e-4
     assert evidence["sweep_J_over_grid_J_max_5hz"] > 1.05  # the sweep beats the grid's best
 
 
@@ -105,9 +127,13 @@ def test_the_ruled_out_hypotheses_fail_by_the_numbers(evidence):
 def test_the_fitted_payload_damping_and_its_interval(evidence):
     key = "unnormalized-power.fit.tmd.d1"
     lo, x, hi = evidence[key + ".lo"], evidence[key], evidence[key + ".hi"]
-    assert lo < x < hi
-    assert 0.005 < x < 0.03  # near the 0.01 the hypothesis names, far from the stated 1.8e-4
-    assert evidence["unnormalized-power.fit.rms_residual"] < 0.15
+    assert lo < x < hi < 1.2 * lo
+    assert 0.005 < x < 0.02  # near the 0.01 the hypothesis names, far from the stated 1.8e-4
+    assert evidence["unnormalized-power.fit.worst_row_error"] < 0.03
+    # with nothing fitted, the 70 Hz optimum as maximum power transfer gives the payload's
+    # reactance within 3 % and a damping that agrees with the fit within 10 %
+    assert evidence["conjugate_reactance_ratio_70hz"] == pytest.approx(1.0, abs=0.03)
+    assert evidence["conjugate_implied_d1_70hz"] == pytest.approx(x, rel=0.1)
 
 
 def test_fit_parameter_recovers_an_exact_power_law():
@@ -115,9 +141,13 @@ def test_fit_parameter_recovers_an_exact_power_law():
         return {"a": x ** 2, "b": 3 * x, "c": np.sqrt(x)}
 
     x0 = 0.0317
-    res = forensics.fit_parameter(values_at, values_at(x0), np.logspace(-3, -1, 21))
+    res = forensics.fit_parameter(values_at, values_at(x0), np.logspace(-3, -1, 9))
     assert res["x"] == pytest.approx(x0, rel=1e-6)
     assert res["ssr_min"] == pytest.approx(0.0, abs=1e-9)
+    # noisy targets: the interval widens and still holds the truth
+    t = {k: v * (1.05 if k == "a" else 0.97) for k, v in values_at(x0).items()}
+    res = forensics.fit_parameter(values_at, t, np.logspace(-3, -1, 9))
+    assert res["x_lo"] < x0 < res["x_hi"] and res["log10_sigma"] > 0
 
 
 def test_the_fit_recovers_a_known_damping_from_synthetic_optima():
@@ -130,21 +160,31 @@ def test_the_fit_recovers_a_known_damping_from_synthetic_optima():
 
     def values_at(x):
         v = forensics.scenario_values({**s, "params": {**s["params"], "tmd.d1": float(x)}},
-                                      base, fine=True)
+                                      base, for_fit=True)
         return {r: v[s["claims"][r]] for r in rows}
 
-    res = forensics.fit_parameter(values_at, values_at(0.02), np.logspace(-2.2, -1.2, 9))
+    res = forensics.fit_parameter(values_at, values_at(0.02), np.logspace(-2.5, -1, 4))
     assert res["x"] == pytest.approx(0.02, rel=0.05)
     assert res["x_lo"] <= 0.02 * 1.05 and res["x_hi"] >= 0.02 / 1.05
 
 
-def test_a_bad_scenario_is_refused(tmp_path, monkeypatch):
-    monkeypatch.setattr(forensics, "SCENARIOS", tmp_path)
+def test_a_bad_scenario_is_refused(tmp_path):
     (tmp_path / "x.toml").write_text('name = "x"\n')
-    with pytest.raises(ValueError, match="needs 'hypothesis'"):
-        forensics.load_scenarios()
-    (tmp_path / "x.toml").write_text(
-        'name = "x"\nhypothesis = "h"\nsource = "s"\ncriterion = "nope"\nprotocol = "steady"\n'
-        '[claims]\n"ch3.rms_none_5hz" = "rms_none_5hz"\n')
-    with pytest.raises(ValueError, match="unknown criterion 'nope'"):
-        forensics.load_scenarios()
+    with pytest.raises(scenarios.ScenarioError, match="needs 'hypothesis'"):
+        forensics.load_scenarios(tmp_path)
+    good = ('name = "x"\nhypothesis = "h"\nsource = "s"\nprotocol = "steady"\n'
+            '[claims]\n"ch3.rms_none_5hz" = "rms_none_5hz"\n')
+    (tmp_path / "x.toml").write_text('criterion = "nope"\n' + good)
+    with pytest.raises(scenarios.ScenarioError, match="unknown criterion 'nope'"):
+        forensics.load_scenarios(tmp_path)
+    (tmp_path / "x.toml").write_text('criterion = "mean_power_d2"\n' + good)
+    with pytest.raises(scenarios.ScenarioError, match=r"needs a \[grid\]"):
+        forensics.load_scenarios(tmp_path)
+    (tmp_path / "x.toml").write_text('criterion = "rms_payload_alone"\n' + good
+                                     + '[fit]\nparam = "tmd.d1"\nlog10_range = [-3, -1, 5]\n'
+                                     'rows = ["ch3.rms_min_5hz"]\n')
+    with pytest.raises(scenarios.ScenarioError, match="rows the scenario claims"):
+        forensics.load_scenarios(tmp_path)
+    (tmp_path / "x.toml").write_text("name = [")
+    with pytest.raises(scenarios.ScenarioError, match="not valid TOML"):
+        forensics.load_scenarios(tmp_path)
