@@ -27,6 +27,10 @@ from .stage import Context, run_stage
 # they differ, so they are taken around its optima.
 K_RANGE = {5.0: (2e-3, 3e-3), 30.0: (0.065, 0.11), 70.0: (0.36, 0.60)}
 D_RANGE = {5.0: (1e-7, 1e-4), 30.0: (1e-7, 1e-4), 70.0: (1e-7, 1e-3)}
+# The grids' damping axes: the thesis's range in logspace(-7, -4, 80), whose point 35 is
+# its published 5 Hz optimum (book, report: forensics); at 70 Hz one decade more at about
+# the same spacing.
+D_POINTS = {5.0: 80, 30.0: 80, 70.0: 107}
 GRID_N = 121
 SEARCH_N = 61
 GRADIENT_STEP = 1e-7  # perturbation of K_rod and d2 (3.5, 3.6, 3.8, 3.9)
@@ -135,7 +139,8 @@ def sweeps(ctx, params, proto, steady, f, grid):
 
 
 def grids(ctx, params, proto, steady, f):
-    k, d = _axes(f, GRID_N)
+    k = study.log_axis(*K_RANGE[f], GRID_N, "k_rod")
+    d = study.log_axis(*D_RANGE[f], D_POINTS[f], "d2")
     g = study.passive_study(params, f, proto, k, d)
     s = study.passive_study(params, f, steady, k, d)
     tag = f"{f:g}hz"
