@@ -12,19 +12,15 @@ A scenario's free parameter (``[fit]``) is fitted by least squares over the
 rows it names, with a one-sigma interval; the scenario's rows are then computed
 at the fitted value.
 
-Also computed here, as evidence for or against the hypotheses:
-
-- from the published numbers alone, the 1-D sweeps' J against the 2-D grid's
-  maximum at 5 Hz (the sweep reports more than the grid's best);
-- the normalized fraction from rest with the stated payload damping, over run
-  lengths of 1 to 10 s: its smallest J_max at 30 and 70 Hz;
-- the literal normalization by the integral of T theta1, whose sign is that of
-  the payload's phase;
-- a loose variable-step solver (Runge-Kutta 4(5), RelTol 1e-3, MaxStep = run/50,
-  the defaults of Simulink's ode45) against the exact response at the optima;
-- the 70 Hz optimum as the steady state's maximum power transfer: the TMD's
-  dynamic stiffness there should be minus the conjugate of the payload's, which
-  gives the payload's reactance and damping from the published optimum alone.
+Also computed here, as evidence for or against the hypotheses: from the
+published numbers alone, the 1-D sweeps' J against the 2-D grid's maximum at
+5 Hz (the sweep reports more than the grid's best); and the 70 Hz optimum as
+the steady state's maximum power transfer (the TMD's dynamic stiffness there
+should be minus the conjugate of the payload's, which gives the payload's
+reactance and damping from the published optimum alone). The scenarios that
+rule hypotheses out add their own evidence (the normalized fraction's least
+maximum over run lengths, a loose solver's J over the exact one, the sign of
+the integral of T theta1).
 """
 
 from __future__ import annotations
@@ -44,7 +40,6 @@ from .ledger import load_ledger
 from .scenarios import ScenarioError
 from .stage import Context, run_stage
 
-NORMALIZED_RUN_LENGTHS = (1.0, 2.0, 3.0, 5.0, 7.0, 10.0)  # s, from rest
 ACTIVE_FREQS = (30.0, 70.0)
 EXPLAINS_WITHIN = 0.01  # as the ledger: the row's tolerance, or 1 % where that is looser
 
@@ -195,8 +190,74 @@ def _antiresonance(p, s, for_fit=False):
                             ("fa_70hz", k70))}
 
 
+def _protocol(s) -> Protocol:
+    """The scenario's protocol; "as-main" is the one the main reproduction chose."""
+    return chosen_protocol() if s["protocol"] == "as-main" else Protocol.parse(s["protocol"])
+
+
+def _main_optima() -> dict:
+    """The main reproduction's grid optimum (K_rod, d2) at each frequency."""
+    main = stage_numbers("energy_passive")
+    return {f: (main[f"grid_k_opt_{_tag(f)}"], main[f"grid_d_opt_{_tag(f)}"]) for f in FREQS}
+
+
+def _normalized_from_rest(p, s, for_fit=False):
+    """The normalized fraction E_d2 / E_in from rest with the stated payload damping: its
+    grid maximum for each run length of ``run_lengths``, and the least of them (a printed
+    J_max of this kind cannot lie below it)."""
+    out = {}
+    for f in FREQS:
+        jmax = [study.passive_study(p, f, Protocol.parse(f"rest-{T:g}s"),
+                                    np.geomspace(*K_RANGE[f], 61),
+                                    np.logspace(-7, -3, 61)).optimum()["J"]
+                for T in s["run_lengths"]]
+        out[f"J_max_least_{_tag(f)}"] = float(min(jmax))
+        out[f"evidence.normalized_J_max_min_{_tag(f)}"] = float(min(jmax))
+    return out
+
+
+def _loose_solver(p, s, for_fit=False):
+    """J at the main reproduction's grid optima, from rest, integrated by an adaptive
+    Runge-Kutta 4(5) with ``rtol`` and MaxStep = run / 50 (Simulink ode45's defaults),
+    and its ratio to the exact J."""
+    proto = _protocol(s)
+    out = {}
+    for f, (k, d) in _main_optima().items():
+        J = _ode45_J(p, f, k, d, proto.duration, rtol=float(s.get("rtol", 1e-3)))
+        exact = float(study.evaluate(p, f, proto, k_rod=k, d2=d)["J"])
+        out[f"J_{_tag(f)}"] = J
+        out[f"evidence.ode45_J_ratio_{_tag(f)}"] = J / exact
+    return out
+
+
+def _theta1_normalized(p, s, for_fit=False):
+    """E_d2 over the integral of T theta1 (the literal normalization; a rate in 1/s, not
+    a fraction) at the main reproduction's grid optima, and over a grid: the share of
+    points where that denominator is negative, and its sign at the median."""
+    proto = _protocol(s)
+    t = p.tmd
+    out = {}
+    for f, (k, d) in _main_optima().items():
+        tag = _tag(f)
+        K, D = np.meshgrid(np.geomspace(*K_RANGE[f], 41), np.logspace(-7, -3, 41),
+                           indexing="ij")
+        for name, kk, dd in (("opt", k, d), ("grid", K, D)):
+            A, B = tmd_matrices(t.I1, t.I2, t.k1, t.d1, kk, dd)
+            m = harmonic_moments(A, B, 2 * np.pi * f, proto).second
+            # m[..., i, j]: the window mean of z_i z_j, z = [th1, th2, w1, w2, T]
+            T_theta1 = m[..., 0, 4]
+            if name == "opt":
+                e2 = m[..., 2, 2] - 2 * m[..., 2, 3] + m[..., 3, 3]
+                out[f"J_{tag}"] = float(dd * e2 / T_theta1)
+            else:
+                out[f"evidence.T_theta1_negative_share_{tag}"] = float(np.mean(T_theta1 < 0))
+                out[f"evidence.T_theta1_sign_{tag}"] = float(np.sign(np.median(T_theta1)))
+    return out
+
+
 CRITERIA = {"mean_power_d2": _mean_power_d2, "rms_payload_alone": _rms_payload_alone,
-            "antiresonance": _antiresonance}
+            "antiresonance": _antiresonance, "normalized_from_rest": _normalized_from_rest,
+            "loose_solver": _loose_solver, "theta1_normalized": _theta1_normalized}
 
 
 def scenario_values(s: dict, params: tmd.RigParams | None = None, for_fit: bool = False) -> dict:
@@ -318,34 +379,11 @@ def _ode45_J(p, f, k, d, T, rtol=1e-3):
 
 
 def evidence(ctx):
-    """Numbers that speak for or against the hypotheses without a scenario."""
+    """Numbers that speak for or against the hypotheses without a scenario (the
+    scenarios add theirs, as ``evidence.<name>`` values)."""
     sweep_5, grid_5 = published("ch3.J_krod_5hz", "ch3.grid_J_max_5hz")
     ctx.number("sweep_J_over_grid_J_max_5hz", sweep_5 / grid_5)
-    p = simulation_params()
-    for f in (30.0, 70.0):
-        jmax = []
-        for T in NORMALIZED_RUN_LENGTHS:
-            st = study.passive_study(p, f, Protocol.parse(f"rest-{T:g}s"),
-                                     np.geomspace(*K_RANGE[f], 61), np.logspace(-7, -3, 61))
-            jmax.append(st.optimum()["J"])
-        ctx.number(f"normalized_J_max_min_{f:g}hz", float(min(jmax)))
-
-    proto = chosen_protocol()
-    main = stage_numbers("energy_passive")
-    t = p.tmd
-    for f in FREQS:
-        tag = _tag(f)
-        k, d = main[f"grid_k_opt_{tag}"], main[f"grid_d_opt_{tag}"]
-        # the literal normalization: the window mean of T theta1 (not a power); the
-        # moments' second[..., 0, 4] is that mean of theta1 T
-        K, D = np.meshgrid(np.geomspace(*K_RANGE[f], 41), np.logspace(-7, -3, 41), indexing="ij")
-        A, B = tmd_matrices(t.I1, t.I2, t.k1, t.d1, K, D)
-        T_theta1 = harmonic_moments(A, B, 2 * np.pi * f, proto).second[..., 0, 4]
-        ctx.number(f"T_theta1_negative_share_{tag}", float(np.mean(T_theta1 < 0)))
-        ctx.number(f"T_theta1_sign_{tag}", float(np.sign(np.median(T_theta1))))
-        # a loose solver at the optimum of the main reproduction
-        exact = main[f"grid_J_max_{tag}"]
-        ctx.number(f"ode45_J_ratio_{tag}", _ode45_J(p, f, k, d, proto.duration) / exact)
+    t = simulation_params().tmd
 
     # maximum power transfer at 70 Hz: the TMD's dynamic stiffness at the published
     # optimum, K_t = -w^2 I2 (k + j w d) / (k + j w d - w^2 I2), against the payload's
@@ -381,7 +419,7 @@ def _scenario_figure(ctx, s, got, as_printed, rtol):
                label=f"scenario {s['name']} (green: explains)", zorder=3)
     if low.any():
         ax.scatter(np.full(low.sum(), floor), y[low], marker="<", color=colors[low], zorder=3,
-                   label=f"scenario below {floor:g} of published (about 0)")
+                   label=f"scenario below {floor:g} of published, or negative")
     ax.axvline(1.0, color="k", lw=0.8)
     finite = np.concatenate([np.maximum(scen[np.isfinite(scen)], floor),
                              ref[np.isfinite(ref) & (ref > 0)]])
@@ -392,9 +430,10 @@ def _scenario_figure(ctx, s, got, as_printed, rtol):
     ax.set_xlabel("reproduced / published")
     ax.set_title(f"{s['name']}: {sum(ok)} of {len(ids)} rows explained (within the row's "
                  "tolerance or 1 %)", fontsize=9)
-    fig.legend(*ax.get_legend_handles_labels(), fontsize=7, loc="lower center", ncol=3,
-               frameon=False)
-    fig.tight_layout(rect=(0, 0.45 / fig.get_figheight(), 1, 1))
+    handles, labels = ax.get_legend_handles_labels()
+    fig.set_figheight(fig.get_figheight() + 0.18 * len(labels))
+    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=1, frameon=False)
+    fig.tight_layout(rect=(0, (0.1 + 0.18 * len(labels)) / fig.get_figheight(), 1, 1))
     ctx.savefig(fig, f"fig-forensics-{s['name']}", runs=[])
 
 
@@ -415,6 +454,9 @@ def main(ctx: Context) -> None:
         if "fit" in s:
             s = fit_scenario(ctx, s)
         values = scenario_values(s, params)
+        for key, value in values.items():
+            if key.startswith("evidence."):
+                ctx.number(key.removeprefix("evidence."), value)
         got = {}
         for rid, key in s["claims"].items():
             if key not in values:

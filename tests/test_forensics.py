@@ -110,6 +110,19 @@ def test_the_grid_was_logspace_and_the_sweep_used_another_J(evidence, records):
     assert evidence["sweep_J_over_grid_J_max_5hz"] > 1.05  # the sweep beats the grid's best
 
 
+def test_the_ruled_out_hypotheses_are_scenarios_that_contradict_the_fractions(records):
+    for rid in ("ch3.J_krod_30hz", "ch3.J_d2_30hz", "ch3.J_krod_70hz"):
+        tried = {sc["name"]: sc for sc in records[rid]["scenarios"]}
+        assert {"normalized-from-rest", "loose-solver", "theta1-normalization",
+                "unnormalized-power"} <= set(tried), rid
+        assert not any(sc["explains"] for sc in tried.values()), rid
+        assert records[rid]["verdict"].startswith("contradicts every scenario tried")
+        # the normalized fraction from rest and the loose solver both lie above the print
+        assert tried["normalized-from-rest"]["value"] > records[rid]["published"] * 1.1
+        assert tried["loose-solver"]["value"] > records[rid]["published"] * 1.1
+        assert tried["theta1-normalization"]["value"] < 0  # no fraction at all
+
+
 def test_the_ruled_out_hypotheses_fail_by_the_numbers(evidence):
     # the normalized fraction from rest stays far above the printed J_max
     assert evidence["normalized_J_max_min_30hz"] > 0.85 > ENTRIES["ch3.J_d2_30hz"].value
