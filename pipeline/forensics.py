@@ -132,6 +132,14 @@ def _mean_power_d2(p, s, for_fit=False):
         j = np.nanargmax(ev["J"] * ev["p_in"])
         out[f"sweep_d_opt_{tag}"] = float(d_fine[j])
         out[f"sweep_d_J_{tag}"] = float(ev["J"][j])
+        if f == 30.0:  # the local maxima over K_rod (3.2 reports two more, below the optimum)
+            k_sweep = np.geomspace(*K_RANGE[f], 801)
+            ev = study.evaluate(p, f, proto, k_rod=k_sweep, d2=d[idx[1]])
+            P = ev["J"] * ev["p_in"]
+            peaks = k_sweep[1:-1][(P[1:-1] > P[:-2]) & (P[1:-1] >= P[2:])]
+            out["k_sweep_maxima_first_30hz"] = float(peaks[0])
+            out["k_sweep_maxima_second_30hz"] = float(peaks[min(1, peaks.size - 1)])
+            out["evidence.unnormalized_k_sweep_maxima_30hz"] = peaks.tolist()
         if f == 5.0:
             corner = study.evaluate(p, f, proto, k_rod=CORNER_5HZ[0], d2=CORNER_5HZ[1])["J"]
             out["J_corner_5hz"] = float(corner)

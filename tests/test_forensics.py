@@ -93,10 +93,11 @@ def test_no_chapter_3_row_is_left_at_the_protocol(records):
     """Every deviating row of chapter 3, A and B from a simulation is explained by a named
     scenario or evaluated under at least one, and none keeps the bare protocol reason."""
     for r in records.values():
-        if r["section"].split(".")[0] not in ("3", "A", "B") or r["status"] != "deviates":
+        if (r["section"].split(".")[0] not in ("3", "A", "B")
+                or r["status"] not in ("deviates", "not-reproducible")):
             continue
-        assert "Depends on the simulation protocol" not in r["note"], r["id"]
-        if r["source"].split(".")[0] in ("energy_passive", "energy_active", "conversions"):
+        assert "depends on the simulation protocol" not in r["note"].lower(), r["id"]
+        if not r["section"].startswith("3.5"):  # 3.5: the torque sensor, not a simulation
             assert r["scenarios"] and r["verdict"], r["id"]
 
 
