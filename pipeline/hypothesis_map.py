@@ -141,7 +141,7 @@ def _figure(ctx, kind, res, proto):
             ax.plot(FREQS[e], res[k][key][e], ls="none", marker="o", ms=7, mfc="none",
                     color=style["color"])
     axs[0].axhline(1.0, color="0.7", lw=0.8)
-    stiff = "$K_{rod}$" if kind == "passive" else r"$k_{eff} = K_{rod} + K_{p2} a K_e$"
+    stiff = "$K_{rod}$" if kind == "passive" else r"$(K_{rod} + K_{p2} a K_e)$"
     damp = "$d_2$" if kind == "passive" else r"$D_2 a K_e$ (rod: $d_2$ as built)"
     axs[0].set_ylabel(f"{stiff} / $I_2\\omega^2$")
     axs[0].set_yscale("log")
@@ -158,7 +158,7 @@ def _figure(ctx, kind, res, proto):
                frameon=False)
     axs[2].set_xscale("log")
     axs[2].set_xlabel("disturbance frequency [Hz]")
-    axs[0].set_title(f"{kind} TMD, {proto.name}. Green: the {crit[MAIN[kind]].split(',')[0]}\n"
+    axs[0].set_title(f"{kind} TMD, {proto.name}. Green: the {crit[MAIN[kind]]}\n"
                      f"peaks inside the grid and moves the payload within "
                      f"{100 * (HOLDS - 1):.0f} % of its least. Ringed: on the grid's edge.",
                      fontsize=8.5)
