@@ -340,7 +340,8 @@ def build() -> None:
 
 PDF = BUILD / "book.pdf"
 TEX_HINT = ("a PDF needs a TeX installation with latexmk, for example on Debian: apt-get install "
-            "latexmk texlive-latex-extra texlive-fonts-extra texlive-xetex fonts-freefont-otf")
+            "--no-install-recommends latexmk texlive-latex-extra texlive-fonts-recommended "
+            "texlive-fonts-extra texlive-xetex fonts-freefont-otf")
 
 
 def build_pdf() -> None:

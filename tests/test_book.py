@@ -219,3 +219,12 @@ def test_the_guides_commands_are_ones_the_cli_accepts():
             build_parser().parse_args(argv)
         except SystemExit as exc:  # argparse's way of saying no
             pytest.fail(f"the guide's command is refused: {line} ({exc})")
+
+
+@pytest.mark.skipif(not (shutil.which("latexmk") and shutil.which("xelatex")),
+                    reason="no TeX installation (make pdf says what to install)")
+def test_make_pdf_builds_the_book_through_latex(html):
+    subprocess.run([sys.executable, "-m", "pipeline.book", "--pdf"], cwd=book.ROOT, check=True,
+                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    head = book.PDF.read_bytes()[:8]
+    assert head.startswith(b"%PDF-") and book.PDF.stat().st_size > 1_000_000
