@@ -120,5 +120,7 @@ def test_pdf_without_tex_says_what_to_install(tmp_path):
                           capture_output=True, text=True,
                           env={**os.environ, "PATH": str(bin_dir)})
     assert proc.returncode == 1
-    assert "apt-get install latexmk" in proc.stderr and "nothing was built" in proc.stderr
+    assert "apt-get install" in proc.stderr and "nothing was built" in proc.stderr
+    for package in ("latexmk", "texlive-xetex", "texlive-fonts-extra"):
+        assert package in proc.stderr
     assert "Traceback" not in proc.stderr
