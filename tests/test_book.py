@@ -228,3 +228,31 @@ def test_make_pdf_builds_the_book_through_latex(html):
                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     head = book.PDF.read_bytes()[:8]
     assert head.startswith(b"%PDF-") and book.PDF.stat().st_size > 1_000_000
+
+
+def test_the_guides_virtual_rig_transcripts_are_what_the_commands_print(tmp_path):
+    """Each `$ tmd ...` of a transcript in the guide, run again on the virtual rig (its run
+    files into a temporary folder), prints what the guide shows, paths aside."""
+    import shlex
+
+    text = (book.SOURCE / "guide.md").read_text()
+    blocks = re.findall(r"```text\n(.*?)```", text, re.S)
+    cases = []
+    for block in blocks:
+        for chunk in re.split(r"^(?=\$ tmd )", block, flags=re.M):
+            if chunk.startswith("$ tmd "):
+                cmd, *out = chunk.rstrip("\n").split("\n")
+                cases.append((cmd[2:], out))
+    assert len(cases) >= 3
+
+    def unpath(lines):
+        return [re.sub(r"(run |-> )\S+", r"\1PATH", ln).rstrip(";") for ln in lines]
+
+    for cmd, expected in cases:
+        argv = shlex.split(cmd)[1:]
+        argv[argv.index("--json") + 1] = str(tmp_path / "out.json")
+        proc = subprocess.run([sys.executable, "-m", "tmd", *argv, "--runs", str(tmp_path)],
+                              cwd=book.ROOT, capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 0, (cmd, proc.stderr[-500:])
+        printed = [ln for ln in proc.stdout.splitlines() if ln.strip()]
+        assert unpath(printed) == unpath(expected), cmd
