@@ -20,7 +20,7 @@ from pathlib import Path
 
 import yaml
 
-from .stage import BUILD, FIGURES, ROOT, atomic_write
+from .stage import BUILD, FIGURES, ROOT, atomic_write, stage_record
 
 SOURCE = ROOT / "book"
 ASSEMBLED = BUILD / "book-src"
@@ -244,8 +244,7 @@ def provenance() -> dict[str, tuple[str, list[str]]]:
     out = {}
     for dep in sorted((BUILD / "deps").glob("*.d")):
         stage = dep.stem
-        named = json.loads((BUILD / "numbers" / f"{stage}.json").read_text()).get(
-            "figure_runs", {})
+        named = stage_record(stage).get("figure_runs", {})
         for line in dep.read_text().splitlines():
             if " &: " not in line:
                 continue

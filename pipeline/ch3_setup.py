@@ -13,13 +13,12 @@
 
 from __future__ import annotations
 
-import json
 
 import tmd
 from tmd.simulate import Protocol
 
 from .ledger import load_ledger
-from .stage import BUILD
+from .stage import stage_record
 
 FREQS = (5.0, 30.0, 70.0)
 AMPLITUDE = 1.0  # N m, T = sin(2 pi f t) (3.3.2)
@@ -27,7 +26,7 @@ AMPLITUDE = 1.0  # N m, T = sin(2 pi f t) (3.3.2)
 
 def stage_numbers(stage: str) -> dict:
     """The numbers another stage wrote (declare the read in pipeline/stages.mk)."""
-    return json.loads((BUILD / "numbers" / f"{stage}.json").read_text())["numbers"]
+    return stage_record(stage)["numbers"]
 
 
 def simulation_params() -> tmd.RigParams:

@@ -36,7 +36,7 @@ from tmd.simulate import Protocol, harmonic_moments, tmd_matrices
 from . import scenarios as scenario_files
 from .ch3_setup import FREQS, chosen_protocol, published, simulation_params, stage_numbers
 from .energy_passive import CORNER_5HZ, K_RANGE
-from .ledger import load_ledger
+from .ledger import load_ledger, stage_number
 from .scenarios import ScenarioError
 from .stage import Context, run_stage
 
@@ -110,7 +110,7 @@ def _mean_power_d2(p, s, for_fit=False):
     """The plain mean power in d2 [W] as the criterion: its grid and sweep optima, the
     normalized fraction and the payload's rms there, and the unnormalized rms and mean
     forms of the controller's power over (Kp2, D2)."""
-    proto = Protocol.parse(s["protocol"])
+    proto = _protocol(s)
     out = {}
     for f in FREQS:
         tag = _tag(f)
@@ -170,7 +170,7 @@ def _rms_payload_alone(p, s, for_fit=False):
     least it can be with a TMD. In the steady state that least is zero: the undamped
     absorber tuned to I2 w^2 (passive K_rod, or the active k_eff with d2 = D2 = 0) holds
     the payload still, so the model has no finite least rms to compare."""
-    proto = Protocol.parse(s["protocol"])
+    proto = _protocol(s)
     out = {}
     for f in FREQS:
         tag = _tag(f)
@@ -448,15 +448,10 @@ def _scenario_figure(ctx, s, got, as_printed, rtol):
 def main(ctx: Context) -> None:
     params = tmd.load_params()
     entries = {e.id: e for e in load_ledger()}
-    stage_cache: dict = {}
+    cache: dict = {}
 
-    def main_value(rid):
-        stage, _, key = (entries[rid].output or "").partition(".")
-        if not stage:
-            return np.nan
-        if stage not in stage_cache:
-            stage_cache[stage] = stage_numbers(stage)
-        return stage_cache[stage].get(key, np.nan)
+    def main_value(rid):  # the main reproduction's value of a row, where it has one
+        return stage_number(entries[rid].output, cache) if entries[rid].output else np.nan
 
     for s in load_scenarios():
         if "fit" in s:

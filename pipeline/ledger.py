@@ -4,7 +4,6 @@ with what the stages reproduced."""
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import tomllib
 from pathlib import Path
@@ -12,7 +11,7 @@ from pathlib import Path
 import tmd
 
 from . import scenarios
-from .stage import BUILD, ROOT
+from .stage import NUMBERS, ROOT, stage_record
 
 LEDGER = ROOT / "data" / "published.toml"
 STATUSES = ("reproduced", "arithmetic", "round-trip", "deviates", "input", "open",
@@ -95,11 +94,11 @@ def stage_number(key: str, cache: dict):
     """The number ``<stage>.<name>`` a stage wrote (`cache` keeps the files read)."""
     stage, _, name = key.partition(".")
     if stage not in cache:
-        path = BUILD / "numbers" / f"{stage}.json"
         try:
-            cache[stage] = json.loads(path.read_text())["numbers"]
+            cache[stage] = stage_record(stage)["numbers"]
         except FileNotFoundError:
-            raise LedgerError(f"stage {stage} has not run: {path} is missing") from None
+            raise LedgerError(f"stage {stage} has not run: {NUMBERS / stage}.json is "
+                              "missing") from None
     try:
         return cache[stage][name]
     except KeyError:

@@ -34,9 +34,16 @@ from tmd._io import atomic_write as _atomic_write
 ROOT = Path(__file__).resolve().parent.parent
 BUILD = ROOT / "build"
 FIGURES = BUILD / "figures"
+NUMBERS = BUILD / "numbers"
 
 #: Fixed salt so that SVG element ids are the same from run to run.
 SVG_HASHSALT = "tmd-repro"
+
+
+def stage_record(stage: str) -> dict:
+    """What `stage` wrote to build/numbers/<stage>.json: ``numbers`` and, where it named
+    them, ``figure_runs``. FileNotFoundError if it has not run."""
+    return json.loads((NUMBERS / f"{stage}.json").read_text())
 
 
 def atomic_write(path: Path, data: bytes | str) -> None:
@@ -181,7 +188,7 @@ def run_stage(name: str, main: Callable[[Context], None]) -> None:
     t0 = time.perf_counter()
     main(ctx)
 
-    numbers_path = BUILD / "numbers" / f"{name}.json"
+    numbers_path = NUMBERS / f"{name}.json"
     outputs = {p.resolve() for p in ctx.outputs} | {numbers_path.resolve()}
     inputs = {Path(m.__file__) for m in list(sys.modules.values())
               if getattr(m, "__file__", None)}
