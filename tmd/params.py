@@ -170,6 +170,12 @@ class RigParams:
         """Torque per DAC volt, ampl * Ke [N m/V]."""
         return self.actuators.ampl * self.actuators.Ke
 
+    @property
+    def drive_limit_V(self) -> float:
+        """The largest DAC voltage the TMD may be commanded [V]: the DAC's range or the
+        voltage at which the amplifier reaches the rig's current limit, whichever is lower."""
+        return min(self.ebox.dac_range, self.rig.current_limit / self.actuators.ampl)
+
     def replace(self, group: str, **values: float) -> "RigParams":
         """A copy with values of one file changed, e.g. ``replace("tmd", I2=2.4e-6)``."""
         if group not in SCHEMA:
