@@ -52,6 +52,9 @@ build/numbers/%.json: pipeline/%.py | $(VENV_STAMP)
 $(foreach s,$(STAGES),$(eval build/numbers/$(s).json: $(patsubst %,build/numbers/%.json,$($(s)_READS))))
 
 -include $(wildcard build/deps/*.d)
+# A module a stage read that has since moved (tmd/ebox.py became the package tmd/ebox/)
+# is no error: it counts as changed, and the stages that read it run again.
+tmd/%.py: ;
 
 all: $(STAGE_OUTPUTS)
 

@@ -1,0 +1,115 @@
+"""Controllers of the loop: discrete state space from the measurements y =
+[theta1, theta2, u_shunt, force] to the DAC outputs, and the thesis's PD and
+lead-lag controllers built on it."""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+__all__ = ["LinearController", "pd_controller", "leadlag_controller"]
+
+
+class LinearController:
+    """``u = Cc xc + Dc y``, ``xc+ = Ac xc + Bc y`` from y = [theta1, theta2, u_shunt,
+    force] to u = [dac1, dac2].
+
+    Built from named gains by a function ``build(gains, sample_rate) -> (Ac, Bc,
+    Cc, Dc)``; :meth:`set` changes gains between samples, thread-safely, and the
+    state is kept.
+    """
+
+    def __init__(self, build, **gains):
+        self._build = build
+        self._gains = dict(gains)
+        self._lock = threading.Lock()
+        self._cache = None
+        self.state = None
+
+    @property
+    def gains(self) -> dict:
+        with self._lock:
+            return dict(self._gains)
+
+    def set(self, **gains) -> None:
+        """Change gains while the loop runs (applies from the next sample)."""
+        with self._lock:
+            unknown = set(gains) - set(self._gains)
+            if unknown:
+                raise KeyError(f"unknown gains {sorted(unknown)}; this controller has {sorted(self._gains)}")
+            self._gains.update(gains)
+            self._cache = None
+
+    def matrices(self, sample_rate: float):
+        with self._lock:
+            if self._cache is None or self._cache[0] != sample_rate:
+                self._cache = (sample_rate, tuple(np.ascontiguousarray(m, dtype=float)
+                                                  for m in self._build(self._gains, sample_rate)))
+            return self._cache[1]
+
+    def reset(self, sample_rate: float) -> None:
+        self.state = np.zeros(self.matrices(sample_rate)[0].shape[0])
+
+    def __call__(self, y: np.ndarray, sample_rate: float) -> np.ndarray:
+        Ac, Bc, Cc, Dc = self.matrices(sample_rate)
+        u = Cc @ self.state + Dc @ y
+        self.state = Ac @ self.state + Bc @ y
+        return u
+
+
+def _pd_build(g, fs):
+    """Payload: dac1 = -(K1 th1 + D1 th1'); TMD: dac2 = Kp2 e + D2 e', e = th1 - th2.
+
+    Derivatives by backward differences of the measured angles; the state is
+    the previous sample of (th1, e).
+    """
+    K1, D1, Kp2, D2 = g["K1"], g["D1"], g["Kp2"], g["D2"]
+    Ac = np.zeros((2, 2))
+    Bc = np.array([[1.0, 0.0, 0.0, 0.0], [1.0, -1.0, 0.0, 0.0]])
+    Cc = np.array([[D1 * fs, 0.0], [0.0, -D2 * fs]])
+    Dc = np.array([[-(K1 + D1 * fs), 0.0, 0.0, 0.0],
+                   [Kp2 + D2 * fs, -(Kp2 + D2 * fs), 0.0, 0.0]])
+    return Ac, Bc, Cc, Dc
+
+
+def pd_controller(K1=0.0, D1=0.0, Kp2=0.0, D2=0.0) -> LinearController:
+    """The payload PD (K1 [V/rad], D1 [V s/rad]) and the TMD PD (Kp2, D2).
+
+    The payload controller pushes theta1 back, as a spring k1 = K1 ampl Ke and
+    damper d1 = D1 ampl Ke to ground (2.25, 2.26); the TMD controller acts on
+    the relative angle through the TMD's grounded motor (Fig. 3.13).
+    """
+    return LinearController(_pd_build, K1=K1, D1=D1, Kp2=Kp2, D2=D2)
+
+
+def _leadlag_build(g, fs):
+    """Payload lead-lag: dac1 = -C(z) theta1, C = K (wp/wz)(s + wz)/(s + wp) by Tustin
+    (2.28); the TMD PD as in :func:`pd_controller`."""
+    import scipy.signal
+
+    wz, wp = 2 * np.pi * g["zero_hz"], 2 * np.pi * g["pole_hz"]
+    K = g["K1"]
+    num, den = [K * wp / wz, K * wp], [1.0, wp]
+    a, b, c, d, _ = scipy.signal.cont2discrete(scipy.signal.tf2ss(num, den), 1 / fs,
+                                               method="bilinear")
+    Ap, Bp, Cp, Dp = _pd_build(dict(K1=0.0, D1=0.0, Kp2=g["Kp2"], D2=g["D2"]), fs)
+    n = a.shape[0]
+    Ac = np.zeros((n + 2, n + 2))
+    Ac[:n, :n] = a
+    Bc = np.zeros((n + 2, 4))
+    Bc[:n, 0] = b[:, 0]
+    Bc[n:, :] = Bp
+    Cc = np.zeros((2, n + 2))
+    Cc[0, :n] = -c[0]
+    Cc[:, n:] = Cp
+    Dc = Dp.copy()
+    Dc[0, 0] = -d[0, 0]
+    return Ac, Bc, Cc, Dc
+
+
+def leadlag_controller(K1, zero_hz, pole_hz, Kp2=0.0, D2=0.0) -> LinearController:
+    """The payload's lead-lag filter (2.28-2.29) in place of its PD, and the TMD PD."""
+    return LinearController(_leadlag_build, K1=K1, zero_hz=zero_hz, pole_hz=pole_hz, Kp2=Kp2,
+                            D2=D2)
+

@@ -1,0 +1,485 @@
+"""The E/BOX driver: :class:`EtherCATBackend` over a pysoem-shaped master, its
+keep-alive, and :func:`open_master` for pysoem itself.
+
+Bring-up (:meth:`EtherCATBackend.connect`): enumerate (PRE-OP), read the
+versions, assign 0x1600 to 0x1C12 and 0x1A00 to 0x1C13 by SDO while in PRE-OP,
+map, check the mapped sizes (10 bytes out, 23 in) and the expected working
+counter, wait for SAFE-OP, exchange process data, then ask for OP and keep
+exchanging until it is reached. Every state is waited for with a timeout. While
+the box is in OP and no run owns the bus, a keep-alive thread keeps exchanging
+(zero outputs), so the box's ~100 ms watchdog does not trip between runs.
+:meth:`EtherCATBackend.close` (also the context manager's exit) steps the box
+"""
+
+from __future__ import annotations
+
+import struct
+import threading
+import time
+
+import numpy as np
+
+from .image import (DAC_FULL_SCALE, EncoderUnwrapper, adc_volts, dac_counts,
+                    pack_outputs, unpack_inputs)
+from .protocol import (INIT, OP, PDO_BYTES, PREOP, RX_PDO, SAFEOP, SLAVE_NAME, SM2_ASSIGN,
+                       SM3_ASSIGN, STATE_ACK, STATE_ERROR, STATE_NAMES, TX_PDO, EtherCATError,
+                       state_text)
+
+__all__ = ["EtherCATBackend", "open_master"]
+
+
+class _PysoemMaster:
+    """pysoem.Master, the calls the backend makes, passed through with pysoem's
+    meanings (see the emulator's notes above)."""
+
+    def __init__(self, pysoem, ifname):
+        self._p = pysoem
+        self._m = pysoem.Master()
+        self._m.open(ifname)
+        self.ifname = ifname
+
+    @property
+    def slaves(self):
+        return self._m.slaves
+
+    @property
+    def state(self):
+        return self._m.state
+
+    @state.setter
+    def state(self, value):
+        self._m.state = value
+
+    @property
+    def expected_wkc(self) -> int:
+        return self._m.expected_wkc  # 0 until config_map()
+
+    def config_init(self):
+        return self._m.config_init()
+
+    def config_map(self):
+        return self._m.config_map()
+
+    def write_state(self):
+        return self._m.write_state()
+
+    def read_state(self):
+        return self._m.read_state()
+
+    def state_check(self, expected, timeout_us):
+        return self._m.state_check(expected, timeout_us)
+
+    def send_processdata(self):
+        return self._m.send_processdata()
+
+    def receive_processdata(self, timeout_us):
+        return self._m.receive_processdata(timeout_us)
+
+    def close(self):
+        self._m.close()
+
+
+def open_master(ifname: str):
+    """A pysoem Master on network interface `ifname` (needs root or CAP_NET_RAW)."""
+    try:
+        import pysoem
+    except ImportError:
+        raise EtherCATError("pysoem is not installed: pip install '.[ebox]' (or pip install "
+                            "pysoem); a real E/BOX also needs root or CAP_NET_RAW") from None
+    try:
+        return _PysoemMaster(pysoem, ifname)
+    except Exception as exc:  # pysoem raises ConnectionError and others
+        raise EtherCATError(f"cannot open {ifname!r} for EtherCAT: {exc} (root or CAP_NET_RAW "
+                            f"needed)") from None
+
+
+def _sdo_reason(exc: Exception) -> str:
+    desc, code = getattr(exc, "desc", None), getattr(exc, "abort_code", None)
+    if desc is not None and code is not None:
+        return f"{desc} (abort code 0x{code:08X})"
+    return f"{type(exc).__name__}: {exc}"
+
+
+# ------------------------------------------------------------------ the backend
+
+
+class _KeepAlive(threading.Thread):
+    """Exchanges process data every `period` seconds while no run owns the bus."""
+
+    def __init__(self, backend: "EtherCATBackend", period: float):
+        super().__init__(name="ebox-keepalive", daemon=True)
+        self._backend = backend
+        self.period = period
+        self._cv = threading.Condition()
+        self._owned = False
+        self._stopping = False
+
+    def run(self):
+        with self._cv:
+            while not self._stopping:
+                if self._owned:
+                    self._cv.wait()
+                    continue
+                try:
+                    self._backend._idle_frame()
+                except Exception:  # noqa: BLE001 - booked; start() checks the box's state
+                    self._backend.idle_stats["errors"] += 1
+                self._cv.wait(self.period)
+
+    def pause(self) -> None:
+        """Take the bus: returns once no keep-alive frame is under way."""
+        with self._cv:
+            self._owned = True
+
+    def resume(self) -> None:
+        """Give the bus back to the keep-alive."""
+        with self._cv:
+            self._owned = False
+            self._cv.notify_all()
+
+    def stop(self) -> None:
+        with self._cv:
+            self._stopping = True
+            self._cv.notify_all()
+        if self.is_alive() and threading.current_thread() is not self:
+            self.join()
+
+
+class EtherCATBackend:
+    """The E-box backend over an EtherCAT master (pysoem's, or the emulator).
+
+    Use it as a context manager (``with EtherCATBackend(...) as b:``), or call
+    :meth:`connect` and :meth:`close`.
+
+    Parameters
+    ----------
+    master : _PysoemMaster or EmulatedMaster
+        From :func:`open_master`, or the emulator.
+    params : RigParams
+    max_consecutive_losses : int
+        More consecutive failed cycles than this stop the run.
+    recover : bool
+        When the slave leaves OP: try to acknowledge and bring it back (True),
+        or stop with the reason (False, the default).
+    receive_timeout : float, optional
+        How long a cycle waits for its frame [s]; default 0.6 of the sample
+        period (293 us at 2048 Hz). A frame not back by then is booked as lost,
+        never retried within the cycle.
+    state_timeout : float
+        How long to wait for each state change [s].
+    keepalive_period : float
+        Interval [s] of the keep-alive frames while no run owns the bus.
+    """
+
+    def __init__(self, master, params, *, max_consecutive_losses: int = 10,
+                 recover: bool = False, receive_timeout: float | None = None,
+                 state_timeout: float = 2.0, keepalive_period: float = 0.005):
+        self.master = master
+        self.params = params
+        self.sample_rate = float(params.ebox.sample_rate)
+        # a real bus runs paced, always; the emulator says it may run as fast as it can
+        self.needs_realtime = bool(getattr(master, "needs_pacing", True))
+        self.max_consecutive_losses = max_consecutive_losses
+        self.recover = recover
+        rx = 0.6 / self.sample_rate if receive_timeout is None else float(receive_timeout)
+        self._rx_us = max(1, int(round(rx * 1e6)))  # pysoem takes microseconds
+        self.state_timeout = float(state_timeout)
+        self.keepalive_period = float(keepalive_period)
+        self.stats = {"lost_frames": 0, "wkc_errors": 0, "counter_gaps": 0, "recoveries": 0}
+        self.idle_stats = {"frames": 0, "lost_frames": 0, "wkc_errors": 0, "errors": 0}
+        self.keepalive = None
+        self.slave = None
+        self.slaves_info = None
+        self._expected_wkc = None  # known after config_map()
+        self._mapped = False
+        self._image_ok = False  # the mapped sizes are the E/BOX's 10 and 23 bytes
+        self._running = False  # a run owns the bus (start() to safe_stop())
+        self._closed = False
+        self._unwrap = [EncoderUnwrapper(), EncoderUnwrapper()]
+        self._enc0 = None
+        self._last_counter = None
+        self._last_y = np.full(4, np.nan)
+        self._consecutive = 0
+
+    # -- bring up and leave --------------------------------------------------------
+    def __enter__(self) -> "EtherCATBackend":
+        if self.slaves_info is None:
+            self.connect()
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self._close(quiet=exc_type is not None)
+
+    def connect(self) -> list[dict]:
+        """Bring the E/BOX to OP; returns the slaves' names and versions.
+
+        On any failure the box is stepped down and the master closed before the
+        error is raised.
+        """
+        if self.slaves_info is not None:
+            return self.slaves_info
+        if self._closed:
+            raise EtherCATError("this E/BOX backend was closed; open a new master")
+        try:
+            self.slaves_info = self._bring_up()
+        except BaseException:
+            self._close(quiet=True)
+            raise
+        return self.slaves_info
+
+    def _bring_up(self) -> list[dict]:
+        m = self.master
+        n = m.config_init()
+        if n is None or n <= 0:
+            raise EtherCATError("no EtherCAT slaves answered on the interface (is the E/BOX "
+                                "powered and cabled to it?)")
+        found = [s for s in m.slaves if s.name == SLAVE_NAME]
+        if not found:
+            names = ", ".join(s.name for s in m.slaves)
+            raise EtherCATError(f"no slave named {SLAVE_NAME!r} on the bus (found: {names})")
+        self.slave = found[0]
+        self._wait_state(PREOP, "after enumeration")
+        info = [{"name": s.name, "hardware": self._sdo(s, 0x1009),
+                 "software": self._sdo(s, 0x100A)} for s in m.slaves]
+        for index, pdo in ((SM2_ASSIGN, RX_PDO), (SM3_ASSIGN, TX_PDO)):
+            # as SOEM's ebox.c does: subindex 1 of the assignment, in PRE-OP
+            try:
+                self.slave.sdo_write(index, 1, struct.pack("<H", pdo))
+            except Exception as exc:  # pysoem raises SdoError, MailboxError, WkcError
+                raise EtherCATError(f"cannot assign PDO 0x{pdo:04X} to 0x{index:04X}:01 of the "
+                                    f"E/BOX in PRE-OP: {_sdo_reason(exc)}") from None
+        m.config_map()
+        self._mapped = True
+        wkc = int(m.expected_wkc)
+        out_n, in_n = len(self.slave.output), len(self.slave.input)
+        self._image_ok = (out_n, in_n) == (PDO_BYTES[RX_PDO], PDO_BYTES[TX_PDO])
+        if not self._image_ok:
+            raise EtherCATError(
+                f"the E/BOX maps {out_n} output bytes and {in_n} input bytes, expected 10 "
+                f"(RxPDO 0x1600) and 23 (TxPDO 0x1A00); not running on another mapping, the "
+                f"process image would be overrun")
+        if wkc <= 0:
+            raise EtherCATError(f"the expected working counter after mapping is {wkc}: no "
+                                f"process data is mapped")
+        self._expected_wkc = wkc
+        self._wait_state(SAFEOP, "after mapping")
+        self.slave.output = pack_outputs([0.0, 0.0], self.params.ebox.dac_range)
+        self._go_op()
+        self.keepalive = _KeepAlive(self, self.keepalive_period)
+        self.keepalive.start()
+        return info
+
+    def _wait_state(self, state: int, when: str) -> None:
+        reached = self.master.state_check(state, int(self.state_timeout * 1e6))
+        if reached != state:
+            raise EtherCATError(f"the E/BOX did not reach {STATE_NAMES[state]} {when} within "
+                                f"{self.state_timeout:g} s: it is in {self._describe()}")
+
+    def _wait_acknowledged(self) -> None:
+        """Wait until the box is in SAFE-OP without the error bit. state_check masks
+        the error bit (SOEM ecx_statecheck), so read_state() it is; asking for OP
+        before would overwrite the acknowledgement in the AL control register."""
+        deadline = time.monotonic() + self.state_timeout
+        while True:
+            state = self.master.read_state()
+            if state == SAFEOP and not self.slave.state & STATE_ERROR:
+                return
+            if time.monotonic() > deadline:
+                raise EtherCATError(f"the E/BOX did not acknowledge its error within "
+                                    f"{self.state_timeout:g} s: it is in {self._describe()}")
+            time.sleep(0.001)
+
+    def _go_op(self) -> None:
+        """SAFE-OP to OP: process data first, then ask for OP and keep the frames
+        coming until the box is there."""
+        m = self.master
+        deadline = time.monotonic() + self.state_timeout
+        requested = False
+        while True:
+            m.send_processdata()
+            wkc = m.receive_processdata(self._rx_us)
+            if not requested and wkc > 0:  # the box has seen process data
+                m.state = OP
+                m.write_state()
+                requested = True
+            if requested:
+                reached = m.state_check(OP, 10_000)  # 10 ms, well inside the watchdog
+                if reached == OP:
+                    return
+                if m.state & STATE_ERROR:
+                    break
+            if time.monotonic() > deadline:
+                break
+        what = "process data never came back" if not requested else self._describe()
+        raise EtherCATError(f"the E/BOX did not reach OP within {self.state_timeout:g} s: {what}")
+
+    def _describe(self) -> str:
+        """The E/BOX's state and AL status, read from the bus."""
+        try:
+            self.master.read_state()
+            return state_text(int(self.slave.state), int(getattr(self.slave, "al_status", 0)))
+        except Exception as exc:  # noqa: BLE001 - a description, not a failure of its own
+            return f"unknown state ({type(exc).__name__}: {exc})"
+
+    @staticmethod
+    def _sdo(slave, index):
+        try:
+            return bytes(slave.sdo_read(index, 0)).decode(errors="replace").strip("\x00")
+        except Exception:
+            return "?"
+
+    def close(self) -> None:
+        """Outputs to 0 V, the box down to SAFE-OP and INIT, the master closed.
+
+        Raises EtherCATError when the box did not reach INIT (the master is closed
+        all the same). Closing twice does nothing.
+        """
+        self._close(quiet=False)
+
+    def _close(self, quiet: bool) -> None:
+        if self._closed:
+            return
+        self._closed = True
+        m = self.master
+        failure = None
+        try:
+            if self.keepalive is not None:
+                self.keepalive.stop()
+            if self._image_ok:  # never write 10 bytes into another mapping
+                self.slave.output = pack_outputs([0.0, 0.0], self.params.ebox.dac_range)
+                m.send_processdata()
+                m.receive_processdata(self._rx_us)
+            if m.slaves:
+                for state in (SAFEOP, INIT) if self._mapped else (INIT,):
+                    m.state = state
+                    m.write_state()
+                    reached = m.state_check(state, int(self.state_timeout * 1e6))
+                if reached != INIT:
+                    failure = (f"the E/BOX did not reach INIT on closing: it is in "
+                               f"{self._describe()}")
+        except Exception as exc:  # noqa: BLE001 - still close the master
+            failure = f"stepping the E/BOX down failed: {type(exc).__name__}: {exc}"
+        finally:
+            try:
+                m.close()
+            except Exception as exc:  # noqa: BLE001
+                failure = failure or f"closing the EtherCAT master failed: {exc}"
+        if failure and not quiet:
+            raise EtherCATError(failure)
+
+    # -- the E-box backend interface -----------------------------------------------
+    def start(self, n_max: int) -> np.ndarray:
+        """Take the bus from the keep-alive, check the box is in OP; the first
+        measurement."""
+        if self.slaves_info is None or self._closed:
+            raise EtherCATError("the E/BOX is not connected (connect() it first)")
+        self.keepalive.pause()
+        self._running = True
+        try:
+            self.stats = dict.fromkeys(self.stats, 0)  # per run
+            self._consecutive = 0
+            self._unwrap = [EncoderUnwrapper(), EncoderUnwrapper()]
+            self._enc0 = None
+            self._last_counter = None
+            self._last_y = np.full(4, np.nan)  # what a lost first cycle reports
+            if self.master.read_state() != OP:
+                self._left_op("before the run")
+            self.slave.output = pack_outputs([0.0, 0.0], self.params.ebox.dac_range)
+            return self._cycle()
+        except BaseException:
+            self._running = False
+            self.keepalive.resume()
+            raise
+
+    def exchange(self, u):
+        if not self._running:
+            raise EtherCATError("exchange() outside a run: start() takes the bus from the "
+                                "keep-alive first")
+        dac = np.clip(np.asarray(u, dtype=float), -self.params.ebox.dac_range,
+                      self.params.ebox.dac_range)
+        limit = self.params.rig.current_limit / self.params.actuators.ampl
+        dac = np.clip(dac, -limit, limit)  # the amplifier's current limit, enforced here too
+        counts = dac_counts(dac, self.params.ebox.dac_range)
+        self.slave.output = pack_outputs(dac, self.params.ebox.dac_range)
+        y = self._cycle()
+        written = np.array(counts, dtype=float) / DAC_FULL_SCALE * self.params.ebox.dac_range
+        return written, np.full(2, np.nan), y
+
+    def safe_stop(self) -> None:
+        """Outputs to 0 V now; the bus goes back to the keep-alive."""
+        try:
+            self.slave.output = pack_outputs([0.0, 0.0], self.params.ebox.dac_range)
+            self.master.send_processdata()
+            self.master.receive_processdata(self._rx_us)
+        except Exception:  # noqa: BLE001 - the keep-alive sends the zeros again
+            pass
+        finally:
+            self._running = False
+            if self.keepalive is not None:
+                self.keepalive.resume()
+
+    # -- one cycle -----------------------------------------------------------------
+    def _cycle(self) -> np.ndarray:
+        """One frame: outputs out, inputs in. A frame lost or with a wrong working
+        counter is booked and the inputs keep their last value; no retry."""
+        self.master.send_processdata()
+        wkc = self.master.receive_processdata(self._rx_us)
+        if wkc != self._expected_wkc:
+            if wkc <= 0:  # SOEM's EC_NOFRAME (-1), or no slave took the frame (0)
+                self.stats["lost_frames"] += 1
+            else:
+                self.stats["wkc_errors"] += 1
+            self._consecutive += 1
+            if wkc >= 0:  # a frame came back short: has the box left OP?
+                self._check_state()
+            if self._consecutive > self.max_consecutive_losses:
+                raise EtherCATError(f"{self._consecutive} cycles in a row without a good exchange "
+                                    f"(lost frames {self.stats['lost_frames']}, working-counter "
+                                    f"errors {self.stats['wkc_errors']}); the E/BOX is in "
+                                    f"{self._describe()}")
+            return self._last_y
+        self._consecutive = 0
+        inputs = unpack_inputs(self.slave.input)
+        if self._last_counter is not None and (inputs.counter - self._last_counter) & 0xFF != 1:
+            self.stats["counter_gaps"] += 1
+        self._last_counter = inputs.counter
+        cpr = self.params.rig.encoder_counts
+        counts = [u(c) for u, c in zip(self._unwrap, inputs.enc)]
+        if self._enc0 is None:
+            self._enc0 = counts
+        theta = [(c - c0) * 2 * np.pi / cpr for c, c0 in zip(counts, self._enc0)]
+        ain = adc_volts(inputs.ain, self.params.ebox.adc_range)
+        self._last_y = np.array([theta[0], theta[1], ain[0], ain[1]])
+        return self._last_y
+
+    def _idle_frame(self) -> None:
+        """One keep-alive frame (the outputs stay as they are: 0 V between runs)."""
+        self.master.send_processdata()
+        wkc = self.master.receive_processdata(self._rx_us)
+        self.idle_stats["frames"] += 1
+        if wkc <= 0:
+            self.idle_stats["lost_frames"] += 1
+        elif wkc != self._expected_wkc:
+            self.idle_stats["wkc_errors"] += 1
+
+    def _check_state(self):
+        if self.master.read_state() == OP and not self.slave.state & STATE_ERROR:
+            return
+        self._left_op("during the run")
+
+    def _left_op(self, when: str) -> None:
+        text = state_text(int(self.slave.state), int(getattr(self.slave, "al_status", 0)))
+        if not self.recover:
+            raise EtherCATError(f"the E/BOX left OP {when}: it is in {text} (its watchdog trips "
+                                f"after ~100 ms without process data); outputs set to 0 V")
+        for s in self.master.slaves:  # acknowledge: SAFE-OP + ACK
+            if s.state & STATE_ERROR:
+                s.state = SAFEOP | STATE_ACK
+                s.write_state()
+        try:
+            self._wait_acknowledged()
+            self._go_op()
+        except EtherCATError as exc:
+            raise EtherCATError(f"recovery failed: the E/BOX was in {text}; {exc}") from None
+        self.stats["recoveries"] += 1
+        self._consecutive = 0
