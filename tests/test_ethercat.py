@@ -31,7 +31,10 @@ def _close_backends():
 def _backend(recover=False, **faults):
     """A connected backend on the emulator; `faults` count frames from the next run's
     first frame (the keep-alive is held until that run starts)."""
-    kw = {k: faults.pop(k) for k in ("watchdog", "transition") if k in faults}
+    # the box's watchdog is 100 ms of wall-clock time; on a shared machine a test process
+    # can stall that long, so tests that are not about the watchdog give it 2 s
+    kw = {"watchdog": 2.0, **{k: faults.pop(k) for k in ("watchdog", "transition")
+                             if k in faults}}
     rig = VirtualRig(PARAMS, "tmd", Nonidealities(), seed=1)
     master = ec.EmulatedMaster(rig, PARAMS, **kw)
     b = ec.EtherCATBackend(master, PARAMS, recover=recover)
@@ -72,9 +75,19 @@ _PDO_BYTES = {0x1600: 10, 0x1601: 1, 0x1A00: 23, 0x1A01: 201}  # SOEM ebox.c str
 
 
 class SdoError(Exception):
-    def __init__(self, abort_code, desc):
-        super().__init__(abort_code, desc)
+    """pysoem's SdoError: its attributes, and no message of its own (pysoem does not
+    pass its arguments to Exception)."""
+
+    def __init__(self, slave_pos, index, subindex, abort_code, desc):
+        self.slave_pos, self.index, self.subindex = slave_pos, index, subindex
         self.abort_code, self.desc = abort_code, desc
+
+
+class ConfigMapError(Exception):
+    """pysoem's ConfigMapError: SOEM's errors of ecx_config_map_group, in error_list."""
+
+    def __init__(self, error_list):
+        self.error_list = error_list
 
 
 class FakeSlave:
@@ -89,20 +102,25 @@ class FakeSlave:
         m.log.append(("sdo_read", index, subindex, m.al))
         if (index, subindex) in ((0x1009, 0), (0x100A, 0)):
             return b"1.0\x00" if index == 0x1009 else b"2.1\x00"
-        raise SdoError(0x06020000, "The object does not exist in the object directory")
+        if index == 0x8001 and subindex in (1, 2, 3) and m.box["settings"] is not None:
+            return bytes([m.box["settings"][subindex - 1]])
+        raise SdoError(1, index, subindex, 0x06020000,
+                       "The object does not exist in the object directory")
 
     def sdo_write(self, index, subindex, data, ca=False):
         m = self._m
         m._poll()
         m.log.append(("sdo_write", index, subindex, bytes(data), m.al))
         if m.box["refuse_sdo"]:
-            raise SdoError(0x08000020, "Data cannot be transferred or stored to the application")
+            raise SdoError(1, index, subindex, 0x08000020,
+                           "Data cannot be transferred or stored to the application")
         if m.al & 0x0F != ec.PREOP:
-            raise SdoError(0x08000022, "Data cannot be transferred or stored to the application "
-                                       "because of the present device state")
+            raise SdoError(1, index, subindex, 0x08000022,
+                           "Data cannot be transferred or stored to the application because of "
+                           "the present device state")
         value = struct.unpack("<H", data)[0]
         if (index, subindex) not in ((0x1C12, 1), (0x1C13, 1)) or value not in _PDO_BYTES:
-            raise SdoError(0x06090030, "Value range of parameter exceeded")
+            raise SdoError(1, index, subindex, 0x06090030, "Value range of parameter exceeded")
         if not m.box["ignore_assign"]:
             m.assign[index] = value
 
@@ -130,7 +148,7 @@ class FakeMaster:
     def __init__(self, **box):
         self.box = dict(name="E/BOX", assign=(0x1600, 0x1A00), refuse_sdo=False,
                         ignore_assign=False, never_op=False, no_wkc=False, transition=0.01,
-                        watchdog=0.1, op_needs_pd=True)
+                        watchdog=0.1, op_needs_pd=True, settings=(1, 1, 0), refuse_map=False)
         self.box.update(box)
         self.state = 0
         self.slaves = None
@@ -167,8 +185,9 @@ class FakeMaster:
         if t & ec.STATE_ACK:
             self.al, self.al_status = self.al & 0x0F, 0
             t &= 0x0F
-        if t == self.al or (self.al & ec.STATE_ERROR and t != ec.INIT):
-            return  # there already, or an error is acknowledged first
+        if t == self.al or self.al & ec.STATE_ERROR:
+            return  # there already, or an error is acknowledged first (INIT too: the ESC
+            # keeps its error indicator until the ack bit is written)
         if t == ec.OP:
             no_pd = self.box["op_needs_pd"] and now - self._last_pd > 0.1
             if self.al != ec.SAFEOP or self.box["never_op"] or no_pd:
@@ -199,6 +218,9 @@ class FakeMaster:
 
     def config_map(self):
         self._check_open()
+        if self.box["refuse_map"]:  # SOEM read the mapping by SDO and the box aborted
+            raise ConfigMapError([SdoError(1, 0x1C12, 0, 0x06020000,
+                                           "The object does not exist in the object directory")])
         self.obytes = _PDO_BYTES[self.assign[0x1C12]]
         self.ibytes = _PDO_BYTES[self.assign[0x1C13]]
         self._wkc = (0, 0) if self.box["no_wkc"] else (1, 1)
@@ -368,7 +390,7 @@ def test_counter_gaps_are_counted():
 def test_watchdog_drop_to_safe_op_stops_the_run():
     # ~0.2 s of lost frames: the box's watchdog trips after 0.1 s; the next frame that
     # comes back shows it in SAFE-OP+ERROR
-    b, m = _backend(drop=set(range(100, 800)))
+    b, m = _backend(drop=set(range(100, 800)), watchdog=0.1)
     b.max_consecutive_losses = 10_000
     r = EBox(b, PARAMS).run(pd_controller(), 1.0, np.full((2048, 2), 0.5))
     assert r.aborted and "left OP" in r.reason and "SAFE-OP+ERROR" in r.reason, r.reason
@@ -643,24 +665,28 @@ def test_a_lost_frame_is_not_retried_and_the_timeout_fits_the_cycle(monkeypatch)
     assert b.stats["lost_frames"] == 3
 
 
-def test_a_stall_and_its_catch_up_are_late_cycles_and_invalidate_the_run():
-    """One 10 ms stall: the loop then runs back to back until it is on schedule again.
-    Counted against the schedule t0 + k/fs, every cycle of the catch-up is late."""
+def test_a_stall_is_skipped_booked_and_marked_not_caught_up():
+    """One 10 ms stall (~20 periods): the loop skips the cycles it missed and books
+    them; the sample measured after the gap is marked; no burst of back-to-back
+    cycles follows (the old loop sent ~20 cycles 60 us apart to catch up)."""
     b, _ = _backend()
     calls = {"n": 0}
 
     def stall_once(y, fs):
         calls["n"] += 1
         if calls["n"] == 200:
-            time.sleep(0.010)  # ~20 periods
+            time.sleep(0.010)
         return np.zeros(2)
 
     r = EBox(b, PARAMS).run(stall_once, 0.25, np.zeros((512, 2)), realtime=True,
                             max_miss_rate=0.01)
     t = r.timing
-    assert t["missed_deadlines"] >= 15, t
-    assert t["lateness_max"] >= 0.009
+    assert t["skipped_cycles"] >= 15 and t["missed_deadlines"] >= 15, t
+    assert any(k == 200 and missed >= 15 for k, missed in t["gaps"]), t["gaps"]
     assert not r.valid and "invalid" in r.reason
+    assert t["cycles"] == 512  # every sample was run; the slots skipped are extra
+    # no catch-up: a burst would start cycles a small fraction of a period apart
+    assert t["period_p50"] >= 0.5 * T
 
 
 # ------------------------------------------------- the emulator follows the box
@@ -722,3 +748,62 @@ def test_the_emulator_follows_pysoem_and_the_box(raw_master):
     time.sleep(0.15)
     assert m.read_state() == ec.SAFEOP and s.state == ec.SAFEOP | ec.STATE_ERROR
     assert s.al_status == 0x001B
+
+
+# ------------------------------------------------- from the review of the driver
+
+
+def test_closing_after_a_watchdog_trip_acknowledges_the_error(monkeypatch):
+    """Old: close() after a trip asked for INIT without the ack bit; the box (its error
+    indicator set) stayed in SAFE-OP+ERROR: "did not reach INIT"."""
+    for b, m in (_fake_backend(monkeypatch, watchdog=0.05), _backend(watchdog=0.05)):
+        b.keepalive.pause()  # no frames: the watchdog trips
+        time.sleep(0.15)
+        m.read_state()
+        assert m.slaves[0].state == ec.SAFEOP | ec.STATE_ERROR
+        b.close()  # no error
+        assert b._closed
+
+
+def test_a_refused_mapping_is_one_clear_line(monkeypatch, capsys):
+    """Old: pysoem's ConfigMapError (its error list, no message) came out as a
+    traceback."""
+    from tmd import cli
+
+    _pysoem(monkeypatch, refuse_map=True)
+    code = cli.main(["ebox", "check", "--ifname", "eth7"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("tmd: error: mapping the process")
+    assert "SDO 0x1C12:00 aborted" in err[0] and "0x06020000" in err[0]
+
+
+def test_the_box_settings_are_read_in_pre_op_and_used(monkeypatch):
+    """0x8001:01/02, the ADC summation filter: the box sends the sum of n samples; the
+    driver divides by n. Old: ignored, the ADC read n times too large."""
+    b4, m4 = _fake_backend(monkeypatch, settings=(4, 2, 0))
+    reads = [e for e in m4.log if e[0] == "sdo_read" and e[1] == 0x8001]
+    assert [e[2] for e in reads] == [1, 2, 3] and all(e[3] & 0x0F == ec.PREOP for e in reads)
+    assert b4.slaves_info[0]["settings"] == {"adc_sum": [4, 2], "encoder_mode": 0, "read": True}
+    emu_plain, _ = _backend()
+    rig = VirtualRig(PARAMS, "tmd", Nonidealities(), seed=1)
+    summed = ec.EmulatedMaster(rig, PARAMS, settings=(4, 4, 0), watchdog=2.0)
+    bs = ec.EtherCATBackend(summed, PARAMS)
+    _OPEN.append(bs)
+    bs.connect()
+    exc = np.zeros((512, 2))
+    exc[:, 1] = 0.5
+    r_plain = EBox(emu_plain, PARAMS).run(pd_controller(), 0.25, exc)
+    r_sum = EBox(bs, PARAMS).run(pd_controller(), 0.25, exc)
+    np.testing.assert_allclose(np.mean(r_sum.y[:, 2]), np.mean(r_plain.y[:, 2]), rtol=0.05)
+
+
+def test_a_box_with_timestamped_encoders_is_refused(monkeypatch):
+    b, m = _fake_backend(monkeypatch, connect=False, settings=(1, 1, 1))
+    with pytest.raises(ec.EtherCATError, match=r"encoder mode 0x8001:03 is 1"):
+        b.connect()
+    assert m.log[-1] == ("close",)
+
+
+def test_a_box_without_the_settings_object_runs_on_the_defaults(monkeypatch):
+    b, _ = _fake_backend(monkeypatch, settings=None)
+    assert b.slaves_info[0]["settings"] == {"adc_sum": [1, 1], "encoder_mode": 0, "read": False}

@@ -11,6 +11,7 @@ from . import __version__
 from ._io import atomic_write, plain
 from .modes import SETUPS, modes, setup_system
 from .params import DEFAULT_DIR, ParamsError, load_params
+from .ebox.stop import exit_status, stop_on_signals
 from .study import CRITERIA
 
 
@@ -195,7 +196,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                 window=args.window, settle_max=args.settle_max, max_seconds=args.max_seconds,
                 realtime=args.realtime, d2=d2,
                 observer=None if log is None else log.experiment)
-            with experiment:
+            with stop_on_signals(), experiment:  # a signal: the run ramps down, kept aborted
                 off = experiment.controller_off()
                 res = tuning.tune(experiment, safety, method=args.method, start=start,
                                   iterations=args.iterations, progress=progress,
@@ -212,7 +213,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             extra.update(run=str(path), backend=label, controller_off=off.as_dict(),
                          rms_theta1_controller_off=off.rms_theta1,
                          rig_settings=experiment.describe(),
-                         run_valid=run.valid, run_reason=run.reason)
+                         run_valid=run.valid, run_reason=run.reason,
+                         valid=bool(run.valid and not run.aborted), aborted=bool(run.aborted))
     except BaseException:
         if log is not None:
             log.abandon()
@@ -257,7 +259,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
               f"{opt['D2']:.4g}: {mkey} = {opt[mkey]:.5g}, rms theta1 = "
               f"{opt['rms_theta1']:.4g} rad; least payload motion at Kp2 = {low['Kp2']:.5g}, "
               f"D2 = {low['D2']:.4g}: {low['rms_theta1']:.4g} rad")
-    return 0 if res.stop_reason in ("converged", "iterations") else 1
+    run = extra.get("aborted", False) or not extra.get("valid", True)
+    return exit_status(failed=run or res.stop_reason not in ("converged", "iterations"))
 
 
 def _tune_esc(args, params, safety, disturbance, start, d2, proto) -> int:
@@ -334,7 +337,7 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
     from .ebox import EBox, pd_controller
 
     params = load_params(args.params)
-    with _ebox_backend(args, params) as backend:
+    with stop_on_signals(), _ebox_backend(args, params) as backend:
         slaves = backend.slaves_info
         box = EBox(backend, params)
         n = int(round(args.seconds * box.sample_rate))
@@ -362,7 +365,7 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
     print("  " + ("valid" if run.valid and not run.aborted else f"NOT valid: {run.reason}"))
     if args.json:
         write_json(args.json, out)
-    return 0 if run.valid and not run.aborted else 1
+    return exit_status(failed=run.aborted or not run.valid)
 
 
 def _open_rig(args, params, rig_kw: dict):
@@ -426,20 +429,32 @@ def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
     if not 0 <= args.max_saturation <= 1:
         raise RigLimitError(f"--max-saturation is a share of the samples, between 0 and 1; got "
                             f"{args.max_saturation:g}")
-    backend, label, where, nonideal = _open_rig(args, params, rig_kw)
-    run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
-                                                max_saturation=args.max_saturation, **kwargs)
+    with stop_on_signals():  # Ctrl-C and SIGTERM: the run ramps to 0 V and is kept, aborted
+        backend, label, where, nonideal = _open_rig(args, params, rig_kw)
+        run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
+                                                    max_saturation=args.max_saturation,
+                                                    **kwargs)
     experiment["rig"] = rig_kw
     path = _save(args, params, name, where, run, experiment=experiment, controller=controller,
                  label=label, nonideal=nonideal)
     return params, run, experiment, controller, path
 
 
-def _finish(args, out, summary):
+def _finish(args, out, summary, run):
+    """Write the JSON with how the run ended (``valid``, ``aborted``, ``reason``); the
+    exit status is 0 only for a complete, valid run (:func:`tmd.ebox.exit_status`)."""
+    out = {"valid": bool(run.valid and not run.aborted), "aborted": bool(run.aborted),
+           "reason": run.reason, **out}
     write_json(args.json, out)
     if str(args.json) != "-":
         print(f"{summary} -> {args.json}")
-    return 0
+    return exit_status(failed=run.aborted or not run.valid)
+
+
+def _aborted(args, run, path):
+    """An aborted run is saved, but not analysed: its record is partial."""
+    return _finish(args, {"run": str(path)}, f"run {path} aborted, not analysed: {run.reason}",
+                   run)
 
 
 def _cmd_identify_frf(args: argparse.Namespace) -> int:
@@ -450,11 +465,13 @@ def _cmd_identify_frf(args: argparse.Namespace) -> int:
         duration=args.duration, rms=args.rms, seed=args.seed, Kp2=args.Kp2, D2=args.D2,
         resolution_hz=args.resolution, payload_controller=args.payload_controller,
         bandwidth=args.bandwidth)
+    if run.aborted:
+        return _aborted(args, run, path)
     frfs = identify.frfs_from_run(run, experiment["nperseg"])
     out = {"f_hz": frfs["theta1_over_U"].f_hz.tolist(), "run": str(path), "config": args.config,
            "controller": controller, **{k: v.as_dict() for k, v in frfs.items()}}
     return _finish(args, out, f"frf of the {args.config} configuration: {len(out['f_hz'])} lines, "
-                              f"run {path}")
+                              f"run {path}", run)
 
 
 def _cmd_identify_stiffness(args: argparse.Namespace) -> int:
@@ -464,10 +481,13 @@ def _cmd_identify_stiffness(args: argparse.Namespace) -> int:
         args, identify.static_ramp_rig(1),
         identify.static_ramp_experiment, "static-stiffness", dac=1, current=args.current,
         period=args.period)
+    if run.aborted:
+        return _aborted(args, run, path)
     fit = identify.stiffness_fit(run, params)
     out = {"k_rod": fit["k_rod"], "offset": fit["offset"], "max_angle": fit["max_angle"],
            "max_torque": fit["max_torque"], "run": str(path)}
-    return _finish(args, out, f"K_rod = {fit['k_rod']:.5g} N m/rad from the line fit, run {path}")
+    return _finish(args, out, f"K_rod = {fit['k_rod']:.5g} N m/rad from the line fit, run {path}",
+                   run)
 
 
 def _cmd_identify_static_torque(args: argparse.Namespace) -> int:
@@ -477,11 +497,13 @@ def _cmd_identify_static_torque(args: argparse.Namespace) -> int:
         args, identify.static_ramp_rig(2),
         identify.static_ramp_experiment, "static-torque", dac=2, current=args.current,
         period=args.period)
+    if run.aborted:
+        return _aborted(args, run, path)
     fit = identify.static_torque_fit(run, params)
     out = {k: fit[k] for k in ("force_over_current", "offset", "max_torque_current")}
     out["run"] = str(path)
     return _finish(args, out, f"static torque: force sensor over current = "
-                              f"{fit['force_over_current']:.4f}, run {path}")
+                              f"{fit['force_over_current']:.4f}, run {path}", run)
 
 
 def _cmd_identify_torque(args: argparse.Namespace) -> int:
@@ -490,13 +512,15 @@ def _cmd_identify_torque(args: argparse.Namespace) -> int:
     params, run, experiment, _, path = _record(
         args, {"config": "tmd"}, identify.torque_experiment, f"torque-{args.bandwidth:g}hz",
         bandwidth=args.bandwidth, duration=args.duration, rms=args.rms, seed=args.seed)
+    if run.aborted:
+        return _aborted(args, run, path)
     F = identify.torque_frfs(run, params, experiment["nperseg"])
     fo = F["force_over_current"]
     limit = identify.band_limit(fo, args.tolerance, 5.0)
     out = {"f_hz": fo.f_hz.tolist(), "run": str(path), "tolerance_db": args.tolerance,
            "within_tolerance_up_to_hz": limit, **{k: v.as_dict() for k, v in F.items()}}
     return _finish(args, out, f"torque from the current within {args.tolerance:g} dB of the "
-                              f"force sensor up to {limit:.1f} Hz, run {path}")
+                              f"force sensor up to {limit:.1f} Hz, run {path}", run)
 
 
 def _cmd_view(args: argparse.Namespace) -> int:

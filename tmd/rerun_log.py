@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import json
 import shutil
+import sys
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -184,6 +186,44 @@ def _tuning_blueprint():
     )
 
 
+LIVE_PORT = 9876  # the Rerun viewer's gRPC port on 127.0.0.1
+
+
+def _listening(port: int) -> bool:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.settimeout(0.2)
+        return s.connect_ex(("127.0.0.1", port)) == 0
+
+
+def _live_viewer(port: int, wait: float = 5.0) -> str | None:
+    """A Rerun viewer listening on 127.0.0.1:`port`, spawned (bound to 127.0.0.1 only) if
+    none is; None when one is there, else what went wrong."""
+    import subprocess
+    import time
+
+    if _listening(port):
+        return None
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    try:
+        proc = subprocess.Popen([exe, "--bind", "127.0.0.1", "--port", str(port),
+                                 "--hide-welcome-screen"], stdin=subprocess.DEVNULL,
+                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                start_new_session=True)
+    except OSError as exc:
+        return f"cannot start the Rerun viewer ({exc})"
+    end = time.monotonic() + wait
+    while time.monotonic() < end:
+        if _listening(port):
+            return None
+        if proc.poll() is not None:
+            return (f"the Rerun viewer exited at once (status {proc.returncode}; no display?), "
+                    f"nothing listens on 127.0.0.1:{port}")
+        time.sleep(0.1)
+    return f"no Rerun viewer listens on 127.0.0.1:{port} after {wait:g} s"
+
+
 class TuningLog:
     """A tuning in the Rerun viewer: each iteration's gains, J, gradient, curvature and
     step on the ``iteration`` timeline, each experiment's J and rms theta1 on the
@@ -208,9 +248,14 @@ class TuningLog:
         tmp = self._atomic.__enter__()
         self.rec = rr.RecordingStream("tmd-tune", recording_id=name)
         sinks = [rr.FileSink(str(tmp))]
+        self.live_problem = None
         if live:
-            rr.spawn(connect=False, hide_welcome_screen=True)
-            sinks.append(rr.GrpcSink("rerun+http://127.0.0.1:9876/proxy"))
+            self.live_problem = _live_viewer(LIVE_PORT)
+            if self.live_problem is None:
+                sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{LIVE_PORT}/proxy"))
+            else:  # the tuning goes on, into the file
+                warnings.warn(f"--live: {self.live_problem}; the tuning is written to "
+                              f"{self.path} only", RuntimeWarning, stacklevel=2)
         self.rec.set_sinks(*sinks, default_blueprint=_tuning_blueprint())
         self._n = 0
 
@@ -257,7 +302,11 @@ class TuningLog:
             self.rec.log("tune", self._rr.TextDocument(
                 "```json\n" + json.dumps(summary, indent=1, default=str) + "\n```",
                 media_type=self._rr.MediaType.MARKDOWN), static=True)
-        self.rec.flush()
+        try:
+            self.rec.flush()
+        except RuntimeError as exc:  # the live viewer went away; the file sink has it all
+            warnings.warn(f"--live: the viewer did not take the tuning ({exc})", RuntimeWarning,
+                          stacklevel=2)
         self.rec.disconnect()
         self._atomic.__exit__(None, None, None)
         return self.path

@@ -135,8 +135,10 @@ def _umask() -> int:
     return mask
 
 
-def _free(path: Path, rrd: bool) -> bool:
-    return not path.exists() and not (rrd and path.with_suffix(".rrd").exists())
+def _free(path: Path) -> bool:
+    """Neither the run file nor a viewing copy of that name exists (an .rrd without
+    its .h5 is another run's copy, and is not shown beside a new run)."""
+    return not path.exists() and not path.with_suffix(".rrd").exists()
 
 
 def _publish(tmp: Path, path: Path, replace: bool) -> None:
@@ -198,7 +200,7 @@ def save_run(path, run: Run, *, experiment: dict, controller: dict, backend: str
         raise RunFileError(f"if_exists must be one of {_IF_EXISTS}, got {if_exists!r}")
     if not path.parent.is_dir():
         raise RunFileError(f"cannot write {path}: folder {path.parent} does not exist")
-    if if_exists == "error" and not _free(path, rrd):
+    if if_exists == "error" and not _free(path):
         raise RunFileError(f"{path} exists: a recorded run is not replaced unless asked "
                            f"(if_exists='replace', --overwrite)")
     recorded_at = ""
@@ -229,10 +231,11 @@ def save_run(path, run: Run, *, experiment: dict, controller: dict, backend: str
             f.attrs["saturation"] = json.dumps(run.saturation, sort_keys=True)
         os.chmod(tmp, 0o666 & ~_umask())
         if if_exists == "number":
-            candidates = itertools.chain([path], (path.with_name(f"{path.stem}-{i}{path.suffix}")
+            base = path  # NAME, NAME-2, NAME-3...: every candidate from the first name
+            candidates = itertools.chain([base], (base.with_name(f"{base.stem}-{i}{base.suffix}")
                                                   for i in itertools.count(2)))
             for path in candidates:
-                if not _free(path, rrd):
+                if not _free(path):
                     continue
                 try:
                     _publish(tmp, path, replace=False)
@@ -250,6 +253,8 @@ def save_run(path, run: Run, *, experiment: dict, controller: dict, backend: str
     finally:
         if tmp is not None:
             tmp.unlink(missing_ok=True)
+    if not rrd:  # an .rrd left by the run this one replaced would show the old data
+        path.with_suffix(".rrd").unlink(missing_ok=True)
     if rrd:
         from .rerun_log import write_rrd
 

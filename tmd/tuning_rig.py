@@ -39,7 +39,7 @@ import threading
 import numpy as np
 
 from . import energy
-from .ebox import EBox, EndRun, pd_controller
+from .ebox import EBox, EndRun, StopRequest, pd_controller
 from .params import RigParams
 from .tuning import Measurement, Point, TuningError, check_frequency, settle_time
 
@@ -182,6 +182,7 @@ class _Request:
     point: Point
     settle: int  # samples
     window: int  # samples
+    prepared: tuple | None = None  # the PD's matrices, built in the tuner's thread
 
 
 class _TuningLoop:
@@ -203,6 +204,9 @@ class _TuningLoop:
     def reset(self, fs):
         self.pd.reset(fs)
 
+    def skip(self, missed, y_before, y_after, fs):
+        self.pd.skip(missed, y_before, y_after, fs)
+
     def __call__(self, y, fs):
         u = self.pd(y, fs)
         exp = self.exp
@@ -215,7 +219,7 @@ class _TuningLoop:
                 raise EndRun("the tuner is done")
             if req is not None:
                 self.req = req
-                self.pd.set(Kp2=req.point.Kp2, D2=req.point.D2)  # from the next sample
+                self.pd.swap(req.prepared)  # by reference, from the next sample
                 self.phase, self.count = "settle", req.settle
                 self.schedule.append({"sample": self.k + 1, "Kp2": req.point.Kp2,
                                       "D2": req.point.D2, "settle": req.settle,
@@ -232,7 +236,7 @@ class _TuningLoop:
             self.count += 1
             if self.count == self.req.window:
                 start = self.k + 1 - self.req.window
-                exp._results.put((exp._measurement(self.req, self.buf), self.buf, start))
+                exp._results.put((self.req, self.buf, start))  # measured in the tuner's thread
                 self.phase = "idle"
         self.k += 1
         return u
@@ -308,7 +312,10 @@ class RigExperiment:
         self.d2 = params.tmd.d2 if d2 is None else float(d2)
         self.delay = int(getattr(backend, "delay_samples", 1) if delay is None else delay)
         self.sample_rate = fs
-        self.block = not (realtime or getattr(backend, "needs_realtime", False))
+        # the loop may wait for the tuner between samples only on a rig that can wait: an
+        # E/BOX's watchdog trips after ~100 ms without frames (can_wait False)
+        self.block = (not (realtime or getattr(backend, "needs_realtime", False))
+                      and getattr(backend, "can_wait", True))
         self._requests: queue.Queue = queue.Queue()
         self._results: queue.Queue = queue.Queue()
         self._thread = None
@@ -328,11 +335,12 @@ class RigExperiment:
         box = EBox(self.backend, self.params)
         box.check(self.max_seconds, exc)  # refuse what the rig cannot do before anything runs
         self.loop = _TuningLoop(self, exc[:, 0], phase)
+        self._stop = StopRequest()
 
         def target():
             try:
                 self.run = box.run(self.loop, self.max_seconds, exc, per_sample=True,
-                                   realtime=self.realtime)
+                                   realtime=self.realtime, stop=self._stop)
             except BaseException as e:  # noqa: BLE001 - handed to the tuner
                 self.error = e
             finally:
@@ -356,7 +364,9 @@ class RigExperiment:
     def __enter__(self):
         return self.start()
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:  # a Ctrl-C or a fault in the tuner: the run is aborted
+            self._stop.request(f"interrupted ({exc_type.__name__} in the tuner)")
         self.close()
         return False
 
@@ -372,7 +382,8 @@ class RigExperiment:
         out = []
         window = int(round(self.window * self.sample_rate))
         for p in points:
-            self._requests.put(_Request(p, self._settle_samples(p), window))
+            prepared = self.loop.pd.prepare(self.sample_rate, Kp2=p.Kp2, D2=p.D2)
+            self._requests.put(_Request(p, self._settle_samples(p), window, prepared))
             got = self._results.get()
             if got is None:  # the run ended: a fault, Ctrl-C, or its planned length
                 run = self.run
@@ -382,7 +393,8 @@ class RigExperiment:
                 out.append(Measurement(p, math.nan, aborted=why))
                 self._results.put(None)  # every later call sees the end too
                 break
-            m, window_samples, start = got
+            req, window_samples, start = got
+            m = self._measurement(req, window_samples)
             self.windows.append((start, len(window_samples)))
             if self.observer is not None:
                 self.observer(m, window_samples, start, self.sample_rate)

@@ -34,7 +34,7 @@ import dataclasses
 import numba
 import numpy as np
 
-from .ethercat import ADC_FULL_SCALE, DAC_FULL_SCALE
+from .ebox.image import ADC_FULL_SCALE, DAC_FULL_SCALE
 from .params import RigParams
 from .simulate import discretize
 
@@ -216,7 +216,7 @@ class VirtualRig:
                 out[:, j] = np.random.default_rng(streams[name]).standard_normal(n) * sigma
         return out
 
-    def run_linear(self, controller, excitation: np.ndarray) -> dict:
+    def run_linear(self, controller, excitation: np.ndarray, stop=None) -> dict:
         """Run a linear controller in closed loop (compiled; the fast path).
 
         Parameters
@@ -226,22 +226,40 @@ class VirtualRig:
             y = [encoder 1, encoder 2, ADC 1, ADC 2].
         excitation : ndarray, shape (N, 2)
             Added to the controller's DAC outputs [V].
+        stop : callable, optional
+            Polled between chunks of :data:`CHUNK` samples (the compiled kernel
+            cannot be interrupted inside; a signal waits for it): when it returns
+            true, the run ends there, the outputs of its last sample at 0 V.
 
         Returns
         -------
         dict
-            ``y`` (N, 4) measured inputs, ``dac`` (N, 2) outputs written [V],
-            ``current`` (N, 2) motor currents [A].
+            ``y`` (M, 4) measured inputs, ``dac`` (M, 2) outputs written [V],
+            ``current`` (M, 2) motor currents [A]; M = N unless stopped.
         """
         exc = np.ascontiguousarray(excitation, dtype=float)
         if exc.ndim != 2 or exc.shape[1] != 2:
             raise ValueError(f"excitation must have shape (N, 2), got {exc.shape}")
         Ac, Bc, Cc, Dc = controller.matrices(self.sample_rate)
         s = self._static()
-        y, dac, cur = _run(self.Ad, self.Bd, self.C, self.D, Ac, Bc, Cc, Dc, exc,
-                           self.noise(exc.shape[0]), s["ampl"], s["i_max"], s["dac_range"],
-                           s["dac_fs"], s["enc_cpr"], s["adc_fs"], s["adc_range"], s["delay"])
-        return {"y": y, "dac": dac, "current": cur}
+        n = exc.shape[0]
+        noise = self.noise(n)
+        Y, U, I = np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 2))
+        state = (np.zeros(self.Ad.shape[0]), np.zeros(Ac.shape[0]), np.zeros(2), np.zeros(2))
+        k = 0
+        while k < n:
+            if stop is not None and stop():
+                break
+            m = min(n, k + CHUNK)
+            state = _run(self.Ad, self.Bd, self.C, self.D, Ac, Bc, Cc, Dc, exc, noise,
+                         s["ampl"], s["i_max"], s["dac_range"], s["dac_fs"], s["enc_cpr"],
+                         s["adc_fs"], s["adc_range"], s["delay"], k, m, *state, Y, U, I)
+            k = m
+        if k < n:
+            Y, U, I = Y[:k], U[:k], I[:k]
+            if k:
+                U[k - 1] = 0.0
+        return {"y": Y, "dac": U, "current": I}
 
     # -- one sample at a time (any controller, live changes, faults) --------------------
     @property
@@ -329,18 +347,16 @@ def _current(dac, ampl, i_max):
     return out
 
 
+#: Samples the compiled loop runs between two polls of a stop request (2 s at 2048 Hz).
+CHUNK = 4096
+
+
 @numba.njit(cache=True)
 def _run(Ad, Bd, C, D, Ac, Bc, Cc, Dc, exc, noise, ampl, i_max, dac_range, dac_fs, enc_cpr,
-         adc_fs, adc_range, delay):
-    n = exc.shape[0]
-    x = np.zeros(Ad.shape[0])
-    xc = np.zeros(Ac.shape[0])
-    i = np.zeros(2)
-    pending = np.zeros(2)
-    Y = np.empty((n, 4))
-    U = np.empty((n, 2))
-    I = np.empty((n, 2))
-    for k in range(n):
+         adc_fs, adc_range, delay, k0, k1, x, xc, i, pending, Y, U, I):
+    """Samples k0 to k1 - 1 into Y, U, I, from the state (x, xc, i, pending); returns
+    the state after them."""
+    for k in range(k0, k1):
         y = _measure(x, i, C, D, noise[k], enc_cpr, adc_fs, adc_range)
         u = Cc @ xc + Dc @ y + exc[k]
         xc = Ac @ xc + Bc @ y
@@ -352,4 +368,4 @@ def _run(Ad, Bd, C, D, Ac, Bc, Cc, Dc, exc, noise, ampl, i_max, dac_range, dac_f
         Y[k] = y
         U[k] = dac
         I[k] = i
-    return Y, U, I
+    return x, xc, i, pending

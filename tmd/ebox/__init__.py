@@ -28,8 +28,9 @@ from .emulator import EmulatedMaster, EmulatedSdoError
 from .image import (ADC_FULL_SCALE, DAC_FULL_SCALE, RX_FORMAT, TX_FORMAT, EncoderUnwrapper,
                     Inputs, adc_volts, dac_counts, pack_inputs, pack_outputs, unpack_inputs,
                     unpack_outputs)
-from .loop import (INPUTS, MAX_SATURATION, OUTPUTS, RAMP_SECONDS, EBox, EndRun, RigLimitError,
-                   Run, white_noise)
+from .errors import EndRun, RigLimitError
+from .loop import INPUTS, MAX_SATURATION, OUTPUTS, RAMP_SECONDS, EBox, Run, wait_until, white_noise
+from .stop import STOP, StopRequest, exit_status, stop_on_signals
 from .protocol import (AL_SM_WATCHDOG, AL_STATUS_TEXT, INIT, NOFRAME, OP, PDO_BYTES, PREOP,
                        RX_PDO, SAFEOP, SLAVE_NAME, SM2_ASSIGN, SM3_ASSIGN, STATE_ACK, STATE_ERROR,
                        STATE_NAMES, TX_PDO, WATCHDOG, EtherCATError, state_text)
@@ -37,7 +38,8 @@ from .protocol import (AL_SM_WATCHDOG, AL_STATUS_TEXT, INIT, NOFRAME, OP, PDO_BY
 __all__ = [
     # the loop (what tmd.ebox exported as a module)
     "EndRun", "RigLimitError", "LinearController", "pd_controller", "leadlag_controller", "Run",
-    "EBox", "white_noise", "MAX_SATURATION", "INPUTS", "OUTPUTS", "RAMP_SECONDS",
+    "EBox", "white_noise", "MAX_SATURATION", "INPUTS", "OUTPUTS", "RAMP_SECONDS", "wait_until",
+    "STOP", "StopRequest", "stop_on_signals", "exit_status",
     # the E/BOX over EtherCAT (what tmd.ethercat exported)
     "RX_FORMAT", "TX_FORMAT", "Inputs", "pack_outputs", "unpack_inputs", "dac_counts",
     "adc_volts", "EncoderUnwrapper", "EtherCATError", "EmulatedMaster", "EtherCATBackend",

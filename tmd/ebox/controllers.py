@@ -4,9 +4,12 @@ lead-lag controllers built on it."""
 
 from __future__ import annotations
 
+import math
 import threading
 
 import numpy as np
+
+from .errors import RigLimitError
 
 __all__ = ["LinearController", "pd_controller", "leadlag_controller"]
 
@@ -16,15 +19,24 @@ class LinearController:
     force] to u = [dac1, dac2].
 
     Built from named gains by a function ``build(gains, sample_rate) -> (Ac, Bc,
-    Cc, Dc)``; :meth:`set` changes gains between samples, thread-safely, and the
-    state is kept.
+    Cc, Dc)``. Gains that are NaN or infinite are refused (:class:`RigLimitError`),
+    and so are matrices that are not finite, on every path (the loop and the
+    compiled one).
+
+    Changing gains while the loop runs: :meth:`prepare` builds the matrices (in
+    the caller's thread: a lead-lag's rebuild takes ~0.2 ms, up to ~12 ms, too
+    long for a 488 us cycle) and :meth:`swap` puts them in by reference, in the
+    loop, from the next sample; :meth:`set` does both at once in the caller's
+    thread. The state is kept.
     """
 
     def __init__(self, build, **gains):
         self._build = build
+        _check_gains(gains)
         self._gains = dict(gains)
         self._lock = threading.Lock()
-        self._cache = None
+        self._cache = None  # (sample_rate, gains, matrices)
+        self._fs = None
         self.state = None
 
     @property
@@ -32,30 +44,81 @@ class LinearController:
         with self._lock:
             return dict(self._gains)
 
-    def set(self, **gains) -> None:
-        """Change gains while the loop runs (applies from the next sample)."""
+    def prepare(self, sample_rate: float | None = None, **gains) -> tuple:
+        """The matrices for the present gains changed by `gains`, built here (not in
+        the loop); hand the result to :meth:`swap`."""
         with self._lock:
             unknown = set(gains) - set(self._gains)
-            if unknown:
-                raise KeyError(f"unknown gains {sorted(unknown)}; this controller has {sorted(self._gains)}")
-            self._gains.update(gains)
-            self._cache = None
+            merged = {**self._gains, **gains}
+            fs = self._fs if sample_rate is None else float(sample_rate)
+        if unknown:
+            raise KeyError(f"unknown gains {sorted(unknown)}; this controller has "
+                           f"{sorted(merged)}")
+        _check_gains(gains)
+        return (fs, merged, None if fs is None else self._matrices_for(merged, fs))
+
+    def swap(self, prepared: tuple) -> None:
+        """Use matrices from :meth:`prepare` from the next sample (a swap of references)."""
+        with self._lock:
+            fs, gains, mats = prepared
+            self._gains = gains
+            self._cache = None if mats is None else (fs, mats)
+
+    def set(self, **gains) -> None:
+        """Change gains while the loop runs (applies from the next sample); builds the
+        matrices in the caller's thread."""
+        self.swap(self.prepare(**gains))
+
+    def _matrices_for(self, gains: dict, sample_rate: float):
+        mats = tuple(np.ascontiguousarray(m, dtype=float) for m in self._build(gains, sample_rate))
+        if not all(np.all(np.isfinite(m)) for m in mats):
+            raise RigLimitError(f"the controller's matrices are not finite for the gains "
+                                f"{gains} at {sample_rate:g} Hz")
+        return mats
 
     def matrices(self, sample_rate: float):
         with self._lock:
-            if self._cache is None or self._cache[0] != sample_rate:
-                self._cache = (sample_rate, tuple(np.ascontiguousarray(m, dtype=float)
-                                                  for m in self._build(self._gains, sample_rate)))
-            return self._cache[1]
+            cache, gains = self._cache, self._gains
+        if cache is None or cache[0] != sample_rate:
+            mats = self._matrices_for(gains, sample_rate)
+            with self._lock:
+                if self._gains is gains:
+                    self._cache = (sample_rate, mats)
+            return mats
+        return cache[1]
 
     def reset(self, sample_rate: float) -> None:
+        self._fs = float(sample_rate)
         self.state = np.zeros(self.matrices(sample_rate)[0].shape[0])
+
+    def skip(self, missed: int, y_before: np.ndarray, y_after: np.ndarray,
+             sample_rate: float) -> None:
+        """Advance the state over `missed` cycles that never ran (a stall), fed with
+        the inputs interpolated between the samples either side of the gap: the next
+        call's backward difference then spans one period of the real spacing, not
+        the whole gap (a PD's D fs (y_after - y_before) would be `missed` + 1 times too
+        large)."""
+        Ac, Bc, _, _ = self.matrices(sample_rate)
+        a, b = np.asarray(y_before, dtype=float), np.asarray(y_after, dtype=float)
+        if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+            return
+        for j in range(1, int(missed) + 1):
+            self.state = Ac @ self.state + Bc @ (a + (b - a) * (j / (missed + 1)))
 
     def __call__(self, y: np.ndarray, sample_rate: float) -> np.ndarray:
         Ac, Bc, Cc, Dc = self.matrices(sample_rate)
         u = Cc @ self.state + Dc @ y
         self.state = Ac @ self.state + Bc @ y
         return u
+
+
+def _check_gains(gains: dict) -> None:
+    bad = {k: v for k, v in gains.items() if not (isinstance(v, (int, float, np.floating,
+                                                                  np.integer))
+                                                   and math.isfinite(float(v)))}
+    if bad:
+        raise RigLimitError("controller gains must be finite numbers, got "
+                            + ", ".join(f"{k} = {v!r}" for k, v in bad.items()))
 
 
 def _pd_build(g, fs):

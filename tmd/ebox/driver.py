@@ -93,6 +93,28 @@ def open_master(ifname: str):
                             f"needed)") from None
 
 
+def _config_map_reason(exc: Exception) -> str:
+    """pysoem's ConfigMapError carries SOEM's error list (SdoError, MailboxError,
+    PacketError, none with a message of its own); one line of it."""
+    errors = getattr(exc, "error_list", None)
+    return "; ".join(_error_text(e) for e in errors) if errors else _error_text(exc)
+
+
+def _error_text(e: Exception) -> str:
+    index, sub = getattr(e, "index", None), getattr(e, "subindex", None)
+    desc, code = getattr(e, "desc", None), getattr(e, "abort_code", None)
+    if index is not None and code is not None:
+        return f"SDO 0x{index:04X}:{sub:02X} aborted: {desc} (abort code 0x{code:08X})"
+    code = getattr(e, "error_code", None)
+    if code is not None:
+        try:
+            desc = getattr(e, "desc", None)
+        except Exception:  # noqa: BLE001 - pysoem's PacketError.desc is a dict lookup
+            desc = None
+        return f"{type(e).__name__} {code}" + (f": {desc}" if desc else "")
+    return f"{type(e).__name__}: {e}" if str(e) else type(e).__name__
+
+
 def _sdo_reason(exc: Exception) -> str:
     desc, code = getattr(exc, "desc", None), getattr(exc, "abort_code", None)
     if desc is not None and code is not None:
@@ -171,6 +193,10 @@ class EtherCATBackend:
         Interval [s] of the keep-alive frames while no run owns the bus.
     """
 
+    #: The loop may not wait between samples (for a tuner, say): the box's watchdog
+    #: trips after ~100 ms without frames, and the keep-alive is paused during a run.
+    can_wait = False
+
     def __init__(self, master, params, *, max_consecutive_losses: int = 10,
                  recover: bool = False, receive_timeout: float | None = None,
                  state_timeout: float = 2.0, keepalive_period: float = 0.005):
@@ -191,6 +217,8 @@ class EtherCATBackend:
         self.slave = None
         self.slaves_info = None
         self._expected_wkc = None  # known after config_map()
+        self.box_settings = {"adc_sum": [1, 1], "encoder_mode": 0, "read": False}
+        self._adc_sum = np.ones(2)
         self._mapped = False
         self._image_ok = False  # the mapped sizes are the E/BOX's 10 and 23 bytes
         self._running = False  # a run owns the bus (start() to safe_stop())
@@ -241,6 +269,9 @@ class EtherCATBackend:
         self._wait_state(PREOP, "after enumeration")
         info = [{"name": s.name, "hardware": self._sdo(s, 0x1009),
                  "software": self._sdo(s, 0x100A)} for s in m.slaves]
+        self.box_settings = self._read_settings()
+        self._adc_sum = np.array(self.box_settings["adc_sum"], dtype=float)
+        info[m.slaves.index(self.slave)]["settings"] = dict(self.box_settings)
         for index, pdo in ((SM2_ASSIGN, RX_PDO), (SM3_ASSIGN, TX_PDO)):
             # as SOEM's ebox.c does: subindex 1 of the assignment, in PRE-OP
             try:
@@ -248,7 +279,12 @@ class EtherCATBackend:
             except Exception as exc:  # pysoem raises SdoError, MailboxError, WkcError
                 raise EtherCATError(f"cannot assign PDO 0x{pdo:04X} to 0x{index:04X}:01 of the "
                                     f"E/BOX in PRE-OP: {_sdo_reason(exc)}") from None
-        m.config_map()
+        try:
+            m.config_map()
+        except Exception as exc:  # pysoem's ConfigMapError: a slave refused its mapping
+            self._mapped = True  # the slaves may be on their way to SAFE-OP: step them down
+            raise EtherCATError(f"mapping the process data failed: {_config_map_reason(exc)}; "
+                                f"the E/BOX is in {self._describe()}") from None
         self._mapped = True
         wkc = int(m.expected_wkc)
         out_n, in_n = len(self.slave.output), len(self.slave.input)
@@ -321,6 +357,31 @@ class EtherCATBackend:
         except Exception as exc:  # noqa: BLE001 - a description, not a failure of its own
             return f"unknown state ({type(exc).__name__}: {exc})"
 
+    def _read_settings(self) -> dict:
+        """The box's settings 0x8001, read in PRE-OP, and used or refused.
+
+        0x8001:01 and :02 are the ADC summation filters of ADC 1 and 2 (u8: the
+        value is a sum of n samples, +-n 100000 counts for +-10 V; 0 and 1 mean
+        one sample); the inputs are divided by n. 0x8001:03 is the encoder mode
+        (u8: 0 counts; with timestamping on, the second encoder word is a time):
+        anything but 0 is refused, the TMD angle would be a time. A box without
+        the object (SDO abort) is taken to run with the defaults, which the
+        report shows as not read.
+        """
+        out = {"adc_sum": [1, 1], "encoder_mode": 0, "read": False}
+        try:
+            raw = [bytes(self.slave.sdo_read(0x8001, sub)) for sub in (1, 2, 3)]
+        except Exception:  # noqa: BLE001 - SdoError: the object is not there
+            return out
+        values = [int.from_bytes(r[:1] or b"\0", "little") for r in raw]
+        out.update(adc_sum=[max(1, values[0]), max(1, values[1])], encoder_mode=values[2],
+                   read=True)
+        if values[2] != 0:
+            raise EtherCATError(
+                f"the E/BOX's encoder mode 0x8001:03 is {values[2]} (timestamping: the second "
+                f"encoder word is a time, not the TMD's angle); set it to 0 (counts) first")
+        return out
+
     @staticmethod
     def _sdo(slave, index):
         try:
@@ -350,10 +411,17 @@ class EtherCATBackend:
                 m.send_processdata()
                 m.receive_processdata(self._rx_us)
             if m.slaves:
-                for state in (SAFEOP, INIT) if self._mapped else (INIT,):
+                m.read_state()
+                if any(int(s.state) & STATE_ERROR for s in m.slaves):
+                    # a tripped box (SAFE-OP+ERROR) changes state only with its error
+                    # acknowledged: INIT with the ack bit, as SOEM's examples do
+                    steps = (INIT | STATE_ACK,)
+                else:
+                    steps = (SAFEOP, INIT) if self._mapped else (INIT,)
+                for state in steps:
                     m.state = state
                     m.write_state()
-                    reached = m.state_check(state, int(self.state_timeout * 1e6))
+                    reached = m.state_check(state & 0x0F, int(self.state_timeout * 1e6))
                 if reached != INIT:
                     failure = (f"the E/BOX did not reach INIT on closing: it is in "
                                f"{self._describe()}")
@@ -448,7 +516,7 @@ class EtherCATBackend:
         if self._enc0 is None:
             self._enc0 = counts
         theta = [(c - c0) * 2 * np.pi / cpr for c, c0 in zip(counts, self._enc0)]
-        ain = adc_volts(inputs.ain, self.params.ebox.adc_range)
+        ain = adc_volts(inputs.ain, self.params.ebox.adc_range) / self._adc_sum
         self._last_y = np.array([theta[0], theta[1], ain[0], ain[1]])
         return self._last_y
 

@@ -75,7 +75,8 @@ class _EmulatedSlave:
         self.state = 0  # what read_state() last found, or a state to request
         self.al_status = 0  # refreshed by read_state()
         self.counter = 0
-        self.sdo = {(0x1009, 0): b"1.0", (0x100A, 0): b"2.1"}
+        self.sdo = {(0x1009, 0): b"1.0", (0x100A, 0): b"2.1",
+                    **{(0x8001, sub): bytes([v]) for sub, v in zip((1, 2, 3), bus.settings)}}
 
     def sdo_read(self, index, subindex=0, size=0, ca=False):
         self._bus._check_open()
@@ -132,13 +133,16 @@ class EmulatedMaster:
         Faults, by frame number from the frame after :meth:`arm` (the first frame
         when given here): lost frames (``receive_processdata`` waits its timeout and
         returns -1), a working counter one short, the box's counter jumping by two.
-    watchdog : float
+    watchdog : float, optional
         The box's sync-manager watchdog [s] of wall-clock time since the last good
-        exchange in OP.
+        exchange in OP (default :data:`WATCHDOG`, 0.1 s).
     transition : float
         How long a state change takes [s].
     assign : (int, int)
         The PDOs the box holds in 0x1C12 and 0x1C13 before anyone assigns them.
+    settings : (int, int, int)
+        The box's 0x8001:01/02 (ADC summation filter: each ADC value is the sum of
+        n samples) and 0x8001:03 (encoder mode, 0: counts).
 
     The master is open when made (as :func:`open_master` returns it) and stays
     open until :meth:`close`.
@@ -148,11 +152,13 @@ class EmulatedMaster:
     RIG_SAMPLES = 1 << 22  # the rig is restarted (at rest) after this many frames
 
     def __init__(self, rig, params, *, drop=(), bad_wkc=(), counter_skip=(),
-                 watchdog: float = WATCHDOG, transition: float = 0.002,
-                 assign=(RX_PDO, TX_PDO), enc_offset=(2**31 - 1000, -(2**31) + 500)):
+                 watchdog: float | None = None, transition: float = 0.002,
+                 assign=(RX_PDO, TX_PDO), enc_offset=(2**31 - 1000, -(2**31) + 500),
+                 settings=(1, 1, 0)):
         self.rig = rig
+        self.settings = tuple(settings)  # 0x8001:01/02 (ADC sums), :03 (encoder mode)
         self.params = params
-        self.watchdog = float(watchdog)
+        self.watchdog = float(WATCHDOG if watchdog is None else watchdog)
         self.transition = float(transition)
         self.state = 0
         self.slaves = None
@@ -189,8 +195,8 @@ class EmulatedMaster:
         if t & STATE_ACK:
             self._al, self._al_status = self._al & 0x0F, 0  # error acknowledged
             t &= 0x0F
-        if t == self._al or (self._al & STATE_ERROR and t != INIT):
-            return  # there already, or an error to acknowledge first
+        if t == self._al or self._al & STATE_ERROR:
+            return  # there already, or an error to acknowledge first (any state, INIT too)
         if t == OP:
             if self._al != SAFEOP or now - self._last_pd > self.watchdog:
                 self._error(AL_SM_WATCHDOG)  # no process data: the sync manager refuses
@@ -280,7 +286,8 @@ class EmulatedMaster:
         enc = [int((int(np.round(y[j] / (2 * np.pi) * cpr)) + self._enc_offset[j] + 2**31)
                    % 2**32 - 2**31) for j in range(2)]
         adc_range = self.params.ebox.adc_range
-        ain = [int(np.round(y[2 + j] / adc_range * ADC_FULL_SCALE)) for j in range(2)]
+        ain = [int(np.round(y[2 + j] / adc_range * ADC_FULL_SCALE)) * max(1, self.settings[j])
+               for j in range(2)]
         slave.counter = (slave.counter + (2 if k in self.counter_skip else 1)) & 0xFF
         self._iomap[self._obytes: self._obytes + 23] = pack_inputs(
             Inputs(0, slave.counter, 0, tuple(ain), self.frames & 0xFFFFFFFF, tuple(enc)))

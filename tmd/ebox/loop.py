@@ -25,6 +25,8 @@ import time
 import numpy as np
 
 from .controllers import LinearController
+from .errors import EndRun, RigLimitError
+from .stop import STOP, StopRequest
 
 __all__ = ["EndRun", "RigLimitError", "Run", "EBox", "white_noise", "MAX_SATURATION", "INPUTS",
            "OUTPUTS", "RAMP_SECONDS"]
@@ -34,13 +36,6 @@ INPUTS = (("theta1", "rad"), ("theta2", "rad"), ("u_shunt", "V"), ("force", "V")
 OUTPUTS = (("dac1", "V"), ("dac2", "V"))
 
 
-class EndRun(Exception):
-    """Raised by a controller to end a run normally before its planned length (a tuner
-    that is done): the outputs are ramped to 0 V and the run is kept, not aborted."""
-
-
-class RigLimitError(ValueError):
-    """An experiment asks for more than the rig can do (checked before it runs)."""
 
 
 def white_noise(n: int, rms: float, seed: int, clip: float | None = None, *,
@@ -101,13 +96,14 @@ class Run:
         raise KeyError(name)
 
 
-RAMP_SECONDS = 0.05  # how fast Ctrl-C takes the outputs to 0 V
-
+RAMP_SECONDS = 0.05  # how long a stop takes the outputs to 0 V [s], paced at the cycle rate
 
 LATE = 0.5  # a cycle starting more than this many periods after its slot missed it
 
+MAX_GAPS_LISTED = 100  # gaps listed one by one in Run.timing["gaps"]; all are counted
 
-def _timing(starts, compute, fs, t0) -> dict:
+
+def _timing(starts, compute, fs, t0, slots=None) -> dict:
     """Cycle statistics of a paced loop [s].
 
     Parameters
@@ -119,28 +115,32 @@ def _timing(starts, compute, fs, t0) -> dict:
     fs : float
         Sample rate [Hz].
     t0 : float
-        perf_counter time [s] of the schedule's slot 0: cycle k is due at t0 + k/fs.
+        perf_counter time [s] of the schedule's slot 0: slot j is due at t0 + j/fs.
+    slots : ndarray of int, optional
+        The slot each cycle ran in (default: cycle k in slot k). After a stall the
+        loop skips the slots it missed, so cycles and slots part.
 
     Returns
     -------
     dict
         Period percentiles, jitter and compute time, and the lateness against
-        the schedule, ``starts[k] - (t0 + k/fs)``: its percentiles, maximum and
-        ``missed_deadlines``, the cycles that started more than half a period
-        late. A stall followed by back-to-back catch-up cycles counts every
-        cycle until the loop is on schedule again (the periods alone show one
-        long period and hide the catch-up).
+        the schedule, ``starts[k] - (t0 + slots[k]/fs)``: its percentiles, maximum
+        and ``missed_deadlines``, the cycles that started more than half a period
+        late plus the slots skipped after stalls (``skipped_cycles``).
     """
     if starts.size < 1:
         return {"cycles": 0}
     T = 1.0 / fs
-    late = starts - (t0 + np.arange(starts.size) * T)
+    slots = np.arange(starts.size) if slots is None else np.asarray(slots)
+    late = starts - (t0 + slots * T)
+    skipped = int(slots[-1] - (starts.size - 1))
     out = {
         "cycles": int(starts.size),
         "lateness_p50": float(np.percentile(late, 50)),
         "lateness_p99": float(np.percentile(late, 99)),
         "lateness_max": float(late.max()),
-        "missed_deadlines": int(np.sum(late > LATE * T)),
+        "skipped_cycles": skipped,
+        "missed_deadlines": int(np.sum(late > LATE * T)) + skipped,
         "compute_p50": float(np.percentile(compute, 50)),
         "compute_max": float(compute.max()),
     }
@@ -156,13 +156,34 @@ def _timing(starts, compute, fs, t0) -> dict:
     return out
 
 
-def _wait_until(deadline: float) -> None:
+def wait_until(deadline: float) -> None:
     """Sleep to just before `deadline` (perf_counter seconds), then spin."""
     remaining = deadline - time.perf_counter()
     if remaining > 0.002:
         time.sleep(remaining - 0.001)
     while time.perf_counter() < deadline:
         pass
+
+
+_wait_until = wait_until
+
+
+class _Stops:
+    """The stop requests one run obeys: its own (a KeyboardInterrupt in the caller)
+    and the process's (:data:`tmd.ebox.stop.STOP`, set by signals)."""
+
+    def __init__(self, *requests: StopRequest):
+        self.requests = requests
+
+    def __call__(self) -> bool:  # once a cycle: allocates nothing
+        for r in self.requests:
+            if r.is_set():
+                return True
+        return False
+
+    @property
+    def reason(self) -> str:
+        return next((r.reason for r in self.requests if r.is_set()), "")
 
 
 class EBox:
@@ -175,28 +196,43 @@ class EBox:
         and ``safe_stop()``; a backend with ``run_linear`` runs linear
         controllers compiled, faster than real time.
     params : RigParams
-        For the limits (DAC range, Nyquist).
+        For the limits (DAC range, current limit, Nyquist).
+    stop : StopRequest, optional
+        A stop request this box's runs obey besides the process's
+        (:data:`tmd.ebox.stop.STOP`).
+
+    Every way a run stops early -- a stop request (Ctrl-C, SIGTERM), a fault of the
+    controller or of the backend -- takes one path: the outputs go to 0 V (ramped
+    over :data:`RAMP_SECONDS`, paced at the cycle rate, when the backend still
+    answers), and the run is kept and marked aborted with the reason.
     """
 
-    def __init__(self, backend, params):
+    def __init__(self, backend, params, stop: StopRequest | None = None):
         self.backend = backend
         self.params = params
         self.sample_rate = float(backend.sample_rate)
+        self.stop = stop
 
-    def _ramp_down(self, u) -> None:
-        """Take the outputs linearly from `u` to 0 V over RAMP_SECONDS, then stop."""
+    def _ramp_down(self, u, paced: bool) -> None:
+        """Take the outputs linearly from `u` to 0 V over RAMP_SECONDS (one step a
+        cycle, paced to the sample rate when the loop is), then stop."""
         steps = max(1, int(RAMP_SECONDS * self.sample_rate))
+        u = np.nan_to_num(np.asarray(u, dtype=float))
+        t0 = time.perf_counter()
         try:
             for j in range(steps, 0, -1):
-                self.backend.exchange(np.asarray(u, dtype=float) * (j - 1) / steps)
+                if paced:
+                    wait_until(t0 + (steps - j) / self.sample_rate)
+                self.backend.exchange(u * (j - 1) / steps)
+        except Exception:  # noqa: BLE001 - the backend failed on the way down: 0 V now
+            pass
         finally:
             self.backend.safe_stop()
 
     def current_limit_voltage(self) -> float:
-        """The DAC voltage [V] at which an amplifier reaches its current limit: the
-        tighter of the DAC range and the current limit over the amplifier's gain."""
-        return min(self.params.ebox.dac_range,
-                   self.params.rig.current_limit / self.params.actuators.ampl)
+        """The DAC voltage [V] at which an amplifier reaches its current limit
+        (``params.drive_limit_V``)."""
+        return self.params.drive_limit_V
 
     def check(self, duration: float, excitation: np.ndarray,
               max_saturation: float = MAX_SATURATION) -> int:
@@ -205,7 +241,7 @@ class EBox:
         Refused: a run length that is not positive, an excitation of the wrong
         shape or with NaN, a sample beyond the DAC's range, and an excitation
         that on its own is beyond the amplifier's current limit
-        (:meth:`current_limit_voltage`) in more than `max_saturation` of its
+        (``params.drive_limit_V``) in more than `max_saturation` of its
         samples, on either channel: that run could never be valid. A noise
         excitation has Gaussian peaks, so single samples beyond the limit are
         not refused here; :meth:`run` counts the samples at the limit, with the
@@ -232,7 +268,7 @@ class EBox:
         peak = float(np.max(np.abs(exc))) if exc.size else 0.0
         if peak > limit:
             raise RigLimitError(f"the excitation reaches {peak:.3g} V, beyond the DAC's +-{limit:g} V")
-        v = self.current_limit_voltage()
+        v = self.params.drive_limit_V
         beyond = np.mean(np.abs(exc) > v, axis=0) if n else np.zeros(2)
         for j in range(2):
             if beyond[j] > max_saturation:
@@ -247,12 +283,12 @@ class EBox:
         """Count the samples at the current limit; mark the run invalid above the bound.
 
         A sample is at the limit when a DAC output is within one DAC step of
-        :meth:`current_limit_voltage` (a driver that clips to the limit writes
+        ``params.drive_limit_V`` (a driver that clips to the limit writes
         the step below it).
         """
         from .image import DAC_FULL_SCALE
 
-        v = self.current_limit_voltage()
+        v = self.params.drive_limit_V
         at = np.abs(run.dac) >= v - self.params.ebox.dac_range / DAC_FULL_SCALE
         n = max(1, run.dac.shape[0])
         fraction = float(np.count_nonzero(at.any(axis=1))) / n
@@ -269,7 +305,8 @@ class EBox:
 
     def run(self, controller, duration: float, excitation: np.ndarray, *,
             per_sample: bool = False, realtime: bool = False,
-            max_miss_rate: float = 1e-3, max_saturation: float = MAX_SATURATION) -> Run:
+            max_miss_rate: float = 1e-3, max_saturation: float = MAX_SATURATION,
+            stop: StopRequest | None = None) -> Run:
         """Run `controller` for `duration` seconds with `excitation` added to the DACs.
 
         `controller` is a :class:`LinearController` or any callable
@@ -281,49 +318,79 @@ class EBox:
         run whose share of missed deadlines or bad frames exceeds `max_miss_rate`
         is marked invalid. A real E/BOX always runs paced.
 
+        After a stall the paced loop does not catch up with bursts of cycles: it
+        skips the slots it missed, books them (``timing["skipped_cycles"]``, and
+        ``timing["gaps"]``: the samples measured after a gap, from the frames'
+        times, and the cycles missed before each, ``timing["gap_count"]``), and a
+        controller with ``skip(missed, y_before, y_after,
+        fs)`` (:class:`LinearController`) advances over the gap, so that its
+        derivative sees the real spacing.
+
         A run with more than `max_saturation` of its samples at the amplifiers'
         current limit is marked invalid too (:attr:`Run.saturation`); an
         excitation that alone exceeds it is refused before running
-        (:meth:`check`).
+        (:meth:`check`). The run stops early, aborted, on a stop request: `stop`,
+        the box's own, or the process's (Ctrl-C and SIGTERM under
+        :func:`tmd.ebox.stop.stop_on_signals`).
         """
         n = self.check(duration, excitation, max_saturation)
         exc = np.ascontiguousarray(excitation, dtype=float)
         started = time.strftime("%Y-%m-%dT%H:%M:%S+00:00", time.gmtime())
+        own = StopRequest()  # a KeyboardInterrupt in the caller
+        stops = _Stops(own, STOP, *(r for r in (self.stop, stop) if r is not None))
         if (not per_sample and not realtime and isinstance(controller, LinearController)
                 and hasattr(self.backend, "run_linear")):
-            r = self.backend.run_linear(controller, exc)
-            run = Run(self.sample_rate, r["y"], r["dac"], exc, r["current"])
+            try:
+                r = self.backend.run_linear(controller, exc, stop=stops)
+            except KeyboardInterrupt:  # without stop_on_signals: after the kernel's chunk
+                own.request("interrupted (Ctrl-C, KeyboardInterrupt)")
+                r = {"y": np.zeros((0, 4)), "dac": np.zeros((0, 2)), "current": np.zeros((0, 2))}
+            m = r["y"].shape[0]
+            run = Run(self.sample_rate, r["y"], r["dac"], exc[:m], r["current"])
+            if m < n:
+                run.aborted = True
+                run.reason = f"sample {m}: {stops.reason or 'stopped'}; outputs at 0 V"
         elif not (realtime or getattr(self.backend, "needs_realtime", False)):
-            run = self._run_per_sample(controller, n, exc)
+            gc_was = gc.isenabled()
+            gc.disable()  # a full collection can outlast a box's 100 ms watchdog
+            try:
+                run = self._run_per_sample(controller, n, exc, False, stops)
+            finally:
+                if gc_was:
+                    gc.enable()
         else:
-            run = self._run_paced(controller, n, exc, max_miss_rate)
+            run = self._run_paced(controller, n, exc, max_miss_rate, stops, own)
         run.recorded_at = started
         return self._saturation(run, max_saturation)
 
-    def _run_paced(self, controller, n, exc, max_miss_rate) -> Run:
-        """The per-sample loop on its own thread; Ctrl-C in the caller stops it."""
-        stop = threading.Event()
+    def _run_paced(self, controller, n, exc, max_miss_rate, stops, own) -> Run:
+        """The per-sample loop on its own thread. The caller waits on an event, not on
+        Thread.join (which a KeyboardInterrupt can leave marking a live thread finished,
+        CPython issue 90882): Ctrl-C in the caller becomes a stop request, and the
+        loop ramps to 0 V and returns the run."""
+        done = threading.Event()
         result = {}
 
         def target():
             gc_was = gc.isenabled()
             gc.disable()
             try:
-                result["run"] = self._run_per_sample(controller, n, exc, True, stop)
+                result["run"] = self._run_per_sample(controller, n, exc, True, stops)
             except BaseException as e:  # noqa: BLE001 - handed to the caller
                 result["error"] = e
             finally:
                 if gc_was:
                     gc.enable()
+                done.set()
 
         thread = threading.Thread(target=target, name="ebox-loop", daemon=True)
         thread.start()
-        try:
-            while thread.is_alive():
-                thread.join(0.05)
-        except KeyboardInterrupt:
-            stop.set()
-            thread.join()
+        while True:
+            try:
+                if done.wait(0.05):
+                    break
+            except KeyboardInterrupt:
+                own.request("interrupted (Ctrl-C, KeyboardInterrupt)")
         if "error" in result:
             raise result["error"]
         run = result["run"]
@@ -334,74 +401,107 @@ class EBox:
                  "working-counter errors": stats.get("wkc_errors", 0),
                  "counter gaps": stats.get("counter_gaps", 0)}
         bad = sum(parts.values())
-        t["miss_rate"] = bad / max(1, run.y.shape[0])
+        slots = run.y.shape[0] + t.get("skipped_cycles", 0)  # the cycles due, run or skipped
+        t["miss_rate"] = bad / max(1, slots)
         t["max_miss_rate"] = max_miss_rate
         t.update({f"bus_{k}": v for k, v in stats.items()})
         if t["miss_rate"] > max_miss_rate:
             run.valid = False
             what = ", ".join(f"{v} {k}" for k, v in parts.items() if v)
             run.reason = (run.reason + "; " if run.reason else "") + (
-                f"invalid: {bad} missed cycles of {run.y.shape[0]} ({t['miss_rate']:.2%}: {what}) "
+                f"invalid: {bad} missed cycles of {slots} ({t['miss_rate']:.2%}: {what}) "
                 f"exceed the bound {max_miss_rate:.2%}")
         return run
 
-    def _run_per_sample(self, controller, n, exc, realtime=False, stop=None) -> Run:
+    def _run_per_sample(self, controller, n, exc, realtime, stops) -> Run:
         fs = self.sample_rate
+        T = 1.0 / fs
         Y = np.full((n, 4), np.nan)
         U = np.zeros((n, 2))
         I = np.full((n, 2), np.nan)
         if hasattr(controller, "reset"):
             controller.reset(fs)
+        skip = getattr(controller, "skip", None)
         y = self.backend.start(n)
         aborted, ended, reason = False, False, ""
         starts = np.zeros(n) if realtime else None
         compute = np.zeros(n) if realtime else None
+        slots = np.zeros(n, dtype=np.int64) if realtime else None
+        gaps: list[list[int]] = []  # [sample after the gap, cycles missed]
+        n_gaps = 0
+        gap_after = 0  # cycles missed before the measurement the exchange returns
+        gap = 0  # cycles missed before this sample's measurement
+        last_sent = 0.0
+        y_prev = None
+        slot = 0
         t0 = time.perf_counter()
         u_last = np.zeros(2)
+        k = 0
         for k in range(n):
             if realtime:
-                _wait_until(t0 + k / fs)
+                late = time.perf_counter() - (t0 + slot * T)
+                if late > LATE * T:  # a stall: skip the slots it took, no catch-up burst
+                    slot += int(math.ceil(late / T - LATE))
+                wait_until(t0 + slot * T)
                 starts[k] = time.perf_counter()
-                if stop is not None and stop.is_set():
-                    self._ramp_down(u_last)
-                    aborted, reason = True, f"sample {k}: interrupted (Ctrl-C); outputs ramped to 0 V"
-                    break
+                slots[k] = slot
+            if stops():
+                self._ramp_down(u_last, realtime)
+                aborted, reason = True, f"sample {k}: {stops.reason}; outputs ramped to 0 V"
+                break
             Y[k] = y
             try:
+                if gap and skip is not None:  # y follows a gap: the controller steps over it
+                    skip(gap, y_prev, y, fs)
                 u = np.asarray(controller(y, fs), dtype=float) + exc[k]
                 if u.shape != (2,) or not np.all(np.isfinite(u)):
                     raise FloatingPointError(f"the controller returned {u!r}")
             except EndRun as end:  # the controller is done: a normal end
-                self._ramp_down(u_last)
+                self._ramp_down(u_last, realtime)
                 ended, reason = True, f"sample {k}: ended by the controller ({end})"
                 break
             except KeyboardInterrupt:
-                self._ramp_down(u_last)
-                aborted, reason = True, f"sample {k}: interrupted (Ctrl-C); outputs ramped to 0 V"
+                self._ramp_down(u_last, realtime)
+                aborted, reason = True, f"sample {k}: interrupted (Ctrl-C, KeyboardInterrupt); outputs ramped to 0 V"
                 break
             except Exception as exc_info:  # any fault of the controller: outputs to 0 V
-                self.backend.safe_stop()
+                self._ramp_down(u_last, realtime)
                 aborted = True
                 reason = f"sample {k}: controller {type(exc_info).__name__}: {exc_info}"
                 break
             if realtime:
                 compute[k] = time.perf_counter() - starts[k]
+            y_prev = y
             try:
+                if realtime:  # the frame goes out, the box samples: the measurement's time
+                    sent = time.perf_counter()
+                    missed = int(round((sent - last_sent) * fs)) - 1 if k else 0
+                    if missed > 0:  # the measurement now taken follows a gap
+                        gap_after, n_gaps = missed, n_gaps + 1
+                        if len(gaps) < MAX_GAPS_LISTED:
+                            gaps.append([k + 1, missed])
+                    last_sent = sent
                 U[k], I[k], y = self.backend.exchange(u)
             except KeyboardInterrupt:
-                self._ramp_down(u)
-                aborted, reason = True, f"sample {k}: interrupted (Ctrl-C); outputs ramped to 0 V"
+                self._ramp_down(u, realtime)
+                aborted, reason = True, f"sample {k}: interrupted (Ctrl-C, KeyboardInterrupt); outputs ramped to 0 V"
                 break
             except Exception as exc_info:  # the rig or the bus failed
-                self.backend.safe_stop()
+                self._ramp_down(u, realtime)
                 aborted = True
                 reason = f"sample {k}: backend {type(exc_info).__name__}: {exc_info}"
                 break
             u_last = u
+            slot += 1
+            gap, gap_after = gap_after, 0
         else:
             self.backend.safe_stop()
         if aborted or ended:
             Y, U, I, exc = Y[: k + 1], U[: k + 1], I[: k + 1], exc[: k + 1]
             U[k] = 0.0
-        timing = _timing(starts[: Y.shape[0]], compute[: Y.shape[0]], fs, t0) if realtime else {}
+        m = Y.shape[0]
+        timing = _timing(starts[:m], compute[:m], fs, t0, slots[:m]) if realtime else {}
+        if realtime:
+            timing["gaps"] = gaps
+            timing["gap_count"] = n_gaps
         return Run(fs, Y, U, exc, I, aborted, reason, timing)

@@ -1,0 +1,88 @@
+"""Stop requests: Ctrl-C (SIGINT) and SIGTERM become one request that every running
+loop obeys the same way as a fault: outputs ramped to 0 V at the cycle rate, the
+run kept and marked aborted with the reason.
+
+A signal is delivered to the main thread, while the loop may run on another
+(paced loops always do); raising KeyboardInterrupt there would leave the loop
+cycling, or interrupt it at an arbitrary point. :func:`stop_on_signals` installs
+handlers that only set :data:`STOP`; the loop polls it once a cycle. A third
+Ctrl-C while a stop is under way restores Python's own handler and raises
+KeyboardInterrupt (for a process that hangs elsewhere).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+
+__all__ = ["StopRequest", "STOP", "stop_on_signals", "exit_status"]
+
+SIGNAL_NAMES = {signal.SIGINT: "Ctrl-C (SIGINT)", signal.SIGTERM: "SIGTERM"}
+
+
+class StopRequest:
+    """A request to stop, with its reason; thread-safe, set once until cleared."""
+
+    def __init__(self):
+        self._event = threading.Event()
+        self._lock = threading.Lock()
+        self.reason = ""
+        self.signum: int | None = None
+
+    def request(self, reason: str, signum: int | None = None) -> None:
+        with self._lock:
+            if not self._event.is_set():
+                self.reason, self.signum = reason, signum
+                self._event.set()
+
+    def is_set(self) -> bool:
+        return self._event.is_set()
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return self._event.wait(timeout)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._event.clear()
+            self.reason, self.signum = "", None
+
+
+#: The process's stop request: signals are the process's, so is this. Every loop
+#: (:meth:`tmd.ebox.EBox.run`) obeys it; :func:`stop_on_signals` sets it.
+STOP = StopRequest()
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop: StopRequest = STOP):
+    """While inside, SIGINT and SIGTERM set `stop` instead of raising or ending the
+    process; the previous handlers come back on leaving. Outside the main thread
+    (where handlers cannot be installed) it does nothing but yield `stop`."""
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+    presses = {"n": 0}
+
+    def handler(signum, frame):
+        presses["n"] += 1
+        if signum == signal.SIGINT and presses["n"] >= 3:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+            raise KeyboardInterrupt
+        stop.request(f"interrupted by {SIGNAL_NAMES.get(signum, f'signal {signum}')}", signum)
+
+    stop.clear()
+    old = {s: signal.signal(s, handler) for s in SIGNAL_NAMES}
+    try:
+        yield stop
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def exit_status(stop: StopRequest = STOP, failed: bool = False) -> int:
+    """The exit status of a command that ran a loop: 128 + the signal's number after
+    a signal (the shell's convention: 130 for SIGINT, 143 for SIGTERM), 1 when the run
+    was aborted or is not valid, else 0."""
+    if stop.signum is not None:
+        return 128 + int(stop.signum)
+    return 1 if failed else 0
