@@ -368,6 +368,43 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
     return exit_status(failed=run.aborted or not run.valid)
 
 
+def _cmd_ebox_simulate(args: argparse.Namespace) -> int:
+    import signal
+    import time
+
+    from .ebox.softbox import Faults, SoftBox
+    from .virtual import VirtualRig
+
+    params = load_params(args.params)
+    try:
+        faults = Faults.parse(args.faults)
+    except ValueError as exc:
+        raise OSError(str(exc)) from None
+    if not (args.watchdog > 0):
+        raise OSError(f"--watchdog must be positive, got {args.watchdog!r} s")
+    box = SoftBox(VirtualRig(params, args.config, seed=args.seed), params, faults,
+                  watchdog=args.watchdog)
+    stopped = []
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda signum, frame: stopped.append(signum))
+    end = time.monotonic() + (args.seconds if args.seconds else float("inf"))
+
+    def ready():
+        print(f"software E/BOX on {args.ifname}: ready (watchdog {args.watchdog:g} s"
+              f"{', faults ' + args.faults if args.faults else ''})", flush=True)
+
+    try:
+        box.serve(args.ifname, stop=lambda: bool(stopped) or time.monotonic() > end, ready=ready)
+    except OSError as exc:
+        raise OSError(f"cannot serve EtherCAT on {args.ifname!r}: {exc} (root or CAP_NET_RAW "
+                      f"needed)") from None
+    st = box.stats
+    print(f"software E/BOX on {args.ifname}: {st['frames']} frames, {st['pd_frames']} with "
+          f"process data, {st['lost']} not answered (faults), {st['trips']} watchdog trips",
+          flush=True)
+    return 0
+
+
 def _open_rig(args, params, rig_kw: dict):
     """The rig `args` ask for: the virtual rig built with `rig_kw`, or the E/BOX (real or
     emulated over that rig). Returns the backend, its label, the file-name tag and the
@@ -771,6 +808,30 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0, help="seed of the emulated rig's noise")
     q.add_argument("--json", metavar="OUT", help="also write the report as JSON")
     q.set_defaults(func=_cmd_ebox_check)
+
+    q = esub.add_parser(
+        "simulate", help="a software E/BOX on a network interface, the virtual rig behind it",
+        description="Answer EtherCAT frames on IF as an E/BOX would (ESC registers, SII "
+        "EEPROM, AL states, CoE mailbox with the SDO objects, FMMUs, the ~100 ms watchdog), "
+        "with the virtual rig behind it: a real master (tmd ebox check --ifname, tmd "
+        "identify --rig ebox, tmd tune --rig ebox through SOEM) on the other end of the "
+        "link drives it unchanged. Use a veth pair, or a spare NIC cabled to the master's. "
+        "Needs root or CAP_NET_RAW. Runs until Ctrl-C or SIGTERM (or --seconds).")
+    q.add_argument("--ifname", required=True, metavar="IF", help="network interface to answer on")
+    q.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
+                   help=f"parameter directory (default: {DEFAULT_DIR})")
+    q.add_argument("--config", choices=["tmd", "pato", "payload"], default="tmd",
+                   help="the rig behind the box (default tmd)")
+    q.add_argument("--seed", type=int, default=0, help="seed of the rig's noise")
+    q.add_argument("--watchdog", type=float, default=0.1, metavar="S",
+                   help="the sync-manager watchdog [s] (0.1, as the box)")
+    q.add_argument("--seconds", type=float, help="stop after this long [s]")
+    q.add_argument("--faults", metavar="LIST",
+                   help="comma-separated faults for tests: lose:FROM:N (N process-data frames "
+                   "from the FROM-th after OP go unanswered), wkc:FROM:N (answered with a "
+                   "working counter one short), sdo-abort (the PDO assignment is aborted), "
+                   "refuse-map (the mapping's read is aborted)")
+    q.set_defaults(func=_cmd_ebox_simulate)
 
     p = sub.add_parser("view", help="open a recorded run in the Rerun viewer",
                        description="Open a run (its .h5 or .rrd) in the Rerun viewer: theta1, "
