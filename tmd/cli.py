@@ -384,6 +384,7 @@ def _cmd_ebox_simulate(args: argparse.Namespace) -> int:
         raise OSError(f"--watchdog must be positive, got {args.watchdog!r} s")
     box = SoftBox(VirtualRig(params, args.config, seed=args.seed), params, faults,
                   watchdog=args.watchdog)
+    box.on_state = lambda text: print(f"software E/BOX on {args.ifname}: {text}", flush=True)
     stopped = []
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, lambda signum, frame: stopped.append(signum))

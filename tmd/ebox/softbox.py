@@ -59,7 +59,7 @@ import numpy as np
 
 from .image import ADC_FULL_SCALE, DAC_FULL_SCALE, Inputs, pack_inputs, unpack_outputs
 from .protocol import (AL_SM_WATCHDOG, INIT, OP, PREOP, SAFEOP, SLAVE_NAME, STATE_ACK,
-                       STATE_ERROR, WATCHDOG)
+                       STATE_ERROR, WATCHDOG, state_text)
 
 __all__ = ["SoftBox", "Faults", "ETHERTYPE"]
 
@@ -189,6 +189,8 @@ class SoftBox:
         self._counter = 0
         self._rig_k = None
         self.stats = {"frames": 0, "pd_frames": 0, "lost": 0, "trips": 0}
+        self.on_state = None  # called with the state's text on every change of AL status
+        self._told = (self.al, self.al_code)
         m = self.mem
         m[REG_TYPE:REG_TYPE + 8] = bytes([0x11, 0x00, 0x00, 0x00, 8, 8, 8, 0x0F])
         struct.pack_into("<H", m, 0x0008, 0x0000)  # ESC features: no DC
@@ -431,6 +433,9 @@ class SoftBox:
             if not flags & 0x8000:
                 break
             pos = wkc_at + 2
+        if self.on_state is not None and (self.al, self.al_code) != self._told:
+            self._told = (self.al, self.al_code)
+            self.on_state(state_text(self.al, self.al_code))
         if pd:
             self.stats["pd_frames"] += 1
             if self.al == OP:

@@ -1,0 +1,380 @@
+"""Real SOEM (pysoem 1.1.13) against the software E/BOX, over a veth pair inside a
+private network namespace that each test makes and removes. Only raw EtherCAT frames
+cross the link (IPv6 is off in the namespace, no address is set).
+
+The tests assert function -- states, objects, runs saved, how each fault ends --
+never latency: the machines are shared, and SOEM busy-waits a core while it waits
+for a frame. The software box runs under SCHED_FIFO where it can (it blocks in
+recv, so it takes the CPU only to answer a frame); the master at normal priority.
+Without root (no namespaces, no raw sockets) they skip and say why.
+"""
+
+import ctypes
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import tmd
+from tmd import runs
+
+pytestmark = pytest.mark.long
+
+PY = sys.executable
+ROOT = Path(__file__).resolve().parents[1]
+PARAMS = tmd.load_params()
+
+
+def _why_not() -> str | None:
+    if os.geteuid() != 0:
+        return "needs root: network namespaces and raw sockets (CI runs as root)"
+    if shutil.which("ip") is None:
+        return "needs iproute2's ip"
+    try:
+        import pysoem  # noqa: F401
+    except ImportError:
+        return "needs pysoem (requirements.lock)"
+    return None
+
+
+class Link:
+    """A private namespace with a veth pair: the master's end and the box's end."""
+
+    def __init__(self):
+        self.ns = f"tmdsb-{uuid.uuid4().hex[:8]}"
+        self.master_if, self.box_if = "ecm0", "ecs0"
+        self.box = None
+
+    def ip(self, *args):
+        subprocess.run(["ip", *args], check=True, capture_output=True, timeout=30)
+
+    def __enter__(self):
+        self.ip("netns", "add", self.ns)
+        try:
+            subprocess.run(["ip", "netns", "exec", self.ns, "sysctl", "-qw",
+                            "net.ipv6.conf.all.disable_ipv6=1",
+                            "net.ipv6.conf.default.disable_ipv6=1"], check=True,
+                           capture_output=True, timeout=30)
+            self.ip("-n", self.ns, "link", "add", self.master_if, "type", "veth", "peer", "name",
+                    self.box_if)
+            for i in (self.master_if, self.box_if):
+                self.ip("-n", self.ns, "link", "set", i, "up")
+        except BaseException:
+            self.__exit__()
+            raise
+        return self
+
+    def __exit__(self, *exc):
+        self.stop_box()
+        subprocess.run(["ip", "netns", "del", self.ns], capture_output=True, timeout=30)
+
+    def run(self, *args, timeout=120, **kw):
+        """`python -m tmd ARGS` in the namespace."""
+        return subprocess.run(["ip", "netns", "exec", self.ns, PY, "-m", "tmd", *args],
+                              capture_output=True, text=True, timeout=timeout, cwd=ROOT, **kw)
+
+    def popen(self, *args):
+        return subprocess.Popen(["ip", "netns", "exec", self.ns, PY, "-m", "tmd", *args],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                                cwd=ROOT)
+
+    def start_box(self, *extra, watchdog=0.1):
+        rt = ["chrt", "-f", "10"] if shutil.which("chrt") else []
+        self.box = subprocess.Popen(
+            ["ip", "netns", "exec", self.ns, *rt, PY, "-m", "tmd", "ebox", "simulate",
+             "--ifname", self.box_if, "--watchdog", str(watchdog), "--seconds", "120", *extra],
+            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+        line = self.box.stdout.readline()  # "software E/BOX on ecs0: ready ..."
+        if "ready" not in line:
+            self.box.kill()
+            raise RuntimeError(f"the software box did not start: {line}{self.box.stderr.read()}")
+        return self.box
+
+    def wait_box(self, what: str, timeout=60.0):
+        """Read the box's lines until one says `what` (a state: "OP")."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            line = self.box.stdout.readline()
+            if not line:
+                break
+            if line.rstrip().endswith(": " + what):
+                return
+        raise AssertionError(f"the software box never said {what!r}")
+
+    def stop_box(self):
+        if self.box is not None and self.box.poll() is None:
+            self.box.send_signal(signal.SIGTERM)
+            try:
+                self.box.wait(10)
+            except subprocess.TimeoutExpired:
+                self.box.kill()
+                self.box.wait()
+        self.box = None
+
+
+@pytest.fixture
+def link():
+    why = _why_not()
+    if why:
+        pytest.skip(why)
+    try:
+        with Link() as ln:
+            yield ln
+    except subprocess.CalledProcessError as exc:
+        pytest.skip(f"cannot make a network namespace with a veth pair here: "
+                    f"{exc.stderr.decode(errors='replace').strip()}")
+
+
+def _only_run(folder: Path):
+    (h5,) = sorted(folder.glob("*.h5"))
+    return runs.load_run(h5)
+
+
+def _ends_aborted(proc, folder, why):
+    """A fault's end: non-zero exit, a saved run marked aborted with the reason, 0 V
+    last commanded."""
+    assert proc.returncode not in (0, 2), proc.stdout + proc.stderr
+    rec = _only_run(folder)
+    assert rec.run.aborted and why in rec.run.reason, rec.run.reason
+    assert rec.run.dac[-1].tolist() == [0.0, 0.0]
+    return rec
+
+
+# ------------------------------------------------------------- function
+
+
+def test_ebox_check_through_soem(link, tmp_path):
+    link.start_box()
+    out = tmp_path / "check.json"
+    p = link.run("ebox", "check", "--ifname", link.master_if, "--seconds", "0.5", "--json",
+                 str(out))
+    assert p.returncode in (0, 1), p.stderr  # 1: the timing missed its bound (a busy machine)
+    doc = json.loads(out.read_text())
+    assert doc["slaves"][0]["name"] == "E/BOX" and doc["slaves"][0]["software"] == "2.1"
+    assert doc["slaves"][0]["settings"] == {"adc_sum": [1, 1], "encoder_mode": 0, "read": True}
+    assert doc["timing"]["cycles"] == 1024 and not doc["aborted"]
+    link.stop_box()
+
+
+def test_identify_frf_through_soem(link, tmp_path):
+    link.start_box()
+    out = tmp_path / "frf.json"
+    p = link.run("identify", "frf", "--rig", "ebox", "--ifname", link.master_if, "--duration",
+                 "3", "--resolution", "2", "--runs", str(tmp_path), "--no-rrd", "--json",
+                 str(out))
+    assert p.returncode in (0, 1), p.stderr
+    doc = json.loads(out.read_text())
+    rec = _only_run(tmp_path)
+    assert rec.backend == f"ebox:{link.master_if}" and not rec.run.aborted, rec.run.reason
+    assert rec.run.y.shape[0] == 3 * int(PARAMS.ebox.sample_rate)
+    assert len(doc["f_hz"]) == 513 and doc["aborted"] is False
+    # the virtual rig behind the box moved: the payload's encoder saw the noise
+    assert np.std(rec.run.y[:, 0]) > 0
+
+
+def test_tune_through_soem_at_33_hz(link, tmp_path):
+    link.start_box()
+    out = tmp_path / "tune.json"
+    p = link.run("tune", "--rig", "ebox", "--ifname", link.master_if, "--freq", "33",
+                 "--iterations", "1", "--window", "0.35", "--settle-max", "0.2",
+                 "--max-seconds", "20", "--runs", str(tmp_path), "--no-rrd", "--json", str(out),
+                 timeout=180)
+    assert p.returncode in (0, 1), p.stderr
+    doc = json.loads(out.read_text())
+    rec = _only_run(tmp_path)
+    assert rec.backend == f"ebox:{link.master_if}" and not rec.run.aborted, rec.run.reason
+    assert len(doc["experiments"]) >= 3 and np.isfinite(doc["J"])
+
+
+# ------------------------------------------------------------- faults
+
+
+def test_lost_frames_through_soem(link, tmp_path):
+    link.start_box("--faults", "lose:300:40")
+    p = link.run("identify", "frf", "--rig", "ebox", "--ifname", link.master_if, "--duration",
+                 "3", "--resolution", "2", "--runs", str(tmp_path), "--no-rrd", "--json",
+                 str(tmp_path / "o.json"))
+    rec = _ends_aborted(p, tmp_path, "without a good exchange")
+    assert rec.run.timing["bus_lost_frames"] >= 10
+
+
+def test_working_counter_errors_through_soem(link, tmp_path):
+    link.start_box("--faults", "wkc:300:40")
+    p = link.run("identify", "frf", "--rig", "ebox", "--ifname", link.master_if, "--duration",
+                 "3", "--resolution", "2", "--runs", str(tmp_path), "--no-rrd", "--json",
+                 str(tmp_path / "o.json"))
+    rec = _ends_aborted(p, tmp_path, "without a good exchange")
+    assert rec.run.timing["bus_wkc_errors"] >= 10
+
+
+def test_a_master_stalled_past_the_watchdog(link, tmp_path):
+    link.start_box()
+    proc = link.popen("identify", "frf", "--rig", "ebox", "--ifname", link.master_if,
+                      "--duration", "6", "--resolution", "2", "--runs", str(tmp_path),
+                      "--no-rrd", "--json", str(tmp_path / "o.json"))
+    link.wait_box("OP")
+    time.sleep(1.0)  # cycling in the run (6 s)
+    py = _child_python(proc.pid)
+    os.kill(py, signal.SIGSTOP)
+    time.sleep(0.4)  # four times the box's watchdog
+    os.kill(py, signal.SIGCONT)
+    proc.stdout_text, err = proc.communicate(timeout=60)
+    proc.stdout = proc.stdout_text
+    proc.stderr = err
+    rec = _ends_aborted(proc, tmp_path, "left OP")
+    assert "SAFE-OP+ERROR" in rec.run.reason and "0x001B" in rec.run.reason
+
+
+def test_the_box_ended_mid_run(link, tmp_path):
+    box = link.start_box()
+    proc = link.popen("identify", "frf", "--rig", "ebox", "--ifname", link.master_if,
+                      "--duration", "6", "--resolution", "2", "--runs", str(tmp_path),
+                      "--no-rrd", "--json", str(tmp_path / "o.json"))
+    link.wait_box("OP")
+    time.sleep(1.0)
+    box.kill()  # the box's process ends
+    box.wait()
+    out, err = proc.communicate(timeout=60)
+    proc.stdout, proc.stderr = out, err
+    _ends_aborted(proc, tmp_path, "without a good exchange")
+
+
+@pytest.mark.parametrize("fault, message", [
+    ("sdo-abort", "cannot assign PDO 0x1600 to 0x1C12:01"),
+    ("refuse-map", "mapping the process data failed: SDO 0x1C12:00 aborted"),
+])
+def test_bring_up_faults_are_one_clear_line(link, tmp_path, fault, message):
+    """The box refuses the PDO assignment or the mapping: no run starts (nothing is
+    commanded); one line says why, exit 2, and the box is left in INIT."""
+    link.start_box("--faults", fault)
+    p = link.run("identify", "frf", "--rig", "ebox", "--ifname", link.master_if, "--duration",
+                 "3", "--resolution", "2", "--runs", str(tmp_path), "--no-rrd", "--json",
+                 str(tmp_path / "o.json"))
+    err = p.stderr.strip().splitlines()
+    assert p.returncode == 2 and len(err) == 1 and message in err[0], p.stderr
+    assert not list(tmp_path.glob("*.h5"))
+
+
+def _child_python(pid: int) -> int:
+    """The python under `ip netns exec` (it execs, so usually `pid` itself)."""
+    for _ in range(100):
+        try:
+            exe = os.readlink(f"/proc/{pid}/exe")
+        except OSError:
+            exe = ""
+        if "python" in exe:
+            return pid
+        children = Path(f"/proc/{pid}/task/{pid}/children").read_text().split()
+        if children:
+            pid = int(children[0])
+            continue
+        time.sleep(0.05)
+    return pid
+
+
+# ------------------------------------------------------------- the stand-ins follow SOEM
+
+
+_libc = ctypes.CDLL(None, use_errno=True)
+CLONE_NEWNET = 0x40000000
+
+
+class _InNamespace:
+    """Run this thread in the namespace while inside (sockets opened there stay there)."""
+
+    def __init__(self, ns):
+        self.ns = ns
+
+    def __enter__(self):
+        self._home = os.open("/proc/self/ns/net", os.O_RDONLY)
+        fd = os.open(f"/run/netns/{self.ns}", os.O_RDONLY)
+        try:
+            if _libc.setns(fd, CLONE_NEWNET) != 0:
+                raise OSError(ctypes.get_errno(), "setns")
+        finally:
+            os.close(fd)
+
+    def __exit__(self, *exc):
+        _libc.setns(self._home, CLONE_NEWNET)
+        os.close(self._home)
+
+
+def _observe(m, sdo_error):
+    """What the backend relies on, through a pysoem-shaped master `m` (opened)."""
+    from tmd import ethercat as ec
+
+    seen = {}
+    seen["slaves"] = m.config_init()
+    s = m.slaves[0]
+    seen["name"] = s.name
+    seen["preop"] = m.state_check(ec.PREOP, 2_000_000)
+    seen["input_before_map"] = len(s.input)
+    try:
+        s.sdo_read(0x5555, 0)
+        seen["missing"] = "no error"
+    except sdo_error as exc:
+        seen["missing"] = hex(exc.abort_code)
+    s.sdo_write(0x1C12, 1, (0x1600).to_bytes(2, "little"))
+    s.sdo_write(0x1C13, 1, (0x1A00).to_bytes(2, "little"))
+    m.config_map()
+    seen["sizes"] = (len(s.output), len(s.input), m.expected_wkc)
+    seen["safeop"] = m.state_check(ec.SAFEOP, 2_000_000)
+    for _ in range(5):
+        m.send_processdata()
+        m.receive_processdata(2000)
+    m.state = ec.OP
+    m.write_state()
+    for _ in range(200):
+        m.send_processdata()
+        m.receive_processdata(2000)
+        if m.state_check(ec.OP, 1000) == ec.OP:
+            break
+    m.send_processdata()
+    seen["op_wkc"] = m.receive_processdata(2000)  # a frame in OP
+    time.sleep(0.3)  # no frames: the watchdog trips
+    seen["read_state_after_trip"] = m.read_state()
+    seen["slave_state_after_trip"] = s.state
+    seen["al_status_after_trip"] = hex(s.al_status)
+    seen["state_check_after_trip"] = m.state_check(ec.OP, 10_000)
+    seen["master_state_after_check"] = m.state
+    m.state = ec.INIT | ec.STATE_ACK
+    m.write_state()
+    seen["init_after_ack"] = m.state_check(ec.INIT, 2_000_000)
+    m.close()
+    return seen
+
+
+def test_the_emulator_and_the_stand_in_follow_real_soem(link):
+    """The list from the issue: read_state/state_check values, master.state with the
+    error bit, al_status after a trip, SdoError for a missing object, the input
+    before mapping. Each fake must give what SOEM gives on the software box."""
+    import pysoem
+
+    from tmd import ethercat as ec
+    from tmd.virtual import VirtualRig
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_ethercat import FakeMaster, SdoError
+
+    link.start_box()
+    with _InNamespace(link.ns):
+        real_m = pysoem.Master()
+        real_m.open(link.master_if)
+    real = _observe(real_m, pysoem.SdoError)
+    link.stop_box()
+    emu = ec.EmulatedMaster(VirtualRig(PARAMS, "tmd", seed=0), PARAMS)
+    emulated = _observe(emu, ec.EmulatedSdoError)
+    fake = FakeMaster()
+    fake.open("fake0")
+    stand_in = _observe(fake, SdoError)
+    for name, seen in (("emulator", emulated), ("stand-in", stand_in)):
+        diff = {k: (real[k], seen.get(k)) for k in real if seen.get(k) != real[k]}
+        assert not diff, f"{name} differs from SOEM: {diff}"
