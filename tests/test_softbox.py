@@ -110,6 +110,10 @@ class Link:
         raise AssertionError(f"the software box never said {what!r}")
 
     def stop_box(self):
+        if self.box is not None and self.box.poll() is not None:
+            err = self.box.stderr.read()
+            assert self.box.returncode in (0, -9) and not err.strip(), \
+                f"the software box failed ({self.box.returncode}): {err}"
         if self.box is not None and self.box.poll() is None:
             self.box.send_signal(signal.SIGTERM)
             try:
@@ -120,17 +124,44 @@ class Link:
         self.box = None
 
 
-@pytest.fixture
-def link():
+def _make_link():
     why = _why_not()
     if why:
         pytest.skip(why)
     try:
-        with Link() as ln:
-            yield ln
+        return Link().__enter__()
     except subprocess.CalledProcessError as exc:
         pytest.skip(f"cannot make a network namespace with a veth pair here: "
                     f"{exc.stderr.decode(errors='replace').strip()}")
+
+
+@pytest.fixture
+def link():
+    ln = _make_link()
+    try:
+        yield ln
+    finally:
+        ln.__exit__()
+
+
+@pytest.fixture(scope="module")
+def box_link():
+    """One namespace and one software box (no faults) for the tests of function."""
+    ln = _make_link()
+    try:
+        ln.start_box()
+        yield ln
+    finally:
+        ln.__exit__()
+
+
+def _tmd(link, *args):
+    """`tmd ARGS` in this process, its sockets opened in the link's namespace (saves a
+    Python start-up per test); returns the exit status."""
+    from tmd import cli
+
+    with _InNamespace(link.ns):
+        return cli.main(list(args))
 
 
 def _only_run(folder: Path):
@@ -138,59 +169,56 @@ def _only_run(folder: Path):
     return runs.load_run(h5)
 
 
-def _ends_aborted(proc, folder, why):
+def _ends_aborted(code, folder, why):
     """A fault's end: non-zero exit, a saved run marked aborted with the reason, 0 V
     last commanded."""
-    assert proc.returncode not in (0, 2), proc.stdout + proc.stderr
+    assert code not in (0, 2), code
     rec = _only_run(folder)
     assert rec.run.aborted and why in rec.run.reason, rec.run.reason
     assert rec.run.dac[-1].tolist() == [0.0, 0.0]
     return rec
 
 
+def _frf(link, folder, duration="3"):
+    return ("identify", "frf", "--rig", "ebox", "--ifname", link.master_if, "--duration",
+            duration, "--resolution", "2", "--runs", str(folder), "--no-rrd", "--json",
+            str(folder / "o.json"))
+
+
 # ------------------------------------------------------------- function
 
 
-def test_ebox_check_through_soem(link, tmp_path):
-    link.start_box()
+def test_ebox_check_through_soem(box_link, tmp_path):
     out = tmp_path / "check.json"
-    p = link.run("ebox", "check", "--ifname", link.master_if, "--seconds", "0.5", "--json",
-                 str(out))
-    assert p.returncode in (0, 1), p.stderr  # 1: the timing missed its bound (a busy machine)
+    code = _tmd(box_link, "ebox", "check", "--ifname", box_link.master_if, "--seconds", "0.5",
+                "--json", str(out))
+    assert code in (0, 1)  # 1: the timing missed its bound (a busy machine)
     doc = json.loads(out.read_text())
     assert doc["slaves"][0]["name"] == "E/BOX" and doc["slaves"][0]["software"] == "2.1"
     assert doc["slaves"][0]["settings"] == {"adc_sum": [1, 1], "encoder_mode": 0, "read": True}
     assert doc["timing"]["cycles"] == 1024 and not doc["aborted"]
-    link.stop_box()
 
 
-def test_identify_frf_through_soem(link, tmp_path):
-    link.start_box()
-    out = tmp_path / "frf.json"
-    p = link.run("identify", "frf", "--rig", "ebox", "--ifname", link.master_if, "--duration",
-                 "3", "--resolution", "2", "--runs", str(tmp_path), "--no-rrd", "--json",
-                 str(out))
-    assert p.returncode in (0, 1), p.stderr
-    doc = json.loads(out.read_text())
+def test_identify_frf_through_soem(box_link, tmp_path):
+    code = _tmd(box_link, *_frf(box_link, tmp_path))
+    assert code in (0, 1)
+    doc = json.loads((tmp_path / "o.json").read_text())
     rec = _only_run(tmp_path)
-    assert rec.backend == f"ebox:{link.master_if}" and not rec.run.aborted, rec.run.reason
+    assert rec.backend == f"ebox:{box_link.master_if}" and not rec.run.aborted, rec.run.reason
     assert rec.run.y.shape[0] == 3 * int(PARAMS.ebox.sample_rate)
     assert len(doc["f_hz"]) == 513 and doc["aborted"] is False
-    # the virtual rig behind the box moved: the payload's encoder saw the noise
-    assert np.std(rec.run.y[:, 0]) > 0
+    assert np.std(rec.run.y[:, 0]) > 0  # the rig behind the box moved under the noise
 
 
-def test_tune_through_soem_at_33_hz(link, tmp_path):
-    link.start_box()
+def test_tune_through_soem_at_33_hz(box_link, tmp_path):
     out = tmp_path / "tune.json"
-    p = link.run("tune", "--rig", "ebox", "--ifname", link.master_if, "--freq", "33",
-                 "--iterations", "1", "--window", "0.35", "--settle-max", "0.2",
-                 "--max-seconds", "20", "--runs", str(tmp_path), "--no-rrd", "--json", str(out),
-                 timeout=180)
-    assert p.returncode in (0, 1), p.stderr
+    code = _tmd(box_link, "tune", "--rig", "ebox", "--ifname", box_link.master_if, "--freq", "33",
+                "--iterations", "1", "--window", "0.35", "--settle-max", "0.2",
+                "--max-seconds", "20", "--runs", str(tmp_path), "--no-rrd", "--json", str(out))
+    assert code in (0, 1)
     doc = json.loads(out.read_text())
     rec = _only_run(tmp_path)
-    assert rec.backend == f"ebox:{link.master_if}" and not rec.run.aborted, rec.run.reason
+    assert rec.backend == f"ebox:{box_link.master_if}" and not rec.run.aborted, rec.run.reason
     assert len(doc["experiments"]) >= 3 and np.isfinite(doc["J"])
 
 
@@ -199,67 +227,61 @@ def test_tune_through_soem_at_33_hz(link, tmp_path):
 
 def test_lost_frames_through_soem(link, tmp_path):
     link.start_box("--faults", "lose:300:40")
-    p = link.run("identify", "frf", "--rig", "ebox", "--ifname", link.master_if, "--duration",
-                 "3", "--resolution", "2", "--runs", str(tmp_path), "--no-rrd", "--json",
-                 str(tmp_path / "o.json"))
-    rec = _ends_aborted(p, tmp_path, "without a good exchange")
+    rec = _ends_aborted(_tmd(link, *_frf(link, tmp_path)), tmp_path, "without a good exchange")
     assert rec.run.timing["bus_lost_frames"] >= 10
 
 
 def test_working_counter_errors_through_soem(link, tmp_path):
     link.start_box("--faults", "wkc:300:40")
-    p = link.run("identify", "frf", "--rig", "ebox", "--ifname", link.master_if, "--duration",
-                 "3", "--resolution", "2", "--runs", str(tmp_path), "--no-rrd", "--json",
-                 str(tmp_path / "o.json"))
-    rec = _ends_aborted(p, tmp_path, "without a good exchange")
+    rec = _ends_aborted(_tmd(link, *_frf(link, tmp_path)), tmp_path, "without a good exchange")
     assert rec.run.timing["bus_wkc_errors"] >= 10
 
 
 def test_a_master_stalled_past_the_watchdog(link, tmp_path):
+    """The master's process stopped (SIGSTOP) for four watchdog periods: the box drops to
+    SAFE-OP+ERROR; the driver sees it on the next frame and ends the run."""
     link.start_box()
-    proc = link.popen("identify", "frf", "--rig", "ebox", "--ifname", link.master_if,
-                      "--duration", "6", "--resolution", "2", "--runs", str(tmp_path),
-                      "--no-rrd", "--json", str(tmp_path / "o.json"))
+    proc = link.popen(*_frf(link, tmp_path, "6"))
     link.wait_box("OP")
-    time.sleep(1.0)  # cycling in the run (6 s)
+    time.sleep(1.0)  # cycling in the run
     py = _child_python(proc.pid)
     os.kill(py, signal.SIGSTOP)
-    time.sleep(0.4)  # four times the box's watchdog
+    time.sleep(0.4)
     os.kill(py, signal.SIGCONT)
-    proc.stdout_text, err = proc.communicate(timeout=60)
-    proc.stdout = proc.stdout_text
-    proc.stderr = err
-    rec = _ends_aborted(proc, tmp_path, "left OP")
+    proc.communicate(timeout=60)
+    rec = _ends_aborted(proc.returncode, tmp_path, "left OP")
     assert "SAFE-OP+ERROR" in rec.run.reason and "0x001B" in rec.run.reason
 
 
 def test_the_box_ended_mid_run(link, tmp_path):
+    import threading
+
     box = link.start_box()
-    proc = link.popen("identify", "frf", "--rig", "ebox", "--ifname", link.master_if,
-                      "--duration", "6", "--resolution", "2", "--runs", str(tmp_path),
-                      "--no-rrd", "--json", str(tmp_path / "o.json"))
-    link.wait_box("OP")
-    time.sleep(1.0)
-    box.kill()  # the box's process ends
+
+    def kill_when_cycling():
+        link.wait_box("OP")
+        time.sleep(1.0)
+        box.kill()  # the box's process ends
+
+    t = threading.Thread(target=kill_when_cycling, daemon=True)
+    t.start()
+    code = _tmd(link, *_frf(link, tmp_path, "6"))
+    t.join()
     box.wait()
-    out, err = proc.communicate(timeout=60)
-    proc.stdout, proc.stderr = out, err
-    _ends_aborted(proc, tmp_path, "without a good exchange")
+    _ends_aborted(code, tmp_path, "without a good exchange")
 
 
 @pytest.mark.parametrize("fault, message", [
     ("sdo-abort", "cannot assign PDO 0x1600 to 0x1C12:01"),
     ("refuse-map", "mapping the process data failed: SDO 0x1C12:00 aborted"),
 ])
-def test_bring_up_faults_are_one_clear_line(link, tmp_path, fault, message):
+def test_bring_up_faults_are_one_clear_line(link, tmp_path, capsys, fault, message):
     """The box refuses the PDO assignment or the mapping: no run starts (nothing is
-    commanded); one line says why, exit 2, and the box is left in INIT."""
+    commanded); one line says why, exit 2."""
     link.start_box("--faults", fault)
-    p = link.run("identify", "frf", "--rig", "ebox", "--ifname", link.master_if, "--duration",
-                 "3", "--resolution", "2", "--runs", str(tmp_path), "--no-rrd", "--json",
-                 str(tmp_path / "o.json"))
-    err = p.stderr.strip().splitlines()
-    assert p.returncode == 2 and len(err) == 1 and message in err[0], p.stderr
+    code = _tmd(link, *_frf(link, tmp_path))
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and message in err[0], err
     assert not list(tmp_path.glob("*.h5"))
 
 
@@ -352,7 +374,7 @@ def _observe(m, sdo_error):
     return seen
 
 
-def test_the_emulator_and_the_stand_in_follow_real_soem(link):
+def test_the_emulator_and_the_stand_in_follow_real_soem(box_link):
     """The list from the issue: read_state/state_check values, master.state with the
     error bit, al_status after a trip, SdoError for a missing object, the input
     before mapping. Each fake must give what SOEM gives on the software box."""
@@ -364,12 +386,10 @@ def test_the_emulator_and_the_stand_in_follow_real_soem(link):
     sys.path.insert(0, str(Path(__file__).parent))
     from test_ethercat import FakeMaster, SdoError
 
-    link.start_box()
-    with _InNamespace(link.ns):
+    with _InNamespace(box_link.ns):
         real_m = pysoem.Master()
-        real_m.open(link.master_if)
+        real_m.open(box_link.master_if)
     real = _observe(real_m, pysoem.SdoError)
-    link.stop_box()
     emu = ec.EmulatedMaster(VirtualRig(PARAMS, "tmd", seed=0), PARAMS)
     emulated = _observe(emu, ec.EmulatedSdoError)
     fake = FakeMaster()

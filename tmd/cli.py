@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -11,6 +12,7 @@ from . import __version__
 from ._io import atomic_write, plain
 from .modes import SETUPS, modes, setup_system
 from .params import DEFAULT_DIR, ParamsError, load_params
+from .ebox import EtherCATBackend, EtherCATError
 from .ebox.stop import exit_status, stop_on_signals
 from .study import CRITERIA
 
@@ -139,8 +141,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and v > 0):
             raise tuning.TuningError(f"--{name.replace('_', '-')} must be positive, got {v!r}")
-    limit = min(params.ebox.dac_range, params.rig.current_limit / params.actuators.ampl)
-    disturbance = 0.5 * limit if args.disturbance is None else args.disturbance
+    disturbance = 0.5 * params.drive_limit_V if args.disturbance is None else args.disturbance
     start = None
     if args.start is not None:
         if not all(math.isfinite(v) for v in args.start):
@@ -196,7 +197,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                 window=args.window, settle_max=args.settle_max, max_seconds=args.max_seconds,
                 realtime=args.realtime, d2=d2,
                 observer=None if log is None else log.experiment)
-            with stop_on_signals(), experiment:  # a signal: the run ramps down, kept aborted
+            with stop_on_signals(), _closed_after(backend), experiment:  # a signal: ramped, kept
                 off = experiment.controller_off()
                 res = tuning.tune(experiment, safety, method=args.method, start=start,
                                   iterations=args.iterations, progress=progress,
@@ -326,6 +327,10 @@ def _ebox_backend(args, params, rig=None):
     else:
         master = ethercat.open_master(args.ifname)
     backend = ethercat.EtherCATBackend(master, params, recover=getattr(args, "recover", False))
+    if getattr(args, "rt", False):
+        from .ebox.loop import RealTime
+
+        backend.rt = RealTime(priority=args.rt_priority, cpu=args.rt_cpu)
     backend.connect()  # closes the master itself when it fails
     atexit.register(backend._close, quiet=True)
     return backend
@@ -406,6 +411,21 @@ def _cmd_ebox_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+@contextlib.contextmanager
+def _closed_after(backend):
+    """An E/BOX backend is closed (the box stepped down to INIT, the keep-alive ended)
+    when the experiment is done, not only when the process exits; a box that does not
+    step down is a warning, the run is kept."""
+    try:
+        yield backend
+    finally:
+        if isinstance(backend, EtherCATBackend):
+            try:
+                backend.close()
+            except EtherCATError as exc:
+                print(f"tmd: warning: {exc}", file=sys.stderr)
+
+
 def _open_rig(args, params, rig_kw: dict):
     """The rig `args` ask for: the virtual rig built with `rig_kw`, or the E/BOX (real or
     emulated over that rig). Returns the backend, its label, the file-name tag and the
@@ -469,9 +489,10 @@ def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
                             f"{args.max_saturation:g}")
     with stop_on_signals():  # Ctrl-C and SIGTERM: the run ramps to 0 V and is kept, aborted
         backend, label, where, nonideal = _open_rig(args, params, rig_kw)
-        run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
-                                                    max_saturation=args.max_saturation,
-                                                    **kwargs)
+        with _closed_after(backend):
+            run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
+                                                        max_saturation=args.max_saturation,
+                                                        **kwargs)
     experiment["rig"] = rig_kw
     path = _save(args, params, name, where, run, experiment=experiment, controller=controller,
                  label=label, nonideal=nonideal)
@@ -655,6 +676,13 @@ def build_parser() -> argparse.ArgumentParser:
     rig_options.add_argument("--recover", action="store_true",
                              help="--rig ebox: when the box leaves OP, acknowledge and bring it back "
                              "(default: stop the run with 0 V on the outputs)")
+    rig_options.add_argument("--rt", action="store_true",
+                   help="--rig ebox: run the cycle thread under SCHED_FIFO (root or "
+                   "CAP_SYS_NICE), as SOEM's ebox example does")
+    rig_options.add_argument("--rt-priority", type=int, default=40, metavar="P",
+                   help="SCHED_FIFO priority with --rt (40; keep below 50)")
+    rig_options.add_argument("--rt-cpu", type=int, metavar="N",
+                   help="with --rt, pin the cycle thread to CPU N (one kept free: isolcpus=)")
     rig_options.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
                              help=f"parameter directory (default: {DEFAULT_DIR})")
     rig_options.add_argument("--seed", type=int, default=0,
@@ -801,6 +829,13 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--emulate", action="store_true", help="check against the emulated E/BOX")
     q.add_argument("--recover", action="store_true",
                    help="when the box leaves OP, acknowledge and bring it back")
+    q.add_argument("--rt", action="store_true",
+                   help="run the cycle thread under SCHED_FIFO (root or "
+                   "CAP_SYS_NICE), as SOEM's ebox example does")
+    q.add_argument("--rt-priority", type=int, default=40, metavar="P",
+                   help="SCHED_FIFO priority with --rt (40; keep below 50)")
+    q.add_argument("--rt-cpu", type=int, metavar="N",
+                   help="with --rt, pin the cycle thread to CPU N (one kept free: isolcpus=)")
     q.add_argument("--seconds", type=float, default=1.0, help="how long to read (1 s)")
     q.add_argument("--max-miss-rate", type=float, default=1e-3,
                    help="share of missed cycles beyond which the loop is not valid (0.001)")

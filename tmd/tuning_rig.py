@@ -410,13 +410,13 @@ class RigExperiment:
         differentiated counts would bias the criteria (the D2 term and the
         velocity share the same quantization noise).
         """
-        a, fs = self.params.actuators, self.sample_rate
+        fs = self.sample_rate
         th1, th2, ush, u2, dac1, exc, phase = buf.T
         w = float(np.mean(np.gradient(np.unwrap(phase), 1.0 / fs)))  # angular frequency
         crit = phasor_criteria(self.params, w, _phasor(th1, phase), _phasor(th2, phase),
                                _phasor(u2, phase), _phasor(ush, phase), _phasor(exc, phase),
                                delay=self.delay, d2=self.d2)
-        limit = 0.999 * min(self.params.ebox.dac_range, self.params.rig.current_limit / a.ampl)
+        limit = 0.999 * self.params.drive_limit_V
         at_limit = float(np.mean((np.abs(dac1) >= limit) | (np.abs(u2) >= limit)))
         J = float(crit[self.key]) if crit["p_in"] > 0 else math.nan
         return Measurement(req.point, J, float(np.sqrt(np.mean(th1 * th1))),

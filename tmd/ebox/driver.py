@@ -35,6 +35,9 @@ class _PysoemMaster:
     def __init__(self, pysoem, ifname):
         self._p = pysoem
         self._m = pysoem.Master()
+        # SOEM busy-waits for a frame up to the receive timeout: without the GIL, so that
+        # the caller's thread (waiting on the run, tuning) and the keep-alive go on
+        self._m.always_release_gil = True
         self._m.open(ifname)
         self.ifname = ifname
 
@@ -463,10 +466,8 @@ class EtherCATBackend:
         if not self._running:
             raise EtherCATError("exchange() outside a run: start() takes the bus from the "
                                 "keep-alive first")
-        dac = np.clip(np.asarray(u, dtype=float), -self.params.ebox.dac_range,
-                      self.params.ebox.dac_range)
-        limit = self.params.rig.current_limit / self.params.actuators.ampl
-        dac = np.clip(dac, -limit, limit)  # the amplifier's current limit, enforced here too
+        limit = self.params.drive_limit_V  # the DAC's range and the amplifier's current limit
+        dac = np.clip(np.asarray(u, dtype=float), -limit, limit)  # enforced here too
         counts = dac_counts(dac, self.params.ebox.dac_range)
         self.slave.output = pack_outputs(dac, self.params.ebox.dac_range)
         y = self._cycle()

@@ -19,6 +19,8 @@ from __future__ import annotations
 import dataclasses
 import gc
 import math
+import os
+import sys
 import threading
 import time
 
@@ -166,6 +168,35 @@ def wait_until(deadline: float) -> None:
 
 
 _wait_until = wait_until
+
+
+@dataclasses.dataclass(frozen=True)
+class RealTime:
+    """Real-time settings of a paced loop's thread, as SOEM's ``ebox.c`` takes them:
+    SCHED_FIFO at `priority` (its cyclic thread runs at 40; keep below 50, above it
+    the kernel's network threads starve) and, optionally, pinned to one CPU (best one
+    kept free of other work: ``isolcpus=``)."""
+
+    priority: int = 40
+    cpu: int | None = None
+
+
+def apply_realtime(rt: RealTime) -> str:
+    """Put the calling thread under `rt`; returns what was done, or why not (no
+    rights: root or CAP_SYS_NICE)."""
+    done = []
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(rt.priority))
+        done.append(f"SCHED_FIFO {rt.priority}")
+    except (OSError, AttributeError) as exc:
+        done.append(f"SCHED_FIFO refused ({exc})")
+    if rt.cpu is not None:
+        try:
+            os.sched_setaffinity(0, {rt.cpu})
+            done.append(f"CPU {rt.cpu}")
+        except (OSError, AttributeError) as exc:
+            done.append(f"CPU {rt.cpu} refused ({exc})")
+    return ", ".join(done)
 
 
 class _Stops:
@@ -371,11 +402,16 @@ class EBox:
         done = threading.Event()
         result = {}
 
+        rt = getattr(self.backend, "rt", None)
+
         def target():
             gc_was = gc.isenabled()
             gc.disable()
             try:
+                rt_state = apply_realtime(rt) if rt is not None else None
                 result["run"] = self._run_per_sample(controller, n, exc, True, stops)
+                if rt_state is not None:
+                    result["run"].timing["rt"] = rt_state
             except BaseException as e:  # noqa: BLE001 - handed to the caller
                 result["error"] = e
             finally:
@@ -384,13 +420,20 @@ class EBox:
                 done.set()
 
         thread = threading.Thread(target=target, name="ebox-loop", daemon=True)
+        # another Python thread (a tuner) holds the GIL for up to the switch interval at a
+        # time, 5 ms by default: ten periods; the loop asks for it back sooner
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch, 0.2 / self.sample_rate))
         thread.start()
-        while True:
-            try:
-                if done.wait(0.05):
-                    break
-            except KeyboardInterrupt:
-                own.request("interrupted (Ctrl-C, KeyboardInterrupt)")
+        try:
+            while True:
+                try:
+                    if done.wait(0.05):
+                        break
+                except KeyboardInterrupt:
+                    own.request("interrupted (Ctrl-C, KeyboardInterrupt)")
+        finally:
+            sys.setswitchinterval(switch)
         if "error" in result:
             raise result["error"]
         run = result["run"]
