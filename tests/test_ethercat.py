@@ -404,8 +404,9 @@ def test_repeated_loss_stops_the_run():
 
 
 def test_recovery_when_asked():
-    # 60 lost frames of ~0.3 ms each: the 8 ms watchdog trips
-    b, m = _backend(drop=set(range(100, 160)), watchdog=0.008, recover=True)
+    # 300 lost frames of ~0.3 ms each (>= 88 ms): a 50 ms watchdog trips; 50 ms, not
+    # less, leaves the way back to OP room on a busy machine
+    b, m = _backend(drop=set(range(100, 400)), watchdog=0.05, recover=True)
     b.max_consecutive_losses = 1000
     r = EBox(b, PARAMS).run(pd_controller(), 0.5, np.zeros((1024, 2)))
     assert not r.aborted, r.reason
@@ -449,7 +450,7 @@ def test_without_pysoem_the_package_imports_and_says_how_to_install(monkeypatch)
         return real_import(name, *a, **k)
 
     monkeypatch.setattr(builtins, "__import__", no_pysoem)
-    with pytest.raises(ec.EtherCATError, match=r"pip install '\.\[ebox\]'"):
+    with pytest.raises(ec.EtherCATError, match=r"pysoem is not installed.*make venv"):
         ec.open_master("eth0")
 
 

@@ -330,6 +330,10 @@ def _ebox_backend(args, params, rig=None):
     if getattr(args, "rt", False):
         from .ebox.loop import RealTime
 
+        if not 1 <= args.rt_priority <= 99:
+            raise OSError(f"--rt-priority is a SCHED_FIFO priority, 1 to 99 (40 is SOEM's); got "
+                          f"{args.rt_priority}")
+
         backend.rt = RealTime(priority=args.rt_priority, cpu=args.rt_cpu)
     backend.connect()  # closes the master itself when it fails
     atexit.register(backend._close, quiet=True)
@@ -367,6 +371,8 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
               f"lost frames {t.get('bus_lost_frames', 0)}, "
               f"working-counter errors {t.get('bus_wkc_errors', 0)}, counter gaps "
               f"{t.get('bus_counter_gaps', 0)}")
+    if "rt" in t:
+        print(f"  real-time: {t['rt']}")
     print("  " + ("valid" if run.valid and not run.aborted else f"NOT valid: {run.reason}"))
     if args.json:
         write_json(args.json, out)
@@ -603,6 +609,16 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return subprocess.call(cmd)
 
 
+def _rt_options(p: argparse.ArgumentParser, which: str = "") -> None:
+    p.add_argument("--rt", action="store_true",
+                   help=f"{which}run the cycle thread under SCHED_FIFO (root or CAP_SYS_NICE), "
+                   "as SOEM's ebox example does")
+    p.add_argument("--rt-priority", type=int, default=40, metavar="P",
+                   help="SCHED_FIFO priority with --rt (40; keep below 50)")
+    p.add_argument("--rt-cpu", type=int, metavar="N",
+                   help="with --rt, pin the cycle thread to CPU N (one kept free: isolcpus=)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="tmd",
@@ -676,13 +692,7 @@ def build_parser() -> argparse.ArgumentParser:
     rig_options.add_argument("--recover", action="store_true",
                              help="--rig ebox: when the box leaves OP, acknowledge and bring it back "
                              "(default: stop the run with 0 V on the outputs)")
-    rig_options.add_argument("--rt", action="store_true",
-                   help="--rig ebox: run the cycle thread under SCHED_FIFO (root or "
-                   "CAP_SYS_NICE), as SOEM's ebox example does")
-    rig_options.add_argument("--rt-priority", type=int, default=40, metavar="P",
-                   help="SCHED_FIFO priority with --rt (40; keep below 50)")
-    rig_options.add_argument("--rt-cpu", type=int, metavar="N",
-                   help="with --rt, pin the cycle thread to CPU N (one kept free: isolcpus=)")
+    _rt_options(rig_options, "--rig ebox: ")
     rig_options.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
                              help=f"parameter directory (default: {DEFAULT_DIR})")
     rig_options.add_argument("--seed", type=int, default=0,
@@ -811,7 +821,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "ebox", help="the real E/BOX over EtherCAT",
-        description="The real E/BOX over EtherCAT (pip install '.[ebox]' for pysoem). Wiring: "
+        description="The real E/BOX over EtherCAT (through pysoem), and a software E/BOX to "
+        "dry-run against (tmd ebox simulate). Wiring: "
         "the E/BOX on its own network interface; encoders 1 and 2 on the payload and the TMD "
         "mass; ADC 1 the TMD motor's shunt voltage, ADC 2 the force sensor; DAC 1 the payload "
         "amplifier, DAC 2 the TMD amplifier. Raw Ethernet needs root or CAP_NET_RAW "
@@ -829,13 +840,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--emulate", action="store_true", help="check against the emulated E/BOX")
     q.add_argument("--recover", action="store_true",
                    help="when the box leaves OP, acknowledge and bring it back")
-    q.add_argument("--rt", action="store_true",
-                   help="run the cycle thread under SCHED_FIFO (root or "
-                   "CAP_SYS_NICE), as SOEM's ebox example does")
-    q.add_argument("--rt-priority", type=int, default=40, metavar="P",
-                   help="SCHED_FIFO priority with --rt (40; keep below 50)")
-    q.add_argument("--rt-cpu", type=int, metavar="N",
-                   help="with --rt, pin the cycle thread to CPU N (one kept free: isolcpus=)")
+    _rt_options(q)
     q.add_argument("--seconds", type=float, default=1.0, help="how long to read (1 s)")
     q.add_argument("--max-miss-rate", type=float, default=1e-3,
                    help="share of missed cycles beyond which the loop is not valid (0.001)")
