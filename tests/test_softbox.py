@@ -371,13 +371,19 @@ def _observe(m, sdo_error):
     m.write_state()
     seen["init_after_ack"] = m.state_check(ec.INIT, 2_000_000)
     m.close()
+    try:  # pysoem: NetworkInterfaceNotOpenError "... has been closed ..."
+        m.read_state()
+        seen["read_state_after_close"] = "no error"
+    except Exception as exc:  # noqa: BLE001 - which one differs; that it raises does not
+        seen["read_state_after_close"] = f"raises, says closed: {'closed' in str(exc)}"
     return seen
 
 
 def test_the_emulator_and_the_stand_in_follow_real_soem(box_link):
     """The list from the issue: read_state/state_check values, master.state with the
     error bit, al_status after a trip, SdoError for a missing object, the input
-    before mapping. Each fake must give what SOEM gives on the software box."""
+    before mapping, calls after close(). Each fake must give what SOEM gives on the
+    software box."""
     import pysoem
 
     from tmd import ethercat as ec
