@@ -308,7 +308,10 @@ def classic_tunings(mu):
         zeta = d / (2 m_a omega_absorber) of:
 
         ``den_hartog``       harmonic force, equal peaks: f = 1/(1+mu),
-                             zeta = sqrt(3 mu / (8 (1+mu)^3));
+                             zeta = sqrt(3 mu / (8 (1+mu))) (Den Hartog's
+                             sqrt(3 mu / (8 (1+mu)^3)) is referred to the
+                             primary's frequency; times 1 + mu it is referred
+                             to the absorber's, as here);
         ``h2_displacement``  white force, least displacement variance
                              (Warburton 1982): f = sqrt(1+mu/2)/(1+mu),
                              zeta = sqrt(mu (1+3mu/4) / (4 (1+mu)(1+mu/2)));
@@ -317,7 +320,7 @@ def classic_tunings(mu):
     """
     mu = float(mu)
     return {
-        "den_hartog": (1 / (1 + mu), math.sqrt(3 * mu / (8 * (1 + mu) ** 3))),
+        "den_hartog": (1 / (1 + mu), math.sqrt(3 * mu / (8 * (1 + mu)))),
         "h2_displacement": (math.sqrt(1 + mu / 2) / (1 + mu),
                             math.sqrt(mu * (1 + 3 * mu / 4) / (4 * (1 + mu) * (1 + mu / 2)))),
         "h2_velocity": (1 / math.sqrt(1 + mu), math.sqrt(mu) / 2),
