@@ -187,7 +187,7 @@ def test_tune_printed_law_stops_with_its_reason(tmp_path):
     out = tmp_path / "t.json"
     code, _, err = run("tune", "--freq", "30", "--method", "thesis", "--iterations", "40",
                        "--json", str(out))
-    assert code == 1, err  # it did not converge: it walked off toward J = 0
+    assert code == 6, err  # refused: it walked off toward J = 0 (exit codes: tmd tune -h)
     s = json.loads(out.read_text())
     assert s["stop_reason"] == "refused"
     assert s["iterations"][-1]["refused"]

@@ -14,9 +14,13 @@ PROTO = Protocol.parse("rest-5s")
 DISTURBANCE_V = 1.5  # half the amplifiers' range (1.5 A / 0.5 A/V = 3 V)
 
 
+TRUSTED = tuning.Uncertainty.none()  # the laws on the model: its files are its truth
+# (the box of model error is tested in test_tuning_stops)
+
+
 def _setup(freq, criterion="mean", d2=0.0, params=PARAMS):
     ex = tuning.ModelExperiment(params, freq, PROTO, criterion, d2=d2)
-    safety = tuning.Safety(params, freq, DISTURBANCE_V, d2=d2)
+    safety = tuning.Safety(params, freq, DISTURBANCE_V, d2=d2, uncertainty=TRUSTED)
     return ex, safety
 
 
@@ -42,7 +46,9 @@ def test_newton_reaches_the_grid_optimum(freq, criterion):
     J_grid, _ = safe_grid_optimum(freq, criterion)
     ex, safety = _setup(freq, criterion)
     r = tuning.tune(ex, safety, method="newton", iterations=15)
-    assert r.stop_reason == "converged", r.iterations[-1]
+    # at 70 Hz the maximum of the mean criterion lies beyond the sampled loop's edge
+    assert r.stop_reason in ("converged", "boundary"), r.iterations[-1]
+    assert (r.stop_reason == "boundary") == bool(r.active_constraint)
     assert r.J >= J_grid - 0.01 * abs(J_grid), (r.J, J_grid)
     assert len(r.iterations) <= 8
     assert r.k_eff == pytest.approx(PARAMS.tmd.k_rod + r.point.Kp2 * PARAMS.gain, rel=1e-12)
@@ -55,7 +61,8 @@ def test_newton_on_another_rig(params_dir):
     p = tmd.load_params(params_dir)
     J_grid, _ = safe_grid_optimum(25.0, "extracted", params=p)
     ex = tuning.ModelExperiment(p, 25.0, PROTO, "extracted", d2=0.0)
-    r = tuning.tune(ex, tuning.Safety(p, 25.0, DISTURBANCE_V, d2=0.0), method="newton")
+    r = tuning.tune(ex, tuning.Safety(p, 25.0, DISTURBANCE_V, d2=0.0, uncertainty=TRUSTED),
+                    method="newton")
     assert r.J >= 0.99 * J_grid
     assert r.k_eff == pytest.approx(4e-6 * (2 * math.pi * 25) ** 2, rel=0.05)
 
@@ -112,7 +119,7 @@ def test_safety_refuses_what_it_must():
     why = safety70.check(tuning.Point(9.32, 0.00158))
     assert "sampled closed loop" in why
     # a disturbance near the amplifiers' limit saturates them
-    big = tuning.Safety(PARAMS, 30.0, 2.9, d2=0.0)
+    big = tuning.Safety(PARAMS, 30.0, 2.9, d2=0.0, uncertainty=TRUSTED)
     assert "saturate" in big.check(tuning.Point(-7.98, 1.7e-3))
 
 

@@ -122,8 +122,8 @@ def test_tune_virtual_records_the_run_and_never_overwrites(tmp_path):
             "--iterations", "2", "--runs", str(tmp_path), "--rrd", str(tmp_path / "log.rrd"),
             "--json", str(out))
     code, stdout, err = _tmd(*args)
-    assert code == 0, err
     s = json.loads(out.read_text())
+    assert code == s["exit_code"] == {"iterations": 4, "converged": 0}[s["stop_reason"]], err
     assert s["rig"] == "virtual" and s["stop_reason"] in ("iterations", "converged")
     assert s["rig_settings"]["delay_samples"] == 1
     rec = runs.load_run(s["run"])
@@ -132,7 +132,7 @@ def test_tune_virtual_records_the_run_and_never_overwrites(tmp_path):
     assert (tmp_path / "log.rrd").stat().st_size > 0
     assert s["rms_theta1_controller_off"] > 0 and s["rig_seconds"] > 0
     code, _, err = _tmd(*args)
-    assert code == 0, err
+    assert code in (0, 4), err
     assert json.loads(out.read_text())["run"] != s["run"]  # a second run: a new file
 
 
@@ -145,9 +145,14 @@ def test_tune_on_the_emulated_ebox(tmp_path):
                         "--json", str(out))
     s = json.loads(out.read_text())
     assert s["backend"] == "ebox-emulated"
-    assert len(s["experiments"]) == 3 and all(np.isfinite(m["J"]) for m in s["experiments"])
-    assert code in (0, 1), err  # 1 only if the shared machine made the paced run invalid
     assert runs.load_run(s["run"]).experiment["schedule"]
+    if s["stop_reason"] == "aborted":
+        # the busy machine starved the paced loop past the box's 100-ms watchdog: the run
+        # stops, kept, with the outputs at 0 V, and the exit status says so
+        assert code == 9 and "watchdog" in s["run_reason"], err
+        return
+    assert len(s["experiments"]) == 3 and all(np.isfinite(m["J"]) for m in s["experiments"])
+    assert s["stop_reason"] == "iterations" and code == 4, err
 
 
 
@@ -155,7 +160,8 @@ def test_tune_on_the_emulated_ebox(tmp_path):
 def test_the_sampled_twin_is_the_ideal_rig(freq):
     """The steady state of the sampled closed loop is what the ideal virtual rig measures,
     to 1e-3, where the continuous model is off by far more at low frequency."""
-    safety = tuning.Safety(PARAMS, freq, V, delay=0)
+    # the twin's fidelity, not the safety's box: the files trusted
+    safety = tuning.Safety(PARAMS, freq, V, delay=0, uncertainty=tuning.Uncertainty.none())
     pts = [tuning.default_start(PARAMS, freq, safety=safety)]
     twin = tuning_rig.SampledModelExperiment(PARAMS, freq, "extracted", disturbance_V=V, delay=0)
     with tuning_rig.RigExperiment(PARAMS, _rig(nonideal=IDEAL), freq, "extracted",

@@ -132,27 +132,53 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     fs = params.ebox.sample_rate
     tuning.check_frequency(args.freq, fs)
     t = params.tmd
-    k_rod = t.k_rod if args.k_rod is None else args.k_rod
-    d2 = t.d2 if args.d2 is None else args.d2
-    for name in ("disturbance", "window", "settle_max", "max_seconds"):
+    k_rod, d2 = tuning.check_rod(params, args.k_rod, args.d2)
+    for name in ("disturbance", "window", "settle_max", "max_seconds", "decay_time"):
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and v > 0):
             raise tuning.TuningError(f"--{name.replace('_', '-')} must be positive, got {v!r}")
-    limit = min(params.ebox.dac_range, params.rig.current_limit / params.actuators.ampl)
+    limit = params.drive_limit_V
     disturbance = 0.5 * limit if args.disturbance is None else args.disturbance
+    if disturbance > limit:
+        raise tuning.TuningError(f"--disturbance: {disturbance:g} V is beyond the drive limit "
+                                 f"{limit:.3g} V (the DAC's range or the current limit over "
+                                 f"the amplifier's gain)")
     start = None
     if args.start is not None:
         if not all(math.isfinite(v) for v in args.start):
             raise tuning.TuningError(f"--start: Kp2 and D2 must be finite, got {args.start}")
         start = tuning.Point(*args.start)
-    safety = tuning.Safety(params, args.freq, disturbance, k_rod=k_rod, d2=d2)
+    i2, kr, gn, dl = args.uncertainty
+    if not float(dl).is_integer():
+        raise tuning.TuningError(f"--uncertainty: the extra delay is a whole number of samples, "
+                                 f"got {dl:g}")
+    try:
+        box = tuning.Uncertainty(i2, kr, gn, int(dl))
+    except tuning.TuningError as exc:
+        raise tuning.TuningError(f"--uncertainty: {exc}") from None
+    safety = tuning.Safety(params, args.freq, disturbance, k_rod=k_rod, d2=d2, uncertainty=box,
+                           decay_time=args.decay_time)
     try:
         proto = Protocol.parse(args.protocol if args.rig == "model" else "steady",
                                amplitude=params.gain * disturbance, sample_rate=fs)
     except ValueError as exc:
         raise tuning.TuningError(f"--protocol: {exc}") from None
+    if args.rig == "ebox" and not args.emulate:
+        import socket
+
+        if not args.ifname:
+            raise tuning.TuningError("--rig ebox needs --ifname IF (the network interface of "
+                                     "the E/BOX), or --emulate to try it without one")
+        try:
+            socket.if_nametoindex(args.ifname)
+        except OSError:
+            raise tuning.TuningError(f"--ifname: no network interface named {args.ifname!r} "
+                                     f"on this machine (ip link lists them)") from None
+    elif args.ifname:
+        raise tuning.TuningError(f"--ifname is for --rig ebox, not --rig {args.rig}"
+                                 + (" (--emulate needs none)" if args.emulate else ""))
     if args.rig != "model":
-        if k_rod != t.k_rod:
+        if args.k_rod is not None and k_rod != t.k_rod:
             raise tuning.TuningError("--k-rod: the rod of a rig is the rig's own (tmd.toml)")
         _runs_dir(args)
     if args.method == "esc":
@@ -233,6 +259,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         "method": args.method, "criterion": key,
         "criterion_description": study.CRITERIA[args.criterion][1],
         "protocol": proto.as_dict(), "disturbance_V": disturbance,
+        "safety": safety.describe(),
         **res.as_dict(), **extra,
         "grid_optimum": {k: opt[k] for k in cols},
         "grid_min_rms": {k: low[k] for k in cols},
@@ -257,7 +284,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
               f"{opt['D2']:.4g}: {mkey} = {opt[mkey]:.5g}, rms theta1 = "
               f"{opt['rms_theta1']:.4g} rad; least payload motion at Kp2 = {low['Kp2']:.5g}, "
               f"D2 = {low['D2']:.4g}: {low['rms_theta1']:.4g} rad")
-    return 0 if res.stop_reason in ("converged", "iterations") else 1
+    return res.exit_code
 
 
 def _tune_esc(args, params, safety, disturbance, start, d2, proto) -> int:
@@ -298,7 +325,9 @@ def _tune_esc(args, params, safety, disturbance, start, d2, proto) -> int:
               f"rig-seconds -> {args.json}")
         print(f"  Kp2 = {res.point.Kp2:.5g} V/rad, D2 = {res.point.D2:.4g} V s/rad: {key} = "
               f"{res.J:.5g}; run {path}")
-    return 0 if res.stop_reason in ("seconds", "ended") else 1
+    # extremum seeking never decides it converged: its planned run is the iteration limit
+    return tuning.EXIT_CODES[{"seconds": "iterations", "ended": "nan"}.get(res.stop_reason,
+                                                                            res.stop_reason)]
 
 
 def _ebox_backend(args, params, rig=None):
@@ -613,14 +642,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="self-tune the TMD controller (Kp2, D2) to maximal dissipation",
         description="Tune the TMD's PD gains so that an energy criterion is maximal, with "
         "experiments on the model (chapter 4: each a simulation under --protocol) or on a rig. "
-        "Every set is checked before it is commanded: the effective stiffness stays above "
-        "0.2 I2 (2 pi F)^2, the sampled closed loop with the E-box's delay stable, the "
-        "amplifiers below their current limit at the disturbance.",
+        "Every set is checked before it is commanded, at every corner of the model's "
+        "uncertainty (--uncertainty): the effective stiffness stays above 0.2 I2 (2 pi F)^2, "
+        "the sampled closed loop with the E-box's delay lets a transient decay to 1 %% within "
+        "--decay-time; and the amplifiers stay below their current limit at the disturbance.",
         epilog="methods: thesis (the printed Gauss-Newton law 4.3-4.10, 3 experiments an "
         "iteration; it steps toward J = 0), newton (a trust-region Newton maximizer, 5-6 "
         "experiments an iteration), esc (classic extremum seeking: sinusoidal dither of the "
-        "gains, high-pass, demodulation, integrator; a rig only). Exit status 0 when it converged or ran its iterations, 1 "
-        "when it stopped for another reason (stop_reason in the JSON), 2 on bad input.")
+        "gains, high-pass, demodulation, integrator; a rig only). Exit status (stop_reason and "
+        "exit_code in the JSON): 0 converged (only then); 2 bad input; 3 boundary (the "
+        "maximum lies outside the safe set, the tuning stopped on its edge: "
+        "active_constraint names it); 4 iterations (the limit reached; extremum seeking: its "
+        "run ended); 5 no-progress; 6 refused (the law asked for an unsafe set); 7 nan (a "
+        "measurement failed); 8 limit (the amplifiers' current limit); 9 aborted (the rig "
+        "stopped); 130 interrupted (Ctrl-C).")
     p.add_argument("--rig", choices=["model", "virtual", "ebox"], default="model",
                    help="where the experiments run (default model)")
     p.add_argument("--freq", type=float, required=True, metavar="F",
@@ -645,12 +680,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rod stiffness k_rod [N m/rad] (default from tmd.toml)")
     p.add_argument("--d2", type=float, metavar="D",
                    help="rod damping d2 [N m s/rad] (default from tmd.toml)")
+    p.add_argument("--uncertainty", type=float, nargs=4, default=(0.1, 0.1, 0.05, 1),
+                   metavar=("I2", "K_ROD", "GAIN", "DELAY"),
+                   help="the model error every set must survive, checked at the box's corners: "
+                   "relative half-widths of I2, k_rod and the gain per volt, and extra samples "
+                   "of delay (default 0.1 0.1 0.05 1; 0 0 0 0 trusts the parameter files)")
+    p.add_argument("--decay-time", type=float, default=2.0, metavar="S",
+                   help="every set's closed loop, at every corner of --uncertainty, must let a "
+                   "transient decay to 1 %% within S seconds (default 2)")
     p.add_argument("--window", type=float, default=1.0, metavar="S",
                    help="a rig: the measuring window of each experiment [s] (1, at least 10 "
                    "periods)")
     p.add_argument("--settle-max", type=float, default=3.0, metavar="S",
                    help="a rig: the longest wait after a gain change [s] (3); the wait is the "
-                   "slowest mode's decay to 1 %% from the identified damping")
+                   "decay to 1 %% of the slowest mode of the sampled closed loop with the "
+                   "E-box's delay")
     p.add_argument("--max-seconds", type=float, default=600.0, metavar="S",
                    help="a rig: the run's planned length at most [s] (600)")
     p.add_argument("--rrd", metavar="PATH",

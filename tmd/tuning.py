@@ -37,7 +37,7 @@ import numpy as np
 
 from . import models, study
 from .params import RigParams
-from .simulate import Protocol, discretize, is_stable, steady_state, tmd_matrices
+from .simulate import Protocol, discretize, steady_state, tmd_matrices
 
 __all__ = [
     "TuningError",
@@ -55,8 +55,14 @@ __all__ = [
     "tune",
     "default_start",
     "absorber_point",
+    "d2_floor",
+    "check_rod",
     "sampled_closed_loop",
+    "decay_rate",
     "settle_time",
+    "Uncertainty",
+    "CONSTRAINTS",
+    "EXIT_CODES",
 ]
 
 
@@ -120,39 +126,96 @@ def check_frequency(freq: float, sample_rate: float) -> None:
                           f"{sample_rate / 2:g} Hz of the E-box")
 
 
+def check_rod(params: RigParams, k_rod: float | None, d2: float | None) -> tuple[float, float]:
+    """The rod stiffness [N m/rad] and damping [N m s/rad] to tune with: the given values,
+    checked, or tmd.toml's.
+
+    k_rod must be finite and positive, within a factor 10 of the parameter file's (a
+    different rod belongs in its own parameter directory), with the TMD's natural
+    frequency sqrt(k_rod / I2) below the E-box's Nyquist frequency; d2 finite, at
+    least 0 and at most the rod's critical damping 2 sqrt(k_rod I2).
+
+    Raises
+    ------
+    TuningError
+        Naming the option (--k-rod, --d2) and the range it must lie in.
+    """
+    t = params.tmd
+    if k_rod is not None:
+        k = float(k_rod)
+        if not (math.isfinite(k) and k > 0):
+            raise TuningError(f"--k-rod: the rod stiffness must be a positive number of "
+                              f"N m/rad, got {k_rod!r}")
+        if not t.k_rod / 10 <= k <= 10 * t.k_rod:
+            raise TuningError(f"--k-rod: {k:g} N m/rad is more than a factor 10 from the "
+                              f"parameter file's {t.k_rod:g} N m/rad; a different rod belongs "
+                              f"in its own parameter directory (--params DIR)")
+        f_n = math.sqrt(k / t.I2) / (2 * math.pi)
+        if f_n >= params.ebox.sample_rate / 2:
+            raise TuningError(f"--k-rod: {k:g} N m/rad puts the TMD's natural frequency at "
+                              f"{f_n:.4g} Hz, beyond the E-box's Nyquist frequency")
+    k = t.k_rod if k_rod is None else float(k_rod)
+    if d2 is not None:
+        d = float(d2)
+        crit = 2 * math.sqrt(k * t.I2)
+        if not (math.isfinite(d) and d >= 0):
+            raise TuningError(f"--d2: the rod damping must be a number of N m s/rad, 0 or "
+                              f"more, got {d2!r}")
+        if d > crit:
+            raise TuningError(f"--d2: {d:g} N m s/rad is beyond the rod's critical damping "
+                              f"{crit:.3g} N m s/rad (2 sqrt(k_rod I2)); the identified rod "
+                              f"damping is {t.d2:g}")
+    return k, (t.d2 if d2 is None else float(d2))
+
+
 # ---------------------------------------------------------------------- safety
 
 
 def sampled_closed_loop(params: RigParams, Kp2, D2, *, K1=None, D1=None, k_rod=None, d2=None,
-                        I2=None, delay: int = 1) -> np.ndarray:
+                        I2=None, gain=None, delay: int = 1) -> np.ndarray:
     """The closed loop as the E-box runs it, sampled: its transition matrix.
 
     The mechanics (I1, I2 on the rod, no spring to ground: the payload's
     stiffness and damping are made by its PD controller K1, D1) are held over
     each sample (exact zero-order hold); both PD controllers take the
     derivative by a backward difference, as :func:`tmd.ebox.pd_controller`
-    does, and with ``delay=1`` the outputs computed at sample k are applied at
-    sample k+1 (the E-box's computation delay). Kp2 and D2 may be arrays
-    (broadcast).
+    does, and the outputs computed at sample k are applied from sample
+    k + `delay` on (the E-box's computation delay is one sample). Kp2 and D2
+    may be arrays (broadcast); `gain` is the torque per DAC volt, ampl Ke
+    [N m/V] (default from the parameters).
 
     Returns
     -------
-    ndarray, shape (..., 8, 8), or (..., 6, 6) without the delay
-        State ``[theta1, theta2, omega1, omega2, theta1[k-1], e[k-1]
-        (, u1[k-1], u2[k-1])]``; the loop is stable when every eigenvalue lies
-        inside the unit circle.
+    ndarray, shape (..., 6 + 2 delay, 6 + 2 delay)
+        State ``[theta1, theta2, omega1, omega2, theta1[k-1], e[k-1],
+        u[k-1], ..., u[k-delay]]`` (u the two DAC outputs); the loop is stable
+        when every eigenvalue lies inside the unit circle.
     """
-    t, pl, g = params.tmd, params.payload, params.gain
-    K1 = pl.K1 if K1 is None else K1
-    D1 = pl.D1 if D1 is None else D1
+    pl = params.payload
+    mech = _held_mechanics(params, k_rod=k_rod, d2=d2, I2=I2, gain=gain)
+    return _close_loop(mech, Kp2, D2, pl.K1 if K1 is None else K1, pl.D1 if D1 is None else D1,
+                       float(params.ebox.sample_rate), delay)
+
+
+def _held_mechanics(params: RigParams, *, k_rod=None, d2=None, I2=None, gain=None):
+    """The mechanics from the two DAC voltages, held over a sample: (Ad, Bd)."""
+    t = params.tmd
+    g = params.gain if gain is None else gain
     k_rod = t.k_rod if k_rod is None else k_rod
     d2 = t.d2 if d2 is None else d2
     I2 = t.I2 if I2 is None else I2
-    fs = float(params.ebox.sample_rate)
     A, _ = tmd_matrices(t.I1, I2, 0.0, 0.0, k_rod, d2)
     B = np.zeros((4, 2))
     B[2, 0], B[3, 1] = g / t.I1, g / I2  # DAC volts to angular accelerations
-    Ad, Bd = discretize(A, B, 1.0 / fs)
+    return discretize(A, B, 1.0 / float(params.ebox.sample_rate))
+
+
+def _close_loop(mech, Kp2, D2, K1, D1, fs, delay):
+    """The sampled closed loop of :func:`sampled_closed_loop` over held mechanics `mech`."""
+    Ad, Bd = mech
+    delay = int(delay)
+    if delay < 0:
+        raise TuningError(f"the computation delay must be 0 or more samples, got {delay}")
     Kp2, D2 = np.broadcast_arrays(np.asarray(Kp2, dtype=float), np.asarray(D2, dtype=float))
     shape = Kp2.shape
     # u = Cx x + Cp [theta1_prev, e_prev]
@@ -170,34 +233,114 @@ def sampled_closed_loop(params: RigParams, Kp2, D2, *, K1=None, D1=None, k_rod=N
         M[..., :4, 4:] = Bd @ Cp
         M[..., 4:, :4] = Sx
         return M
-    M = np.zeros(shape + (8, 8))
+    n = 6 + 2 * delay
+    M = np.zeros(shape + (n, n))
     M[..., :4, :4] = Ad
-    M[..., :4, 6:] = Bd
+    M[..., :4, n - 2:] = Bd  # the oldest output acts now
     M[..., 4:6, :4] = Sx
-    M[..., 6:, :4] = Cx
-    M[..., 6:, 4:6] = Cp
+    M[..., 6:8, :4] = Cx  # the newest output
+    M[..., 6:8, 4:6] = Cp
+    for j in range(1, delay):  # the outputs shift one place a sample
+        M[..., 6 + 2 * j:8 + 2 * j, 4 + 2 * j:6 + 2 * j] = np.eye(2)
     return M
 
 
-def settle_time(params: RigParams, Kp2: float, D2: float, *, k_rod=None, d2=None, I2=None,
-                decay: float = 0.01) -> float:
-    """Time for the slowest mode of the closed loop to decay to `decay` [s].
+def decay_rate(M: np.ndarray, sample_rate: float) -> np.ndarray:
+    """The slowest decay rate of a sampled loop of transition matrix `M` [1/s]:
+    ``-ln(rho) fs`` with rho its spectral radius (negative when it grows)."""
+    rho = np.max(np.abs(np.linalg.eigvals(M)), axis=-1)
+    with np.errstate(divide="ignore"):
+        return -np.log(rho) * sample_rate
 
-    From the continuous-time model with the identified damping (d1 of the
-    payload, d2 of the rod, the controller's D2): ``ln(1/decay) / sigma_min``
-    with sigma_min the smallest decay rate of its modes. Infinite when a mode
-    does not decay.
+
+def settle_time(params: RigParams, Kp2: float, D2: float, *, k_rod=None, d2=None, I2=None,
+                decay: float = 0.01, delay: int = 1) -> float:
+    """Time for the slowest mode of the sampled closed loop to decay to `decay` [s].
+
+    The loop as the E-box runs it (:func:`sampled_closed_loop`, with its
+    computation delay of `delay` samples): ``ln(1/decay) / sigma`` with sigma
+    its slowest decay rate (:func:`decay_rate`). Infinite when a mode does not
+    decay. (The continuous model's slowest mode decays several times faster
+    than the sampled loop's where the delay takes damping out.)
     """
-    t, g = params.tmd, params.gain
-    A, _ = tmd_matrices(t.I1, t.I2 if I2 is None else I2, t.k1, t.d1,
-                        t.k_rod if k_rod is None else k_rod, t.d2 if d2 is None else d2,
-                        Kp2 * g, D2 * g)
-    sigma = -np.max(np.linalg.eigvals(A).real)
-    return math.inf if sigma <= 0 else math.log(1.0 / decay) / sigma
+    M = sampled_closed_loop(params, Kp2, D2, k_rod=k_rod, d2=d2, I2=I2, delay=delay)
+    sigma = float(decay_rate(M, float(params.ebox.sample_rate)))
+    return math.inf if not sigma > 0 else math.log(1.0 / decay) / sigma
+
+
+@dataclasses.dataclass(frozen=True)
+class Uncertainty:
+    """How far the true rig may be from its parameter files: a box the safety check
+    covers at its corners.
+
+    Attributes
+    ----------
+    I2, k_rod, gain : float
+        Relative half-widths of the TMD inertia, the rod stiffness and the torque
+        per DAC volt (amplifier gain times torque constant): the true value lies
+        within ``(1 -+ share)`` times the file's.
+    extra_delay : int
+        Samples of computation delay the rig may add to the E-box's.
+    """
+
+    I2: float = 0.10
+    k_rod: float = 0.10
+    gain: float = 0.05
+    extra_delay: int = 1
+
+    def __post_init__(self):
+        for name in ("I2", "k_rod", "gain"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v < 1):
+                raise TuningError(f"uncertainty of {name}: a share between 0 and 1, got {v!r}")
+        if not (isinstance(self.extra_delay, int) and 0 <= self.extra_delay <= 8):
+            raise TuningError(f"uncertainty: extra delay 0 to 8 samples, got "
+                              f"{self.extra_delay!r}")
+
+    @classmethod
+    def none(cls) -> "Uncertainty":
+        """The parameter files taken as exact."""
+        return cls(0.0, 0.0, 0.0, 0)
+
+    def corners(self) -> list[tuple[float, float, float, int]]:
+        """Factors (I2, k_rod, gain) and the extra delay at each corner of the box
+        (the nominal rig first); a width of 0 gives one value."""
+        def sides(w):
+            return (1.0,) if w == 0 else (1.0 - w, 1.0 + w)
+        out = [(1.0, 1.0, 1.0, 0)]
+        for dl in sorted({0, self.extra_delay}):
+            for a in sides(self.I2):
+                for b in sides(self.k_rod):
+                    for c in sides(self.gain):
+                        if (a, b, c, dl) != out[0]:
+                            out.append((a, b, c, dl))
+        return out
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+#: The constraints :class:`Safety` checks, in the order it reports them.
+CONSTRAINTS = ("stiffness", "sampled-loop", "current")
 
 
 class Safety:
-    """Checks a gain set before it is commanded.
+    """Checks a gain set before it is commanded, over a box of model uncertainty.
+
+    A set is admitted when, at every corner of `uncertainty` (the TMD inertia,
+    the rod stiffness and the gain per volt off by their shares, and the delay
+    one sample longer):
+
+    - ``stiffness``: the effective stiffness k_rod + Kp2 ampl Ke stays positive
+      (and, at the files' values, at least `stiffness_margin` times the tuned
+      stiffness I2 (2 pi freq)^2);
+    - ``sampled-loop``: the sampled closed loop with the E-box's delay
+      (:func:`sampled_closed_loop`) decays so that a transient falls to `decay`
+      within `decay_time` seconds, i.e. its slowest decay rate is at least
+      ``ln(1/decay) / decay_time`` (2.3 1/s by default);
+
+    and, at the parameter files' values, ``current``: the steady-state peak of
+    each DAC at the disturbance stays below `current_margin` of the drive limit.
 
     Parameters
     ----------
@@ -208,34 +351,55 @@ class Safety:
         Amplitude of the disturbance on the payload's DAC [V]: the current
         check is made at it.
     stiffness_margin : float
-        The effective stiffness k_rod + Kp2 ampl Ke must be at least this share
-        of the tuned stiffness I2 (2 pi freq)^2 (default 0.2: the TMD's
-        anti-resonance at least 0.45 times the disturbance frequency).
-    radius_margin : float
-        The sampled closed loop's eigenvalues must lie within 1 - radius_margin.
+        Share of the tuned stiffness (default 0.2: the TMD's anti-resonance at
+        least 0.45 times the disturbance frequency).
+    decay_time, decay : float
+        A transient must decay to `decay` (1 %) within `decay_time` [s] (2 s).
     current_margin : float
-        The steady-state peak of each DAC may reach this share of the smaller of
-        the DAC range and the current limit over the amplifier's gain.
+        Share of the drive limit (:attr:`RigParams.drive_limit_V`) a DAC's peak may reach.
     delay : int
         Samples of computation delay of the E-box (1).
+    uncertainty : Uncertainty
+        The box of model error covered (default :class:`Uncertainty`: I2 and k_rod
+        +-10 %, the gain +-5 %, one more sample of delay);
+        :meth:`Uncertainty.none` trusts the files.
     k_rod, d2, I2 : float, optional
         The rod and TMD inertia (default from tmd.toml).
     """
 
     def __init__(self, params: RigParams, freq: float, disturbance_V: float, *,
-                 stiffness_margin: float = 0.2, radius_margin: float = 1e-4,
-                 current_margin: float = 0.8, delay: int = 1, k_rod=None, d2=None, I2=None):
+                 stiffness_margin: float = 0.2, decay_time: float = 2.0, decay: float = 0.01,
+                 current_margin: float = 0.8, delay: int = 1,
+                 uncertainty: Uncertainty | None = None, k_rod=None, d2=None, I2=None):
         t = params.tmd
         self.params, self.freq = params, float(freq)
         self.k_rod = t.k_rod if k_rod is None else float(k_rod)
         self.d2 = t.d2 if d2 is None else float(d2)
         self.I2 = t.I2 if I2 is None else float(I2)
         self.disturbance_V = float(disturbance_V)
-        self.stiffness_margin, self.radius_margin = stiffness_margin, radius_margin
-        self.current_margin, self.delay = current_margin, delay
-        a, r, e = params.actuators, params.rig, params.ebox
-        self.dac_limit = min(e.dac_range, r.current_limit / a.ampl)
-        self.k_min = stiffness_margin * self.I2 * (2 * math.pi * freq) ** 2
+        if not (math.isfinite(decay_time) and decay_time > 0 and 0 < decay < 1):
+            raise TuningError(f"the safety's decay: a transient to 0 < decay < 1 within a "
+                              f"positive time; got {decay!r} within {decay_time!r} s")
+        self.stiffness_margin, self.current_margin = stiffness_margin, current_margin
+        self.decay_time, self.decay = float(decay_time), float(decay)
+        self.delay = int(delay)
+        self.uncertainty = Uncertainty() if uncertainty is None else uncertainty
+        self.dac_limit = params.drive_limit_V
+        self.k_tuned = self.I2 * (2 * math.pi * freq) ** 2
+        self.k_min = stiffness_margin * self.k_tuned
+        self._mechanics: dict = {}
+
+    @property
+    def min_decay_rate(self) -> float:
+        """The slowest decay rate admitted [1/s]: ``ln(1/decay) / decay_time``."""
+        return math.log(1.0 / self.decay) / self.decay_time
+
+    def describe(self) -> dict:
+        return {"stiffness_margin": self.stiffness_margin, "decay": self.decay,
+                "decay_time_s": self.decay_time, "min_decay_rate": self.min_decay_rate,
+                "current_margin": self.current_margin, "delay_samples": self.delay,
+                "uncertainty": self.uncertainty.as_dict(), "k_rod": self.k_rod,
+                "d2": self.d2, "I2": self.I2}
 
     def _continuous(self, Kp2, D2):
         t, pl, g = self.params.tmd, self.params.payload, self.params.gain
@@ -254,50 +418,92 @@ class Safety:
             return float(abs(u1)), float(abs(u2))
         return np.abs(u1), np.abs(u2)
 
+    def _evaluate(self, Kp2, D2):
+        """Each constraint's margin (>= 0 admitted; arrays broadcast) and the details:
+        the worst k_eff, decay rate and its corner, the DAC peaks."""
+        Kp2, D2 = np.broadcast_arrays(np.asarray(Kp2, dtype=float), np.asarray(D2, dtype=float))
+        finite = np.isfinite(Kp2) & np.isfinite(D2) & (D2 >= 0)
+        kp, d = np.where(finite, Kp2, 0.0), np.where(finite, D2, 0.0)
+        g, fs = self.params.gain, float(self.params.ebox.sample_rate)
+        k_eff = np.full(kp.shape, np.inf)
+        sigma = np.full(kp.shape, np.inf)
+        worst = np.zeros(kp.shape, dtype=int)
+        corners = self.uncertainty.corners()
+        pl = self.params.payload
+        for n, (fI, fk, fg, dl) in enumerate(corners):
+            k_eff = np.minimum(k_eff, self.k_rod * fk + kp * g * fg)
+            mech = self._mechanics.get((fI, fk, fg))
+            if mech is None:  # held once per corner: only the gains change between checks
+                mech = self._mechanics[fI, fk, fg] = _held_mechanics(
+                    self.params, k_rod=self.k_rod * fk, d2=self.d2, I2=self.I2 * fI, gain=g * fg)
+            M = _close_loop(mech, kp, d, pl.K1, pl.D1, fs, self.delay + dl)
+            s = decay_rate(M, fs)
+            worst = np.where(s < sigma, n, worst)
+            sigma = np.minimum(sigma, s)
+        u1, u2 = self.dac_peaks(kp, d)
+        cap = self.current_margin * self.dac_limit
+        k_nominal = self.k_rod + kp * g
+        margins = {"stiffness": np.minimum(k_nominal - self.k_min, k_eff) / self.k_tuned,
+                   "sampled-loop": sigma / self.min_decay_rate - 1.0,
+                   "current": 1.0 - np.maximum(u1, u2) / cap}
+        for k in margins:
+            margins[k] = np.where(finite, margins[k], -np.inf)
+        return margins, {"k_eff": k_nominal, "k_worst": k_eff, "sigma": sigma, "corner": worst, "u1": u1, "u2": u2,
+                         "cap": cap, "corners": corners}
+
+    def margins(self, point: "Point") -> dict:
+        """Each constraint's margin at `point` (>= 0: admitted) by name (:data:`CONSTRAINTS`):
+        stiffness as a share of the tuned stiffness, the decay rate's over the least
+        admitted minus 1, the current's share of its cap left."""
+        m, _ = self._evaluate(point.Kp2, point.D2)
+        return {k: float(v) for k, v in m.items()}
+
     def safe(self, Kp2, D2) -> np.ndarray:
         """Which sets (arrays broadcast) pass :meth:`check`, all at once."""
-        Kp2, D2 = np.broadcast_arrays(np.asarray(Kp2, dtype=float), np.asarray(D2, dtype=float))
-        ok = np.isfinite(Kp2) & np.isfinite(D2) & (D2 >= 0)
-        ok &= self.k_rod + Kp2 * self.params.gain >= self.k_min
-        A, _ = self._continuous(np.where(ok, Kp2, 0.0), np.where(ok, D2, 0.0))
-        ok &= is_stable(A)
-        M = sampled_closed_loop(self.params, np.where(ok, Kp2, 0.0), np.where(ok, D2, 0.0),
-                                k_rod=self.k_rod, d2=self.d2, I2=self.I2, delay=self.delay)
-        ok &= np.max(np.abs(np.linalg.eigvals(M)), axis=-1) < 1 - self.radius_margin
-        u1, u2 = self.dac_peaks(np.where(ok, Kp2, 0.0), np.where(ok, D2, 0.0))
-        ok &= np.maximum(u1, u2) <= self.current_margin * self.dac_limit
-        return ok
+        m, _ = self._evaluate(Kp2, D2)
+        return (m["stiffness"] >= 0) & (m["sampled-loop"] >= 0) & (m["current"] >= 0)
 
-    def check(self, point: Point) -> str:
+    def violated(self, point: "Point") -> str:
+        """The name of the first constraint `point` violates, or ''."""
+        m = self.margins(point)
+        return next((k for k in CONSTRAINTS if not m[k] >= 0), "")
+
+    def check(self, point: "Point") -> str:
         """'' if `point` may be commanded, else why not."""
         Kp2, D2 = point.Kp2, point.D2
         if not (math.isfinite(Kp2) and math.isfinite(D2)):
             return f"not finite: Kp2 = {Kp2!r}, D2 = {D2!r}"
         if D2 < 0:
             return f"D2 = {D2:.4g} V s/rad is negative (negative damping)"
+        m, x = self._evaluate(Kp2, D2)
+        box = "" if len(x["corners"]) == 1 else " (the worst corner of the model's uncertainty)"
         g = self.params.gain
-        k_eff = self.k_rod + Kp2 * g
-        if k_eff < self.k_min:
-            return (f"effective stiffness {k_eff:.4g} N m/rad at Kp2 = {Kp2:.4g} V/rad is below "
-                    f"the margin {self.k_min:.4g} ({self.stiffness_margin:g} I2 w^2; Kp2 must "
-                    f"stay above {(self.k_min - self.k_rod) / g:.4g} V/rad)")
-        t, pl = self.params.tmd, self.params.payload
-        A, _ = tmd_matrices(t.I1, self.I2, pl.K1 * g, pl.D1 * g, self.k_rod, self.d2,
-                            Kp2 * g, D2 * g)
-        if not is_stable(A):
-            return f"the closed loop is unstable at Kp2 = {Kp2:.4g}, D2 = {D2:.4g}"
-        M = sampled_closed_loop(self.params, Kp2, D2, k_rod=self.k_rod, d2=self.d2, I2=self.I2,
-                                delay=self.delay)
-        rho = float(np.max(np.abs(np.linalg.eigvals(M))))
-        if rho >= 1 - self.radius_margin:
-            return (f"the sampled closed loop (delay {self.delay}) is unstable at Kp2 = "
-                    f"{Kp2:.4g}, D2 = {D2:.4g}: spectral radius {rho:.6f}")
-        u1, u2 = self.dac_peaks(Kp2, D2)
-        cap = self.current_margin * self.dac_limit
-        if max(u1, u2) > cap:
+        if not m["stiffness"] >= 0:
+            k_eff, k_worst = float(x["k_eff"]), float(x["k_worst"])
+            if k_eff >= self.k_min:
+                return (f"effective stiffness {k_worst:.4g} N m/rad{box} at Kp2 = {Kp2:.4g} "
+                        f"V/rad is negative: the TMD mass would be statically unstable")
+            return (f"effective stiffness {k_eff:.4g} N m/rad at Kp2 = {Kp2:.4g} V/rad is "
+                    f"below the margin {self.k_min:.4g} ({self.stiffness_margin:g} I2 w^2; Kp2 "
+                    f"must stay above {(self.k_min - self.k_rod) / g:.4g} V/rad)")
+        if not m["sampled-loop"] >= 0:
+            fI, fk, fg, dl = x["corners"][int(x["corner"])]
+            sigma = float(x["sigma"])
+            where = "" if len(x["corners"]) == 1 else (
+                f" with I2 x{fI:g}, k_rod x{fk:g}, gain x{fg:g} and {self.delay + dl} samples "
+                f"of delay")
+            state = ("unstable" if sigma <= 0 else
+                     f"too slow: a transient decays to {self.decay:.0%} in "
+                     f"{math.log(1 / self.decay) / sigma:.3g} s")
+            return (f"the sampled closed loop (delay {self.delay}) is {state} at Kp2 = "
+                    f"{Kp2:.4g}, D2 = {D2:.4g}{where}; decay rate {sigma:.3g} 1/s against the "
+                    f"least {self.min_decay_rate:.3g} 1/s (to {self.decay:.0%} within "
+                    f"{self.decay_time:g} s)")
+        if not m["current"] >= 0:
+            cap = x["cap"]
             return (f"the amplifiers would saturate at Kp2 = {Kp2:.4g}, D2 = {D2:.4g}: DAC peaks "
-                    f"{u1:.3g} V and {u2:.3g} V against {cap:.3g} V ({self.current_margin:g} of "
-                    f"{self.dac_limit:.3g} V, the current limit over the amplifier's gain)")
+                    f"{float(x['u1']):.3g} V and {float(x['u2']):.3g} V against {cap:.3g} V "
+                    f"({self.current_margin:g} of {self.dac_limit:.3g} V, the drive limit)")
         return ""
 
 
@@ -551,9 +757,58 @@ def _stencil(z, h, safe, to_point):
     return None
 
 
+def _active_constraint(margins, point: Point) -> str:
+    """The constraint `point` violates most (its margin the lowest), or "safety" without
+    margins."""
+    if margins is None:
+        return "safety"
+    m = margins(point)
+    return min(m, key=lambda k: m[k])
+
+
+def _edge_step(z, step_w, gw, Hw, scale, radius, settings, safe, margins, to_point, active):
+    """The best safe step along the edge of the safe set, in trust-region coordinates.
+
+    Two candidates: the step cut back (halved) until it is safe, and the step
+    projected onto the active constraint's edge (its normal by finite
+    differences of its margin; the model's maximum along the edge, within the
+    radius, then cut back until safe). Returns the one the quadratic model
+    prefers, and its length.
+    """
+    def cut(s):
+        n = float(np.linalg.norm(s))
+        while n > settings.radius_min and not safe(to_point(z + s * scale)):
+            s, n = s / 2, n / 2
+        return (s, n) if safe(to_point(z + s * scale)) else (np.zeros(2), 0.0)
+
+    def gain(s):
+        return float(gw @ s + 0.5 * s @ Hw @ s)
+
+    best = cut(step_w.copy())
+    if margins is None or active not in margins(to_point(z)):
+        return best
+    h = 1e-4
+    m0 = margins(to_point(z))[active]
+    normal = np.array([(margins(to_point(z + h * e * scale))[active] - m0) / h
+                       for e in np.eye(2)])
+    nn = float(np.linalg.norm(normal))
+    if not (math.isfinite(nn) and nn > 0):
+        return best
+    normal /= nn  # into the safe set
+    tangent = np.array([-normal[1], normal[0]])
+    slope = float(gw @ tangent)
+    if slope < 0:
+        tangent, slope = -tangent, -slope
+    curv = float(tangent @ Hw @ tangent)
+    length = radius if curv >= 0 else min(radius, slope / -curv)
+    along = cut(tangent * length)
+    return along if gain(along[0]) > gain(best[0]) else best
+
+
 def newton_law(start: Point, settings: NewtonSettings, history: list, *, freq: float, I2: float,
                k_rod: float, gain: float, iterations: int = 20,
-               safe: Callable[[Point], bool] = lambda p: True) -> Law:
+               safe: Callable[[Point], bool] = lambda p: True,
+               margins: Callable[[Point], dict] | None = None) -> Law:
     """A sound maximizer: Newton on a local quadratic model, in a trust region.
 
     Each iteration measures J around the centre: two points along each scaled
@@ -564,8 +819,19 @@ def newton_law(start: Point, settings: NewtonSettings, history: list, *, freq: f
     the gradient, never beyond the trust radius and never onto a set `safe`
     refuses (the step is shortened first, at no cost). A step is taken only if
     the measured J rose; the radius grows after good steps and shrinks after
-    bad ones, and after a bad step the model is reused. Returns the stop
-    reason and the centre it ended on.
+    bad ones, and after a bad step the model is reused.
+
+    Where the safety check cuts the step (the model's maximum lies outside the
+    safe set), the step is projected onto the edge: the component of the step
+    across the active constraint's edge (its normal from `margins`, by finite
+    differences, at no experiment's cost) is removed, and the model's best step
+    along the edge is taken. When the gain the model predicts along the edge is
+    below the convergence floor while the unconstrained step's is not, the
+    gradient points out of the safe set: the stop is ``"boundary"``, and the
+    iteration's record names the active constraint.
+
+    Convergence is decided on the unconstrained step, before any cut. Returns
+    the stop reason and the centre it ended on.
     """
     to_z, to_point = _scales(freq, I2, k_rod, gain)
     h = np.array([settings.h_stiffness, settings.h_log_d2])
@@ -615,9 +881,6 @@ def newton_law(start: Point, settings: NewtonSettings, history: list, *, freq: f
         if norm > radius:
             step_w *= radius / norm
             norm = radius
-        while not safe(to_point(z + step_w * scale)) and norm > settings.radius_min:
-            step_w /= 2  # never onto a refused set: shorten the step first
-            norm /= 2
         predicted = float(gw @ step_w + 0.5 * step_w @ Hw @ step_w)
         rec.update(step=(step_w * scale).tolist(), predicted=predicted, concave=concave)
         floor = max(settings.rel_improvement, 3 * settings.noise) * abs(J0)
@@ -626,9 +889,16 @@ def newton_law(start: Point, settings: NewtonSettings, history: list, *, freq: f
             history.append(rec)
             return "converged", centre.point
         if not safe(to_point(z + step_w * scale)):
-            rec["experiments"] = spent
-            history.append(rec)
-            return "no-progress", centre.point  # pressed against the safe region's edge
+            active = _active_constraint(margins, to_point(z + step_w * scale))
+            step_w, norm = _edge_step(z, step_w, gw, Hw, scale, radius, settings, safe, margins,
+                                      to_point, active)
+            predicted = float(gw @ step_w + 0.5 * step_w @ Hw @ step_w)
+            rec.update(step=(step_w * scale).tolist(), predicted=predicted,
+                       active_constraint=active)
+            if norm < settings.tol or predicted <= floor:
+                rec["experiments"] = spent
+                history.append(rec)
+                return "boundary", centre.point  # the gradient points out of the safe set
         z_new = z + step_w * scale
         (trial,) = yield [to_point(z_new)]
         spent += 1
@@ -649,13 +919,28 @@ def newton_law(start: Point, settings: NewtonSettings, history: list, *, freq: f
             rejected += 1
             radius = min(radius, norm) / 2
             if concave and predicted <= 2 * floor:  # what is left to gain is noise
-                return "converged", centre.point
+                return ("boundary" if "active_constraint" in rec else "converged"), centre.point
             if radius < settings.radius_min or rejected >= 6:
                 return "no-progress", centre.point
     return "iterations", centre.point
 
 
 METHODS = ("thesis", "newton")
+
+#: Each stop reason of :func:`tune` and the exit status of ``tmd tune`` it gives. Only a
+#: tuning that converged (a maximum inside the safe set, to the law's tolerance) exits 0;
+#: 2 is bad input (any command).
+EXIT_CODES = {
+    "converged": 0,
+    "boundary": 3,  # the maximum lies outside the safe set: stopped on its edge
+    "iterations": 4,  # the iteration limit (or, for extremum seeking, its run length)
+    "no-progress": 5,  # no step raised J (noise, a flat or rough criterion)
+    "refused": 6,  # the law asked for a set the safety check refused
+    "nan": 7,  # a measurement failed
+    "limit": 8,  # a run hit the amplifiers' current limit
+    "aborted": 9,  # the rig stopped
+    "interrupted": 130,  # Ctrl-C (128 + SIGINT)
+}
 
 
 @dataclasses.dataclass
@@ -672,6 +957,17 @@ class TuneResult:
     experiments: list  # Measurement, in order
     k_eff: float
     d_eff: float
+    active_constraint: str = ""  # the constraint of a "boundary" (or "refused") stop
+
+    @property
+    def success(self) -> bool:
+        """True only when the tuning converged."""
+        return self.stop_reason == "converged"
+
+    @property
+    def exit_code(self) -> int:
+        """The exit status of ``tmd tune`` for this stop (:data:`EXIT_CODES`)."""
+        return EXIT_CODES[self.stop_reason]
 
     @property
     def rig_seconds(self) -> float:
@@ -691,6 +987,7 @@ class TuneResult:
         return {"method": self.method, "Kp2": self.point.Kp2, "D2": self.point.D2,
                 "k_eff": self.k_eff, "d_eff": self.d_eff, "J": self.J,
                 "rms_theta1": self.rms_theta1, "stop_reason": self.stop_reason,
+                "active_constraint": self.active_constraint, "exit_code": self.exit_code,
                 "start": dataclasses.asdict(self.start), "iterations": self.iterations,
                 "experiments": [m.as_dict() for m in self.experiments],
                 "n_experiments": len(self.experiments), "rig_seconds": self.rig_seconds}
@@ -706,6 +1003,13 @@ def absorber_point(params: RigParams, freq: float, stiffness: float = 1.0, zeta:
     w = 2 * math.pi * freq
     return Point(float(models.kp_for_stiffness(stiffness * I2 * w * w, k_rod, g)),
                  float(models.d_for_damping(2 * zeta * I2 * w, g)))
+
+
+def d2_floor(params: RigParams, freq: float, *, I2=None, zeta: float = 1e-3) -> float:
+    """The smallest D2 the tuner starts from [V s/rad]: the relative damping `zeta`
+    (0.1 %) of the absorber tuned to `freq`, ``2 zeta I2 (2 pi freq) / (ampl Ke)``."""
+    I2 = params.tmd.I2 if I2 is None else I2
+    return float(models.d_for_damping(2 * zeta * I2 * 2 * math.pi * freq, params.gain))
 
 
 def default_start(params: RigParams, freq: float, *, k_rod=None, I2=None,
@@ -731,7 +1035,8 @@ def default_start(params: RigParams, freq: float, *, k_rod=None, I2=None,
             tried.append(why)
     raise TuningError(f"no safe start at {freq:g} Hz between 80 and 100 % of the tuned "
                       f"stiffness with 0.5 to 40 % damping (last: {tried[-1]}); give one with "
-                      f"--start KP2 D2")
+                      f"--start KP2 D2, or, where the parameters are known better, a narrower "
+                      f"--uncertainty")
 
 
 def _bounder(params, freq, I2, k_rod, max_stiffness_step=0.25, max_d2_factor=3.0):
@@ -771,7 +1076,9 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
     Returns
     -------
     TuneResult
-        The stop reason is one of "converged", "iterations", "no-progress",
+        The stop reason is one of "converged", "boundary" (the maximum lies
+        outside the safe set; the result's `active_constraint` names the edge it
+        stopped on), "iterations", "no-progress",
         "nan" (a measurement failed), "refused" (the law asked for a set the
         safety check refused), "limit" (a run hit the amplifiers' limit),
         "aborted" (the rig stopped) or "interrupted" (Ctrl-C; on a rig the loop then
@@ -784,6 +1091,12 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
     params = safety.params
     start = start or default_start(params, safety.freq, k_rod=safety.k_rod, I2=safety.I2,
                                    safety=safety)
+    floor = d2_floor(params, safety.freq, I2=safety.I2)
+    if not start.D2 >= floor:
+        raise TuningError(f"--start: D2 = {start.D2:.4g} V s/rad is below the tuner's floor "
+                          f"{floor:.3g} V s/rad (0.1 % relative damping of the absorber tuned "
+                          f"to {safety.freq:g} Hz): the tuner steps D2 in decades, and a start "
+                          f"at or near 0 would be pinned there; start at the floor or above")
     why = safety.check(start)
     if why:
         raise TuningError(f"the start point is not safe: {why}")
@@ -794,8 +1107,9 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
     else:
         law = newton_law(start, newton, history, freq=safety.freq, I2=safety.I2,
                          k_rod=safety.k_rod, gain=params.gain, iterations=iterations,
-                         safe=lambda p: not safety.check(p))
+                         safe=lambda p: bool(safety.safe(p.Kp2, p.D2)), margins=safety.margins)
     measured: list[Measurement] = []
+    refused_at = None
     reported = 0
     stop, point = "", start
     try:
@@ -806,6 +1120,8 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
             for p in points:
                 why = safety.check(p)
                 out.append(Measurement(p, math.nan, refused=why))
+                if why:
+                    refused_at = p
                 if not why:
                     todo.append(len(out) - 1)
             got = experiment.measure([points[i] for i in todo])
@@ -840,6 +1156,12 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
     at = [m for m in measured if m.point == point]
     final = at[-1] if at else Measurement(point, math.nan)
     g = params.gain
+    active = ""
+    if stop == "boundary":
+        active = next((r["active_constraint"] for r in reversed(history)
+                       if "active_constraint" in r), "")
+    elif stop == "refused" and refused_at is not None:
+        active = safety.violated(refused_at)
     return TuneResult(method, start, point, final.J, final.rms_theta1, stop, history, measured,
                       float(models.effective_stiffness(safety.k_rod, point.Kp2, g)),
-                      float(models.active_damping(point.D2, g)))
+                      float(models.active_damping(point.D2, g)), active)

@@ -167,7 +167,7 @@ class SampledModelExperiment:
             u2 = pt.Kp2 * e + pt.D2 * fs * (e - e_prev)  # the PD's backward difference
             ush = shunt_gain * u2 * z ** (-(1 + self.delay))  # the current held before
             crit = phasor_criteria(p, w, th1, th2, u2, ush, exc, delay=self.delay, d2=self.d2)
-            settle = min(max(settle_time(p, pt.Kp2, pt.D2, d2=self.d2), 0.2), self.settle_max)
+            settle = min(max(settle_time(p, pt.Kp2, pt.D2, d2=self.d2, delay=self.delay), 0.2), self.settle_max)
             out.append(Measurement(pt, float(crit[self.key]), float(abs(th1) / math.sqrt(2)),
                                    settle + self.window, crit))
         return out
@@ -362,7 +362,7 @@ class RigExperiment:
 
     # -- measuring -----------------------------------------------------------------
     def _settle_samples(self, p: Point) -> int:
-        ts = settle_time(self.params, p.Kp2, p.D2, d2=self.d2)
+        ts = settle_time(self.params, p.Kp2, p.D2, d2=self.d2, delay=self.delay)
         return int(round(min(max(ts, 0.2), self.settle_max) * self.sample_rate))
 
     def measure(self, points: list[Point]) -> list[Measurement]:
