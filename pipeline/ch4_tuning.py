@@ -15,7 +15,8 @@ the controller's booked power over the input power (`mean`).
   classic absorber tunings (fig-tuning-broadband).
 
 Every set is checked by `tmd.tuning.Safety` before it is simulated: the
-stability margins and the sampled loop with the E-box's delay of the real rig,
+stiffness margin and the sampled loop with the E-box's delay of the real rig
+(a transient decays to 1 % within 2 s; the parameters taken as exact),
 and the amplifiers' current limit at a disturbance of half their range (the
 model's 1 N m is far beyond the rig, and the criteria do not depend on the
 amplitude).
@@ -46,8 +47,11 @@ BROADBAND_V = 0.1  # V: the current check's sine at the payload's resonance, for
 
 
 def _safety(params, f, d2):
-    limit = min(params.ebox.dac_range, params.rig.current_limit / params.actuators.ampl)
-    return tuning.Safety(params, f, 0.5 * limit, d2=d2, I2=params.tmd.I2)
+    """The safety of the real rig's loop (the E-box's delay, the current limit at half the
+    drive), with the parameters taken as exact: here the model is the plant, so there is
+    no model error to cover (the rig stages cover it)."""
+    return tuning.Safety(params, f, 0.5 * params.drive_limit_V, d2=d2, I2=params.tmd.I2,
+                         uncertainty=tuning.Uncertainty.none())
 
 
 def _theta1(params, proto, f, point, d2, seconds):
@@ -213,7 +217,8 @@ def broadband(ctx):
     w1 = float(np.sqrt(t.k1 / t.I1))  # the payload's natural frequency [rad/s]
     f1 = w1 / (2 * np.pi)
     ex = tuning.WhiteNoiseExperiment(params, "extracted", d2=0.0)
-    safety = tuning.Safety(params, f1, BROADBAND_V, d2=0.0)
+    safety = tuning.Safety(params, f1, BROADBAND_V, d2=0.0,
+                           uncertainty=tuning.Uncertainty.none())
     r = tuning.tune(ex, safety, start=tuning.default_start(params, f1, safety=safety))
     mu = t.I2 / t.I1
     classic = {name: (t.I2 * (f * w1) ** 2, 2 * z * t.I2 * f * w1)
