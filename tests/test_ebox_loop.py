@@ -321,4 +321,8 @@ def test_tune_live_without_a_viewer_keeps_the_tuning(tmp_path, monkeypatch):
     with pytest.warns(RuntimeWarning, match="cannot start the Rerun viewer"):
         code = cli.main(["tune", "--freq", "33", "--iterations", "1", "--live", "--rrd",
                          str(rrd), "--json", str(out)])
-    assert code == 0 and rrd.stat().st_size > 0 and json.loads(out.read_text())["rrd"] == str(rrd)
+    from tmd.tuning import EXIT_CODES
+
+    doc = json.loads(out.read_text())
+    assert code == EXIT_CODES[doc["stop_reason"]]  # the tuning's own status, not a crash
+    assert rrd.stat().st_size > 0 and doc["rrd"] == str(rrd)
