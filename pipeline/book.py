@@ -84,18 +84,23 @@ def ledger_table(records: list[dict], label: str) -> str:
 
 
 def summary_table(records: list[dict]) -> str:
-    """Counts of each status per chapter of the thesis."""
-    from .ledger import STATUSES
+    """Counts of each status per chapter of the thesis, in both tiers: as printed / within
+    engineering tolerance."""
+    from .ledger import ENGINEERING_FLOOR, STATUSES
 
     chapters = sorted({r["section"].split(".")[0] for r in records},
                       key=lambda c: (not c.isdigit(), c.zfill(2)))
-    lines = ["| chapter | " + " | ".join(STATUSES) + " | all |",
+    lines = [f"Each cell: as printed (within one unit of the last printed digit) / within "
+             f"engineering tolerance (max(that, {100 * ENGINEERING_FLOOR:g} %, one grid step "
+             "of the study that made the number)).\n",
+             "| chapter | " + " | ".join(STATUSES) + " | all |",
              "|---|" + "--:|" * (len(STATUSES) + 1)]
     for c in chapters + ["all"]:
         rows = [r for r in records if c == "all" or r["section"].split(".")[0] == c]
-        counts = [sum(r["status"] == s for r in rows) for s in STATUSES]
+        counts = [f"{sum(r['status_printed'] == s for r in rows)} / "
+                  f"{sum(r['status_engineering'] == s for r in rows)}" for s in STATUSES]
         name = "**all**" if c == "all" else c
-        lines.append(f"| {name} | " + " | ".join(str(n) for n in counts) + f" | {len(rows)} |")
+        lines.append(f"| {name} | " + " | ".join(counts) + f" | {len(rows)} |")
     return "\n".join(lines) + "\n"
 
 

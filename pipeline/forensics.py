@@ -36,12 +36,12 @@ from tmd.simulate import Protocol, harmonic_moments, tmd_matrices
 from . import scenarios as scenario_files
 from .ch3_setup import FREQS, chosen_protocol, published, simulation_params, stage_numbers
 from .energy_passive import CORNER_5HZ, K_RANGE
-from .ledger import load_ledger, stage_number
+from .ledger import engineering_tolerance, load_ledger, stage_number
 from .scenarios import ScenarioError
 from .stage import Context, run_stage
 
 ACTIVE_FREQS = (30.0, 70.0)
-EXPLAINS_WITHIN = 0.01  # as the ledger: the row's tolerance, or 1 % where that is looser
+POWER_ACTIVE_FREQS = (5.0, 30.0, 70.0)  # the active grids of unnormalized-power (3.4, B, 4.3)
 
 
 def load_scenarios(folder=None) -> list[dict]:
@@ -88,7 +88,19 @@ def _refined_argmax(x, y, Z, log_x=True):
     return refine(x, Z[:, j], i, log_x), refine(y, Z[i, :], j, True), (i, j)
 
 
+def log_step(axis) -> float:
+    """One step of a log-spaced axis, relative to the value."""
+    return float(axis[1] / axis[0] - 1)
+
+
+def lin_step(axis, value) -> float:
+    """One step of an evenly spaced axis, relative to `value`."""
+    return float(abs(axis[1] - axis[0]) / abs(value))
+
+
 # ---- criteria: what a scenario computes -------------------------------------------------
+# A criterion returns the values by name and, for a value read off a grid, one grid step
+# relative to it as ``step.<name>`` (the ledger's engineering tier uses it).
 
 def _passive_axes(s, f, for_fit=False):
     g = s["grid"]
@@ -122,6 +134,8 @@ def _mean_power_d2(p, s, for_fit=False):
             out[f"grid_k_opt_{tag}"], out[f"grid_d_opt_{tag}"] = k_opt, d_opt
             continue
         out[f"grid_k_opt_{tag}"], out[f"grid_d_opt_{tag}"] = float(k[idx[0]]), float(d[idx[1]])
+        out[f"step.grid_k_opt_{tag}"], out[f"step.grid_d_opt_{tag}"] = log_step(k), log_step(d)
+        out[f"rms_none_{tag}"] = st.rms_none
         out[f"J_at_opt_{tag}"] = float(st.maps["J"][idx])
         low = st.min_rms()
         out[f"rms_min_{tag}"] = low["rms_theta1"]
@@ -131,6 +145,7 @@ def _mean_power_d2(p, s, for_fit=False):
         ev = study.evaluate(p, f, proto, k_rod=k[idx[0]], d2=d_fine)
         j = np.nanargmax(ev["J"] * ev["p_in"])
         out[f"sweep_d_opt_{tag}"] = float(d_fine[j])
+        out[f"step.sweep_d_opt_{tag}"] = log_step(d_fine)
         out[f"sweep_d_J_{tag}"] = float(ev["J"][j])
         if f == 30.0:  # the local maxima over K_rod (3.2 reports two more, below the optimum)
             k_sweep = np.geomspace(*K_RANGE[f], 801)
@@ -138,13 +153,15 @@ def _mean_power_d2(p, s, for_fit=False):
             P = ev["J"] * ev["p_in"]
             peaks = k_sweep[1:-1][(P[1:-1] > P[:-2]) & (P[1:-1] >= P[2:])]
             out["k_sweep_maxima_first_30hz"] = float(peaks[0])
+            out["step.k_sweep_maxima_first_30hz"] = log_step(k_sweep)
+            out["step.k_sweep_maxima_second_30hz"] = log_step(k_sweep)
             out["k_sweep_maxima_second_30hz"] = float(peaks[min(1, peaks.size - 1)])
             out["evidence.unnormalized_k_sweep_maxima_30hz"] = peaks.tolist()
         if f == 5.0:
             corner = study.evaluate(p, f, proto, k_rod=CORNER_5HZ[0], d2=CORNER_5HZ[1])["J"]
             out["J_corner_5hz"] = float(corner)
             out["J_factor_5hz"] = float(st.maps["J"][idx] / corner)
-    for f in ACTIVE_FREQS:
+    for f in POWER_ACTIVE_FREQS:
         if for_fit and f != 30.0:
             continue
         tag = _tag(f)
@@ -156,9 +173,13 @@ def _mean_power_d2(p, s, for_fit=False):
             out[f"active_kp_opt_{tag}"] = kp_opt
             continue
         out[f"active_kp_opt_{tag}"] = float(kp[i[0]])
+        out[f"step.active_kp_opt_{tag}"] = lin_step(kp, kp[i[0]])
         mean_power = st.maps["J_ctrl_mean"] * st.maps["p_in"]
         i = np.unravel_index(np.nanargmax(mean_power), mean_power.shape)
+        out[f"active_kp_mean_{tag}"] = float(kp[i[0]])
+        out[f"step.active_kp_mean_{tag}"] = lin_step(kp, kp[i[0]])
         out[f"active_D2_mean_{tag}"] = float(D2[i[1]])
+        out[f"step.active_D2_mean_{tag}"] = log_step(D2)
         low = st.min_rms()
         out[f"active_rms_min_{tag}"] = low["rms_theta1"]
         out[f"active_reduction_{tag}"] = 100 * (1 - low["rms_theta1"] / st.rms_none)
@@ -191,11 +212,14 @@ def _rms_payload_alone(p, s, for_fit=False):
 
 def _antiresonance(p, s, for_fit=False):
     """The anti-resonance sqrt(k / I2) / 2 pi of the rod and of the two printed tuned
-    effective stiffnesses."""
+    effective stiffnesses, and the tuned absorber's stiffness I2 w^2 at each frequency."""
     k30, k70 = published("ch3.active_k_eff_30hz", "B.active_k_eff_70hz")
-    return {name: float(models.antiresonance_hz(k, p.tmd.I2))
-            for name, k in (("tmd_eigenfrequency", p.tmd.k_rod), ("fa_30hz", k30),
-                            ("fa_70hz", k70))}
+    out = {name: float(models.antiresonance_hz(k, p.tmd.I2))
+           for name, k in (("tmd_eigenfrequency", p.tmd.k_rod), ("fa_30hz", k30),
+                           ("fa_70hz", k70))}
+    for f in FREQS:  # the tuned absorber's stiffness I2 w^2
+        out[f"tuned_stiffness_{_tag(f)}"] = float(p.tmd.I2 * (2 * np.pi * f) ** 2)
+    return out
 
 
 def _protocol(s) -> Protocol:
@@ -283,12 +307,14 @@ def fit_parameter(values_at, targets: dict, xs, steps: int = 4) -> dict:
     are r = log(model / target). The grid `xs` finds the basin (its least sum of
     squares); up to `steps` Gauss-Newton steps, du = -(J.r) / (J.J) with J = dr/du by
     central differences, then find the minimum. The one-sigma interval is
-    sqrt(s^2 / J.J) in u, with s^2 = SSR / (n - 1). Returns the fit, its interval,
-    every point sampled with its residuals, and the sum of squares at the fit.
+    sqrt(s^2 / J.J) in u, with s^2 = SSR / (n - 1); with one row the fit solves it
+    exactly and has no interval (``x_lo``, ``x_hi`` and ``log10_sigma`` are None).
+    Returns the fit, its interval, every point sampled with its residuals, and the sum
+    of squares at the fit.
     """
     keys = list(targets)
-    if len(keys) < 2:
-        raise ValueError("a fit needs at least two rows")
+    if not keys:
+        raise ValueError("a fit needs at least one row")
     pts: dict[float, np.ndarray] = {}
 
     def r(u):
@@ -312,11 +338,15 @@ def fit_parameter(values_at, targets: dict, xs, steps: int = 4) -> dict:
             break
     J = (r(u + h) - r(u - h)) / (2 * h)
     ssr = float(np.sum(r(u) ** 2))
-    sigma = float(np.sqrt(ssr / (len(keys) - 1) / np.dot(J, J))) if np.dot(J, J) > 0 \
-        else float("inf")
+    if len(keys) < 2:
+        sigma = None
+    else:
+        sigma = float(np.sqrt(ssr / (len(keys) - 1) / np.dot(J, J))) if np.dot(J, J) > 0 \
+            else float("inf")
     us = np.array(sorted(pts))
-    return {"x": float(10 ** u), "x_lo": float(10 ** (u - sigma)),
-            "x_hi": float(10 ** (u + sigma)), "log10_sigma": sigma, "keys": keys,
+    return {"x": float(10 ** u), "x_lo": None if sigma is None else float(10 ** (u - sigma)),
+            "x_hi": None if sigma is None else float(10 ** (u + sigma)),
+            "log10_sigma": sigma, "keys": keys,
             "xs": 10.0 ** us, "residuals": np.array([pts[v] for v in us]).T,
             "ssr": np.array([np.sum(pts[v] ** 2) for v in us]), "ssr_min": ssr,
             "at_fit": r(u)}
@@ -336,11 +366,14 @@ def fit_scenario(ctx, s) -> dict:
                             for_fit=True)
         return {r: v[s["claims"][r]] for r in rows}
 
-    res = fit_parameter(values_at, targets, np.logspace(lo, hi, int(n)))
+    res = fit_parameter(values_at, targets, np.logspace(lo, hi, int(n)),
+                        steps=int(fit.get("steps", 4)))
     name = s["name"]
     ctx.number(f"{name}.fit.{param}", res["x"])
-    ctx.number(f"{name}.fit.{param}.lo", res["x_lo"])
-    ctx.number(f"{name}.fit.{param}.hi", res["x_hi"])
+    if res["x_lo"] is not None:
+        ctx.number(f"{name}.fit.{param}.lo", res["x_lo"])
+        ctx.number(f"{name}.fit.{param}.hi", res["x_hi"])
+    ctx.number(f"{name}.fit.rows", len(rows))
     ctx.number(f"{name}.fit.rms_residual", float(np.sqrt(res["ssr_min"] / len(rows))))
     ctx.number(f"{name}.fit.worst_row_error", float(np.max(np.abs(np.expm1(res["at_fit"])))))
 
@@ -354,14 +387,16 @@ def fit_scenario(ctx, s) -> dict:
     ax.set_title(f"{name}: the rows of the fit against {param}", fontsize=9)
     ax2.plot(res["xs"], res["ssr"], "ko-", ms=3)
     for a in (ax, ax2):
-        a.axvspan(res["x_lo"], res["x_hi"], color="C2", alpha=0.2)
+        if res["x_lo"] is not None:
+            a.axvspan(res["x_lo"], res["x_hi"], color="C2", alpha=0.2)
         a.axvline(res["x"], color="C2")
     ax2.set_xscale("log")
     ax2.set_yscale("log")
     ax2.set_xlabel(f"{param}")
     ax2.set_ylabel("sum of squared log residuals")
-    ax2.set_title(f"fit: {param} = {res['x']:.3g} ({res['x_lo']:.3g} .. {res['x_hi']:.3g}, "
-                  "one sigma)", fontsize=9)
+    interval = (f" ({res['x_lo']:.3g} .. {res['x_hi']:.3g}, one sigma)"
+                if res["x_lo"] is not None else " (one row: solved exactly, no interval)")
+    ax2.set_title(f"fit: {param} = {res['x']:.3g}{interval}", fontsize=9)
     fig.tight_layout()
     ctx.savefig(fig, f"fig-forensics-fit-{name}", runs=[])
     return {**s, "params": {**s.get("params", {}), param: res["x"]}}
@@ -406,25 +441,31 @@ def evidence(ctx):
 
 # ---- the figure of each scenario ----------------------------------------------------------
 
-def _explains(value, published_value, rtol) -> bool:
-    return abs(value / published_value - 1) <= max(rtol, EXPLAINS_WITHIN)
-
-
-def _scenario_figure(ctx, s, got, as_printed, rtol):
+def _scenario_figure(ctx, s, got, as_printed, tol):
+    """Each row of scenario `s`: published against the main reproduction and against the
+    scenario; a prediction within the engineering tier green, outside red, a fitted row
+    (training) grey."""
     ids = list(s["claims"])
+    roles = scenario_files.roles(s)
+    explanation = scenario_files.kind(s) == "explanation"
     pub = np.array(published(*ids))
     y = np.arange(len(ids))
     fig, ax = plt.subplots(figsize=(6.8, 1.6 + 0.28 * len(ids)))
     scen = np.array([got[i] for i in ids]) / pub
     ref = np.array([as_printed.get(i, np.nan) for i in ids]) / pub
-    ok = [_explains(got[i], v, rtol[i]) for i, v in zip(ids, pub)]
+    within = np.array([abs(got[i] / v - 1) <= tol[i] for i, v in zip(ids, pub)])
+    fitted = np.array([roles[i] == "fitted" for i in ids])
     ax.scatter(ref, y, marker="o", facecolors="none", edgecolors="0.4",
                label="as printed (main reproduction)")
     floor = 1e-3  # a ratio below is drawn at the floor, as a left-pointing triangle
     low = scen < floor
-    colors = np.array(["C2" if g else "C3" for g in ok])
-    ax.scatter(scen[~low], y[~low], marker="D", color=colors[~low],
-               label=f"scenario {s['name']} (green: explains)", zorder=3)
+    colors = np.where(fitted, "0.55", np.where(within & explanation, "C2", "C3"))
+    for mask, label in ((~fitted, f"scenario {s['name']}, predicted (green: within the "
+                                  "engineering tier)"),
+                        (fitted, "fitted row (training: no evidence)")):
+        sel = mask & ~low
+        if sel.any():
+            ax.scatter(scen[sel], y[sel], marker="D", color=colors[sel], label=label, zorder=3)
     if low.any():
         ax.scatter(np.full(low.sum(), floor), y[low], marker="<", color=colors[low], zorder=3,
                    label=f"scenario below {floor:g} of published, or negative")
@@ -436,8 +477,11 @@ def _scenario_figure(ctx, s, got, as_printed, rtol):
     ax.set_yticks(y, ids, fontsize=7)
     ax.invert_yaxis()
     ax.set_xlabel("reproduced / published")
-    ax.set_title(f"{s['name']}: {sum(ok)} of {len(ids)} rows explained (within the row's "
-                 "tolerance or 1 %)", fontsize=9)
+    held = int((~fitted).sum())
+    good = int((within & ~fitted).sum()) if explanation else 0
+    what = "" if explanation else " (a description: too few rows held out)"
+    ax.set_title(f"{s['name']}: {good} of {held} held-out rows predicted within the "
+                 f"engineering tier; {int(fitted.sum())} fitted{what}", fontsize=9)
     handles, labels = ax.get_legend_handles_labels()
     fig.set_figheight(fig.get_figheight() + 0.18 * len(labels))
     fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=1, frameon=False)
@@ -445,10 +489,50 @@ def _scenario_figure(ctx, s, got, as_printed, rtol):
     ctx.savefig(fig, f"fig-forensics-{s['name']}", runs=[])
 
 
+def one_setting(ctx, fitted: dict) -> None:
+    """Can one payload damping serve both the optima (unnormalized-power, d1 ~ 0.01) and
+    the rms without a TMD (payload-alone-d1, d1 ~ 0.18)? The optima do not depend on
+    the disturbance's amplitude and the rms values scale with it, so the amplitude is
+    left free for the rms (its best value in the log least-squares sense). Over a scan
+    of d1: the optima's worst error (the [fit] rows of unnormalized-power), the rms
+    values' worst error, and the joint worst; and each at the other scenario's d1."""
+    scen = {s["name"]: s for s in load_scenarios()}
+    power, alone = scen["unnormalized-power"], scen["payload-alone-d1"]
+    rows = power["fit"]["rows"]
+    rms_rows = ["ch3.rms_none_5hz", "ch3.rms_none_30hz", "A.rms_none_70hz"]
+    base = tmd.load_params()
+    target, rms_target = np.array(published(*rows)), np.array(published(*rms_rows))
+
+    def errors(d1):
+        v = scenario_values({**power, "params": {**power["params"], "tmd.d1": d1}}, base,
+                            for_fit=True)
+        opt = np.array([v[power["claims"][r]] for r in rows]) / target - 1
+        a = scenario_values({**alone, "params": {**alone["params"], "tmd.d1": d1}}, base)
+        log_r = np.log(np.array([a[alone["claims"][r]] for r in rms_rows]) / rms_target)
+        rel = np.expm1(log_r - log_r.mean())  # at the best common amplitude
+        return float(np.max(np.abs(opt))), float(np.max(np.abs(rel)))
+
+    scan = np.logspace(-2.5, 0.0, 11)
+    worst = np.array([errors(float(d)) for d in scan])
+    joint = np.max(worst, axis=1)
+    i = int(np.argmin(joint))
+    ctx.number("one_setting.d1_scan", scan.tolist())
+    ctx.number("one_setting.optima_worst_error", worst[:, 0].tolist())
+    ctx.number("one_setting.rms_none_worst_error", worst[:, 1].tolist())
+    ctx.number("one_setting.best_d1", float(scan[i]))
+    ctx.number("one_setting.best_joint_worst_error", float(joint[i]))
+    for name, key in (("power", "unnormalized-power"), ("alone", "payload-alone-d1")):
+        opt, rms = errors(fitted[key])
+        ctx.number(f"one_setting.at_{name}_d1", fitted[key])
+        ctx.number(f"one_setting.at_{name}_d1.optima_worst_error", opt)
+        ctx.number(f"one_setting.at_{name}_d1.rms_none_worst_error", rms)
+
+
 def main(ctx: Context) -> None:
     params = tmd.load_params()
     entries = {e.id: e for e in load_ledger()}
     cache: dict = {}
+    fitted_d1 = {}
 
     def main_value(rid):  # the main reproduction's value of a row, where it has one
         return stage_number(entries[rid].output, cache) if entries[rid].output else np.nan
@@ -456,20 +540,26 @@ def main(ctx: Context) -> None:
     for s in load_scenarios():
         if "fit" in s:
             s = fit_scenario(ctx, s)
+            if s["fit"]["param"] == "tmd.d1":
+                fitted_d1[s["name"]] = s["params"]["tmd.d1"]
         values = scenario_values(s, params)
         for key, value in values.items():
             if key.startswith("evidence."):
                 ctx.number(key.removeprefix("evidence."), value)
-        got = {}
+        got, tol = {}, {}
         for rid, key in s["claims"].items():
             if key not in values:
                 raise ScenarioError(f"scenario {s['name']}: criterion {s['criterion']} "
                                     f"computes no {key!r} (for {rid})")
             got[rid] = values[key]
             ctx.number(f"{s['name']}.{rid}", got[rid])
-        _scenario_figure(ctx, s, got, {rid: main_value(rid) for rid in s["claims"]},
-                         {rid: entries[rid].rtol or 0.0 for rid in s["claims"]})
+            step = values.get(f"step.{key}")
+            if step is not None:
+                ctx.number(f"{s['name']}.step.{rid}", step)
+            tol[rid] = engineering_tolerance(entries[rid].rtol, step)
+        _scenario_figure(ctx, s, got, {rid: main_value(rid) for rid in s["claims"]}, tol)
     evidence(ctx)
+    one_setting(ctx, fitted_d1)
 
 
 if __name__ == "__main__":

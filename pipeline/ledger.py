@@ -16,6 +16,15 @@ from .stage import NUMBERS, ROOT, stage_record
 LEDGER = ROOT / "data" / "published.toml"
 STATUSES = ("reproduced", "arithmetic", "round-trip", "deviates", "input", "open",
             "not-reproducible")
+#: The two tiers every row is judged in. *As printed*: within the row's ``rtol``, one
+#: unit in the last printed digit. *Within engineering tolerance*: within
+#: max(rtol, ENGINEERING_FLOOR, step), where ``step`` is one grid step (relative) of the
+#: study that made the number, stated per row in the ledger where there is one.
+TIERS = ("printed", "engineering")
+ENGINEERING_FLOOR = 0.01
+#: The chapters whose deviating rows get a verdict against the scenarios (the others
+#: are the rig's and the models' arithmetic, which no scenario is about).
+SCENARIO_CHAPTERS = ("3", "4", "5", "A", "B")
 #: How an output entry's number is computed -> its status within tolerance.
 BASES = {"simulation": "reproduced", "arithmetic": "arithmetic", "round-trip": "round-trip",
          "setting": "input"}
@@ -42,6 +51,8 @@ class Entry:
     expect: str = "reproduced"
     reason: str = ""
     note: str = ""
+    step: float | None = None
+    identity: str | None = None
 
     @property
     def kind(self) -> str:
@@ -86,12 +97,24 @@ def load_ledger(path: Path = LEDGER) -> list[Entry]:
             raise LedgerError(f"{where}: not-reproducible needs a reason")
         if e.expect != "reproduced" and not e.reason:
             raise LedgerError(f"{where}: an expected deviation needs a reason")
+        if e.step is not None and not (e.output and isinstance(e.step, (int, float))
+                                       and e.step > 0):
+            raise LedgerError(f"{where}: step, one grid step relative to the value, must be "
+                              "a positive number on an output entry")
+        if e.identity and e.basis != "round-trip":
+            raise LedgerError(f"{where}: an identity (an input read back) is a round-trip")
         entries.append(e)
     return entries
 
 
-def stage_number(key: str, cache: dict):
-    """The number ``<stage>.<name>`` a stage wrote (`cache` keeps the files read)."""
+def engineering_tolerance(rtol: float | None, step: float | None = None) -> float:
+    """The engineering tier's tolerance: max(rtol, 1 %, one grid step)."""
+    return max(rtol or 0.0, ENGINEERING_FLOOR, step or 0.0)
+
+
+def stage_number(key: str, cache: dict, default=LedgerError):
+    """The number ``<stage>.<name>`` a stage wrote (`cache` keeps the files read); where
+    it wrote none, `default` if given, else LedgerError."""
     stage, _, name = key.partition(".")
     if stage not in cache:
         try:
@@ -102,20 +125,33 @@ def stage_number(key: str, cache: dict):
     try:
         return cache[stage][name]
     except KeyError:
+        if default is not LedgerError:
+            return default
         raise LedgerError(f"stage {stage} wrote no number {name!r}") from None
 
 
-def _scenarios(rec: dict, e: Entry, claims: dict, cache: dict) -> None:
-    """Each scenario that claims the row: its value, error, and whether it explains it
-    (within the row's tolerance, or 1 % where that is tighter than the scenario's
-    grids); the best one that does."""
+def _scenarios(rec: dict, e: Entry, tried: dict, cache: dict) -> None:
+    """Each scenario tried on the row: its value, error and `role` (``fitted`` if the row,
+    or the same computed value, was among what the scenario was fitted to, else
+    ``predicted``), and whether it lies within each tier (the scenario's own grid step
+    stands in for the row's). Only a prediction of a scenario that is an explanation
+    (pipeline/scenarios.py: enough rows held out) explains a row; the best one that
+    does, in the engineering tier."""
     found = []
-    for name, ids in claims.items():
-        if e.id in ids:
-            value = stage_number(f"forensics.{name}.{e.id}", cache)
-            rel = abs(value - e.value) / abs(e.value)
-            found.append({"name": name, "value": value, "rel_error": rel,
-                          "explains": rel <= max(e.rtol or 0.0, 0.01)})
+    for name, sc in tried.items():
+        if e.id not in sc["claims"]:
+            continue
+        value = stage_number(f"forensics.{sc['name']}.{e.id}", cache)
+        step = stage_number(f"forensics.{sc['name']}.step.{e.id}", cache, default=None)
+        rel = abs(value - e.value) / abs(e.value)
+        tol = engineering_tolerance(e.rtol, step)
+        role = sc["roles"][e.id]
+        counts = role == "predicted" and sc["kind"] == "explanation"
+        found.append({"name": name, "value": value, "rel_error": rel, "role": role,
+                      "kind": sc["kind"], "step": step, "tolerance_engineering": tol,
+                      "within_printed": rel <= (e.rtol or 0.0), "within_engineering": rel <= tol,
+                      "explains_printed": counts and rel <= (e.rtol or 0.0),
+                      "explains": counts and rel <= tol})
     rec["scenarios"] = found
     good = [f for f in found if f["explains"]]
     rec["best_scenario"] = min(good, key=lambda f: f["rel_error"])["name"] if good else None
@@ -123,32 +159,58 @@ def _scenarios(rec: dict, e: Entry, claims: dict, cache: dict) -> None:
 
 
 def verdict(rec: dict) -> str:
-    """One line on a deviating row against the scenarios: which explains it, with its
-    error, or that it contradicts every one tried, with each value and error."""
-    if rec["status"] not in ("deviates", "not-reproducible") or not rec["scenarios"]:
+    """One line on a deviating row against the scenarios: which predicts it, with its
+    error and tier; which were fitted to it (they describe it, they cannot explain it);
+    or that it contradicts every scenario tried, with each value and error."""
+    if rec["status"] not in ("deviates", "not-reproducible"):
         return ""
+    if not rec["scenarios"]:
+        simulated = rec["section"].split(".")[0] in SCENARIO_CHAPTERS
+        return "tried under no scenario: none of them computes this quantity" if simulated \
+            else ""
 
     def signed(sc):
         return f"{sc['value']:.4g}, {100 * (sc['value'] / rec['published'] - 1):+.2g} %"
 
+    fitted = [sc for sc in rec["scenarios"] if sc["role"] == "fitted"]
+    seen = ""
+    if fitted:
+        seen = "; fitted to it (no evidence): " + "; ".join(
+            f"{sc['name']} {signed(sc)}" for sc in fitted)
     if rec["best_scenario"]:
         sc = next(f for f in rec["scenarios"] if f["name"] == rec["best_scenario"])
-        return f"explained by scenario {sc['name']} ({signed(sc)})"
-    tried = "; ".join(f"{sc['name']} {signed(sc)}" for sc in rec["scenarios"])
-    return f"contradicts every scenario tried: {tried}"
+        tier = "as printed" if sc["explains_printed"] else "within engineering tolerance"
+        return f"explained by scenario {sc['name']}, predicted {tier} ({signed(sc)})" + seen
+    held = [sc for sc in rec["scenarios"] if sc["role"] == "predicted"]
+    if not held:
+        return "no scenario predicts it" + seen
+    tried = "; ".join(f"{sc['name']} {signed(sc)}"
+                      + ("" if sc["kind"] == "explanation" else " (a description)")
+                      for sc in held)
+    return f"contradicts every scenario tried: {tried}" + seen
+
+
+def _status(e: Entry, ok: bool) -> str:
+    if e.param:
+        return "input" if ok else "deviates"
+    return BASES[e.basis] if ok else "deviates"
 
 
 def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
-    """One record per entry: published, reproduced, rel_error, tolerance, status, and
-    the scenarios that claim it (`scenarios`, `best_scenario`)."""
+    """One record per entry: published, reproduced, rel_error, its status in each tier
+    (``status_printed`` within ``tolerance``, ``status_engineering`` within
+    ``tolerance_engineering``; ``status`` is the printed tier), and the scenarios tried
+    on it (`scenarios`, `best_scenario`)."""
     cache: dict = {}
-    claims = scenarios.claims()
+    tried = scenarios.judged()
     records = []
     for e in entries:
         rec = {"id": e.id, "section": e.section, "where": e.where, "quantity": e.quantity,
                "unit": e.unit, "published": e.value, "reproduced": None, "rel_error": None,
-               "tolerance": e.rtol, "status": e.status, "expected": None,
-               "source": e.output or e.param, "basis": e.basis, "note": e.reason or e.note}
+               "tolerance": e.rtol, "tolerance_engineering": None, "step": e.step,
+               "status": e.status, "status_printed": e.status, "status_engineering": e.status,
+               "expected": None, "source": e.output or e.param, "basis": e.basis,
+               "identity": e.identity, "note": e.reason or e.note}
         if e.output or e.param:
             if e.output:
                 value = stage_number(e.output, cache)
@@ -156,14 +218,15 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
                 group, _, key = e.param.partition(".")
                 value = getattr(params, group)[key].value
             rel = abs(value - e.value) / abs(e.value)
-            ok = rel <= e.rtol
-            rec.update(reproduced=value, rel_error=rel)
+            tol = engineering_tolerance(e.rtol, e.step)
+            rec.update(reproduced=value, rel_error=rel, tolerance_engineering=tol,
+                       status_printed=_status(e, rel <= e.rtol),
+                       status_engineering=_status(e, rel <= tol))
+            rec["status"] = rec["status_printed"]
             if e.param:
-                rec["status"] = "input" if ok else "deviates"
                 rec["expected"] = "input"
             else:
-                rec["status"] = BASES[e.basis] if ok else "deviates"
                 rec["expected"] = BASES[e.basis] if e.expect == "reproduced" else e.expect
-        _scenarios(rec, e, claims, cache)
+        _scenarios(rec, e, tried, cache)
         records.append(rec)
     return records

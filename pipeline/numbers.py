@@ -14,7 +14,7 @@ import sys
 import tmd
 
 from . import claims
-from .ledger import STATUSES, compare, load_ledger
+from .ledger import ENGINEERING_FLOOR, STATUSES, compare, load_ledger
 from .stage import BUILD, atomic_write
 
 NUMBERS = BUILD / "numbers.json"
@@ -24,17 +24,34 @@ def _fmt(x) -> str:
     return "" if x is None else f"{x:.4g}"
 
 
+def tier_counts(records: list[dict]) -> dict[str, collections.Counter]:
+    """How many rows have each status, in each tier."""
+    return {tier: collections.Counter(r[f"status_{tier}"] for r in records)
+            for tier in ("printed", "engineering")}
+
+
+def counts_lines(records: list[dict]) -> list[str]:
+    """One line per tier: the count of each status."""
+    names = {"printed": "as printed (one unit of the last digit)",
+             "engineering": f"within engineering tolerance (max(rtol, {100 * ENGINEERING_FLOOR:g} %, "
+                            "one grid step))"}
+    return [f"{names[tier]}: " + ", ".join(f"{c.get(s, 0)} {s}" for s in STATUSES)
+            + f" of {len(records)}" for tier, c in tier_counts(records).items()]
+
+
 def table(records: list[dict], out=sys.stdout) -> None:
     width = max(len(r["id"]) for r in records)
     print(f"{'id':<{width}}  {'section':<7} {'published':>10} {'reproduced':>11} "
-          f"{'rel.err':>8} {'tol':>7}  status", file=out)
+          f"{'rel.err':>8} {'tol':>7} {'eng.tol':>7}  status as printed / engineering", file=out)
     for r in records:
         flag = "" if r["expected"] in (None, r["status"]) else f"  (expected {r['expected']})"
+        eng = "" if r["status_engineering"] == r["status_printed"] else \
+            f" / {r['status_engineering']}"
         print(f"{r['id']:<{width}}  {r['section']:<7} {_fmt(r['published']):>10} "
-              f"{_fmt(r['reproduced']):>11} {_fmt(r['rel_error']):>8} {_fmt(r['tolerance']):>7}  "
-              f"{r['status']}{flag}", file=out)
-    counts = collections.Counter(r["status"] for r in records)
-    print(", ".join(f"{counts.get(s, 0)} {s}" for s in STATUSES) + f" of {len(records)}", file=out)
+              f"{_fmt(r['reproduced']):>11} {_fmt(r['rel_error']):>8} {_fmt(r['tolerance']):>7} "
+              f"{_fmt(r['tolerance_engineering']):>7}  {r['status']}{eng}{flag}", file=out)
+    for line in counts_lines(records):
+        print(line, file=out)
     unexpected = [r["id"] for r in records if r["expected"] not in (None, r["status"])]
     if unexpected:
         print(f"UNEXPECTED: {', '.join(unexpected)}", file=out)
@@ -55,6 +72,8 @@ def main(argv=None) -> int:
     print(f"numbers: {len(records)} ledger entries, {len(unexpected)} unexpected; "
           f"{len(judged)} claims: " + ", ".join(f"{n} {v}" for v, n in verdicts.items())
           + f" -> {NUMBERS}")
+    for line in counts_lines(records):
+        print(f"numbers: {line}")
     return 0
 
 

@@ -2,9 +2,17 @@
 
 Each file names a hypothesis and its source in the thesis, the criterion and
 protocol it computes with, parameter overrides, optionally a free parameter
-to fit (``[fit]``), and the ledger rows it is tried on (``[claims]``: ledger id
-= the name of the value the forensics stage computes for it). The forensics
-stage computes them; the ledger judges them.
+to fit (``[fit]``, with the rows it is fitted to), and the ledger rows it is
+tried on (``[claims]``: ledger id = the name of the value the forensics stage
+computes for it). The forensics stage computes them; the ledger judges them.
+
+A scenario is judged out of sample. Every choice made to match a published
+number is a fit: the ``[fit]`` rows, and ``fitted_to``, the rows any other
+choice (a grid, a hand-picked value) was made to match. Those rows, and every
+row computed as the same value as one of them, are the scenario's training
+rows, ``fitted``; the rest are held out, ``predicted``. Only predictions can
+explain a row, and a scenario with fewer than MIN_HELD_OUT rows held out is a
+*description*, not an *explanation*.
 """
 
 from __future__ import annotations
@@ -16,6 +24,8 @@ from .stage import ROOT
 
 SCENARIOS = ROOT / "data" / "scenarios"
 KEYS = ("name", "hypothesis", "source", "criterion", "protocol", "claims")
+MIN_HELD_OUT = 2
+ROLES = ("fitted", "predicted")
 
 
 class ScenarioError(ValueError):
@@ -44,9 +54,40 @@ def load_scenarios(folder: Path | None = None) -> list[dict]:
                     raise ScenarioError(f"{path}: [fit] needs {key!r}")
             if not set(fit["rows"]) <= set(s["claims"]):
                 raise ScenarioError(f"{path}: [fit] rows must be rows the scenario claims")
+            if not fit["rows"]:
+                raise ScenarioError(f"{path}: [fit] needs at least one row to fit to")
+        fitted_to = s.get("fitted_to", [])
+        if not (isinstance(fitted_to, list) and all(isinstance(r, str) for r in fitted_to)):
+            raise ScenarioError(f"{path}: fitted_to must be a list of ledger ids")
         s["path"] = str(path)
         out.append(s)
     return out
+
+
+def training_rows(s: dict) -> set[str]:
+    """The rows scenario `s` was fitted to, by its [fit] or any other choice
+    (``fitted_to``), and the rows it computes as the same value as one of them."""
+    seen = set(s.get("fit", {}).get("rows", [])) | set(s.get("fitted_to", []))
+    keys = {s["claims"][r] for r in seen if r in s["claims"]}
+    return {r for r, key in s["claims"].items() if r in seen or key in keys}
+
+
+def roles(s: dict) -> dict[str, str]:
+    """Each row scenario `s` is tried on -> "fitted" or "predicted"."""
+    train = training_rows(s)
+    return {r: "fitted" if r in train else "predicted" for r in s["claims"]}
+
+
+def kind(s: dict) -> str:
+    """"explanation" if at least MIN_HELD_OUT of its rows are held out, else "description"."""
+    held = sum(role == "predicted" for role in roles(s).values())
+    return "explanation" if held >= MIN_HELD_OUT else "description"
+
+
+def judged(folder: Path | None = None) -> dict[str, dict]:
+    """Each scenario's name -> its rows (`claims`), their `roles` and its `kind`."""
+    return {s["name"]: {"name": s["name"], "claims": dict(s["claims"]), "roles": roles(s),
+                        "kind": kind(s)} for s in load_scenarios(folder)}
 
 
 def claims() -> dict[str, list[str]]:

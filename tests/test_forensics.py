@@ -41,74 +41,171 @@ def _err(records, rid, name):
     return sc["value"] / records[rid]["published"] - 1
 
 
-def test_unnormalized_power_gives_the_optima_the_hypothesis_names(records):
-    """Hypothesis a of the forensics issue, at the fitted payload damping."""
-    name = "unnormalized-power"
-    for rid in ("ch3.k_rod_opt_5hz", "ch3.k_rod_opt_30hz", "ch3.k_rod_opt_70hz",
-                "ch3.grid_k_opt_5hz", "ch3.grid_d_opt_5hz"):
-        assert abs(_err(records, rid, name)) <= 0.011, rid  # "within 1 %"
-    for rid in ("A.k_rod_opt_70hz", "A.d2_opt_70hz"):
-        assert abs(_err(records, rid, name)) <= 0.024, rid  # "within 2.4 %"
-    # the 30 Hz damping stays high, as the hypothesis says
-    assert 0.3 < _err(records, "ch3.grid_d_opt_30hz", name) < 0.7
-    # the active 30 Hz Kp: the hypothesis said within 1 %; measured here within 2.5 %
-    assert abs(_err(records, "ch3.active_kp_30hz", name)) <= 0.025
-    # ... and what it does not claim, it contradicts: the printed fractions
-    for rid in ("ch3.J_krod_5hz", "ch3.J_d2_30hz", "ch3.grid_J_max_5hz"):
-        assert _err(records, rid, name) < -0.3 and not _scenario(records, rid, name)["explains"]
+def _scen(name):
+    return {x["name"]: x for x in forensics.load_scenarios()}[name]
 
 
-def test_a_row_a_scenario_explains_carries_it_as_best_and_keeps_its_status(records):
-    explained = [r for r in records.values() if r["best_scenario"]]
-    assert {r["best_scenario"] for r in explained} == {"unnormalized-power", "payload-alone-d1",
-                                                       "inferred-I2"}
-    for r in explained:
-        sc = _scenario(records, r["id"], r["best_scenario"])
-        assert sc["explains"] and sc["rel_error"] <= max(ENTRIES[r["id"]].rtol, 0.01)
-        assert r["verdict"].startswith(f"explained by scenario {r['best_scenario']}")
-        assert r["status"] == "deviates"  # against the thesis as printed
+def test_every_row_has_a_role_and_only_predictions_explain(records):
+    """Each scenario entry is fitted (its scenario saw the row, or the same computed value)
+    or predicted; an explanation is a prediction of a scenario with enough rows held out,
+    within the row's engineering tolerance (max(rtol, 1 %, the scenario's grid step))."""
+    tried = 0
     for r in records.values():
-        if r["scenarios"] and not r["best_scenario"] and r["status"] == "deviates":
+        for sc in r["scenarios"]:
+            tried += 1
+            s = _scen(sc["name"])
+            assert sc["role"] == scenarios.roles(s)[r["id"]]
+            assert sc["kind"] == scenarios.kind(s)
+            rtol = ENTRIES[r["id"]].rtol or 0.0
+            tol = max(rtol, 0.01, sc["step"] or 0.0)
+            assert sc["tolerance_engineering"] == pytest.approx(tol, rel=1e-12)
+            rel = abs(sc["value"] / r["published"] - 1)
+            assert sc["rel_error"] == pytest.approx(rel, rel=1e-9, abs=1e-15)
+            counts = sc["role"] == "predicted" and sc["kind"] == "explanation"
+            assert sc["explains"] == (counts and rel <= tol)
+            assert sc["explains_printed"] == (counts and rel <= rtol)
+    assert tried > 80
+    for r in records.values():
+        if r["best_scenario"]:
+            sc = _scenario(records, r["id"], r["best_scenario"])
+            assert sc["role"] == "predicted" and sc["explains"]
+            assert r["verdict"].startswith(f"explained by scenario {r['best_scenario']}")
+            assert r["status"] == "deviates"  # against the thesis as printed
+        elif r["status"] == "deviates" and any(sc["role"] == "predicted" for sc in r["scenarios"]):
             assert r["verdict"].startswith("contradicts every scenario tried")
-            assert all(sc["name"] in r["verdict"] for sc in r["scenarios"])
+            for sc in r["scenarios"]:
+                assert sc["name"] in r["verdict"]
 
 
-def test_the_payload_alone_gives_the_values_without_a_tmd_and_no_least_rms(records):
+def test_training_rows_are_the_fit_rows_the_grid_row_and_their_duplicates():
+    """The grid logspace(-7, -4, 80) was chosen for its point 35: that row is a training
+    row, and so is every row computed as the same value as a training row."""
+    s = _scen("unnormalized-power")
+    train = scenarios.training_rows(s)
+    assert set(s["fit"]["rows"]) | {"ch3.grid_d_opt_5hz"} <= train
+    # the 1-D sweep optima of K_rod are the grid's optimum computed again
+    assert {"ch3.k_rod_opt_5hz", "ch3.k_rod_opt_30hz", "ch3.k_rod_opt_70hz"} <= train
+    keys = {s["claims"][r] for r in train}
+    for rid, key in s["claims"].items():
+        assert (rid in train) == (key in keys), rid
+    # payload-alone-d1 is fitted to the 5 Hz value; chapter 4's 5 Hz is the same value
+    assert scenarios.training_rows(_scen("payload-alone-d1")) == {"ch3.rms_none_5hz",
+                                                                   "ch4.rms_none_5hz"}
+    assert scenarios.training_rows(_scen("inferred-I2")) == {"ch3.tmd_eigenfrequency"}
+
+
+def test_too_few_held_out_rows_make_a_description(tmp_path):
+    body = ('name = "x"\nhypothesis = "h"\nsource = "s"\ncriterion = "rms_payload_alone"\n'
+            'protocol = "steady"\n[fit]\nparam = "tmd.d1"\nlog10_range = [-2, 0, 5]\n'
+            'rows = ["ch3.rms_none_5hz"]\n[claims]\n"ch3.rms_none_5hz" = "rms_none_5hz"\n'
+            '"ch4.rms_none_5hz" = "rms_none_5hz"\n"ch3.rms_none_30hz" = "rms_none_30hz"\n')
+    (tmp_path / "x.toml").write_text(body)
+    s = scenarios.load_scenarios(tmp_path)[0]
+    assert scenarios.roles(s) == {"ch3.rms_none_5hz": "fitted", "ch4.rms_none_5hz": "fitted",
+                                  "ch3.rms_none_30hz": "predicted"}
+    assert scenarios.MIN_HELD_OUT == 2 and scenarios.kind(s) == "description"
+    (tmp_path / "x.toml").write_text(body + '"A.rms_none_70hz" = "rms_none_70hz"\n')
+    assert scenarios.kind(scenarios.load_scenarios(tmp_path)[0]) == "explanation"
+
+
+def test_unnormalized_power_predicts_what_it_did_not_see(records, evidence):
+    """Held out from the fit: the 70 Hz sweep's damping within its tier; the 30 Hz grid
+    damping, which the hypothesis says stays high, outside by far; the printed fractions
+    contradicted."""
+    name = "unnormalized-power"
+    sc = _scenario(records, "ch3.d2_opt_70hz", name)
+    assert sc["role"] == "predicted" and sc["rel_error"] <= sc["tolerance_engineering"]
+    sc = _scenario(records, "ch3.grid_d_opt_30hz", name)
+    assert sc["role"] == "predicted" and _err(records, "ch3.grid_d_opt_30hz", name) > 0.3
+    for rid in ("ch3.J_krod_5hz", "ch3.J_d2_30hz", "ch3.grid_J_max_5hz"):
+        sc = _scenario(records, rid, name)
+        assert sc["role"] == "predicted" and _err(records, rid, name) < -0.3
+        assert not sc["explains"]
+    # the fitted rows are computed on the thesis's grid, the fit refines between grid
+    # points: each fitted row's error is the fit's worst at most, plus one grid step
+    worst = evidence[f"{name}.fit.worst_row_error"]
+    for rid in _scen(name)["fit"]["rows"]:
+        sc = _scenario(records, rid, name)
+        assert sc["role"] == "fitted"
+        assert sc["rel_error"] <= worst + (sc["step"] or 0.0), rid
+
+
+def test_the_payload_alone_is_the_closed_form_and_predicts_the_1_over_f_law(records, evidence):
+    """The steady-state payload alone, rms = (1/sqrt 2) / |k1 - I1 w^2 + j w d1|, at the d1
+    fitted to the 5 Hz value alone; the 30 and 70 Hz values are held out."""
+    import tmd
+
+    t = tmd.load_params().tmd
+    d1 = evidence["payload-alone-d1.fit.tmd.d1"]
     name = "payload-alone-d1"
-    for rid in ("ch3.rms_none_5hz", "ch3.rms_none_30hz", "A.rms_none_70hz"):
-        assert abs(_err(records, rid, name)) <= 0.01, rid
+    for rid, f in (("ch3.rms_none_5hz", 5.0), ("ch3.rms_none_30hz", 30.0),
+                   ("A.rms_none_70hz", 70.0), ("ch4.rms_none_70hz", 70.0)):
+        w = 2 * np.pi * f
+        closed = (1 / np.sqrt(2)) / abs(t.k1 - t.I1 * w * w + 1j * w * d1)
+        assert _scenario(records, rid, name)["value"] == pytest.approx(closed, rel=1e-6), rid
+    # the fit solves the 5 Hz row exactly
+    assert _err(records, "ch3.rms_none_5hz", name) == pytest.approx(0.0, abs=1e-6)
+    for rid in ("ch3.rms_none_30hz", "A.rms_none_70hz", "ch3.active_rms_none_30hz"):
+        sc = _scenario(records, rid, name)
+        assert sc["role"] == "predicted" and sc["explains"], rid
+    # chapter 4's 0.0092 is 3 % above the law: outside its 1.1 % tolerance
+    assert not _scenario(records, "ch4.rms_none_70hz", name)["explains"]
     # in the steady state the tuned undamped absorber holds the payload still
     for rid in ("ch3.rms_min_5hz", "ch3.rms_min_30hz", "A.rms_min_70hz",
-                "ch3.active_rms_min_30hz", "B.active_rms_min_70hz"):
+                "ch3.active_rms_min_30hz", "B.active_rms_min_70hz", "ch4.rms_tmd_30hz"):
         assert _scenario(records, rid, name)["value"] < 1e-9, rid
         assert not _scenario(records, rid, name)["explains"]
 
 
-def test_one_I2_gives_the_three_antiresonances(records):
-    for rid in ("ch3.tmd_eigenfrequency", "ch3.active_fa_30hz", "B.active_fa_70hz"):
-        assert abs(_err(records, rid, "inferred-I2")) <= 0.001, rid
+def test_one_I2_fitted_to_52_4_hz_predicts_the_other_antiresonances(records, evidence):
+    """I2 fitted to the eigenfrequency alone is K_rod / (2 pi 52.4)^2; the anti-resonances
+    of the printed k_eff and the 5 Hz optimum I2 w^2 are held out."""
+    import tmd
+
+    I2 = evidence["inferred-I2.fit.tmd.I2"]
+    assert I2 == pytest.approx(tmd.load_params().tmd.k_rod / (2 * np.pi * 52.4) ** 2, rel=1e-6)
+    assert _scenario(records, "ch3.tmd_eigenfrequency", "inferred-I2")["role"] == "fitted"
+    for rid in ("ch3.active_fa_30hz", "B.active_fa_70hz", "ch3.k_rod_opt_5hz"):
+        sc = _scenario(records, rid, "inferred-I2")
+        assert sc["role"] == "predicted" and sc["explains"], rid
+        assert sc["rel_error"] < 0.001, rid
 
 
-def test_no_chapter_3_row_is_left_at_the_protocol(records):
-    """Every deviating row of chapter 3, A and B from a simulation is explained by a named
-    scenario or evaluated under at least one, and none keeps the bare protocol reason."""
+def test_no_simulated_row_is_left_without_a_verdict(records):
+    """Every deviating row of chapters 3, 4, 5 and appendices A, B carries a verdict
+    against the scenarios (or says none computes it), and none keeps the bare protocol
+    reason."""
     for r in records.values():
-        if (r["section"].split(".")[0] not in ("3", "A", "B")
+        if (r["section"].split(".")[0] not in ("3", "4", "5", "A", "B")
                 or r["status"] not in ("deviates", "not-reproducible")):
             continue
         assert "depends on the simulation protocol" not in r["note"].lower(), r["id"]
-        if not r["section"].startswith("3.5"):  # 3.5: the torque sensor, not a simulation
-            assert r["scenarios"] and r["verdict"], r["id"]
+        assert r["verdict"], r["id"]
+        if r["section"].split(".")[0] in ("3", "A", "B") and not r["section"].startswith("3.5"):
+            assert r["scenarios"], r["id"]  # 3.5: the torque sensor, not a simulation
+    for rid in ("ch4.rms_none_30hz", "ch4.rms_tmd_5hz", "ch4.kp_70hz", "ch4.reduction_70hz"):
+        assert records[rid]["scenarios"], rid
 
 
-def test_the_grid_was_logspace_and_the_sweep_used_another_J(evidence, records):
-    # the scenario's grid is the thesis's range as printed, and its point 35 is the optimum
-    s = {x["name"]: x for x in forensics.load_scenarios()}["unnormalized-power"]
-    lo, hi, n = s["grid"]["d2"]
-    assert np.logspace(lo, hi, int(n))[35] == pytest.approx(
-        ENTRIES["ch3.grid_d_opt_5hz"].value, rel=2e-4)
-    assert abs(_err(records, "ch3.grid_d_opt_5hz", "unnormalized-power")) < 2e-4
-    assert evidence["sweep_J_over_grid_J_max_5hz"] > 1.05  # the sweep beats the grid's best
+def test_no_single_payload_damping_gives_both_the_optima_and_the_rms_without_tmd(evidence):
+    """With the amplitude free, the rms without a TMD want d1 ~ 0.18 and the optima
+    d1 ~ 0.01; no d1 of the scan gives both within 10 %."""
+    opt = np.array(evidence["one_setting.optima_worst_error"])
+    rms = np.array(evidence["one_setting.rms_none_worst_error"])
+    assert len(opt) == len(rms) == len(evidence["one_setting.d1_scan"])
+    assert evidence["one_setting.best_joint_worst_error"] == pytest.approx(
+        float(np.min(np.maximum(opt, rms))), rel=1e-12)
+    assert evidence["one_setting.best_joint_worst_error"] > 0.1
+    assert evidence["one_setting.at_alone_d1.optima_worst_error"] > 0.5
+    assert evidence["one_setting.at_power_d1.rms_none_worst_error"] > 0.1
+    assert evidence["one_setting.at_power_d1.optima_worst_error"] < 0.03
+    assert evidence["one_setting.at_alone_d1.rms_none_worst_error"] < 0.01
+
+
+def test_the_sweep_used_another_J_than_the_grid(evidence):
+    # from the published numbers alone: the 5 Hz sweep reports more than the grid's best
+    assert evidence["sweep_J_over_grid_J_max_5hz"] == pytest.approx(0.7468 / 0.7087, rel=1e-9)
+    assert evidence["sweep_J_over_grid_J_max_5hz"] > 1.05
 
 
 def test_the_ruled_out_hypotheses_are_scenarios_that_contradict_the_fractions(records):
@@ -138,16 +235,18 @@ def test_the_ruled_out_hypotheses_fail_by_the_numbers(evidence):
     assert evidence["T_theta1_negative_share_30hz"] > 0.5
 
 
-def test_the_fitted_payload_damping_and_its_interval(evidence):
+def test_the_fitted_payload_damping_agrees_with_maximum_power_transfer(evidence):
+    """Two estimates of the payload damping: the least-squares fit over the optima, and,
+    with nothing fitted, the 70 Hz optimum as the steady state's maximum power transfer
+    (the TMD's dynamic stiffness minus the conjugate of the payload's). The second lies
+    within the first's one-sigma interval, and the payload's reactance it implies is the
+    real one within 3 %."""
     key = "unnormalized-power.fit.tmd.d1"
     lo, x, hi = evidence[key + ".lo"], evidence[key], evidence[key + ".hi"]
-    assert lo < x < hi < 1.2 * lo
-    assert 0.005 < x < 0.02  # near the 0.01 the hypothesis names, far from the stated 1.8e-4
-    assert evidence["unnormalized-power.fit.worst_row_error"] < 0.03
-    # with nothing fitted, the 70 Hz optimum as maximum power transfer gives the payload's
-    # reactance within 3 % and a damping that agrees with the fit within 10 %
+    assert lo < x < hi
+    assert lo <= evidence["conjugate_implied_d1_70hz"] <= hi
     assert evidence["conjugate_reactance_ratio_70hz"] == pytest.approx(1.0, abs=0.03)
-    assert evidence["conjugate_implied_d1_70hz"] == pytest.approx(x, rel=0.1)
+    assert evidence["unnormalized-power.fit.worst_row_error"] < 0.03
 
 
 def test_fit_parameter_recovers_an_exact_power_law():
@@ -162,6 +261,10 @@ def test_fit_parameter_recovers_an_exact_power_law():
     t = {k: v * (1.05 if k == "a" else 0.97) for k, v in values_at(x0).items()}
     res = forensics.fit_parameter(values_at, t, np.logspace(-3, -1, 9))
     assert res["x_lo"] < x0 < res["x_hi"] and res["log10_sigma"] > 0
+    # one row: solved exactly, no interval
+    res = forensics.fit_parameter(lambda x: {"b": 3 * x}, {"b": 3 * x0}, np.logspace(-3, -1, 9),
+                                  steps=8)
+    assert res["x"] == pytest.approx(x0, rel=1e-6) and res["x_lo"] is None
 
 
 def test_the_fit_recovers_a_known_damping_from_synthetic_optima():

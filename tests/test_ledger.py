@@ -1,13 +1,19 @@
 """The ledger's schema, and every row a stage reproduces."""
 
 import collections
+import contextlib
 import json
+import math
 
+import numpy as np
 import pytest
 
-from pipeline.ledger import BASES, LEDGER, LedgerError, load_ledger
+from pipeline.ledger import (BASES, ENGINEERING_FLOOR, LEDGER, LedgerError, engineering_tolerance,
+                             load_ledger)
 
 ENTRIES = load_ledger()
+BY_ID = {e.id: e for e in ENTRIES}
+ROOT_BUILD = LEDGER.parent.parent / "build"
 
 
 def test_schema():
@@ -93,10 +99,10 @@ def test_every_chapter2_number_is_accounted_for(records):
             assert r["note"], f"{r['id']} gives no reason"
 
 
-def test_only_the_tuning_and_rig_settings_stay_open(records):
-    opened = [e for e in ENTRIES if e.status == "open"]
-    for e in opened:
-        assert e.section.startswith(("4.", "5.")), f"{e.id} is still open"
+def test_no_row_is_left_open():
+    """Every published number is computed, an input, or says why it cannot be: none is
+    left for later."""
+    assert [e.id for e in ENTRIES if e.status == "open"] == []
 
 
 def test_reproduced_counts_only_independent_computations(records):
@@ -114,3 +120,155 @@ def test_reproduced_counts_only_independent_computations(records):
     for rec in r.values():
         if rec["status"] == "reproduced":
             assert rec["basis"] == "simulation", rec["id"]
+
+
+# ---- the two tiers ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("entry", CHECKED, ids=lambda e: e.id)
+def test_both_tiers(entry, records):
+    """As printed: within rtol. Within engineering tolerance: within max(rtol, 1 %, one
+    grid step); a row within the first is within the second."""
+    r = records[entry.id]
+    tol = max(entry.rtol, 0.01, entry.step or 0.0)
+    assert r["tolerance_engineering"] == pytest.approx(tol, rel=1e-12)
+    ok = {"printed": r["rel_error"] <= entry.rtol, "engineering": r["rel_error"] <= tol}
+    within = "input" if entry.param else BASES[entry.basis]
+    for tier, good in ok.items():
+        assert r[f"status_{tier}"] == (within if good else "deviates"), tier
+    assert r["status"] == r["status_printed"]
+    assert ok["engineering"] or not ok["printed"]
+
+
+def test_the_engineering_tolerance_is_stated_once():
+    assert ENGINEERING_FLOOR == 0.01
+    assert engineering_tolerance(1e-4) == 0.01
+    assert engineering_tolerance(0.05) == 0.05
+    assert engineering_tolerance(1e-4, 0.09) == 0.09
+
+
+def test_tiers_counted(records):
+    """The counts of each tier, from the records (what `make numbers` and the report print)."""
+    from pipeline import book, numbers
+
+    rows = list(records.values())
+    c = numbers.tier_counts(rows)
+    assert sum(c["printed"].values()) == sum(c["engineering"].values()) == len(ENTRIES)
+    # the engineering tier can only move rows out of "deviates"
+    for s in ("reproduced", "arithmetic", "round-trip", "input"):
+        assert c["engineering"][s] >= c["printed"][s], s
+    summary = book.summary_table(rows)
+    last = summary.strip().splitlines()[-1]
+    assert last.startswith("| **all** |")
+    cells = [x.strip() for x in last.strip("|").split("|")[1:-1]]
+    from pipeline.ledger import STATUSES
+    for s, cell in zip(STATUSES, cells):
+        assert cell == f"{c['printed'][s]} / {c['engineering'][s]}", s
+
+
+def _log_step(lo, hi, n):
+    return (hi / lo) ** (1 / (n - 1)) - 1
+
+
+def test_each_step_is_one_step_of_the_grid_that_made_the_number():
+    """The steps stated in the ledger are the stages' grids (to the 3 digits stated)."""
+    from pipeline import energy_active as ea
+    from pipeline import energy_passive as ep
+
+    tag = {5.0: "5hz", 30.0: "30hz", 70.0: "70hz"}
+    want = {}
+    for f, t in tag.items():
+        k_lo, k_hi = ep.K_RANGE[f]
+        d_lo, d_hi = ep.D_RANGE[f]
+        want[f"ch3.k_rod_opt_{t}"] = _log_step(k_lo, k_hi, 400)  # the sweeps
+        want[f"ch3.d2_opt_{t}"] = _log_step(d_lo, d_hi, 400)
+        k_id = "A.k_rod_opt_70hz" if f == 70.0 else f"ch3.grid_k_opt_{t}"
+        d_id = "A.d2_opt_70hz" if f == 70.0 else f"ch3.grid_d_opt_{t}"
+        want[k_id] = _log_step(k_lo, k_hi, ep.GRID_N)
+        want[d_id] = _log_step(d_lo, d_hi, ep.D_POINTS[f])
+    conv = json.loads((ROOT_BUILD / "numbers" / "conversions.json").read_text())["numbers"]
+    import tmd
+    from tmd import models
+
+    p = tmd.load_params()
+    for f, rid in ((30.0, "ch3.active_kp_30hz"), (70.0, "B.active_kp_70hz")):
+        k0 = conv["I2_inferred"] * (2 * np.pi * f) ** 2
+        kp = models.kp_for_stiffness(np.array([k0 / 1.3, 1.3 * k0]), p.tmd.k_rod, p.gain)
+        want[rid] = (kp[1] - kp[0]) / (ea.GRID_N - 1) / abs(BY_ID[rid].value)
+    for rid in ("ch3.active_D2_mean_30hz", "B.active_D2_mean_70hz"):
+        want[rid] = _log_step(*ea.D2_RANGE, ea.GRID_N)
+    from pipeline import rig_tuning
+
+    want["ch5.d2_opt"] = rig_tuning.D2_SWEEP[1] / rig_tuning.D2_SWEEP[0] - 1  # the 5.5 sweep
+    want["ch4.iterations_5hz"] = 1 / BY_ID["ch4.iterations_5hz"].value  # one iteration
+    want["ch5.iterations_total"] = 1 / BY_ID["ch5.iterations_total"].value
+    stated = {e.id: e.step for e in ENTRIES if e.step}
+    assert set(stated) == set(want)
+    for rid, step in want.items():
+        assert stated[rid] == pytest.approx(step, rel=0.005), rid
+
+
+# ---- grid bounds and identities are never reproductions ---------------------------------
+
+def test_an_optimum_on_its_grid_edge_is_the_grid_bound(records, pipeline_built):
+    """The rms form's D2 optimum lies on the lower edge of energy_active's D2 grid, which is
+    the thesis's bound: those rows are inputs."""
+    from pipeline import energy_active as ea
+
+    for rid in ("ch3.active_d_bound", "B.active_d_bound"):
+        r = records[rid]
+        assert r["reproduced"] == pytest.approx(ea.D2_RANGE[0], rel=1e-12)
+        assert r["published"] == ea.D2_RANGE[0]
+        assert r["status_printed"] == r["status_engineering"] == "input"
+
+
+def test_no_reproduction_is_a_setting_copied_back(records):
+    """No row counted as reproduced in either tier has, as its value, a setting of the
+    thesis (a grid bound, a bandwidth, a step) that a stage was given."""
+    settings = [r["published"] for r in records.values() if r["basis"] == "setting"]
+    for r in records.values():
+        if "reproduced" in (r["status_printed"], r["status_engineering"]):
+            assert not any(math.isclose(r["reproduced"], s, rel_tol=1e-9) for s in settings), \
+                r["id"]
+
+
+@contextlib.contextmanager
+def _monkeypatch():
+    mp = pytest.MonkeyPatch()
+    try:
+        yield mp
+    finally:
+        mp.undo()
+
+
+def test_every_identity_is_found_by_perturbing_the_inputs(records):
+    """Every number of the arithmetic stages that follows one input one-to-one, or none,
+    is found; each is a ledger row marked as the identity it is (a round-trip) or a
+    setting, and no row the ledger counts as arithmetic is among them."""
+    from _identities import identities
+
+    found = identities(ENTRIES, _monkeypatch)
+    by_output = {e.output: e for e in ENTRIES if e.output}
+    rows = {by_output[k].id: v for k, v in found.items() if k in by_output}
+    for rid, what in rows.items():
+        e = BY_ID[rid]
+        assert e.basis in ("round-trip", "setting"), f"{rid} reads back {what}: not arithmetic"
+        if e.basis == "round-trip":
+            assert e.identity == what, rid
+    marked = {e.id for e in ENTRIES if e.identity}
+    assert marked <= set(rows), marked - set(rows)
+    # the four the audit named, and the eigenfrequency of 3.3.2 (the same 51.2 Hz)
+    assert {"payload.C_f0_real", "payload.leadlag_gain", "ebox.phase_lag_nyquist",
+            "tmd.f_antiresonance", "ch3.tmd_eigenfrequency"} <= marked
+    for rid in marked:
+        assert records[rid]["status_printed"] in ("round-trip", "deviates"), rid
+        assert records[rid]["status_engineering"] in ("round-trip", "deviates"), rid
+
+
+def test_the_torque_accuracy_in_db_is_5_percent_not_half_a_db(records):
+    """20 log10(1.05) = 0.424 dB: the printed 0.5 dB is 5.9 %. One digit printed of one
+    formula: the tolerance is half a unit (the value rounds to the print), so it deviates."""
+    r = records["ch3.torque_accuracy_db"]
+    assert r["reproduced"] == pytest.approx(20 * np.log10(1.05), rel=1e-12)
+    assert BY_ID["ch3.torque_accuracy_db"].rtol == 0.1
+    assert r["status_printed"] == r["status_engineering"] == "deviates"
+    assert round(r["reproduced"], 1) != r["published"]
