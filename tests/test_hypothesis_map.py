@@ -55,8 +55,13 @@ def test_the_stage_maps_2_to_150_hz_and_agrees_at_45_hz(numbers, pipeline_built)
     assert numbers["example_45hz.rod.least_k_eff"] == pytest.approx(0.204, abs=0.002)
     for c in ("booked", "extracted", "least"):
         assert numbers[f"example_45hz.no_d2.{c}_k_eff"] == pytest.approx(k0, rel=0.01)
+    # each map is drawn: its PNG decodes, and more than 5 % of its pixels are not white
+    import matplotlib.image as mpimg
+
     for kind in ("passive", "active"):
-        assert (pipeline_built / "figures" / f"fig-hypothesis-{kind}.png").stat().st_size > 0
+        img = mpimg.imread(pipeline_built / "figures" / f"fig-hypothesis-{kind}.png")[..., :3]
+        assert img.shape[0] > 300 and img.shape[1] > 300
+        assert np.mean(np.any(img < 0.9, axis=-1)) > 0.05, kind
 
 
 def test_where_the_hypothesis_holds(numbers):

@@ -129,7 +129,12 @@ def test_tune_virtual_records_the_run_and_never_overwrites(tmp_path):
     rec = runs.load_run(s["run"])
     assert rec.experiment["kind"] == "tune" and len(rec.experiment["schedule"]) >= 7
     assert rec.backend == "virtual:tmd" and rec.recorded_at
-    assert (tmp_path / "log.rrd").stat().st_size > 0
+    # the viewing copy carries the run's own samples: every theta1 it shows is one the
+    # run file recorded, exactly
+    from tmd import rerun_log
+
+    shown = rerun_log.read_rrd_scalars(tmp_path / "log.rrd")["/signals/theta1"]
+    assert shown.size > 0 and np.isin(shown, rec.run.y[:, 0]).all()
     assert s["rms_theta1_controller_off"] > 0 and s["rig_seconds"] > 0
     code, _, err = _tmd(*args)
     assert code == 0, err
