@@ -141,21 +141,29 @@ def all_rows_table(records: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _claim_checks(group: dict, indent: str = "  ") -> list[str]:
+    out = []
+    for k in group["checks"]:
+        mark = "holds" if k["ok"] else "fails"
+        value = f"{k['value']:.4g}" if isinstance(k["value"], float) else k["value"]
+        out.append(f"{indent}- {k['what']}: `{k['of']}` = {value}, needs {k['bound']}: {mark}.")
+    out += [f"{indent}- Caveat: {cav}." for cav in group["caveats"]]
+    if group["untested"]:
+        out.append(f"{indent}- Not tested: {group['untested']}.")
+    return out
+
+
 def claims_list(claims: list[dict]) -> str:
-    """The thesis's conclusions with their verdict and the evidence for it."""
+    """The thesis's conclusions: its sentence, our reading, the verdict and the evidence
+    for it, and each further line of evidence with its own verdict."""
     out = []
     for c in claims:
-        out.append(f"- **{c['section']} ({c['id']})**: {c['text']} "
-                   f"**Verdict: {c['verdict']}.**")
-        for k in c["checks"]:
-            mark = "holds" if k["ok"] else "fails"
-            value = f"{k['value']:.4g}" if isinstance(k["value"], float) else k["value"]
-            out.append(f"  - {k['what']}: `{k['of']}` = {value}, needs "
-                       f"{k['bound']}: {mark}.")
-        for cav in c["caveats"]:
-            out.append(f"  - Caveat: {cav}.")
-        if c["untested"]:
-            out.append(f"  - Not tested: {c['untested']}.")
+        out.append(f"- **{c['section']} ({c['id']})**: *\u201c{c.get('quote', '')}\u201d* "
+                   f"Tested as: {c['text']} **Verdict: {c['verdict']}.**")
+        out += _claim_checks(c)
+        for line in c.get("lines", []):
+            out.append(f"  - *Beside it, {line['name']}*: **{line['verdict']}.**")
+            out += _claim_checks(line, "    ")
     return "\n".join(out) + "\n"
 
 

@@ -1,9 +1,15 @@
 """The thesis's conclusions (data/claims.toml) judged on the stages' numbers.
 
-Each claim is decided by its checks, bounds on numbers or ratios of numbers the
-stages wrote: it is *not reproduced* if a check fails, *reproduced with a
-caveat* if all pass and a caveat's condition holds, *reproduced* otherwise, and
-*not tested* where it needs what this reproduction does not have (a real rig).
+Each claim carries the thesis's own sentence (``quote``) beside our paraphrase
+(``text``), and is decided by its checks, bounds on numbers or ratios of
+numbers the stages wrote, chosen to test that sentence: it is *not reproduced*
+if a check fails, *reproduced with a caveat* if all pass and a caveat's
+condition holds, *reproduced* otherwise, and *not tested* where it needs what
+this reproduction does not have (a real rig). Evidence that bears on the claim
+but is not what the sentence says (the virtual rig for a claim about the rig, a
+sound maximizer beside the law the thesis ran, the steady state beside the
+fitted protocol) is a *line* of its own (``[[claim.lines]]``, each with a name,
+checks and caveats), judged by the same rule and shown beside the verdict.
 """
 
 from __future__ import annotations
@@ -29,7 +35,7 @@ def load_claims(path: Path = CLAIMS) -> list[dict]:
     seen = set()
     for c in claims:
         where = f"{path}: claim {c.get('id', '?')}"
-        for key in ("id", "section", "text"):
+        for key in ("id", "section", "text", "quote"):
             if not c.get(key):
                 raise ClaimError(f"{where}: needs {key!r}")
         if c["id"] in seen:
@@ -37,16 +43,24 @@ def load_claims(path: Path = CLAIMS) -> list[dict]:
         seen.add(c["id"])
         if bool(c.get("checks")) == bool(c.get("untested")):
             raise ClaimError(f"{where}: needs checks, or untested with the reason")
-        for chk in c.get("checks", []) + c.get("caveats", []):
-            if chk.get("always"):
-                continue
-            if ("number" in chk) == ("ratio" in chk) or not any(b in chk for b in _BOUNDS):
-                raise ClaimError(f"{where}: a check needs one of number or ratio, and a bound "
-                                 f"(min, max or equals): {chk}")
-        for cav in c.get("caveats", []):
-            if not cav.get("text"):
-                raise ClaimError(f"{where}: a caveat needs a text")
+        _check_group(where, c)
+        for line in c.get("lines", []):
+            if not line.get("name") or not line.get("checks"):
+                raise ClaimError(f"{where}: a line needs a name and checks")
+            _check_group(f"{where}, line {line['name']!r}", line)
     return claims
+
+
+def _check_group(where: str, group: dict) -> None:
+    for chk in group.get("checks", []) + group.get("caveats", []):
+        if chk.get("always"):
+            continue
+        if ("number" in chk) == ("ratio" in chk) or not any(b in chk for b in _BOUNDS):
+            raise ClaimError(f"{where}: a check needs one of number or ratio, and a bound "
+                             f"(min, max or equals): {chk}")
+    for cav in group.get("caveats", []):
+        if not cav.get("text"):
+            raise ClaimError(f"{where}: a caveat needs a text")
 
 
 def _value(key: str, cache: dict):
@@ -85,25 +99,34 @@ def _bound(chk: dict) -> str:
     return " and ".join(parts)
 
 
+def _judge(group: dict, cache: dict) -> dict:
+    """The checks of a claim or a line, with values, the caveats that hold, the verdict."""
+    checks = []
+    for chk in group.get("checks", []):
+        value, ok = _check(chk, cache)
+        checks.append({"what": chk.get("what", ""), "of": chk.get("number") or
+                       " / ".join(chk["ratio"]), "value": value, "bound": _bound(chk),
+                       "ok": ok})
+    caveats = [cav["text"] for cav in group.get("caveats", []) if _check(cav, cache)[1]]
+    if group.get("untested"):
+        verdict = "not tested"
+    elif not all(k["ok"] for k in checks):
+        verdict = "not reproduced"
+    else:
+        verdict = "reproduced with a caveat" if caveats else "reproduced"
+    return {"verdict": verdict, "checks": checks, "caveats": caveats,
+            "untested": group.get("untested", "")}
+
+
 def evaluate(claims: list[dict]) -> list[dict]:
-    """One record per claim: its checks with values, the caveats that hold, the verdict."""
+    """One record per claim: the thesis's sentence, its checks with values, the caveats
+    that hold, the verdict, and each line of further evidence with its own verdict."""
     cache: dict = {}
     out = []
     for c in claims:
-        checks = []
-        for chk in c.get("checks", []):
-            value, ok = _check(chk, cache)
-            checks.append({"what": chk.get("what", ""), "of": chk.get("number") or
-                           " / ".join(chk["ratio"]), "value": value, "bound": _bound(chk),
-                           "ok": ok})
-        caveats = [cav["text"] for cav in c.get("caveats", []) if _check(cav, cache)[1]]
-        if c.get("untested"):
-            verdict = "not tested"
-        elif not all(k["ok"] for k in checks):
-            verdict = "not reproduced"
-        else:
-            verdict = "reproduced with a caveat" if caveats else "reproduced"
-        out.append({"id": c["id"], "section": c["section"], "text": c["text"],
-                    "verdict": verdict, "checks": checks, "caveats": caveats,
-                    "untested": c.get("untested", "")})
+        rec = {"id": c["id"], "section": c["section"], "text": c["text"], "quote": c["quote"],
+               **_judge(c, cache)}
+        rec["lines"] = [{"name": line["name"], **_judge(line, cache)}
+                        for line in c.get("lines", [])]
+        out.append(rec)
     return out

@@ -34,8 +34,9 @@ from tmd import models, study
 from tmd.simulate import Protocol, harmonic_moments, tmd_matrices
 
 from . import scenarios as scenario_files
-from .ch3_setup import FREQS, chosen_protocol, published, simulation_params, stage_numbers
-from .energy_passive import CORNER_5HZ, K_RANGE
+from .ch3_setup import (AMPLITUDE, FREQS, chosen_protocol, published, simulation_params,
+                        stage_numbers)
+from .energy_passive import CORNER_5HZ, D_POINTS, D_RANGE, GRID_N, K_RANGE
 from .ledger import engineering_tolerance, load_ledger, stage_number
 from .scenarios import ScenarioError
 from .stage import Context, run_stage
@@ -528,6 +529,26 @@ def one_setting(ctx, fitted: dict) -> None:
         ctx.number(f"one_setting.at_{name}_d1.rms_none_worst_error", rms)
 
 
+def claim_evidence(ctx) -> None:
+    """Numbers the claims of data/claims.toml test that no stage writes as such: the printed
+    law's tuned k_eff and d_eff (chapter 4's tuning stage, read by key), and, beside the
+    fitted protocol, the steady state's payload rms at the passive grid's maximal J over
+    its least on the same grid (energy_passive's axes)."""
+    p = simulation_params()
+    tuned = stage_numbers("ch4_tuning")
+    steady = Protocol.parse("steady", amplitude=AMPLITUDE)
+    for f in FREQS:
+        tag = _tag(f)
+        kp, D2 = tuned[f"thesis_Kp2_{tag}"], tuned[f"thesis_D2_{tag}"]
+        ctx.number(f"claims.thesis_k_eff_{tag}", float(models.effective_stiffness(p.tmd.k_rod,
+                                                                                   kp, p.gain)))
+        ctx.number(f"claims.thesis_d_eff_{tag}", float(models.active_damping(D2, p.gain)))
+        g = study.passive_study(p, f, steady, study.log_axis(*K_RANGE[f], GRID_N, "k_rod"),
+                                study.log_axis(*D_RANGE[f], D_POINTS[f], "d2"))
+        ctx.number(f"claims.steady_rms_at_Jmax_over_min_{tag}",
+                   float(g.optimum()["rms_theta1"] / g.min_rms()["rms_theta1"]))
+
+
 def main(ctx: Context) -> None:
     params = tmd.load_params()
     entries = {e.id: e for e in load_ledger()}
@@ -560,6 +581,7 @@ def main(ctx: Context) -> None:
         _scenario_figure(ctx, s, got, {rid: main_value(rid) for rid in s["claims"]}, tol)
     evidence(ctx)
     one_setting(ctx, fitted_d1)
+    claim_evidence(ctx)
 
 
 if __name__ == "__main__":
