@@ -72,7 +72,8 @@ def ledger_table(records: list[dict], label: str) -> str:
         unit = "" if r["unit"] == "1" else f" {r['unit']}"
         scen = ""
         for sc in r.get("scenarios") or ():
-            mark = "explains" if sc["explains"] else "off"
+            mark = ("fitted" if sc.get("role") == "fitted"
+                    else "predicts" if sc["explains"] else "off")
             scen += f"{sc['name']}: {fmt(sc['value'])} ({100 * sc['rel_error']:.2g} %, {mark}) "
         lines.append(f"| `{r['id']}` | {quantity} ({r['section']}, {r['where']}) | "
                      f"{r['published']:.6g}{unit} | {fmt(r['reproduced'])} | {rel} | {status} | "
@@ -167,50 +168,74 @@ def claims_list(claims: list[dict]) -> str:
     return "\n".join(out) + "\n"
 
 
+def _signed_list(group) -> str:
+    return ", ".join(f"`{r['id']}` ({100 * (sc['value'] / r['published'] - 1):+.2g} %)"
+                     for r, sc in group)
+
+
 def scenarios_section(records: list[dict]) -> str:
-    """Per scenario: its hypothesis and source, the rows it explains and contradicts, and
-    its figure (and its fit's, where it has a free parameter)."""
+    """Per scenario: its hypothesis and source, what it was fitted to, whether it is an
+    explanation or (too few rows held out) a description, the held-out rows it predicts in
+    each tier and those it contradicts, and its figure (and its fit's)."""
+    from . import scenarios as scenario_files
     from .forensics import load_scenarios
 
     out = []
     for s in load_scenarios():
         rows = [(r, sc) for r in records for sc in r.get("scenarios") or ()
                 if sc["name"] == s["name"]]
-        good = [(r, sc) for r, sc in rows if sc["explains"]]
-        bad = [(r, sc) for r, sc in rows if not sc["explains"]]
+        fitted = [(r, sc) for r, sc in rows if sc["role"] == "fitted"]
+        held = [(r, sc) for r, sc in rows if sc["role"] == "predicted"]
+        printed = [(r, sc) for r, sc in held if sc["within_printed"]]
+        eng = [(r, sc) for r, sc in held if sc["within_engineering"] and not sc["within_printed"]]
+        bad = [(r, sc) for r, sc in held if not sc["within_engineering"]]
+        kind = scenario_files.kind(s)
         out += [f"### {s['name']}\n", f"*Hypothesis:* {s['hypothesis']}\n",
-                f"*Source in the thesis:* {s['source']}\n",
-                f"It is evaluated on {len(rows)} rows: it explains {len(good)} and "
-                f"contradicts {len(bad)}.\n"]
-        for title, group in (("Explains", good), ("Contradicts", bad)):
+                f"*Source in the thesis:* {s['source']}\n"]
+        if fitted:
+            what = (f"`{s['fit']['param']}` fitted by least squares" if "fit" in s
+                    else "choices made")
+            out.append(f"*Fitted to* ({what}; these rows are no evidence): "
+                       f"{_signed_list(fitted)}.\n")
+        verdict = ("an **explanation**" if kind == "explanation" else
+                   f"a **description**, not an explanation: fewer than "
+                   f"{scenario_files.MIN_HELD_OUT} rows are held out")
+        out.append(f"Of its {len(rows)} rows, {len(fitted)} are fitted and {len(held)} held "
+                   f"out; it is {verdict}. Held out, it predicts {len(printed)} as printed and "
+                   f"{len(eng)} more within engineering tolerance, and contradicts {len(bad)}.\n")
+        for title, group in (("Predicted as printed", printed),
+                             ("Predicted within engineering tolerance", eng),
+                             ("Contradicted (held out)", bad)):
             if group:
-                items = ", ".join(f"`{r['id']}` ({100 * (sc['value'] / r['published'] - 1):+.2g} %)"
-                                  for r, sc in group)
-                out.append(f"{title}: {items}.\n")
+                out.append(f"{title}: {_signed_list(group)}.\n")
         out.append(f"```{{figure}} figures/fig-forensics-{s['name']}.png\n"
                    f":name: fig-forensics-{s['name']}\n:width: 85%\n\n"
                    f"The rows of scenario {s['name']}: each published number against the main "
                    "reproduction (the thesis as printed, under the fitted protocol) and against "
-                   "the scenario (green diamonds within 1 % or the row's tolerance). Stage "
-                   "`pipeline/forensics.py`.\n```\n")
+                   "the scenario: held-out rows green within their engineering tolerance, red "
+                   "outside; fitted rows grey. Stage `pipeline/forensics.py`.\n```\n")
         if "fit" in s:
             out.append(f"```{{figure}} figures/fig-forensics-fit-{s['name']}.png\n"
                        f":name: fig-forensics-fit-{s['name']}\n:width: 75%\n\n"
                        f"The least-squares fit of `{s['fit']['param']}` over the rows "
                        f"{', '.join(f'`{r}`' for r in s['fit']['rows'])}: each row's "
                        "residual and their sum of squares against the parameter, the fit "
-                       "and its one-sigma interval shaded. Stage `pipeline/forensics.py`.\n```\n")
+                       "and its one-sigma interval shaded (none with one row, solved "
+                       "exactly). Stage `pipeline/forensics.py`.\n```\n")
     return "\n".join(out) + "\n"
 
 
-def chapter3_verdict(records: list[dict]) -> str:
-    """The chapter-3, A and B rows off the thesis as printed: which a scenario explains,
-    which contradict every scenario tried, which no scenario was tried on."""
-    rows = [r for r in records if _chapter(r) in ("3", "A", "B")
+def chapter_verdict(records: list[dict], chapters: tuple, name: str) -> str:
+    """The rows of `chapters` off the thesis as printed: which a scenario predicts (held
+    out), which only a fitted scenario describes, which contradict every scenario tried,
+    which no scenario computes."""
+    rows = [r for r in records if _chapter(r) in chapters
             and r["status"] in ("deviates", "not-reproducible")]
     explained = [r for r in rows if r.get("best_scenario")]
-    contradicted = [r for r in rows if r.get("scenarios") and not r.get("best_scenario")]
-    untried = [r for r in rows if not r.get("scenarios")]
+    rest = [r for r in rows if not r.get("best_scenario")]
+    held = [r for r in rest if any(sc["role"] == "predicted" for sc in r.get("scenarios") or ())]
+    fitted_only = [r for r in rest if r.get("scenarios") and r not in held]
+    untried = [r for r in rest if not r.get("scenarios")]
 
     def ids(group):
         return ", ".join(f"`{r['id']}`" for r in group) or "none"
@@ -218,15 +243,53 @@ def chapter3_verdict(records: list[dict]) -> str:
     by = {}
     for r in explained:
         by.setdefault(r["best_scenario"], []).append(r)
-    out = [f"Of the {len(rows)} rows of chapter 3 and appendices A and B that the thesis as "
-           f"printed does not give, {len(explained)} are explained by a named scenario, "
-           f"{len(contradicted)} contradict every scenario tried, and {len(untried)} were "
-           "tried under none (each has its own reason "
+    out = [f"Of the {len(rows)} rows of {name} that the thesis as printed does not give, "
+           f"{len(explained)} are predicted by a named scenario that did not see them "
+           f"(within engineering tolerance), {len(fitted_only)} are only described by a "
+           f"scenario fitted to them, {len(held)} contradict every scenario that predicts "
+           f"them, and {len(untried)} no scenario computes (each has its own reason "
            "below).\n"]
-    out += [f"- Explained by *{name}*: {ids(group)}." for name, group in sorted(by.items())]
-    out += [f"- Contradicting every scenario tried: {ids(contradicted)}.",
-            f"- Tried under no scenario: {ids(untried)}."]
+    out += [f"- Predicted by *{n}*: {ids(group)}." for n, group in sorted(by.items())]
+    out += [f"- Only described (fitted): {ids(fitted_only)}.",
+            f"- Contradicting every scenario that predicts them: {ids(held)}.",
+            f"- Computed by no scenario: {ids(untried)}."]
     return "\n".join(out) + "\n"
+
+
+def chapter3_verdict(records: list[dict]) -> str:
+    return chapter_verdict(records, ("3", "A", "B"), "chapter 3 and appendices A and B")
+
+
+def trajectory_table(numbers: dict) -> str:
+    """The printed law's iterates against the thesis's tuned Kp2 and D2 (4.3), per start and
+    frequency: the errors after 10 iterations and at the iteration closest in D2."""
+    lines = ["| frequency | start | start (Kp2, D2) | stop | Kp2 after 10 | D2 after 10 | "
+             "closest in D2: iteration, Kp2, D2 |", "|---|---|---|---|--:|--:|---|"]
+
+    def pct(x):
+        return "" if x is None else f"{100 * x:+.3g} %"
+
+    for tag in ("5hz", "30hz", "70hz"):
+        for start in ("printed-optimum", "main-optimum", "unnormalized-power",
+                      "absorber-default"):
+            key = f"trajectory.{start}.{tag}"
+            if f"{key}.start" not in numbers:
+                continue
+            kp, d2 = numbers[f"{key}.start"]
+            stop = plain(str(numbers[f"{key}.stop"]))
+            if f"{key}.Kp2" not in numbers:
+                lines.append(f"| {tag[:-2]} Hz | {start} | {fmt(kp)}, {fmt(d2)} | {stop} | | | |")
+                continue
+            lines.append(f"| {tag[:-2]} Hz | {start} | {fmt(kp)}, {fmt(d2)} | {stop} | "
+                         f"{pct(numbers[f'{key}.kp_error_at_10'])} | "
+                         f"{pct(numbers[f'{key}.d2_error_at_10'])} | "
+                         f"{numbers[f'{key}.closest_iteration']}, "
+                         f"{pct(numbers[f'{key}.closest_kp_error'])}, "
+                         f"{pct(numbers[f'{key}.closest_d2_error'])} |")
+    out = "\n".join(lines) + "\n\n"
+    out += "\n".join(f"- {tag[:-2]} Hz: {numbers[f'trajectory.verdict_{tag}']}."
+                      for tag in ("5hz", "30hz", "70hz")) + "\n"
+    return out
 
 
 def _chapter(r) -> str:
@@ -319,6 +382,10 @@ def assemble() -> None:
                        ("report-deviations", deviations_list(records)),
                        ("report-scenarios", scenarios_section(records)),
                        ("report-chapter3", chapter3_verdict(records)),
+                       ("report-chapter45", chapter_verdict(records, ("4", "5"),
+                                                            "chapters 4 and 5")),
+                       ("report-trajectory", trajectory_table(
+                           stage_record("forensics")["numbers"])),
                        ("report-all", all_rows_table(records))):
         atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
     made_by = provenance()

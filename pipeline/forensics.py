@@ -30,8 +30,8 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 import tmd
-from tmd import models, study
-from tmd.simulate import Protocol, harmonic_moments, tmd_matrices
+from tmd import models, study, tuning
+from tmd.simulate import Protocol, harmonic_moments, is_stable, tmd_matrices
 
 from . import scenarios as scenario_files
 from .ch3_setup import (AMPLITUDE, FREQS, chosen_protocol, published, simulation_params,
@@ -288,7 +288,67 @@ def _theta1_normalized(p, s, for_fit=False):
     return out
 
 
+TRAJECTORY_ITERATIONS = 15  # as chapter 4's tuning stage runs the printed law
+TRAJECTORY_AT = 10  # "after roughly 10 iterations" (4.3)
+TRAJECTORY_WINDOW = (8, 12)  # "roughly": the iterations that count
+TRAJECTORY_TOL = {"Kp2": 0.01, "D2": 0.1}  # Kp2 within 1 %; D2 within 10 %
+_TUNED = {5.0: ("ch4.kp_5hz", "ch4.d2_5hz"), 30.0: ("ch4.kp_30hz", "ch4.d2_30hz"),
+          70.0: ("ch4.kp_70hz", "ch4.d2_70hz")}
+
+
+class _ContinuousSafety:
+    """What the thesis's continuous-time simulation (4.2) asks of a gain set, and no more:
+    finite gains, D2 >= 0, a positive effective stiffness and a stable continuous loop
+    (no E-box delay, no amplifier limit). It answers the tuner as `tmd.tuning.Safety`
+    does: ``check(point)`` is '' or why not."""
+
+    def __init__(self, params, freq):
+        self.params, self.freq = params, float(freq)
+        self.k_rod, self.I2, self.d2 = params.tmd.k_rod, params.tmd.I2, 0.0
+
+    def check(self, point) -> str:
+        Kp2, D2 = point.Kp2, point.D2
+        if not (np.isfinite(Kp2) and np.isfinite(D2)) or D2 < 0:
+            return f"not a gain set: Kp2 = {Kp2!r}, D2 = {D2!r}"
+        g, t, pl = self.params.gain, self.params.tmd, self.params.payload
+        if self.k_rod + Kp2 * g <= 0:
+            return f"negative effective stiffness at Kp2 = {Kp2:.4g}"
+        A, _ = tmd_matrices(t.I1, self.I2, pl.K1 * g, pl.D1 * g, self.k_rod, self.d2,
+                            Kp2 * g, D2 * g)
+        return "" if is_stable(A) else f"unstable at Kp2 = {Kp2:.4g}, D2 = {D2:.4g}"
+
+
+def _printed_law(p, f, start):
+    """The printed law from `start` on chapter 4's experiments at `f`: Kp2 and D2 per
+    iteration, and why it stopped ("unsafe start: ..." if the start is not a stable set)."""
+    safety = _ContinuousSafety(p, f)
+    why = safety.check(start)
+    if why:
+        return np.array([]), np.array([]), f"unsafe start: {why}"
+    ex = tuning.ModelExperiment(p, f, chosen_protocol(), "mean", d2=0.0)
+    r = tuning.tune(ex, safety, method="thesis", start=start, iterations=TRAJECTORY_ITERATIONS)
+    return (np.array([it["Kp2"] for it in r.iterations]),
+            np.array([it["D2"] for it in r.iterations]), r.stop_reason)
+
+
+def _absorber_default(p, f):
+    return tuning.default_start(p, f, safety=_ContinuousSafety(p, f))
+
+
+def _printed_law_iterate(p, s, for_fit=False):
+    """The printed law's iterate after ``iteration`` iterations from the absorber default
+    start, at each frequency: its Kp2 and D2 (NaN where it stopped before)."""
+    n = int(s.get("iteration", TRAJECTORY_AT))
+    out = {}
+    for f in FREQS:
+        kp, d2, _ = _printed_law(p, f, _absorber_default(p, f))
+        out[f"kp_at_{_tag(f)}"] = float(kp[n]) if len(kp) > n else float("nan")
+        out[f"d2_at_{_tag(f)}"] = float(d2[n]) if len(d2) > n else float("nan")
+    return out
+
+
 CRITERIA = {"mean_power_d2": _mean_power_d2, "rms_payload_alone": _rms_payload_alone,
+            "printed_law_iterate": _printed_law_iterate,
             "antiresonance": _antiresonance, "normalized_from_rest": _normalized_from_rest,
             "loose_solver": _loose_solver, "theta1_normalized": _theta1_normalized}
 
@@ -439,6 +499,12 @@ def evidence(ctx):
     ctx.number("conjugate_reactance_ratio_70hz", float(-K_t.real / (t.k1 - w * w * t.I1)))
     ctx.number("conjugate_implied_d1_70hz", float(K_t.imag / w))
 
+    # chapter 4's reductions against its own printed rms values: 1 - rms_tmd / rms_none
+    for f in FREQS:
+        tag = _tag(f)
+        tuned, none = published(f"ch4.rms_tmd_{tag}", f"ch4.rms_none_{tag}")
+        ctx.number(f"ch4_reduction_from_printed_rms_{tag}", 100 * (1 - tuned / none))
+
 
 # ---- the figure of each scenario ----------------------------------------------------------
 
@@ -529,6 +595,91 @@ def one_setting(ctx, fitted: dict) -> None:
         ctx.number(f"one_setting.at_{name}_d1.rms_none_worst_error", rms)
 
 
+def _trajectory_starts(p, f, power_values) -> dict:
+    """The starts the thesis could have used at `f`: its chapter-3 optimum as printed, the
+    main reproduction's grid optimum, unnormalized-power's, and the absorber default."""
+    tag = _tag(f)
+    g, k_rod = p.gain, p.tmd.k_rod
+
+    def from_passive(k, d):
+        return tuning.Point(float(models.kp_for_stiffness(k, k_rod, g)), float(d / g))
+
+    main_p, main_a = stage_numbers("energy_passive"), stage_numbers("energy_active")
+    if f == 5.0:  # chapter 3 tuned the active TMD at 30 and 70 Hz only: the passive optimum
+        printed = from_passive(*published("ch3.grid_k_opt_5hz", "ch3.grid_d_opt_5hz"))
+        main = from_passive(main_p["grid_k_opt_5hz"], main_p["grid_d_opt_5hz"])
+    else:
+        ids = (("ch3.active_kp_30hz", "ch3.active_D2_mean_30hz") if f == 30.0
+               else ("B.active_kp_70hz", "B.active_D2_mean_70hz"))
+        printed = tuning.Point(*published(*ids))
+        main = tuning.Point(main_a[f"mean_form_Kp2_{tag}"], main_a[f"mean_form_D2_{tag}"])
+    return {"printed-optimum": printed, "main-optimum": main,
+            "unnormalized-power": tuning.Point(power_values[f"active_kp_mean_{tag}"],
+                                               power_values[f"active_D2_mean_{tag}"])}
+
+
+def trajectory(ctx, power_values: dict) -> None:
+    """The hypothesis that the thesis's tuned gains (4.3) are the printed law's iterate
+    after about 10 iterations, not an optimum: the printed law (4.3-4.10) on chapter 4's
+    experiments (the chosen protocol, the criterion (4.1), the rod without d2), from each
+    start the thesis could have used, at 5, 30 and 70 Hz; Kp2 and D2 per iteration
+    against the thesis's. At 5 Hz Kp2 is nearly forced (k_eff near I2 w^2 puts it near
+    -11.74 V/rad whatever the start), so there only D2 tests the hypothesis."""
+    scen = {x["name"]: x for x in load_scenarios()}["printed-law-iterate"]
+    p = with_overrides(tmd.load_params(), scen.get("params", {}))
+    fig, axs = plt.subplots(2, 3, figsize=(10.0, 5.6), sharex=True)
+    for col, f in enumerate(FREQS):
+        tag = _tag(f)
+        kp_pub, d2_pub = published(*_TUNED[f])
+        starts = _trajectory_starts(p, f, power_values)
+        starts["absorber-default"] = _absorber_default(p, f)
+        holds = []
+        for name, start in starts.items():
+            key = f"trajectory.{name}.{tag}"
+            ctx.number(f"{key}.start", [start.Kp2, start.D2])
+            kp, d2, stop = _printed_law(p, f, start)
+            ctx.number(f"{key}.stop", stop)
+            if not len(kp):
+                continue
+            kp_err, d2_err = kp / kp_pub - 1, d2 / d2_pub - 1
+            ctx.number(f"{key}.Kp2", kp.tolist())
+            ctx.number(f"{key}.D2", d2.tolist())
+            at = TRAJECTORY_AT if len(kp) > TRAJECTORY_AT else None
+            ctx.number(f"{key}.kp_error_at_10", None if at is None else float(kp_err[at]))
+            ctx.number(f"{key}.d2_error_at_10", None if at is None else float(d2_err[at]))
+            i = int(np.argmin(np.abs(np.log(d2 / d2_pub))))
+            ctx.number(f"{key}.closest_iteration", i)
+            ctx.number(f"{key}.closest_d2_error", float(d2_err[i]))
+            ctx.number(f"{key}.closest_kp_error", float(kp_err[i]))
+            lo, hi = TRAJECTORY_WINDOW
+            near = [j for j in range(lo, min(hi, len(kp) - 1) + 1)
+                    if abs(kp_err[j]) <= TRAJECTORY_TOL["Kp2"]
+                    and abs(d2_err[j]) <= TRAJECTORY_TOL["D2"]]
+            if near:
+                holds.append(f"{name} (iteration {near[0]})")
+            it = np.arange(len(kp))
+            axs[0, col].plot(it, kp, "o-", ms=3, lw=1, label=name)
+            axs[1, col].plot(it, d2, "o-", ms=3, lw=1, label=name)
+        for row, (v, label) in enumerate(((kp_pub, r"$K_{p2}$ [V/rad]"), (d2_pub, r"$D_2$ [V s/rad]"))):
+            axs[row, col].axhline(v, color="r", ls=":", lw=1.2, label="thesis, tuned (4.3)")
+            axs[row, col].axvline(TRAJECTORY_AT, color="0.6", lw=0.8)
+            axs[row, col].set_ylabel(label)
+        axs[1, col].set_yscale("log")
+        axs[1, col].set_xlabel("iteration")
+        axs[0, col].set_title(f"{f:g} Hz", fontsize=9)
+        ctx.number(f"trajectory.holds_{tag}", bool(holds))
+        ctx.number(f"trajectory.verdict_{tag}",
+                   ("the thesis's Kp2 within 1 % and D2 within 10 % at iteration 8-12 from: "
+                    + ", ".join(holds)) if holds else
+                   "from no start does an iterate at 8-12 iterations come within 1 % in Kp2 and "
+                   "10 % in D2 of the thesis's")
+    axs[0, 0].legend(fontsize=6)
+    fig.suptitle("The printed law (4.3-4.10) from each start: Kp2 and D2 per iteration against "
+                 "the thesis's tuned values (dotted)", fontsize=9)
+    fig.tight_layout()
+    ctx.savefig(fig, "fig-forensics-trajectory", runs=[])
+
+
 def claim_evidence(ctx) -> None:
     """Numbers the claims of data/claims.toml test that no stage writes as such: the printed
     law's tuned k_eff and d_eff (chapter 4's tuning stage, read by key), and, beside the
@@ -553,7 +704,7 @@ def main(ctx: Context) -> None:
     params = tmd.load_params()
     entries = {e.id: e for e in load_ledger()}
     cache: dict = {}
-    fitted_d1 = {}
+    fitted_d1, power_values = {}, {}
 
     def main_value(rid):  # the main reproduction's value of a row, where it has one
         return stage_number(entries[rid].output, cache) if entries[rid].output else np.nan
@@ -564,6 +715,8 @@ def main(ctx: Context) -> None:
             if s["fit"]["param"] == "tmd.d1":
                 fitted_d1[s["name"]] = s["params"]["tmd.d1"]
         values = scenario_values(s, params)
+        if s["name"] == "unnormalized-power":
+            power_values = values
         for key, value in values.items():
             if key.startswith("evidence."):
                 ctx.number(key.removeprefix("evidence."), value)
@@ -582,6 +735,7 @@ def main(ctx: Context) -> None:
     evidence(ctx)
     one_setting(ctx, fitted_d1)
     claim_evidence(ctx)
+    trajectory(ctx, power_values)
 
 
 if __name__ == "__main__":

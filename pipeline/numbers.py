@@ -14,7 +14,7 @@ import sys
 import tmd
 
 from . import claims
-from .ledger import ENGINEERING_FLOOR, STATUSES, compare, load_ledger
+from .ledger import ENGINEERING_FLOOR, STATUSES, TIERS, compare, load_ledger
 from .stage import BUILD, atomic_write
 
 NUMBERS = BUILD / "numbers.json"
@@ -26,8 +26,7 @@ def _fmt(x) -> str:
 
 def tier_counts(records: list[dict]) -> dict[str, collections.Counter]:
     """How many rows have each status, in each tier."""
-    return {tier: collections.Counter(r[f"status_{tier}"] for r in records)
-            for tier in ("printed", "engineering")}
+    return {tier: collections.Counter(r[f"status_{tier}"] for r in records) for tier in TIERS}
 
 
 def counts_lines(records: list[dict]) -> list[str]:

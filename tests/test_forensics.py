@@ -305,3 +305,49 @@ def test_a_bad_scenario_is_refused(tmp_path):
     (tmp_path / "x.toml").write_text("name = [")
     with pytest.raises(scenarios.ScenarioError, match="not valid TOML"):
         forensics.load_scenarios(tmp_path)
+
+
+def test_the_printed_law_from_each_start(evidence, records):
+    """The printed law's iterates at 5, 30 and 70 Hz from each start: the verdict follows
+    from the lists with its stated tolerances (Kp2 within 1 %, D2 within 10 %, at
+    iterations 8-12), and the scenario printed-law-iterate's values are the absorber
+    default's tenth iterate. At 5 Hz Kp2 is nearly forced: 1 % of Kp2 there is more than
+    the whole tuned stiffness I2 w^2 (k_eff = K_rod + Kp2 Ke ampl with Kp2 Ke ampl nearly
+    -K_rod), so every start, tuned to an absorber, begins within 0.3 % of -11.73 V/rad (the absorber default, at 80 % of it, too)."""
+    pub = {f: (ENTRIES[f"ch4.kp_{f}"].value, ENTRIES[f"ch4.d2_{f}"].value)
+           for f in ("5hz", "30hz", "70hz")}
+    for f, (kp_pub, d2_pub) in pub.items():
+        holds = False
+        for start in ("printed-optimum", "main-optimum", "unnormalized-power",
+                      "absorber-default"):
+            key = f"trajectory.{start}.{f}"
+            assert f"{key}.start" in evidence, key
+            if f"{key}.Kp2" not in evidence:
+                assert evidence[f"{key}.stop"].startswith("unsafe start")
+                continue
+            kp, d2 = np.array(evidence[f"{key}.Kp2"]), np.array(evidence[f"{key}.D2"])
+            assert evidence[f"{key}.closest_iteration"] == int(np.argmin(np.abs(np.log(d2 / d2_pub))))
+            ok = [j for j in range(8, min(12, len(kp) - 1) + 1)
+                  if abs(kp[j] / kp_pub - 1) <= 0.01 and abs(d2[j] / d2_pub - 1) <= 0.1]
+            holds = holds or bool(ok)
+            if f == "5hz":
+                assert abs(kp[0] / kp_pub - 1) < 0.003, start
+        assert evidence[f"trajectory.holds_{f}"] == holds, f
+        d = np.array(evidence[f"trajectory.absorber-default.{f}.D2"])
+        k = np.array(evidence[f"trajectory.absorber-default.{f}.Kp2"])
+        if len(k) > 10:
+            assert _scenario(records, f"ch4.kp_{f}", "printed-law-iterate")["value"] == \
+                pytest.approx(k[10], rel=1e-12)
+            assert _scenario(records, f"ch4.d2_{f}", "printed-law-iterate")["value"] == \
+                pytest.approx(d[10], rel=1e-12)
+    import tmd
+
+    p = tmd.load_params()
+    I2 = 2.40e-6
+    for f, hz in (("5hz", 5.0), ("70hz", 70.0)):
+        share = 0.01 * abs(pub[f][0]) * p.gain / (I2 * (2 * np.pi * hz) ** 2)
+        assert (share > 1.0) if f == "5hz" else (share < 0.05), (f, share)
+    # the hypothesis holds at 5 Hz (from the absorber default, D2 within 10 % near the
+    # tenth iteration) and at neither 30 nor 70 Hz
+    assert evidence["trajectory.holds_5hz"] and not evidence["trajectory.holds_30hz"]
+    assert not evidence["trajectory.holds_70hz"]
