@@ -278,9 +278,9 @@ def trajectory_table(numbers: dict) -> str:
             kp, d2 = numbers[f"{key}.start"]
             stop = plain(str(numbers[f"{key}.stop"]))
             if f"{key}.Kp2" not in numbers:
-                lines.append(f"| {tag[:-2]} Hz | {start} | {fmt(kp)}, {fmt(d2)} | {stop} | | | |")
+                lines.append(f"| {tag[:-2]} Hz | {start} | {kp:.5g}, {fmt(d2)} | {stop} | | | |")
                 continue
-            lines.append(f"| {tag[:-2]} Hz | {start} | {fmt(kp)}, {fmt(d2)} | {stop} | "
+            lines.append(f"| {tag[:-2]} Hz | {start} | {kp:.5g}, {fmt(d2)} | {stop} | "
                          f"{pct(numbers[f'{key}.kp_error_at_10'])} | "
                          f"{pct(numbers[f'{key}.d2_error_at_10'])} | "
                          f"{numbers[f'{key}.closest_iteration']}, "
