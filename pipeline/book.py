@@ -126,6 +126,9 @@ def deviations_list(records: list[dict]) -> str:
             line = (f"- **`{r['id']}`** {plain(r['quantity'])} ({r['section']}, {r['where']}), "
                     f"*{r['status']}*: published {r['published']:.6g}{unit}, reproduced "
                     f"{_signed(r)}. {plain(r['note'])}")
+            if r["status_engineering"] != r["status"]:
+                line += (f" Within engineering tolerance ({100 * r['tolerance_engineering']:.2g} "
+                         f"%): *{r['status_engineering']}*.")
             if r.get("verdict"):
                 line += f" **Against the scenarios:** {plain(r['verdict'])}."
             out.append(line)
@@ -134,11 +137,13 @@ def deviations_list(records: list[dict]) -> str:
 
 
 def all_rows_table(records: list[dict]) -> str:
-    """Every ledger row, one line each: where it is, its status and best scenario."""
-    lines = ["| id | where | status | best scenario |", "|---|---|---|---|"]
+    """Every ledger row, one line each: where it is, its status in each tier and the
+    scenario that predicts it, if one does."""
+    lines = ["| id | where | as printed | within engineering tolerance | best scenario |",
+             "|---|---|---|---|---|"]
     for r in records:
-        lines.append(f"| `{r['id']}` | {r['section']}, {r['where']} | {r['status']} | "
-                     f"{r.get('best_scenario') or ''} |")
+        lines.append(f"| `{r['id']}` | {r['section']}, {r['where']} | {r['status_printed']} | "
+                     f"{r['status_engineering']} | {r.get('best_scenario') or ''} |")
     return "\n".join(lines) + "\n"
 
 
