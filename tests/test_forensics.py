@@ -302,6 +302,10 @@ def test_a_bad_scenario_is_refused(tmp_path):
                                      'rows = ["ch3.rms_min_5hz"]\n')
     with pytest.raises(scenarios.ScenarioError, match="rows the scenario claims"):
         forensics.load_scenarios(tmp_path)
+    (tmp_path / "x.toml").write_text('criterion = "rms_payload_alone"\nfitted_to = "ch3.rms_none_5hz"\n'
+                                     + good)
+    with pytest.raises(scenarios.ScenarioError, match="fitted_to must be a list"):
+        forensics.load_scenarios(tmp_path)
     (tmp_path / "x.toml").write_text("name = [")
     with pytest.raises(scenarios.ScenarioError, match="not valid TOML"):
         forensics.load_scenarios(tmp_path)
