@@ -9,8 +9,18 @@ reproduces it best and the ones it contradicts. The thesis as printed stays the
 main reproduction; the scenarios stand beside it.
 
 A scenario's free parameter (``[fit]``) is fitted by least squares over the
-rows it names, with a one-sigma interval; the scenario's rows are then computed
-at the fitted value.
+rows it names, with a one-sigma interval (none with one row, solved exactly);
+the scenario's rows are then computed at the fitted value. Each value read off
+a grid comes with its grid step (``<scenario>.step.<row id>``), for the
+ledger's engineering tier; which rows are fitted and which held out is the
+scenario file's (pipeline/scenarios.py).
+
+Beyond the scenarios: whether one payload damping serves both the optima and
+the rms values without a TMD (``one_setting.*``); the printed update law's
+trajectory from the starts the thesis could have used at 5, 30 and 70 Hz
+against its tuned gains (``trajectory.*``, Fig. forensics-trajectory); and the
+numbers the claims of data/claims.toml test that no stage writes as such
+(``claims.*``).
 
 Also computed here, as evidence for or against the hypotheses: from the
 published numbers alone, the 1-D sweeps' J against the 2-D grid's maximum at
