@@ -202,12 +202,17 @@ def scenarios_section(records: list[dict]) -> str:
                     else "choices made")
             out.append(f"*Fitted to* ({what}; these rows are no evidence): "
                        f"{_signed_list(fitted)}.\n")
-        verdict = ("an **explanation**" if kind == "explanation" else
+        verdict = ("tested as an **explanation**" if kind == "explanation" else
                    f"a **description**, not an explanation: fewer than "
                    f"{scenario_files.MIN_HELD_OUT} rows are held out")
-        out.append(f"Of its {len(rows)} rows, {len(fitted)} are fitted and {len(held)} held "
-                   f"out; it is {verdict}. Held out, it predicts {len(printed)} as printed and "
-                   f"{len(eng)} more within engineering tolerance, and contradicts {len(bad)}.\n")
+        def values(group):  # a value compared with several printed copies counts once
+            return len({s["claims"][r["id"]] for r, _ in group})
+
+        out.append(f"Of its {len(rows)} rows: {len(fitted)} fitted, {len(held)} held "
+                   f"out ({values(held)} distinct values); so it is {verdict}. Held out, it "
+                   f"predicts {len(printed)} as printed and {len(eng)} more within engineering "
+                   f"tolerance ({values(printed + eng)} distinct values), and contradicts "
+                   f"{len(bad)}.\n")
         for title, group in (("Predicted as printed", printed),
                              ("Predicted within engineering tolerance", eng),
                              ("Contradicted (held out)", bad)):
