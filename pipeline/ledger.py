@@ -14,7 +14,7 @@ from . import scenarios
 from .stage import NUMBERS, ROOT, stage_record
 
 LEDGER = ROOT / "data" / "published.toml"
-STATUSES = ("reproduced", "arithmetic", "round-trip", "deviates", "input", "open",
+STATUSES = ("reproduced", "fitted", "arithmetic", "round-trip", "deviates", "input", "open",
             "not-reproducible")
 #: The two tiers every row is judged in. *As printed*: within the row's ``rtol``, one
 #: unit in the last printed digit. *Within engineering tolerance*: within
@@ -53,6 +53,7 @@ class Entry:
     note: str = ""
     step: float | None = None
     identity: str | None = None
+    fitted: str | None = None
 
     @property
     def kind(self) -> str:
@@ -103,6 +104,8 @@ def load_ledger(path: Path = LEDGER) -> list[Entry]:
                               "a positive number on an output entry")
         if e.identity and e.basis != "round-trip":
             raise LedgerError(f"{where}: an identity (an input read back) is a round-trip")
+        if e.fitted and e.basis != "simulation":
+            raise LedgerError(f"{where}: only a simulation can be fitted to its row")
         entries.append(e)
     return entries
 
@@ -191,9 +194,13 @@ def verdict(rec: dict) -> str:
 
 
 def _status(e: Entry, ok: bool) -> str:
+    """The row's status within a tolerance (`ok`): a simulation whose study was fitted to
+    this very row (``fitted``, the choice that was) matches in sample: "fitted"."""
     if e.param:
         return "input" if ok else "deviates"
-    return BASES[e.basis] if ok else "deviates"
+    if not ok:
+        return "deviates"
+    return "fitted" if e.fitted else BASES[e.basis]
 
 
 def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
@@ -210,7 +217,7 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
                "tolerance": e.rtol, "tolerance_engineering": None, "step": e.step,
                "status": e.status, "status_printed": e.status, "status_engineering": e.status,
                "expected": None, "source": e.output or e.param, "basis": e.basis,
-               "identity": e.identity, "note": e.reason or e.note}
+               "identity": e.identity, "fitted": e.fitted, "note": e.reason or e.note}
         if e.output or e.param:
             if e.output:
                 value = stage_number(e.output, cache)
@@ -226,7 +233,7 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
             if e.param:
                 rec["expected"] = "input"
             else:
-                rec["expected"] = BASES[e.basis] if e.expect == "reproduced" else e.expect
+                rec["expected"] = (_status(e, True) if e.expect == "reproduced" else e.expect)
         _scenarios(rec, e, tried, cache)
         records.append(rec)
     return records

@@ -132,7 +132,7 @@ def test_both_tiers(entry, records):
     tol = max(entry.rtol, 0.01, entry.step or 0.0)
     assert r["tolerance_engineering"] == pytest.approx(tol, rel=1e-12)
     ok = {"printed": r["rel_error"] <= entry.rtol, "engineering": r["rel_error"] <= tol}
-    within = "input" if entry.param else BASES[entry.basis]
+    within = "input" if entry.param else "fitted" if entry.fitted else BASES[entry.basis]
     for tier, good in ok.items():
         assert r[f"status_{tier}"] == (within if good else "deviates"), tier
     assert r["status"] == r["status_printed"]
@@ -262,6 +262,20 @@ def test_every_identity_is_found_by_perturbing_the_inputs(records):
     for rid in marked:
         assert records[rid]["status_printed"] in ("round-trip", "deviates"), rid
         assert records[rid]["status_engineering"] in ("round-trip", "deviates"), rid
+
+
+def test_rows_the_protocol_was_fitted_to_are_fitted_not_reproduced(records):
+    """The main reproduction's run length is the one that best reproduces energy_passive's
+    TARGETS: those rows, and only those, match in sample."""
+    from pipeline import energy_passive
+
+    targets = {rid for rows in energy_passive.TARGETS.values() for rid in rows}
+    assert {e.id for e in ENTRIES if e.fitted} == targets
+    for rid in targets:
+        assert BY_ID[rid].fitted == "energy_passive.protocol"
+        for tier in ("printed", "engineering"):
+            assert records[rid][f"status_{tier}"] in ("fitted", "deviates"), rid
+    assert records["ch3.grid_k_opt_30hz"]["status_engineering"] == "fitted"  # 0.39 % off
 
 
 def test_the_torque_accuracy_in_db_is_5_percent_not_half_a_db(records):
