@@ -670,7 +670,8 @@ def trajectory(ctx, power_values: dict) -> None:
             it = np.arange(len(kp))
             axs[0, col].plot(it, kp, "o-", ms=3, lw=1, label=name)
             axs[1, col].plot(it, d2, "o-", ms=3, lw=1, label=name)
-        for row, (v, label) in enumerate(((kp_pub, r"$K_{p2}$ [V/rad]"), (d2_pub, r"$D_2$ [V s/rad]"))):
+        for row, (v, label) in enumerate(((kp_pub, r"$K_{p2}$ [V/rad]"),
+                                          (d2_pub, r"$D_2$ [V s/rad]"))):
             axs[row, col].axhline(v, color="r", ls=":", lw=1.2, label="thesis, tuned (4.3)")
             axs[row, col].axvline(TRAJECTORY_AT, color="0.6", lw=0.8)
             axs[row, col].set_ylabel(label)

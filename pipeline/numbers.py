@@ -32,8 +32,8 @@ def tier_counts(records: list[dict]) -> dict[str, collections.Counter]:
 def counts_lines(records: list[dict]) -> list[str]:
     """One line per tier: the count of each status."""
     names = {"printed": "as printed (one unit of the last digit)",
-             "engineering": f"within engineering tolerance (max(rtol, {100 * ENGINEERING_FLOOR:g} %, "
-                            "one grid step))"}
+             "engineering": "within engineering tolerance "
+                            f"(max(rtol, {100 * ENGINEERING_FLOOR:g} %, one grid step))"}
     return [f"{names[tier]}: " + ", ".join(f"{c.get(s, 0)} {s}" for s in STATUSES)
             + f" of {len(records)}" for tier, c in tier_counts(records).items()]
 

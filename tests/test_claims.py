@@ -25,7 +25,8 @@ def test_every_claim_has_a_verdict_from_its_checks(judged):
 
 
 def _numbers(build):
-    return {p.stem: json.loads(p.read_text())["numbers"] for p in (build / "numbers").glob("*.json")}
+    return {p.stem: json.loads(p.read_text())["numbers"]
+            for p in (build / "numbers").glob("*.json")}
 
 
 def _value(n, key):
@@ -144,7 +145,8 @@ def test_a_bad_claims_file_is_refused(tmp_path):
     with pytest.raises(claims.ClaimError, match="needs 'quote'"):
         claims.load_claims(_write(tmp_path, '[[claim]]\nid = "x"\nsection = "6.1"\ntext = "t"\n'))
     with pytest.raises(claims.ClaimError, match="needs checks, or untested"):
-        claims.load_claims(_write(tmp_path, '[[claim]]\nid = "x"\nsection = "6.1"\ntext = "t"\nquote = "q"\n'))
+        claims.load_claims(_write(tmp_path, '[[claim]]\nid = "x"\nsection = "6.1"\ntext = "t"\n'
+                                            'quote = "q"\n'))
     with pytest.raises(claims.ClaimError, match="a bound"):
         claims.load_claims(_write(tmp_path, '[[claim]]\nid = "x"\nsection = "6.1"\ntext = "t"\n'
                                             'quote = "q"\nchecks = [{number = "a.b"}]\n'))

@@ -302,8 +302,8 @@ def test_a_bad_scenario_is_refused(tmp_path):
                                      'rows = ["ch3.rms_min_5hz"]\n')
     with pytest.raises(scenarios.ScenarioError, match="rows the scenario claims"):
         forensics.load_scenarios(tmp_path)
-    (tmp_path / "x.toml").write_text('criterion = "rms_payload_alone"\nfitted_to = "ch3.rms_none_5hz"\n'
-                                     + good)
+    (tmp_path / "x.toml").write_text('criterion = "rms_payload_alone"\n'
+                                     'fitted_to = "ch3.rms_none_5hz"\n' + good)
     with pytest.raises(scenarios.ScenarioError, match="fitted_to must be a list"):
         forensics.load_scenarios(tmp_path)
     (tmp_path / "x.toml").write_text("name = [")
@@ -317,7 +317,8 @@ def test_the_printed_law_from_each_start(evidence, records):
     iterations 8-12), and the scenario printed-law-iterate's values are the absorber
     default's tenth iterate. At 5 Hz Kp2 is nearly forced: 1 % of Kp2 there is more than
     the whole tuned stiffness I2 w^2 (k_eff = K_rod + Kp2 Ke ampl with Kp2 Ke ampl nearly
-    -K_rod), so every start, tuned to an absorber, begins within 0.3 % of -11.73 V/rad (the absorber default, at 80 % of it, too)."""
+    -K_rod), so every start, tuned to an absorber, begins within 0.3 % of -11.73 V/rad
+    (the absorber default, at 80 % of it, too)."""
     pub = {f: (ENTRIES[f"ch4.kp_{f}"].value, ENTRIES[f"ch4.d2_{f}"].value)
            for f in ("5hz", "30hz", "70hz")}
     for f, (kp_pub, d2_pub) in pub.items():
@@ -330,7 +331,8 @@ def test_the_printed_law_from_each_start(evidence, records):
                 assert evidence[f"{key}.stop"].startswith("unsafe start")
                 continue
             kp, d2 = np.array(evidence[f"{key}.Kp2"]), np.array(evidence[f"{key}.D2"])
-            assert evidence[f"{key}.closest_iteration"] == int(np.argmin(np.abs(np.log(d2 / d2_pub))))
+            closest = int(np.argmin(np.abs(np.log(d2 / d2_pub))))
+            assert evidence[f"{key}.closest_iteration"] == closest
             ok = [j for j in range(8, min(12, len(kp) - 1) + 1)
                   if abs(kp[j] / kp_pub - 1) <= 0.01 and abs(d2[j] / d2_pub - 1) <= 0.1]
             holds = holds or bool(ok)
