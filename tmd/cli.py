@@ -11,6 +11,7 @@ from . import __version__
 from ._io import atomic_write, plain
 from .modes import SETUPS, modes, setup_system
 from .params import DEFAULT_DIR, ParamsError, load_params
+from .ebox.stop import exit_status, stop_on_signals
 from .study import CRITERIA
 
 
@@ -132,27 +133,53 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     fs = params.ebox.sample_rate
     tuning.check_frequency(args.freq, fs)
     t = params.tmd
-    k_rod = t.k_rod if args.k_rod is None else args.k_rod
-    d2 = t.d2 if args.d2 is None else args.d2
-    for name in ("disturbance", "window", "settle_max", "max_seconds"):
+    k_rod, d2 = tuning.check_rod(params, args.k_rod, args.d2)
+    for name in ("disturbance", "window", "settle_max", "max_seconds", "decay_time"):
         v = getattr(args, name)
         if v is not None and not (math.isfinite(v) and v > 0):
             raise tuning.TuningError(f"--{name.replace('_', '-')} must be positive, got {v!r}")
-    limit = min(params.ebox.dac_range, params.rig.current_limit / params.actuators.ampl)
+    limit = params.drive_limit_V
     disturbance = 0.5 * limit if args.disturbance is None else args.disturbance
+    if disturbance > limit:
+        raise tuning.TuningError(f"--disturbance: {disturbance:g} V is beyond the drive limit "
+                                 f"{limit:.3g} V (the DAC's range or the current limit over "
+                                 f"the amplifier's gain)")
     start = None
     if args.start is not None:
         if not all(math.isfinite(v) for v in args.start):
             raise tuning.TuningError(f"--start: Kp2 and D2 must be finite, got {args.start}")
         start = tuning.Point(*args.start)
-    safety = tuning.Safety(params, args.freq, disturbance, k_rod=k_rod, d2=d2)
+    i2, kr, gn, dl = args.uncertainty
+    if not float(dl).is_integer():
+        raise tuning.TuningError(f"--uncertainty: the extra delay is a whole number of samples, "
+                                 f"got {dl:g}")
+    try:
+        box = tuning.Uncertainty(i2, kr, gn, int(dl))
+    except tuning.TuningError as exc:
+        raise tuning.TuningError(f"--uncertainty: {exc}") from None
+    safety = tuning.Safety(params, args.freq, disturbance, k_rod=k_rod, d2=d2, uncertainty=box,
+                           decay_time=args.decay_time)
     try:
         proto = Protocol.parse(args.protocol if args.rig == "model" else "steady",
                                amplitude=params.gain * disturbance, sample_rate=fs)
     except ValueError as exc:
         raise tuning.TuningError(f"--protocol: {exc}") from None
+    if args.rig == "ebox" and not args.emulate:
+        import socket
+
+        if not args.ifname:
+            raise tuning.TuningError("--rig ebox needs --ifname IF (the network interface of "
+                                     "the E/BOX), or --emulate to try it without one")
+        try:
+            socket.if_nametoindex(args.ifname)
+        except OSError:
+            raise tuning.TuningError(f"--ifname: no network interface named {args.ifname!r} "
+                                     f"on this machine (ip link lists them)") from None
+    elif args.ifname:
+        raise tuning.TuningError(f"--ifname is for --rig ebox, not --rig {args.rig}"
+                                 + (" (--emulate needs none)" if args.emulate else ""))
     if args.rig != "model":
-        if k_rod != t.k_rod:
+        if args.k_rod is not None and k_rod != t.k_rod:
             raise tuning.TuningError("--k-rod: the rod of a rig is the rig's own (tmd.toml)")
         _runs_dir(args)
     if args.method == "esc":
@@ -195,7 +222,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                 window=args.window, settle_max=args.settle_max, max_seconds=args.max_seconds,
                 realtime=args.realtime, d2=d2,
                 observer=None if log is None else log.experiment)
-            with experiment:
+            with stop_on_signals(), experiment:  # a signal: the run ramps down, kept aborted
                 off = experiment.controller_off()
                 res = tuning.tune(experiment, safety, method=args.method, start=start,
                                   iterations=args.iterations, progress=progress,
@@ -212,7 +239,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             extra.update(run=str(path), backend=label, controller_off=off.as_dict(),
                          rms_theta1_controller_off=off.rms_theta1,
                          rig_settings=experiment.describe(),
-                         run_valid=run.valid, run_reason=run.reason)
+                         run_valid=run.valid, run_reason=run.reason,
+                         valid=bool(run.valid and not run.aborted), aborted=bool(run.aborted))
     except BaseException:
         if log is not None:
             log.abandon()
@@ -233,6 +261,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         "method": args.method, "criterion": key,
         "criterion_description": study.CRITERIA[args.criterion][1],
         "protocol": proto.as_dict(), "disturbance_V": disturbance,
+        "safety": safety.describe(),
         **res.as_dict(), **extra,
         "grid_optimum": {k: opt[k] for k in cols},
         "grid_min_rms": {k: low[k] for k in cols},
@@ -257,7 +286,10 @@ def _cmd_tune(args: argparse.Namespace) -> int:
               f"{opt['D2']:.4g}: {mkey} = {opt[mkey]:.5g}, rms theta1 = "
               f"{opt['rms_theta1']:.4g} rad; least payload motion at Kp2 = {low['Kp2']:.5g}, "
               f"D2 = {low['D2']:.4g}: {low['rms_theta1']:.4g} rad")
-    return 0 if res.stop_reason in ("converged", "iterations") else 1
+    if extra.get("aborted", False) or not extra.get("valid", True):
+        # the rig's run was stopped or is not valid: a signal's status (130/143), else 1
+        return exit_status(failed=True)
+    return res.exit_code
 
 
 def _tune_esc(args, params, safety, disturbance, start, d2, proto) -> int:
@@ -298,7 +330,9 @@ def _tune_esc(args, params, safety, disturbance, start, d2, proto) -> int:
               f"rig-seconds -> {args.json}")
         print(f"  Kp2 = {res.point.Kp2:.5g} V/rad, D2 = {res.point.D2:.4g} V s/rad: {key} = "
               f"{res.J:.5g}; run {path}")
-    return 0 if res.stop_reason in ("seconds", "ended") else 1
+    # extremum seeking never decides it converged: its planned run is the iteration limit
+    return tuning.EXIT_CODES[{"seconds": "iterations", "ended": "nan"}.get(res.stop_reason,
+                                                                            res.stop_reason)]
 
 
 def _ebox_backend(args, params, rig=None):
@@ -334,7 +368,7 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
     from .ebox import EBox, pd_controller
 
     params = load_params(args.params)
-    with _ebox_backend(args, params) as backend:
+    with stop_on_signals(), _ebox_backend(args, params) as backend:
         slaves = backend.slaves_info
         box = EBox(backend, params)
         n = int(round(args.seconds * box.sample_rate))
@@ -362,7 +396,45 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
     print("  " + ("valid" if run.valid and not run.aborted else f"NOT valid: {run.reason}"))
     if args.json:
         write_json(args.json, out)
-    return 0 if run.valid and not run.aborted else 1
+    return exit_status(failed=run.aborted or not run.valid)
+
+
+def _cmd_ebox_simulate(args: argparse.Namespace) -> int:
+    import signal
+    import time
+
+    from .ebox.softbox import Faults, SoftBox
+    from .virtual import VirtualRig
+
+    params = load_params(args.params)
+    try:
+        faults = Faults.parse(args.faults)
+    except ValueError as exc:
+        raise OSError(str(exc)) from None
+    if not (args.watchdog > 0):
+        raise OSError(f"--watchdog must be positive, got {args.watchdog!r} s")
+    box = SoftBox(VirtualRig(params, args.config, seed=args.seed), params, faults,
+                  watchdog=args.watchdog)
+    box.on_state = lambda text: print(f"software E/BOX on {args.ifname}: {text}", flush=True)
+    stopped = []
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda signum, frame: stopped.append(signum))
+    end = time.monotonic() + (args.seconds if args.seconds else float("inf"))
+
+    def ready():
+        print(f"software E/BOX on {args.ifname}: ready (watchdog {args.watchdog:g} s"
+              f"{', faults ' + args.faults if args.faults else ''})", flush=True)
+
+    try:
+        box.serve(args.ifname, stop=lambda: bool(stopped) or time.monotonic() > end, ready=ready)
+    except OSError as exc:
+        raise OSError(f"cannot serve EtherCAT on {args.ifname!r}: {exc} (root or CAP_NET_RAW "
+                      f"needed)") from None
+    st = box.stats
+    print(f"software E/BOX on {args.ifname}: {st['frames']} frames, {st['pd_frames']} with "
+          f"process data, {st['lost']} not answered (faults), {st['trips']} watchdog trips",
+          flush=True)
+    return 0
 
 
 def _open_rig(args, params, rig_kw: dict):
@@ -426,20 +498,32 @@ def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
     if not 0 <= args.max_saturation <= 1:
         raise RigLimitError(f"--max-saturation is a share of the samples, between 0 and 1; got "
                             f"{args.max_saturation:g}")
-    backend, label, where, nonideal = _open_rig(args, params, rig_kw)
-    run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
-                                                max_saturation=args.max_saturation, **kwargs)
+    with stop_on_signals():  # Ctrl-C and SIGTERM: the run ramps to 0 V and is kept, aborted
+        backend, label, where, nonideal = _open_rig(args, params, rig_kw)
+        run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
+                                                    max_saturation=args.max_saturation,
+                                                    **kwargs)
     experiment["rig"] = rig_kw
     path = _save(args, params, name, where, run, experiment=experiment, controller=controller,
                  label=label, nonideal=nonideal)
     return params, run, experiment, controller, path
 
 
-def _finish(args, out, summary):
+def _finish(args, out, summary, run):
+    """Write the JSON with how the run ended (``valid``, ``aborted``, ``reason``); the
+    exit status is 0 only for a complete, valid run (:func:`tmd.ebox.exit_status`)."""
+    out = {"valid": bool(run.valid and not run.aborted), "aborted": bool(run.aborted),
+           "reason": run.reason, **out}
     write_json(args.json, out)
     if str(args.json) != "-":
         print(f"{summary} -> {args.json}")
-    return 0
+    return exit_status(failed=run.aborted or not run.valid)
+
+
+def _aborted(args, run, path):
+    """An aborted run is saved, but not analysed: its record is partial."""
+    return _finish(args, {"run": str(path)}, f"run {path} aborted, not analysed: {run.reason}",
+                   run)
 
 
 def _cmd_identify_frf(args: argparse.Namespace) -> int:
@@ -450,11 +534,13 @@ def _cmd_identify_frf(args: argparse.Namespace) -> int:
         duration=args.duration, rms=args.rms, seed=args.seed, Kp2=args.Kp2, D2=args.D2,
         resolution_hz=args.resolution, payload_controller=args.payload_controller,
         bandwidth=args.bandwidth)
+    if run.aborted:
+        return _aborted(args, run, path)
     frfs = identify.frfs_from_run(run, experiment["nperseg"])
     out = {"f_hz": frfs["theta1_over_U"].f_hz.tolist(), "run": str(path), "config": args.config,
            "controller": controller, **{k: v.as_dict() for k, v in frfs.items()}}
     return _finish(args, out, f"frf of the {args.config} configuration: {len(out['f_hz'])} lines, "
-                              f"run {path}")
+                              f"run {path}", run)
 
 
 def _cmd_identify_stiffness(args: argparse.Namespace) -> int:
@@ -464,10 +550,13 @@ def _cmd_identify_stiffness(args: argparse.Namespace) -> int:
         args, identify.static_ramp_rig(1),
         identify.static_ramp_experiment, "static-stiffness", dac=1, current=args.current,
         period=args.period)
+    if run.aborted:
+        return _aborted(args, run, path)
     fit = identify.stiffness_fit(run, params)
     out = {"k_rod": fit["k_rod"], "offset": fit["offset"], "max_angle": fit["max_angle"],
            "max_torque": fit["max_torque"], "run": str(path)}
-    return _finish(args, out, f"K_rod = {fit['k_rod']:.5g} N m/rad from the line fit, run {path}")
+    return _finish(args, out, f"K_rod = {fit['k_rod']:.5g} N m/rad from the line fit, run {path}",
+                   run)
 
 
 def _cmd_identify_static_torque(args: argparse.Namespace) -> int:
@@ -477,11 +566,13 @@ def _cmd_identify_static_torque(args: argparse.Namespace) -> int:
         args, identify.static_ramp_rig(2),
         identify.static_ramp_experiment, "static-torque", dac=2, current=args.current,
         period=args.period)
+    if run.aborted:
+        return _aborted(args, run, path)
     fit = identify.static_torque_fit(run, params)
     out = {k: fit[k] for k in ("force_over_current", "offset", "max_torque_current")}
     out["run"] = str(path)
     return _finish(args, out, f"static torque: force sensor over current = "
-                              f"{fit['force_over_current']:.4f}, run {path}")
+                              f"{fit['force_over_current']:.4f}, run {path}", run)
 
 
 def _cmd_identify_torque(args: argparse.Namespace) -> int:
@@ -490,13 +581,15 @@ def _cmd_identify_torque(args: argparse.Namespace) -> int:
     params, run, experiment, _, path = _record(
         args, {"config": "tmd"}, identify.torque_experiment, f"torque-{args.bandwidth:g}hz",
         bandwidth=args.bandwidth, duration=args.duration, rms=args.rms, seed=args.seed)
+    if run.aborted:
+        return _aborted(args, run, path)
     F = identify.torque_frfs(run, params, experiment["nperseg"])
     fo = F["force_over_current"]
     limit = identify.band_limit(fo, args.tolerance, 5.0)
     out = {"f_hz": fo.f_hz.tolist(), "run": str(path), "tolerance_db": args.tolerance,
            "within_tolerance_up_to_hz": limit, **{k: v.as_dict() for k, v in F.items()}}
     return _finish(args, out, f"torque from the current within {args.tolerance:g} dB of the "
-                              f"force sensor up to {limit:.1f} Hz, run {path}")
+                              f"force sensor up to {limit:.1f} Hz, run {path}", run)
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -613,14 +706,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="self-tune the TMD controller (Kp2, D2) to maximal dissipation",
         description="Tune the TMD's PD gains so that an energy criterion is maximal, with "
         "experiments on the model (chapter 4: each a simulation under --protocol) or on a rig. "
-        "Every set is checked before it is commanded: the effective stiffness stays above "
-        "0.2 I2 (2 pi F)^2, the sampled closed loop with the E-box's delay stable, the "
-        "amplifiers below their current limit at the disturbance.",
+        "Every set is checked before it is commanded, at every corner of the model's "
+        "uncertainty (--uncertainty): the effective stiffness stays above 0.2 I2 (2 pi F)^2, "
+        "the sampled closed loop with the E-box's delay lets a transient decay to 1 %% within "
+        "--decay-time; and the amplifiers stay below their current limit at the disturbance.",
         epilog="methods: thesis (the printed Gauss-Newton law 4.3-4.10, 3 experiments an "
         "iteration; it steps toward J = 0), newton (a trust-region Newton maximizer, 5-6 "
         "experiments an iteration), esc (classic extremum seeking: sinusoidal dither of the "
-        "gains, high-pass, demodulation, integrator; a rig only). Exit status 0 when it converged or ran its iterations, 1 "
-        "when it stopped for another reason (stop_reason in the JSON), 2 on bad input.")
+        "gains, high-pass, demodulation, integrator; a rig only). Exit status (stop_reason and "
+        "exit_code in the JSON): 0 converged (only then); 2 bad input; 3 boundary (the "
+        "maximum lies outside the safe set, the tuning stopped on its edge: "
+        "active_constraint names it); 4 iterations (the limit reached; extremum seeking: its "
+        "run ended); 5 no-progress; 6 refused (the law asked for an unsafe set); 7 nan (a "
+        "measurement failed); 8 limit (the amplifiers' current limit); 9 aborted (the rig "
+        "stopped); 130 interrupted (Ctrl-C).")
     p.add_argument("--rig", choices=["model", "virtual", "ebox"], default="model",
                    help="where the experiments run (default model)")
     p.add_argument("--freq", type=float, required=True, metavar="F",
@@ -645,12 +744,21 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rod stiffness k_rod [N m/rad] (default from tmd.toml)")
     p.add_argument("--d2", type=float, metavar="D",
                    help="rod damping d2 [N m s/rad] (default from tmd.toml)")
+    p.add_argument("--uncertainty", type=float, nargs=4, default=(0.1, 0.1, 0.05, 1),
+                   metavar=("I2", "K_ROD", "GAIN", "DELAY"),
+                   help="the model error every set must survive, checked at the box's corners: "
+                   "relative half-widths of I2, k_rod and the gain per volt, and extra samples "
+                   "of delay (default 0.1 0.1 0.05 1; 0 0 0 0 trusts the parameter files)")
+    p.add_argument("--decay-time", type=float, default=2.0, metavar="S",
+                   help="every set's closed loop, at every corner of --uncertainty, must let a "
+                   "transient decay to 1 %% within S seconds (default 2)")
     p.add_argument("--window", type=float, default=1.0, metavar="S",
                    help="a rig: the measuring window of each experiment [s] (1, at least 10 "
                    "periods)")
     p.add_argument("--settle-max", type=float, default=3.0, metavar="S",
                    help="a rig: the longest wait after a gain change [s] (3); the wait is the "
-                   "slowest mode's decay to 1 %% from the identified damping")
+                   "decay to 1 %% of the slowest mode of the sampled closed loop with the "
+                   "E-box's delay")
     p.add_argument("--max-seconds", type=float, default=600.0, metavar="S",
                    help="a rig: the run's planned length at most [s] (600)")
     p.add_argument("--rrd", metavar="PATH",
@@ -747,6 +855,30 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0, help="seed of the emulated rig's noise")
     q.add_argument("--json", metavar="OUT", help="also write the report as JSON")
     q.set_defaults(func=_cmd_ebox_check)
+
+    q = esub.add_parser(
+        "simulate", help="a software E/BOX on a network interface, the virtual rig behind it",
+        description="Answer EtherCAT frames on IF as an E/BOX would (ESC registers, SII "
+        "EEPROM, AL states, CoE mailbox with the SDO objects, FMMUs, the ~100 ms watchdog), "
+        "with the virtual rig behind it: a real master (tmd ebox check --ifname, tmd "
+        "identify --rig ebox, tmd tune --rig ebox through SOEM) on the other end of the "
+        "link drives it unchanged. Use a veth pair, or a spare NIC cabled to the master's. "
+        "Needs root or CAP_NET_RAW. Runs until Ctrl-C or SIGTERM (or --seconds).")
+    q.add_argument("--ifname", required=True, metavar="IF", help="network interface to answer on")
+    q.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
+                   help=f"parameter directory (default: {DEFAULT_DIR})")
+    q.add_argument("--config", choices=["tmd", "pato", "payload"], default="tmd",
+                   help="the rig behind the box (default tmd)")
+    q.add_argument("--seed", type=int, default=0, help="seed of the rig's noise")
+    q.add_argument("--watchdog", type=float, default=0.1, metavar="S",
+                   help="the sync-manager watchdog [s] (0.1, as the box)")
+    q.add_argument("--seconds", type=float, help="stop after this long [s]")
+    q.add_argument("--faults", metavar="LIST",
+                   help="comma-separated faults for tests: lose:FROM:N (N process-data frames "
+                   "from the FROM-th after OP go unanswered), wkc:FROM:N (answered with a "
+                   "working counter one short), sdo-abort (the PDO assignment is aborted), "
+                   "refuse-map (the mapping's read is aborted)")
+    q.set_defaults(func=_cmd_ebox_simulate)
 
     p = sub.add_parser("view", help="open a recorded run in the Rerun viewer",
                        description="Open a run (its .h5 or .rrd) in the Rerun viewer: theta1, "
