@@ -327,6 +327,10 @@ class _ContinuousSafety:
                             Kp2 * g, D2 * g)
         return "" if is_stable(A) else f"unstable at Kp2 = {Kp2:.4g}, D2 = {D2:.4g}"
 
+    def violated(self, point) -> str:
+        """The constraint `point` breaks ('' if none), as the tuner reports a refusal."""
+        return self.check(point)
+
 
 def _printed_law(p, f, start):
     """The printed law from `start` on chapter 4's experiments at `f`: Kp2 and D2 per

@@ -85,8 +85,10 @@ def test_the_claims_test_what_the_quoted_sentences_say(judged):
                            for o in of), (q, f)
     assert "thesis_" in c["checks"][0]["of"] and "Newton" in c["lines"][0]["name"]
     seventy = [k for k in judged["6.1-3"]["checks"] if "70hz" in k["of"]]
-    assert seventy and all("newton_J_70hz" in k["of"] for k in seventy)
-    assert (judged["6.1-3"]["verdict"] == "not reproduced") == (not seventy[0]["ok"])
+    assert {k["of"] for k in seventy} == {
+        "ch4_tuning.newton_stop_70hz", "ch4_tuning.newton_J_70hz / energy_active.mean_form_J_70hz"}
+    if not all(k["ok"] for k in seventy):
+        assert judged["6.1-3"]["verdict"] == "not reproduced"
     assert judged["6.1-5"]["verdict"] == judged["5.6-1"]["verdict"] == "not tested"
     for rid in ("5.6-2", "6.1-4"):
         assert judged[rid]["verdict"] == "not tested" and "rig" in judged[rid]["untested"]
