@@ -34,8 +34,20 @@ from pathlib import Path
 
 __all__ = ["ParamsError", "Quantity", "ParamSet", "RigParams", "SCHEMA", "load_params"]
 
-#: Default parameter directory, relative to the working directory.
-DEFAULT_DIR = Path("data/params")
+def _packaged_params() -> Path:
+    """The PATO rig's parameter files shipped with the package (``tmd.pato_params``, the
+    repository's data/params), found with importlib.resources; from a source tree that
+    was not installed, that folder itself."""
+    from importlib.resources import files
+
+    try:
+        return Path(str(files("tmd.pato_params")))
+    except ModuleNotFoundError:
+        return Path(__file__).resolve().parent.parent / "data" / "params"
+
+
+#: Default parameter directory: the PATO parameters, from any working directory.
+DEFAULT_DIR = _packaged_params()
 
 # Constraint names: "positive" (> 0), "nonnegative" (>= 0), "finite".
 _INERTIA = ("kg m^2", "positive", float)
