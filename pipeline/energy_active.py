@@ -14,8 +14,8 @@ import numpy as np
 from tmd import models, study
 from tmd.simulate import Protocol
 
-from .ch3_setup import AMPLITUDE, chosen_protocol, simulation_params
-from .plots import map_panel, mark_point
+from .ch3_setup import AMPLITUDE, chosen_protocol, published, simulation_params
+from .plots import PAGE_WIDTH_IN, RELATIVE_LABEL, map_panel, mark_point, relative_db
 from .stage import Context, run_stage
 
 FREQS = (30.0, 70.0)
@@ -24,6 +24,10 @@ FREQS = (30.0, 70.0)
 D2_RANGE = (1e-6, 1e-2)
 GRID_N = 101
 FIG = {30.0: ("fig-3-14", "fig-3-15"), 70.0: ("fig-B-1", "fig-B-2")}
+# The thesis's optima on these maps: the rms form's (Kp2, D2) and the mean form's D2
+# (its Kp2 is not printed).
+THESIS = {30.0: ("ch3.active_kp_30hz", "ch3.active_d_bound", "ch3.active_D2_mean_30hz"),
+          70.0: ("B.active_kp_70hz", "B.active_d_bound", "B.active_D2_mean_70hz")}
 
 
 def main(ctx: Context) -> None:
@@ -61,30 +65,39 @@ def main(ctx: Context) -> None:
         ctx.number(f"steady_mean_form_Kp2_{tag}", so["Kp2"])
         ctx.number(f"steady_mean_form_D2_{tag}", so["D2"])
 
-        fig, axs = plt.subplots(2, 2, figsize=(10, 7.6))
+        kp_rms, d_rms, d_mean = published(*THESIS[f])
+        fig, axs = plt.subplots(2, 2, figsize=(PAGE_WIDTH_IN, 6.6), sharex=True, sharey=True)
         for col, (name, st) in enumerate(res.items()):
-            for row, (key, label) in enumerate((("J_ctrl_rms", "rms form, log10"),
-                                                ("J_ctrl_mean", "mean form"))):
+            for row, (key, label, unit) in enumerate((
+                    ("J_ctrl_rms", "rms form", "log10 (rms power / input power)"),
+                    ("J_ctrl_mean", "mean form", "mean power / input power [-]"))):
                 Z = np.log10(st.maps[key]) if key == "J_ctrl_rms" else st.maps[key]
                 ax = axs[row, col]
-                map_panel(ax, kp, D2, Z, title=f"{f:g} Hz, {name}: controller dissipation, "
-                          f"{label}", xlabel=r"$K_{p2}$ [V/rad]", ylabel=r"$D_2$ [V s/rad]",
-                          log_x=False, stable=st.maps["stable"])
+                map_panel(ax, kp, D2, Z, title=f"{label}, {name}",
+                          xlabel=r"$K_{p2}$ [V/rad]" if row else "",
+                          ylabel=r"$D_2$ [V s/rad]" if not col else "",
+                          log_x=False, stable=st.maps["stable"], label=unit)
                 o = st.optimum(key)
                 mark_point(ax, o["Kp2"], o["D2"], "X", "max")
+                if key == "J_ctrl_rms":
+                    mark_point(ax, kp_rms, d_rms, "*", "thesis's optimum", color="r", ms=12)
+                else:
+                    ax.axhline(d_mean, color="r", ls="--", lw=1.2, label=r"thesis's $D_2$")
+                if not col:
+                    ax.legend(loc="upper left", fontsize=9, framealpha=0.8)
         fig.tight_layout()
         ctx.savefig(fig, FIG[f][0])
 
-        fig, axs = plt.subplots(1, 2, figsize=(10, 4.2))
+        fig, axs = plt.subplots(2, 1, figsize=(PAGE_WIDTH_IN, 8.4))
         for ax, (name, st) in zip(axs, res.items()):
-            map_panel(ax, kp, D2, np.log10(st.maps["rms_theta1"]),
-                      title=fr"{f:g} Hz, {name}: log10 rms $\theta_1$ [rad]",
+            map_panel(ax, kp, D2, relative_db(st.maps["rms_theta1"], st.rms_none),
+                      title=f"{f:g} Hz, {name}", label=RELATIVE_LABEL,
                       xlabel=r"$K_{p2}$ [V/rad]", ylabel=r"$D_2$ [V s/rad]", log_x=False,
                       cmap="magma_r", stable=st.maps["stable"])
             m, o = st.min_rms(), st.optimum("J_ctrl_mean")
             mark_point(ax, m["Kp2"], m["D2"], "o", r"min rms $\theta_1$")
             mark_point(ax, o["Kp2"], o["D2"], "X", "max mean dissipation")
-        axs[0].legend(loc="lower left", fontsize=7)
+        axs[0].legend(loc="lower left")
         fig.tight_layout()
         ctx.savefig(fig, FIG[f][1])
 

@@ -20,7 +20,7 @@ from tmd import models, study
 from tmd.simulate import Protocol
 
 from .ch3_setup import AMPLITUDE, FREQS, published, simulation_params
-from .plots import map_panel, mark_point
+from .plots import PAGE_WIDTH_IN, RELATIVE_LABEL, map_panel, mark_point, relative_db
 from .stage import Context, run_stage
 
 # Grid ranges (3.3.1): stated for 5 Hz; for 30 and 70 Hz the thesis says only that
@@ -73,7 +73,7 @@ def search_protocol(ctx, params):
     ctx.number("protocol_score", best[1])
     ctx.number("protocol_search", {f"{T:g}": s for T, s, _ in rows})
 
-    fig, axs = plt.subplots(3, 1, sharex=True, figsize=(6.4, 7.2))
+    fig, axs = plt.subplots(3, 1, sharex=True, figsize=(PAGE_WIDTH_IN, 7.6))
     for i, (key, label) in enumerate((("k_rod", "optimal $K_{rod}$ / published"),
                                       ("d2", "optimal $d_2$ / published"),
                                       ("J", "$J_{max}$ / published"))):
@@ -93,17 +93,18 @@ def search_protocol(ctx, params):
     return Protocol.parse(ctx.numbers["protocol"], amplitude=AMPLITUDE)
 
 
-def _sweep(ctx, params, proto, steady, f, name, axis, fixed, stem, xlabel, ylabel, title):
-    """J and its perturbation gradient along one parameter, beside the steady state."""
+def _sweep(ctx, params, proto, steady, f, name, axis, fixed, stem, xlabel, ylabel, title, eq):
+    """J and its perturbation gradient along one parameter (the thesis's equation `eq`),
+    beside the steady state."""
     J, dJ = study.perturbation_sweep(params, f, proto, name, axis, GRADIENT_STEP, **fixed)
     J_steady, _ = study.perturbation_sweep(params, f, steady, name, axis, GRADIENT_STEP, **fixed)
-    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(6.4, 5.2))
+    fig, (a1, a2) = plt.subplots(2, 1, sharex=True, figsize=(PAGE_WIDTH_IN, 5.4))
     a1.plot(axis, J, label=f"protocol {proto.name}")
     a1.plot(axis, J_steady, "--", label="steady state")
     a1.set_ylabel("J [-]")
     a1.set_title(title)
     a1.legend()
-    a2.plot(axis, dJ, label=f"perturbation, step {GRADIENT_STEP:g} (3.5)")
+    a2.plot(axis, dJ, label=f"perturbation gradient {eq}, step {GRADIENT_STEP:g}")
     a2.axhline(0.0, color="k", lw=0.8)
     a2.set_ylabel(ylabel)
     a2.set_xlabel(xlabel)
@@ -118,7 +119,8 @@ def sweeps(ctx, params, proto, steady, f, grid):
     k = study.log_axis(*K_RANGE[f], 400, "k_rod")
     fig, J, dJ = _sweep(ctx, params, proto, steady, f, "k_rod", k, {"d2": opt["d2"]}, FIG[f][0],
                         r"$K_{rod}$ [N m/rad]", r"$\partial J/\partial K_{rod}$ [rad/(N m)]",
-                        f"J over $K_{{rod}}$ at {f:g} Hz, $d_2$ = {opt['d2']:.3g} N m s/rad")
+                        f"J over $K_{{rod}}$ at {f:g} Hz, $d_2$ = {opt['d2']:.3g} N m s/rad",
+                        "(3.5)")
     ctx.savefig(fig, FIG[f][0])
     i = int(np.argmax(J))
     ctx.number(f"sweep_k_opt_{tag}", k[i])
@@ -129,7 +131,8 @@ def sweeps(ctx, params, proto, steady, f, grid):
     d = study.log_axis(*D_RANGE[f], 400, "d2")
     fig, J, dJ = _sweep(ctx, params, proto, steady, f, "d2", d, {"k_rod": opt["k_rod"]},
                         FIG[f][1], r"$d_2$ [N m s/rad]", r"$\partial J/\partial d_2$ [rad s/(N m)]",
-                        f"J over $d_2$ at {f:g} Hz, $K_{{rod}}$ = {opt['k_rod']:.4g} N m/rad")
+                        f"J over $d_2$ at {f:g} Hz, $K_{{rod}}$ = {opt['k_rod']:.4g} N m/rad",
+                        "(3.8)")
     fig.axes[0].set_xscale("log")
     fig.axes[1].set_yscale("symlog", linthresh=1e2)
     ctx.savefig(fig, FIG[f][1])
@@ -165,18 +168,18 @@ def grids(ctx, params, proto, steady, f):
         ctx.number("grid_J_factor_5hz", opt["J"] / float(corner))
     pub_k, pub_d = published(*TARGETS[f][:2])
     for stem, key, label, cmap in ((FIG[f][2], "J", "J [-]", "viridis"),
-                                   (FIG[f][3], "rms_theta1", r"rms $\theta_1$ [rad]", "magma_r")):
-        fig, axs = plt.subplots(1, 2, figsize=(10, 4.2))
+                                   (FIG[f][3], "rms_theta1", RELATIVE_LABEL, "magma_r")):
+        # stacked, each panel the page's width: the chosen protocol above the steady state
+        fig, axs = plt.subplots(2, 1, figsize=(PAGE_WIDTH_IN, 8.4))
         for ax, st, title in ((axs[0], g, f"protocol {proto.name}"), (axs[1], s, "steady state")):
-            Z = st.maps[key] if key == "J" else np.log10(st.maps[key])
-            map_panel(ax, k, d, Z, title=f"{label if key == 'J' else 'log10 ' + label}, "
-                      f"{f:g} Hz, {title}", xlabel=r"$K_{rod}$ [N m/rad]",
-                      ylabel=r"$d_2$ [N m s/rad]", cmap=cmap)
+            Z = st.maps[key] if key == "J" else relative_db(st.maps[key], st.rms_none)
+            map_panel(ax, k, d, Z, title=f"{f:g} Hz, {title}", xlabel=r"$K_{rod}$ [N m/rad]",
+                      ylabel=r"$d_2$ [N m s/rad]", cmap=cmap, label=label)
             o, m = st.optimum(), st.min_rms()
             mark_point(ax, o["k_rod"], o["d2"], "X", "max J")
             mark_point(ax, m["k_rod"], m["d2"], "o", r"min rms $\theta_1$")
-            mark_point(ax, pub_k, pub_d, "*", "thesis", color="r")
-        axs[0].legend(loc="lower left", fontsize=7)
+            mark_point(ax, pub_k, pub_d, "*", "thesis's optimum", color="r", ms=12)
+        axs[0].legend(loc="lower left")
         fig.tight_layout()
         ctx.savefig(fig, stem)
     return g
@@ -206,22 +209,29 @@ def white_noise(ctx, params):
         ctx.number(f"classic_{name}_k", t.I2 * (f * wp) ** 2)
         ctx.number(f"classic_{name}_d", 2 * z * t.I2 * f * wp)
 
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4.2))
-    for ax, key, title, cmap in ((axs[0], "J", "J [-]", "viridis"),
-                                 (axs[1], "var_theta1", r"log10 var $\theta_1$ [rad$^2$]",
-                                  "magma_r")):
-        Z = r[key] if key == "J" else np.log10(r[key])
-        map_panel(ax, k, d, Z, title=f"white-noise torque on the payload: {title}",
-                  xlabel=r"$K_{rod}$ [N m/rad]", ylabel=r"$d_2$ [N m s/rad]", cmap=cmap)
-        for (name, flat), (marker, color) in zip(found.items(),
-                                                  (("X", "w"), ("s", "c"), ("o", "w"))):
+    # the payload alone under the same white torque: var theta1 = W / (2 k1 d1)
+    var_alone = 1.0 / (2 * t.k1 * t.d1)
+    ctx.number("white_var_theta1_alone", var_alone)
+    markers = {"J_max": ("X", "w", "max J"), "min_var_omega1": ("s", "c", r"min var $\omega_1$"),
+               "min_var_theta1": ("o", "w", r"min var $\theta_1$")}
+    classic_names = {"den_hartog": "Den Hartog", "h2_displacement": "H2, displacement",
+                     "h2_velocity": "H2, velocity"}
+    fig, axs = plt.subplots(2, 1, figsize=(PAGE_WIDTH_IN, 8.4))
+    for ax, key, label, cmap in ((axs[0], "J", "J [-]", "viridis"),
+                                 (axs[1], "var_theta1",
+                                  r"var $\theta_1$ / var without TMD [dB]", "magma_r")):
+        Z = r[key] if key == "J" else 10 * np.log10(r[key] / var_alone)
+        map_panel(ax, k, d, Z, title="white-noise torque on the payload",
+                  xlabel=r"$K_{rod}$ [N m/rad]", ylabel=r"$d_2$ [N m s/rad]", cmap=cmap,
+                  label=label)
+        for name, flat in found.items():
             i = np.unravel_index(flat, K.shape)
-            mark_point(ax, K[i], D[i], marker, name.replace("_", " "), color=color)
-        for name, (f, z) in classic.items():
-            ax.plot(t.I2 * (f * wp) ** 2, 2 * z * t.I2 * f * wp, "+", color="r", ms=9)
-            ax.annotate(name.replace("_", " "), (t.I2 * (f * wp) ** 2, 2 * z * t.I2 * f * wp),
-                        fontsize=6, color="r", xytext=(4, 4), textcoords="offset points")
-    axs[0].legend(loc="lower left", fontsize=7)
+            marker, color, text = markers[name]
+            mark_point(ax, K[i], D[i], marker, text, color=color)
+        for j, (name, (f, z)) in enumerate(classic.items()):
+            ax.plot(t.I2 * (f * wp) ** 2, 2 * z * t.I2 * f * wp, "P", color=f"C{j + 1}", mec="k",
+                    ms=9, ls="none", label=classic_names.get(name, name), zorder=4)
+    axs[0].legend(loc="lower left", ncol=2)
     fig.tight_layout()
     ctx.savefig(fig, "fig-3-white")
 

@@ -25,6 +25,7 @@ from tmd import models, study
 from tmd.simulate import Protocol
 
 from .ch3_setup import AMPLITUDE, chosen_protocol
+from .plots import PAGE_WIDTH_IN, plain_log_ticks
 from .stage import Context, run_stage
 
 FREQS = np.unique(np.round(np.concatenate([np.geomspace(2.0, 150.0, 41),
@@ -120,49 +121,44 @@ def bands(holds: np.ndarray) -> list[list[float]]:
 
 
 def _figure(ctx, kind, res, proto):
+    """Small multiples: one row per criterion, its peak's stiffness beside the least
+    motion's (left) and the payload's rms at its peak over the least (right); shaded
+    where the hypothesis holds for that criterion, ringed where the peak is on the grid's
+    edge."""
     crit = PASSIVE if kind == "passive" else ACTIVE
-    fig, axs = plt.subplots(3, 1, sharex=True, figsize=(7.2, 9.6))
-    styles = {c: dict(color=f"C{i}", marker="os^vD"[i], ms=3, lw=1) for i, c in enumerate(crit)}
-    for c, label in crit.items():
-        axs[0].plot(FREQS, res["k"][c], label=f"peak: {label}", **styles[c])
-        axs[1].plot(FREQS, res["d"][c], **styles[c])
-        axs[2].plot(FREQS, res["ratio"][c], label=label, **styles[c])
+    n = len(crit)
+    fig, axs = plt.subplots(n, 2, sharex=True, squeeze=False,
+                            figsize=(PAGE_WIDTH_IN, 1.2 + 2.0 * n))
+    stiff = "$K_{rod}$" if kind == "passive" else r"$k_{eff}$"
+    for row, (c, label) in enumerate(crit.items()):
+        ak, ar = axs[row]
         e = res["edge"][c]
-        for ax, key in zip(axs, ("k", "d", "ratio")):  # peaks on the grid's edge: ringed
+        ak.plot(FREQS, res["k"]["least"], color="k", lw=2, label=f"least motion, {proto.name}")
+        ak.plot(FREQS, res["k"]["least_steady"], color="0.5", ls="--", lw=1.5,
+                label="least motion, steady state")
+        ak.plot(FREQS, res["k"][c], color="C0", marker="o", ms=3, lw=1, label="criterion's peak")
+        ar.plot(FREQS, res["ratio"][c], color="C0", marker="o", ms=3, lw=1)
+        for ax, key in ((ak, "k"), (ar, "ratio")):
             ax.plot(FREQS[e], res[key][c][e], ls="none", marker="o", ms=7, mfc="none",
-                    color=styles[c]["color"])
-    for key, style, label in (("least", dict(color="k", lw=2), f"least motion, {proto.name}"),
-                              ("least_steady", dict(color="0.5", ls="--", lw=1.5),
-                               "least motion, steady state")):
-        axs[0].plot(FREQS, res["k"][key], label=label, **style)
-        axs[1].plot(FREQS, res["d"][key], **style)
-        e = res["edge"][key]
-        for ax, k in zip(axs[:2], ("k", "d")):
-            ax.plot(FREQS[e], res[k][key][e], ls="none", marker="o", ms=7, mfc="none",
-                    color=style["color"])
-    axs[0].axhline(1.0, color="0.7", lw=0.8)
-    stiff = "$K_{rod}$" if kind == "passive" else r"$(K_{rod} + K_{p2} a K_e)$"
-    damp = "$d_2$" if kind == "passive" else r"$D_2 a K_e$ (rod: $d_2$ as built)"
-    axs[0].set_ylabel(f"{stiff} / $I_2\\omega^2$")
-    axs[0].set_yscale("log")
-    axs[1].set_ylabel(f"{damp} / $I_2\\omega$")
-    axs[1].set_yscale("log")
-    axs[2].set_ylabel(r"rms $\theta_1$ at the peak / least")
-    axs[2].set_yscale("log")
-    axs[2].axhline(HOLDS, color="k", lw=0.8, ls=":")
-    holds = holds_at(res, MAIN[kind])
-    for lo, hi in bands(holds):
-        for ax in axs:
-            ax.axvspan(lo, hi, color="C2", alpha=0.12, lw=0)
-    fig.legend(*axs[0].get_legend_handles_labels(), fontsize=7, loc="lower center", ncol=2,
-               frameon=False)
-    axs[2].set_xscale("log")
-    axs[2].set_xlabel("disturbance frequency [Hz]")
-    axs[0].set_title(f"{kind} TMD, {proto.name}. Green: the {crit[MAIN[kind]]}\n"
-                     f"peaks inside the grid and moves the payload within "
-                     f"{100 * (HOLDS - 1):.0f} % of its least. Ringed: on the grid's edge.",
-                     fontsize=8.5)
-    fig.tight_layout(rect=(0, 0.95 / fig.get_figheight(), 1, 1))
+                    color="C3", label="peak on the grid's edge" if ax is ak else None)
+            ax.set_yscale("log")
+            plain_log_ticks(ax.yaxis)
+            for lo, hi in bands(holds_at(res, c)):
+                ax.axvspan(lo, hi, color="C2", alpha=0.15, lw=0)
+        ak.axhline(1.0, color="0.7", lw=0.8)
+        ar.axhline(HOLDS, color="k", lw=0.8, ls=":")
+        ak.set_ylabel(f"{stiff} / $I_2\\omega^2$")
+        ar.set_ylabel("rms at peak / least")
+        ak.set_title(label, loc="left")
+    for ax in axs[-1]:
+        ax.set_xscale("log")
+        ax.set_xlabel("disturbance frequency [Hz]")
+    handles, labels = axs[0, 0].get_legend_handles_labels()
+    handles.append(plt.Rectangle((0, 0), 1, 1, color="C2", alpha=0.15))
+    labels.append(f"holds: peak inside the grid, rms within {100 * (HOLDS - 1):.0f} % of the least")
+    fig.legend(handles, labels, loc="lower center", ncol=2, frameon=False)
+    fig.suptitle(f"{kind} TMD, {proto.name}: where each criterion peaks")
+    fig.tight_layout(rect=(0, 0.75 / fig.get_figheight(), 1, 1))
     ctx.savefig(fig, f"fig-hypothesis-{kind}", runs=[])
 
 
