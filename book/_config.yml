@@ -25,6 +25,7 @@ parse:
     - amsmath
     - dollarmath
     - colon_fence
+    - deflist
 
 sphinx:
   extra_extensions:
@@ -33,5 +34,5 @@ sphinx:
     html_show_sourcelink: false
     html_static_path: ["_static"]
     html_css_files: ["tables.css"]
-    numfig: true
+    numfig: false   # figures carry the thesis's numbers ("Fig. 3.9."), not Sphinx's
     suppress_warnings: ["myst.header"]

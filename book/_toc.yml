@@ -1,6 +1,8 @@
 format: jb-book
 root: intro
 chapters:
+  - file: report
+  - file: reasons   # written by pipeline/book.py: each deviation reason once
   - file: chapter-1
   - file: chapter-2
   - file: chapter-3
@@ -10,6 +12,5 @@ chapters:
   - file: appendix-a
   - file: appendix-b
   - file: appendix-c
-  - file: report
   - file: guide
   - file: findings

@@ -37,63 +37,194 @@ TABLES = {
 
 
 def fmt(x) -> str:
-    """Three significant digits; powers of ten outside [1e-3, 1e4)."""
-    if x is None:
-        return ""
-    if isinstance(x, list):
-        return ", ".join(fmt(v) for v in x)
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
-        return str(x)
-    if x == 0 or 1e-3 <= abs(x) < 1e4:
-        return f"{x:.3g}"
-    exp = math.floor(math.log10(abs(x)))
-    return f"{x / 10**exp:.3g}e{exp}"
+    """A stage's number in the prose: three significant digits (a whole number below 1e5
+    whole), by :func:`num`."""
+    if isinstance(x, float) and x.is_integer() and abs(x) < 1e5:
+        return str(int(x))
+    return num(x, 3, trim=True)
 
 
 def plain(text: str) -> str:
-    """Ledger prose as Markdown text: its identifiers' underscores and stars stay literal."""
-    return text.replace("\\", "\\\\").replace("_", "\\_").replace("*", "\\*")
+    """Ledger prose as Markdown text: its identifiers' underscores and stars stay literal,
+    and its pointers to the book ("book, Findings: ...") become links."""
+    keys = re.compile(r"\b(?:%s)\.[A-Za-z][\w.]*\w" % "|".join(_stage_names()))
+    parts = keys.split(text)
+    found = keys.findall(text)
+    text = "".join(p.replace("\\", "\\\\").replace("_", "\\_").replace("*", "\\*")
+                   + (f"`{found[i]}`" if i < len(found) else "") for i, p in enumerate(parts))
+    text = re.sub(r"\(book, Findings(?::[^()]*(?:\([^()]*\)[^()]*)*)?\)",
+                  "(see {doc}`the Findings <findings>`)", text)
+    text = re.sub(r"\(book, report(?::[^()]*)?\)", "(see {doc}`the report <report>`)", text)
+    return text
 
 
-def ledger_table(records: list[dict], label: str) -> str:
-    lines = [
-        "| id | quantity (section, where) | published | reproduced | error | status | scenario |",
-        "|---|---|--:|--:|--:|---|---|",
-    ]
-    notes = []
+def _stage_names() -> list[str]:
+    """The pipeline's stage names (pipeline/stages.mk): a ``<stage>.<key>`` in ledger prose
+    is a source key, set as code."""
+    mk = (ROOT / "pipeline" / "stages.mk").read_text().replace("\\\n", " ")
+    return re.search(r"^STAGES := (.*)$", mk, re.M).group(1).split()
+
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+NBSP = "\u00a0"
+
+
+def sig_digits(x) -> int:
+    """How many significant digits a printed number has (2048 -> 4, 1.62e-06 -> 3)."""
+    if not isinstance(x, (int, float)) or isinstance(x, bool) or x == 0 or not math.isfinite(x):
+        return 3
+    mant = f"{abs(x):.12e}".split("e")[0].rstrip("0").rstrip(".").replace(".", "")
+    return max(1, min(len(mant), 6))
+
+
+def num(x, digits: int = 3, trim: bool = False) -> str:
+    """A number for a reader: `digits` significant digits, plain decimals from 1e-3 to
+    1e5 (2048, 0.0086), otherwise a power of ten (1.62×10⁻⁶); a minus sign, not a hyphen."""
+    if x is None:
+        return ""
+    if isinstance(x, list):
+        return ", ".join(num(v, digits, trim) for v in x)
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return str(x)
+    if not math.isfinite(x):
+        return str(x)
+    if x == 0:
+        return "0"
+    exp = math.floor(math.log10(abs(x)))
+    if -3 <= exp < 5:
+        decimals = max(0, digits - 1 - exp)
+        out = f"{x:.{decimals}f}"
+        if trim and "." in out:
+            out = out.rstrip("0").rstrip(".")
+    else:
+        m = round(x / 10**exp, digits - 1)
+        if abs(m) >= 10:
+            m, exp = m / 10, exp + 1
+        mant = f"{m:.{digits - 1}f}"
+        if trim and "." in mant:
+            mant = mant.rstrip("0").rstrip(".")
+        out = f"{mant}×10{str(exp).translate(_SUPERSCRIPT)}"
+    return out.replace("-", "−", 1) if out.startswith("-") else out
+
+
+def unit_text(unit: str) -> str:
+    """A unit as printed: "kg m^2" -> "kg m²"; dimensionless -> ""."""
+    if unit in ("1", "", None):
+        return ""
+    return re.sub(r"\^(-?\d+)", lambda m: m.group(1).translate(_SUPERSCRIPT), unit)
+
+
+def with_unit(x, unit: str, digits: int) -> str:
+    u = unit_text(unit)
+    text = num(x, digits)
+    return f"{text}{NBSP}{u}" if u and text and not isinstance(x, str) else text
+
+
+def percent(rel) -> str:
+    if rel is None:
+        return ""
+    return f"{num(100 * rel, 2)}{NBSP}%"
+
+
+class Reasons:
+    """Each deviation reason once, numbered, with an anchor; rows link to it."""
+
+    def __init__(self, records: list[dict]):
+        self.index: dict[str, int] = {}
+        self.rows: dict[int, list[dict]] = {}
+        for r in records:
+            if r["status"] in ("deviates", "not-reproducible") and r["note"]:
+                n = self.index.setdefault(r["note"], len(self.index) + 1)
+                self.rows.setdefault(n, []).append(r)
+
+    def link(self, r, text=None) -> str:
+        n = self.index.get(r["note"])
+        if n is None:
+            return ""
+        return f"{{ref}}`{text or f'reason {n}'} <reason-{n}>`"
+
+    def page(self) -> str:
+        out = ["# Why rows deviate\n",
+               "Every reason a ledger row gives for deviating from the thesis, or for not "
+               "being reproducible here, said once. Each row of the chapters' tables links "
+               "to its reason.\n"]
+        for note, n in self.index.items():
+            rows = self.rows[n]
+            out.append(f"(reason-{n})=\n## Reason {n}\n\n{plain(note)}\n")
+            out.append("It applies to: " + "; ".join(
+                f"{plain(r['quantity'])} ({r['section']}, {r['where']})" for r in rows) + ".\n")
+        return "\n".join(out)
+
+
+def scenario_name(name: str) -> str:
+    return name.replace("-", " ")
+
+
+def scenario_sentence(r) -> str:
+    """What the scenarios say about a row, as a short sentence."""
+    scen = r.get("scenarios") or ()
+    if not scen:
+        return ""
+    digits = sig_digits(r["published"])
+    good = [sc for sc in scen if sc["explains"]]
+    bad = [sc for sc in scen if not sc["explains"]]
+    parts = []
+    if good:
+        best = min(good, key=lambda sc: abs(sc["rel_error"]))
+        parts.append(f"Explained by the {scenario_name(best['name'])} scenario: "
+                     f"{num(best['value'], digits)} ({percent(best['rel_error'])} off).")
+    if bad:
+        names = ", ".join(scenario_name(sc["name"]) for sc in bad)
+        parts.append(("Not by " if good else "No scenario explains it: ") + names + ".")
+    return " ".join(parts)
+
+
+def status_cell(r, reasons: Reasons | None) -> str:
+    link = reasons.link(r, "why") if reasons else ""
+    return f"{r['status']}, {link}" if link else r["status"]
+
+
+def source_cell(r) -> str:
+    keys = [f"`{r['id']}`"] + ([f"`{r['source']}`"] if r.get("source") else [])
+    return " ".join(keys)
+
+
+def ledger_table(records: list[dict], label: str = "", reasons: Reasons | None = None) -> str:
+    """The rows as a table a reader reads: the quantity, the thesis's number with its unit
+    and precision, ours, the error, the status (linked to its reason), what the scenarios
+    say where any was tried, and the keys in a small source column."""
+    if not records:
+        return ""
+    scen = any(r.get("scenarios") for r in records)
+    head = "| quantity | thesis | here | error | status |" + (" scenarios |" if scen else "") \
+        + " source |"
+    lines = [head, "|---|--:|--:|--:|---|" + ("---|" if scen else "") + "---|"]
     for r in records:
-        rel = "" if r["rel_error"] is None else f"{100 * r['rel_error']:.2g} %"
-        status = r["status"]
-        if r["status"] in ("deviates", "not-reproducible") and (r["note"] or r.get("verdict")):
-            notes.append(plain(" ".join(filter(None, (r["note"], r.get("verdict") and
-                                                      f"Against the scenarios: {r['verdict']}.")))))
-            status += f" [^{label}-{len(notes)}]"
-        quantity = plain(r["quantity"].replace("|", "/"))
-        unit = "" if r["unit"] == "1" else f" {r['unit']}"
-        scen = ""
-        for sc in r.get("scenarios") or ():
-            mark = "explains" if sc["explains"] else "off"
-            scen += f"{sc['name']}: {fmt(sc['value'])} ({100 * sc['rel_error']:.2g} %, {mark}) "
-        lines.append(f"| `{r['id']}` | {quantity} ({r['section']}, {r['where']}) | "
-                     f"{r['published']:.6g}{unit} | {fmt(r['reproduced'])} | {rel} | {status} | "
-                     f"{scen.strip()} |")
-    body = "\n".join(lines) + "\n"
-    if notes:
-        body += "\n" + "\n".join(f"[^{label}-{i}]: {n}" for i, n in enumerate(notes, 1)) + "\n"
-    return body
+        digits = sig_digits(r["published"])
+        where = f"{r['section']}, {r['where']}"
+        cells = [f"{plain(r['quantity'].replace('|', '/'))} ({where})",
+                 with_unit(r["published"], r["unit"], digits),
+                 with_unit(r["reproduced"], r["unit"], max(digits, 2))
+                 if r["reproduced"] is not None else "not computed",
+                 percent(r["rel_error"]), status_cell(r, reasons)]
+        if scen:
+            cells.append(plain(scenario_sentence(r)))
+        cells.append(source_cell(r))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
 
 
 def summary_table(records: list[dict]) -> str:
-    """Counts of each status per chapter of the thesis."""
+    """Counts of each status per chapter of the thesis (statuses no row has are left out)."""
     from .ledger import STATUSES
 
-    chapters = sorted({r["section"].split(".")[0] for r in records},
-                      key=lambda c: (not c.isdigit(), c.zfill(2)))
-    lines = ["| chapter | " + " | ".join(STATUSES) + " | all |",
-             "|---|" + "--:|" * (len(STATUSES) + 1)]
+    present = [s for s in STATUSES if any(r["status"] == s for r in records)]
+    chapters = _chapters(records)
+    lines = ["| chapter | " + " | ".join(present) + " | all |",
+             "|---|" + "--:|" * (len(present) + 1)]
     for c in chapters + ["all"]:
-        rows = [r for r in records if c == "all" or r["section"].split(".")[0] == c]
-        counts = [sum(r["status"] == s for r in rows) for s in STATUSES]
+        rows = [r for r in records if c == "all" or _chapter(r) == c]
+        counts = [sum(r["status"] == s for r in rows) for s in present]
         name = "**all**" if c == "all" else c
         lines.append(f"| {name} | " + " | ".join(str(n) for n in counts) + f" | {len(rows)} |")
     return "\n".join(lines) + "\n"
@@ -102,11 +233,15 @@ def summary_table(records: list[dict]) -> str:
 def _signed(r) -> str:
     if r["reproduced"] is None or isinstance(r["reproduced"], str):
         return "not computed"
-    return f"{fmt(r['reproduced'])} ({100 * (r['reproduced'] / r['published'] - 1):+.2g} %)"
+    digits = sig_digits(r["published"])
+    return (f"{with_unit(r['reproduced'], r['unit'], digits)} "
+            f"({num(100 * (r['reproduced'] / r['published'] - 1), 2)}{NBSP}%)")
 
 
-def deviations_list(records: list[dict]) -> str:
-    """Every deviating and not-reproducible row with its reason and verdict, by chapter."""
+def deviations_list(records: list[dict], reasons: Reasons | None = None) -> str:
+    """Every deviating and not-reproducible row with a link to its reason and what the
+    scenarios say, by chapter."""
+    reasons = reasons or Reasons(records)
     out = []
     for chapter in _chapters(records):
         rows = [r for r in records if _chapter(r) == chapter
@@ -116,41 +251,71 @@ def deviations_list(records: list[dict]) -> str:
         out.append(f"### {'Chapter ' + chapter if chapter.isdigit() else 'Appendix ' + chapter}"
                    f" ({len(rows)})\n")
         for r in rows:
-            unit = "" if r["unit"] == "1" else f" {r['unit']}"
+            digits = sig_digits(r["published"])
             line = (f"- **`{r['id']}`** {plain(r['quantity'])} ({r['section']}, {r['where']}), "
-                    f"*{r['status']}*: published {r['published']:.6g}{unit}, reproduced "
-                    f"{_signed(r)}. {plain(r['note'])}")
-            if r.get("verdict"):
-                line += f" **Against the scenarios:** {plain(r['verdict'])}."
+                    f"*{r['status']}*: the thesis gives {with_unit(r['published'], r['unit'], digits)}, "
+                    f"here {_signed(r)}; {reasons.link(r, 'the reason')}.")
+            sentence = scenario_sentence(r)
+            if sentence:
+                line += f" {plain(sentence)}"
             out.append(line)
         out.append("")
     return "\n".join(out) + "\n"
 
 
 def all_rows_table(records: list[dict]) -> str:
-    """Every ledger row, one line each: where it is, its status and best scenario."""
-    lines = ["| id | where | status | best scenario |", "|---|---|---|---|"]
+    """Every ledger row, one line each, with its numbers: where it is, the thesis's value
+    and ours, its status and the scenario that explains it."""
+    lines = ["| id | quantity (where) | thesis | here | status | best scenario |",
+             "|---|---|--:|--:|---|---|"]
     for r in records:
-        lines.append(f"| `{r['id']}` | {r['section']}, {r['where']} | {r['status']} | "
-                     f"{r.get('best_scenario') or ''} |")
+        digits = sig_digits(r["published"])
+        here = (with_unit(r["reproduced"], r["unit"], digits) if r["reproduced"] is not None
+                else "")
+        best = scenario_name(r["best_scenario"]) if r.get("best_scenario") else ""
+        lines.append(f"| `{r['id']}` | {plain(r['quantity'].replace('|', '/'))} "
+                     f"({r['section']}, {r['where']}) | "
+                     f"{with_unit(r['published'], r['unit'], digits)} | {here} | {r['status']} | "
+                     f"{best} |")
     return "\n".join(lines) + "\n"
 
 
+_BOUND = {">=": "at least", "<=": "at most", ">": "above", "<": "below", "=": ""}
+
+
+def check_sentence(k) -> str:
+    value = num(k["value"], 4) if isinstance(k["value"], float) else str(k["value"])
+    op, _, ref = str(k["bound"]).partition(" ")
+    need = _BOUND.get(op)
+    if need is None:
+        need, ref = "", str(k["bound"])
+    needs = f"{need} {ref}".strip()
+    verdict = "holds" if k["ok"] else "fails"
+    if isinstance(k["value"], str):
+        return f"{k['what']}: {value}, as needed; {verdict}" if k["ok"] else \
+            f"{k['what']}: {value}, needs {needs}; {verdict}"
+    return f"{k['what']}: {value}, needs {needs}; {verdict}"
+
+
 def claims_list(claims: list[dict]) -> str:
-    """The thesis's conclusions with their verdict and the evidence for it."""
+    """The thesis's conclusions with their verdict; each check a sentence with its number,
+    its source keys in a small column."""
     out = []
     for c in claims:
         out.append(f"- **{c['section']} ({c['id']})**: {c['text']} "
-                   f"**Verdict: {c['verdict']}.**")
-        for k in c["checks"]:
-            mark = "holds" if k["ok"] else "fails"
-            value = f"{k['value']:.4g}" if isinstance(k["value"], float) else k["value"]
-            out.append(f"  - {k['what']}: `{k['of']}` = {value}, needs "
-                       f"{k['bound']}: {mark}.")
+                   f"**Verdict: {c['verdict']}.**\n")
+        if c["checks"]:
+            out.append("  | check | source |\n  |---|---|")
+            for k in c["checks"]:
+                keys = " ".join(f"`{key.strip()}`" for key in re.split(r"\s*[/*+-]\s+|\s+[/*]\s*",
+                                                                    str(k["of"])) if key.strip())
+                out.append(f"  | {plain(check_sentence(k))}. | {keys} |")
+            out.append("")
         for cav in c["caveats"]:
-            out.append(f"  - Caveat: {cav}.")
+            out.append(f"  - Caveat: {plain(cav)}.")
         if c["untested"]:
-            out.append(f"  - Not tested: {c['untested']}.")
+            out.append(f"  - Not tested: {plain(c['untested'])}.")
+        out.append("")
     return "\n".join(out) + "\n"
 
 
@@ -171,22 +336,22 @@ def scenarios_section(records: list[dict]) -> str:
                 f"contradicts {len(bad)}.\n"]
         for title, group in (("Explains", good), ("Contradicts", bad)):
             if group:
-                items = ", ".join(f"`{r['id']}` ({100 * (sc['value'] / r['published'] - 1):+.2g} %)"
+                items = ", ".join(f"`{r['id']}` ({num(100 * (sc['value'] / r['published'] - 1), 2)}{NBSP}%)"
                                   for r, sc in group)
                 out.append(f"{title}: {items}.\n")
         out.append(f"```{{figure}} figures/fig-forensics-{s['name']}.png\n"
                    f":name: fig-forensics-{s['name']}\n:width: 85%\n\n"
                    f"The rows of scenario {s['name']}: each published number against the main "
                    "reproduction (the thesis as printed, under the fitted protocol) and against "
-                   "the scenario (green diamonds within 1 % or the row's tolerance). Stage "
-                   "`pipeline/forensics.py`.\n```\n")
+                   "the scenario (green diamonds within 1 % or the row's tolerance).\n\n"
+                   "Made by `pipeline/forensics.py`.\n```\n")
         if "fit" in s:
             out.append(f"```{{figure}} figures/fig-forensics-fit-{s['name']}.png\n"
                        f":name: fig-forensics-fit-{s['name']}\n:width: 75%\n\n"
                        f"The least-squares fit of `{s['fit']['param']}` over the rows "
                        f"{', '.join(f'`{r}`' for r in s['fit']['rows'])}: each row's "
                        "residual and their sum of squares against the parameter, the fit "
-                       "and its one-sigma interval shaded. Stage `pipeline/forensics.py`.\n```\n")
+                       "and its one-sigma interval shaded.\n\nMade by `pipeline/forensics.py`.\n```\n")
     return "\n".join(out) + "\n"
 
 
@@ -259,28 +424,110 @@ def provenance() -> dict[str, tuple[str, list[str]]]:
     return out
 
 
-def annotate_figures(text: str, records: list[dict], made_by: dict) -> str:
-    """Each thesis figure's caption gains the stage and the runs it came from; its ledger
-    rows follow it."""
+_THESIS_LABEL = re.compile(r"\s*\(?[Tt]hesis\s+Figs?\.?\s*[0-9A-C]+\.\d+[a-z]?\)?\.?")
+
+
+def provenance_line(stage: str, runs: list[str]) -> str:
+    """One short line under a figure: the stage that drew it and the recorded runs it shows."""
+    if runs:
+        return (f"Made by `pipeline/{stage}.py` from the run{'s' if len(runs) > 1 else ''} "
+                + ", ".join(f"`data/runs/{r}`" for r in runs) + ".")
+    return f"Made by `pipeline/{stage}.py` from the models (no recording)."
+
+
+def annotate_figures(text: str, records: list[dict], made_by: dict,
+                     reasons: Reasons | None = None, shown: set | None = None) -> str:
+    """Each thesis figure's caption starts with the thesis's number, once ("Fig. 3.9."),
+    and ends in a short provenance line; its ledger rows follow it (their ids are added to
+    `shown`)."""
     def add(m):
         stem, number = m.group(1), f"{m.group(2)}-{m.group(3)}"
         block = m.group(0)
+        head, _, body = block.partition("\n\n")
+        caption = _THESIS_LABEL.sub("", body[:-len("```\n")].rstrip("\n"), count=1)
+        caption = re.sub(r"\s+\.", ".", caption).strip()
+        label = f"**Fig. {number.replace('-', '.')}.** "
         stage, runs = made_by.get(stem, (None, []))
-        if stage:
-            src = f"Made by `pipeline/{stage}.py`"
-            src += (" from the recorded run" + ("s " if len(runs) > 1 else " ")
-                    + ", ".join(f"`data/runs/{r}`" for r in runs) if runs
-                    else " (no recorded run)")
-            # a last paragraph inside the figure: its legend, under the caption
-            block = (block[:-len("```\n")].rstrip("\n")
-                     + f"\n\n*Thesis Fig. {number.replace('-', '.')}. {src}.*\n```\n")
-        parts = [block]
+        legend = f"\n\n{provenance_line(stage, runs)}" if stage else ""
+        parts = [f"{head}\n\n{label}{caption}{legend}\n```\n"]
         rows = [r for r in records if number in figure_numbers(r["where"])]
         if rows:
-            parts.append("\n" + ledger_table(rows, f"rows-{number}"))
+            parts.append("\n" + ledger_table(rows, f"rows-{number}", reasons))
+            if shown is not None:
+                shown.update(r["id"] for r in rows)
         return "".join(parts)
 
     return _FIGURE_BLOCK.sub(add, text)
+
+
+# ---- pages a person reads: one page per section, at most WORD_BUDGET words -------------
+
+#: The most words a page of the book may have.
+WORD_BUDGET = 4000
+#: A page whose source has more words than this is split at its sections ("## ").
+SPLIT_ABOVE = 2500
+#: Pages that stay whole whatever their length.
+NO_SPLIT = {"intro", "reasons"}
+
+
+def words(markdown: str, folder: Path | None = None) -> int:
+    """About how many words a reader sees in `markdown` (its {include}d tables counted,
+    directives' options and labels not)."""
+    def include(m):
+        path = (folder / m.group(1)) if folder else None
+        return path.read_text() if path and path.exists() else ""
+
+    text = re.sub(r"```\{include\} (\S+)\n```", include, markdown)
+    text = re.sub(r"^:\w+:.*$|^\(\S+\)=$|^```.*$", "", text, flags=re.M)
+    return len(re.findall(r"[A-Za-z0-9][\w.,'%-]*", text))
+
+
+def split_page(text: str) -> list[tuple[str, str]]:
+    """A page cut at its "## " headings: [(slug, markdown)], the first part keeping the
+    page's own title; each later part's heading becomes its page's title."""
+    chunks, labels = [[]], []
+    for line in text.splitlines(keepends=True):
+        if re.fullmatch(r"\(\S+\)=\n?", line):
+            labels.append(line)  # a label goes with what follows it
+            continue
+        if line.startswith("## "):
+            chunks.append([])
+        chunks[-1] += labels + [line]
+        labels = []
+    chunks[-1] += labels
+    out = [("", "".join(chunks[0]))]
+    for chunk in chunks[1:]:
+        i = next(k for k, ln in enumerate(chunk) if ln.startswith("## "))
+        title = chunk[i][3:].strip()
+        out.append((title, "".join(chunk[:i]) + f"# {title}\n" + "".join(chunk[i + 1:])))
+    return out
+
+
+def split_pages(folder: Path, toc: dict) -> dict:
+    """Split every long page of the toc into one page per section (``<page>-<n>.md``, its
+    sections in the sidebar under the page); returns the new toc."""
+    def walk(entries):
+        out = []
+        for e in entries:
+            e = dict(e)
+            name = e.get("file")
+            path = folder / f"{name}.md" if name else None
+            if path and path.exists() and name not in NO_SPLIT \
+                    and words(path.read_text(), folder) > SPLIT_ABOVE:
+                parts = split_page(path.read_text())
+                if len(parts) > 1:
+                    path.write_text(parts[0][1])
+                    subs = []
+                    for i, (_, body) in enumerate(parts[1:], 1):
+                        (folder / f"{name}-{i}.md").write_text(body)
+                        subs.append({"file": f"{name}-{i}"})
+                    e["sections"] = subs + list(e.get("sections", []))
+            out.append(e)
+        return out
+
+    toc = dict(toc)
+    toc["chapters"] = walk(toc.get("chapters", []))
+    return toc
 
 
 def substitutions() -> dict:
@@ -297,23 +544,38 @@ def assemble() -> None:
         shutil.rmtree(ASSEMBLED)
     shutil.copytree(SOURCE, ASSEMBLED)
     shutil.copytree(FIGURES, ASSEMBLED / "figures")
-    records = json.loads((BUILD / "numbers.json").read_text())["entries"]
+    data = json.loads((BUILD / "numbers.json").read_text())
+    records = data["entries"]
+    reasons = Reasons(records)
+    made_by = provenance()
+    shown: dict[str, set] = {}
+    for page in sorted(ASSEMBLED.glob("*.md")):
+        text = page.read_text()
+        shown[page.stem] = set()
+        new_text = annotate_figures(text, records, made_by, reasons, shown[page.stem])
+        if new_text != text:
+            page.write_text(new_text)
+    # a chapter's closing table: its rows not already shown under a figure of the page
+    on_page = {name: next((p.stem for p in ASSEMBLED.glob("*.md")
+                           if f"tables/{name}.md" in p.read_text()), None) for name in TABLES}
     for name, keep in TABLES.items():
-        atomic_write(ASSEMBLED / "tables" / f"{name}.md", ledger_table([r for r in records if keep(r)], name))
+        seen = shown.get(on_page[name], set())
+        rows = [r for r in records if keep(r) and r["id"] not in seen]
+        body = ledger_table(rows, name, reasons) or "Every row of it is shown under its figure above.\n"
+        atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
     atomic_write(ASSEMBLED / "tables" / "ledger-summary.md", summary_table(records))
-    claims = json.loads((BUILD / "numbers.json").read_text()).get("claims", [])
+    claims = data.get("claims", [])
     for name, body in (("report-claims", claims_list(claims)),
-                       ("report-deviations", deviations_list(records)),
+                       ("report-deviations", deviations_list(records, reasons)),
                        ("report-scenarios", scenarios_section(records)),
                        ("report-chapter3", chapter3_verdict(records)),
                        ("report-all", all_rows_table(records))):
         atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
-    made_by = provenance()
-    for page in sorted(ASSEMBLED.glob("*.md")):
-        text = page.read_text()
-        new_text = annotate_figures(text, records, made_by)
-        if new_text != text:
-            page.write_text(new_text)
+    atomic_write(ASSEMBLED / "reasons.md", reasons.page())
+    toc_path = ASSEMBLED / "_toc.yml"
+    toc = yaml.safe_load(toc_path.read_text())
+    toc = split_pages(ASSEMBLED, toc)
+    toc_path.write_text(yaml.safe_dump(toc, sort_keys=False))
     config_path = ASSEMBLED / "_config.yml"
     config = yaml.safe_load(config_path.read_text())
     parse = config.setdefault("parse", {})

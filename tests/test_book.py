@@ -24,7 +24,8 @@ def html(pipeline_built):
 
 
 def test_chapter2_has_figures_table_and_local_math(html):
-    page = (html / "chapter-2.html").read_text()
+    # chapter 2 is one page per thesis section: chapter-2.html, chapter-2-1.html, ...
+    page = "".join(p.read_text() for p in sorted(html.glob("chapter-2*.html")))
     for stem in FIGURES:
         assert re.search(rf'src="_images/{stem}\.png"', page), stem
         assert (html / "_images" / f"{stem}.png").is_file()
@@ -41,7 +42,7 @@ def test_every_figure_is_in_the_book(html, pipeline_built):
     made = {p.stem for p in (pipeline_built / "figures").glob("fig-*.png")}
     shown = {p.stem for p in (html / "_images").glob("fig-*.png")}
     assert made and made <= shown, sorted(made - shown)
-    for page in ("chapter-2.html", "chapter-3.html", "chapter-5.html"):
+    for page in ("chapter-2.html", "chapter-3-3.html", "chapter-5.html"):
         text = (html / page).read_text()
         assert "{{" not in text and "_static/mathjax/tex-chtml.js" in text
 
@@ -51,7 +52,7 @@ def test_math_renders_in_a_headless_browser(html, tmp_path):
     cmd = ["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
            "--no-first-run", "--disable-background-networking", "--disable-component-update",
            "--disable-sync", f"--user-data-dir={tmp_path}", "--virtual-time-budget=10000",
-           "--dump-dom", (html / "chapter-2.html").as_uri()]
+           "--dump-dom", (html / "chapter-2-1.html").as_uri()]
     dom = subprocess.run(cmd, capture_output=True, text=True, timeout=120).stdout
     # MathJax replaces each formula by an <mjx-container>; without it the TeX stays as text.
     assert dom.count("<mjx-container") > 20
@@ -103,7 +104,7 @@ def test_every_page_in_a_real_browser(html, tmp_path):
     harness = tmp_path / "harness.html"
     harness.write_text(HARNESS % json.dumps([p.as_uri() for p in pages]))
     dom = subprocess.run([*CHROMIUM, f"--user-data-dir={tmp_path / 'profile'}",
-                          "--virtual-time-budget=60000", "--dump-dom", harness.as_uri()],
+                          "--virtual-time-budget=240000", "--dump-dom", harness.as_uri()],
                          capture_output=True, text=True, timeout=300).stdout
     found = re.search(r'<pre id="out">RESULT(.*?)END</pre>', dom, re.S)
     assert found, dom[-2000:]
@@ -166,15 +167,17 @@ def test_every_thesis_figure_has_its_label_provenance_and_ledger_rows(html):
         after = text[text.index(f'id="{label}"'):]
         after = after[:after.find("<figure", 10) if "<figure" in after[10:] else None]
         dotted = number.replace("-", ".")
-        assert f"Thesis Fig. {dotted}. Made by" in after, label
+        # one label, the thesis's number, and a short provenance line
+        assert f"Fig. {dotted}.</strong>" in after, label
+        assert after.count(f"Fig. {dotted}.") == 1 and "Made by" in after, label
         rows = [r["id"] for r in records if number in book.figure_numbers(r["where"])]
         for rid in rows:  # its ledger rows follow it, before the next figure
             assert f">{rid}<" in after, (label, rid)
     # a run-based figure names its runs, a model-based one says it has none
-    ch2 = pages["chapter-2.html"]
+    ch2 = next(t for t in pages.values() if 'id="fig-2-6"' in t and 'id="fig-2-7"' in t)
     fig = ch2[ch2.index('id="fig-2-6"'):ch2.index('id="fig-2-7"')]
     assert "data/runs/frf-pato.h5" in fig and "frf-tmd.h5" not in fig  # its own run only
-    assert "(no recorded run)" in pages["chapter-3.html"]
+    assert "from the models (no recording)" in pages["chapter-3-2.html"]
 
 
 def test_figure_numbers_reads_the_ledger_where():
@@ -186,7 +189,8 @@ def test_figure_numbers_reads_the_ledger_where():
 
 def test_the_report_accounts_for_every_row_and_claim(html):
     data = json.loads((book.BUILD / "numbers.json").read_text())
-    page = html_lib.unescape(re.sub(r"<[^>]+>", "", (html / "report.html").read_text()))
+    report = "".join(p.read_text() for p in sorted(html.glob("report*.html")))
+    page = html_lib.unescape(re.sub(r"<[^>]+>", "", report))
     for r in data["entries"]:
         assert r["id"] in page, r["id"]
     deviations = (book.ASSEMBLED / "tables" / "report-deviations.md").read_text()
@@ -199,7 +203,7 @@ def test_the_report_accounts_for_every_row_and_claim(html):
     for c in data["claims"]:
         assert f"({c['id']})" in page and f"Verdict: {c['verdict']}." in page
     for name in ("inferred-I2", "payload-alone-d1", "unnormalized-power"):
-        assert f"fig-forensics-{name}" in (html / "report.html").read_text()
+        assert f"fig-forensics-{name}" in report
     assert "{{" not in page
 
 

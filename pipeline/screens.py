@@ -1,0 +1,78 @@
+"""Screenshots of the built book's pages in a real browser: ``python -m pipeline.screens``.
+
+Debian's chromium, driven by Playwright's Python package (no browser download),
+opens every page of build/book at a desktop width and saves a full-page PNG under
+build/book-screens, one per page. It also measures what the figures need: the width
+of the text column in CSS px (written to build/book-screens/layout.json).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+from .stage import BUILD, atomic_write
+
+BOOK = BUILD / "book"
+SCREENS = BUILD / "book-screens"
+VIEWPORT = {"width": 1280, "height": 900}
+CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--use-angle=swiftshader",
+                 "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
+
+
+def chromium() -> str:
+    """The system's chromium (Debian's package), or an OSError saying what to install."""
+    exe = shutil.which("chromium") or shutil.which("chromium-browser")
+    if exe is None:
+        raise OSError("no chromium on PATH: apt-get install chromium")
+    return exe
+
+
+def pages(book: Path = BOOK) -> list[Path]:
+    """The book's content pages (not Sphinx's search and index pages)."""
+    skip = {"search.html", "genindex.html", "index.html"}  # index.html redirects to the root page
+    return sorted(p for p in book.rglob("*.html")
+                  if p.name not in skip and "_static" not in p.parts and "_sources" not in p.parts)
+
+
+def shoot(book: Path = BOOK, out: Path = SCREENS) -> dict:
+    """Screenshot every page; return the layout measured (column width, page heights)."""
+    from playwright.sync_api import sync_playwright
+
+    out.mkdir(parents=True, exist_ok=True)
+    layout = {"viewport": VIEWPORT, "pages": {}}
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium(), args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport=VIEWPORT)
+        for html in pages(book):
+            rel = html.relative_to(book).with_suffix("")
+            page.goto(html.as_uri())
+            page.wait_for_load_state("load")
+            info = page.evaluate("""() => {
+                const main = document.querySelector('article.bd-article') || document.body;
+                const imgs = [...document.querySelectorAll('figure img')].map(i => ({
+                    src: i.getAttribute('src'), width: i.getBoundingClientRect().width}));
+                return {column: main.getBoundingClientRect().width,
+                        height: document.documentElement.scrollHeight, images: imgs};
+            }""")
+            layout["pages"][rel.as_posix()] = info
+            target = out / f"{rel.as_posix().replace('/', '--')}.png"
+            page.screenshot(path=str(target), full_page=True)
+        browser.close()
+    atomic_write(out / "layout.json", json.dumps(layout, indent=1) + "\n")
+    return layout
+
+
+def main(argv=None) -> int:
+    layout = shoot()
+    for name, info in layout["pages"].items():
+        print(f"{name}: column {info['column']:.0f} px, height {info['height']} px, "
+              f"{len(info['images'])} figures")
+    print(f"screens: {SCREENS}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,152 @@
+"""Pages a person reads: a word budget per page, figure text legible at page width, and
+prose free of code vocabulary and of unrendered Markdown."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from bs4 import BeautifulSoup
+
+from pipeline import book
+
+#: The book's text column [CSS px] at a 1280 px window (measured in chromium with
+#: pipeline/screens.py; sphinx-book-theme's article width).
+COLUMN_PX = 752
+#: The smallest legible text in a figure at page width [CSS px].
+MIN_TEXT_PX = 8.0
+#: Figures of the tuning stage (its engineer's) still drawn 10-12 in wide with 7 pt text.
+TUNING_PENDING = {"fig-5-2", "fig-5-3", "fig-tuning-noise"}
+STAGES = re.search(r"^STAGES := (.*?)(?<!\\)$", (book.ROOT / "pipeline" / "stages.mk").read_text()
+                   .replace("\\\n", " "), re.M).group(1).split()
+
+
+@pytest.fixture(scope="module")
+def html(pipeline_built):
+    subprocess.run([sys.executable, "-m", "pipeline.book"], cwd=book.ROOT, check=True,
+                   stdout=subprocess.DEVNULL)
+    return book.OUTPUT
+
+
+def _pages(html: Path) -> dict[str, BeautifulSoup]:
+    skip = {"search.html", "genindex.html", "index.html"}
+    out = {}
+    for p in sorted(html.glob("*.html")):
+        if p.name not in skip:
+            soup = BeautifulSoup(p.read_text(), "html.parser")
+            out[p.stem] = soup.select_one("article.bd-article") or soup
+    return out
+
+
+def words_of(article) -> int:
+    return len(re.findall(r"[A-Za-z0-9][\w.,'%-]*", article.get_text(" ")))
+
+
+def test_every_page_is_within_the_word_budget(html):
+    pages = _pages(html)
+    counts = {name: words_of(a) for name, a in pages.items()}
+    assert len(counts) >= 14
+    over = {n: c for n, c in counts.items() if c > book.WORD_BUDGET}
+    assert not over, over
+    # chapter 3 is one page per thesis section, and its sections are in the sidebar
+    assert {"chapter-3-1", "chapter-3-2", "chapter-3-3"} <= set(counts)
+
+
+def test_the_word_count_sees_a_long_page():
+    long = "<article class='bd-article'>" + "<p>word and number 1.5</p>" * 1100 + "</article>"
+    assert words_of(BeautifulSoup(long, "html.parser")) == 4400 > book.WORD_BUDGET
+
+
+def _svg_text(svg: Path) -> tuple[float, float]:
+    """(figure width [pt], smallest text [pt]) of a matplotlib SVG: its text is drawn as
+    paths scaled by font size / 100."""
+    text = svg.read_text()
+    width = float(re.search(r'<svg[^>]*\swidth="([\d.]+)pt"', text).group(1))
+    sizes = [100 * float(s) for s in re.findall(r"scale\(([\d.]+) -[\d.]+\)", text)]
+    return width, min(sizes) if sizes else float("inf")
+
+
+def text_px(width_pt: float, font_pt: float, shown_percent: float | None) -> float:
+    """A figure's text height on the page [CSS px]: shown at `shown_percent` of the column,
+    or at its own size (150 dpi) capped at the column."""
+    natural = width_pt / 72 * 150
+    shown = COLUMN_PX * shown_percent / 100 if shown_percent else min(natural, COLUMN_PX)
+    return font_pt * shown / width_pt
+
+
+def test_text_px_from_size_and_dpi():
+    # 9 pt in a 7 in figure over the whole column: 9/504 * 752 = 13.4 px
+    assert text_px(504, 9, 100) == pytest.approx(13.43, abs=0.01)
+    # 7 pt in a 10 in figure shown at 100 %: 7.3 px, too small
+    assert text_px(720, 7, 100) < MIN_TEXT_PX
+
+
+def _small_text(html) -> dict:
+    shown = {}
+    for page in book.ASSEMBLED.glob("*.md"):
+        for m in re.finditer(r"```\{figure\} figures/(\S+)\.png\n((?::\w+:.*\n)*)", page.read_text()):
+            width = re.search(r":width: (\d+)%", m.group(2))
+            shown[m.group(1)] = float(width.group(1)) if width else None
+    assert len(shown) >= 50
+    small = {}
+    for stem, pct in shown.items():
+        svg = book.FIGURES / f"{stem}.svg"
+        if not svg.exists():
+            continue
+        w, font = _svg_text(svg)
+        px = text_px(w, font, pct)
+        if px < MIN_TEXT_PX:
+            small[stem] = f"{font:g} pt in {w / 72:.1f} in at {pct or 'natural'} %: {px:.1f} px"
+    return small
+
+
+def test_figure_text_is_legible_at_page_width(html):
+    small = _small_text(html)
+    assert not set(small) - TUNING_PENDING, small
+
+
+@pytest.mark.xfail(strict=True, reason="the tuning stage's figures 5.2, 5.3 and tuning-noise "
+                   "are drawn 10-12 in wide with 7 pt text (6-7 px at page width)")
+def test_the_tuning_figures_are_legible_at_page_width(html):
+    small = _small_text(html)
+    assert not set(small) & TUNING_PENDING, small
+
+
+def _prose(article):
+    """The article's text outside code, source columns and math."""
+    for tag in article.select("code, pre, .math, mjx-container, script"):
+        tag.decompose()
+    return article.get_text(" ")
+
+
+def test_generated_prose_has_no_stage_keys_or_unrendered_markup(html):
+    key = re.compile(r"\b(?:%s)\.[A-Za-z]\w*" % "|".join(map(re.escape, STAGES)))
+    for name, article in _pages(html).items():
+        for p in article.select("p, li, td, figcaption"):
+            text = p.get_text()
+            assert not re.search(r"(^|\n)\s*: \S", text), (name, text[:120])  # a deflist
+            assert "{{" not in text and "{ref}" not in text and "{doc}" not in text, (name, text[:120])
+        prose = _prose(article)
+        found = key.findall(prose)
+        assert not found, (name, found[:5])
+
+
+def test_the_checks_see_code_keys_and_a_deflist():
+    soup = BeautifulSoup("<article><p>reproduced\n: a simulation</p>"
+                         "<p>ch4_tuning.newton_J_30hz = 1</p></article>", "html.parser")
+    a = soup.article
+    assert re.search(r"(^|\n)\s*: \S", a.p.get_text())
+    key = re.compile(r"\b(?:%s)\.[A-Za-z]\w*" % "|".join(STAGES))
+    assert key.findall(_prose(a)) == ["ch4_tuning.newton_J_30hz"]
+
+
+def test_numbers_keep_their_form():
+    assert book.num(2048.0, book.sig_digits(2048.0)) == "2048"
+    assert book.num(1000.0, 3) == "1000"
+    assert book.num(1.62e-6, 3) == "1.62×10⁻⁶"
+    assert book.num(-7.927, 4) == "−7.927"
+    assert book.with_unit(0.0086, "%", 2) == "0.0086\u00a0%"
+    assert book.fmt(2048.0) == "2048"
