@@ -11,6 +11,15 @@ timeline (integer nanoseconds)::
     /force                           force sensor [N]
     /run                             the run's metadata (static text)
 
+An identification run (its experiment names ``nperseg``) also holds its FRFs on
+the ``frequency_mHz`` timeline (a sequence: the frequency in mHz, as Rerun's views
+plot against a timeline)::
+
+    /frf/magnitude/<frf>   [dB]     /frf/phase/<frf>   [deg]     /frf/coherence/<frf>
+
+Every view shows the whole run (not a window behind the time cursor), and each
+series has its own colour and name.
+
 A run of more than `max_points` samples is down-sampled for viewing: each
 block of samples is shown by its smallest and its largest sample, at their
 own times, so that the envelope, the peaks and the limits stay visible (a
@@ -30,22 +39,84 @@ from ._io import atomic_path
 __all__ = ["write_rrd", "read_rrd_scalars", "viewer_command", "envelope", "MAX_POINTS", "TuningLog"]
 
 
-def _blueprint():
+#: Series colours (matplotlib's first colours): theta1 blue, theta2 orange, and so on.
+COLORS = {"angles/theta1": (31, 119, 180), "angles/theta2": (255, 127, 14),
+          "dac/dac1": (44, 160, 44), "dac/dac2": (214, 39, 40),
+          "current": (148, 103, 189), "force": (140, 86, 75)}
+NAMES = {"angles/theta1": "θ1", "angles/theta2": "θ2", "dac/dac1": "DAC 1", "dac/dac2": "DAC 2",
+         "current": "TMD current", "force": "force"}
+#: The FRFs an identification run shows, with their colours.
+FRF_SHOWN = {"theta1_over_U": (31, 119, 180), "theta2_over_U": (255, 127, 14),
+             "theta2_over_theta1": (44, 160, 44)}
+FREQUENCY_TIMELINE = "frequency_mHz"
+
+
+def _whole(timeline: str):
+    """A view's visible range: the whole timeline, whatever the time cursor."""
     import rerun.blueprint as rrb
 
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin="/angles", name="theta1, theta2 [rad]"),
-                rrb.TimeSeriesView(origin="/dac", name="DAC [V]"),
-                rrb.TimeSeriesView(origin="/current", name="TMD current [A]"),
-                rrb.TimeSeriesView(origin="/force", name="force [N]"),
-            ),
-            rrb.TextDocumentView(origin="/run", name="run"),
-            column_shares=[3, 1],
-        ),
-        collapse_panels=True,
+    return rrb.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.infinite(),
+                                end=rrb.TimeRangeBoundary.infinite())
+
+
+def _blueprint(frf: bool = False):
+    import rerun.blueprint as rrb
+
+    def series(origin, name, timeline="time"):
+        whole = rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                              end=rrb.TimeRangeBoundary.infinite())
+        return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=[_whole(timeline)],
+                                  axis_x=rrb.TimeAxis(view_range=whole))
+
+    signals = rrb.Vertical(
+        series("/angles", "theta1, theta2 [rad]"),
+        series("/dac", "DAC [V]"),
+        series("/current", "TMD current [A]"),
+        series("/force", "force [N]"),
+        name="time series",
     )
+    left = signals
+    if frf:
+        frfs = rrb.Vertical(
+            series("/frf/magnitude", "FRF magnitude [dB]", FREQUENCY_TIMELINE),
+            series("/frf/phase", "FRF phase [deg]", FREQUENCY_TIMELINE),
+            series("/frf/coherence", "coherence [-]", FREQUENCY_TIMELINE),
+            name=f"FRF (timeline {FREQUENCY_TIMELINE})",
+        )
+        left = rrb.Tabs(signals, frfs, active_tab=0)
+    return rrb.Blueprint(
+        rrb.Horizontal(left, rrb.TextDocumentView(origin="/run", name="run"),
+                       column_shares=[3, 1]),
+        rrb.TimePanel(timeline="time", state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
+
+
+def _log_frfs(rec, recorded, band_hz=None) -> list[str]:
+    """Log the run's FRFs on the frequency timeline; the names logged."""
+    import rerun as rr
+
+    from .identify import frfs_from_run
+
+    frfs = frfs_from_run(recorded.run, int(recorded.experiment["nperseg"]))
+    logged = []
+    for name, color in FRF_SHOWN.items():
+        frf = frfs.get(name)
+        if frf is None:
+            continue
+        keep = (frf.f_hz > 0) & (frf.f_hz <= (band_hz or recorded.run.sample_rate / 2))
+        f, H = frf.f_hz[keep], frf.H[keep]
+        mhz = np.round(f * 1000).astype(np.int64)
+        phase = np.degrees(np.angle(H))
+        for kind, values in (("magnitude", 20 * np.log10(np.abs(H))), ("phase", phase),
+                             ("coherence", frf.coherence[keep])):
+            entity = f"frf/{kind}/{name}"
+            rec.log(entity, rr.SeriesLines(colors=[color], names=[name]), static=True)
+            rec.send_columns(entity, indexes=[rr.TimeColumn(FREQUENCY_TIMELINE, sequence=mhz)],
+                             columns=rr.Scalars.columns(scalars=values))
+        logged.append(name)
+    return logged
 
 
 #: Samples per series beyond which a run is down-sampled for viewing.
@@ -101,10 +172,13 @@ def write_rrd(path, recorded, *, shunt: float, force_sensitivity: float,
         "current": run.y[:, 2] / shunt,
         "force": run.y[:, 3] * force_sensitivity,
     }
+    frf = bool(recorded.experiment) and "nperseg" in recorded.experiment
     with atomic_path(path) as tmp:
         rec = rr.RecordingStream("tmd", recording_id=recorded.path.stem)
-        rec.save(str(tmp), default_blueprint=_blueprint())
+        rec.save(str(tmp), default_blueprint=_blueprint(frf))
         for entity, values in series.items():
+            rec.log(entity, rr.SeriesLines(colors=[COLORS[entity]], names=[NAMES[entity]]),
+                    static=True)
             k = envelope(values, block)
             ns = np.round(k * (1e9 / run.sample_rate)).astype(np.int64).astype("timedelta64[ns]")
             rec.send_columns(entity, indexes=[rr.TimeColumn("time", duration=ns)],
@@ -119,6 +193,11 @@ def write_rrd(path, recorded, *, shunt: float, force_sensitivity: float,
                 "experiment": recorded.experiment,
                 "controller": recorded.controller, "nonidealities": recorded.nonidealities,
                 "tmd_version": recorded.tmd_version}
+        if frf:
+            band = (recorded.experiment.get("bandwidth_hz") or None)
+            meta["frf"] = (f"{', '.join(_log_frfs(rec, recorded, band))} over frequency: "
+                           f"pick the timeline {FREQUENCY_TIMELINE} in the time panel and the "
+                           "FRF tab (Rerun's views plot against the selected timeline)")
         rec.log("run", rr.TextDocument("```json\n" + json.dumps(meta, indent=1) + "\n```",
                                        media_type=rr.MediaType.MARKDOWN), static=True)
         rec.flush()
