@@ -152,3 +152,37 @@ def test_an_identification_run_holds_its_frfs_on_a_frequency_axis(tmp_path):
     assert np.all((coh >= 0) & (coh <= 1 + 1e-12)) and np.median(coh) > 0.9
     f, ph = freq["/frf/phase/theta1_over_U"]
     assert np.all(np.abs(ph) <= 180.0)
+
+
+def test_a_tuning_log_holds_iterations_experiments_and_refusals(tmp_path):
+    """A tuning's .rrd: each iteration's Kp2, D2 and J on the iteration timeline, each
+    experiment's J and rms theta1, and the safety's refusals as warnings."""
+    import rerun.chunk as chunk
+
+    from tmd.tuning import Measurement, Point
+
+    log = rerun_log.TuningLog(tmp_path / "tune.rrd")
+    for i, (kp, d, J) in enumerate([(-5.0, 1e-3, 0.2), (-7.5, 1.2e-3, 0.26)]):
+        log.experiment(Measurement(point=Point(kp, d), J=J, rms_theta1=0.01 / (i + 1)))
+        log.iteration({"iteration": i, "Kp2": kp, "D2": d, "J": J,
+                       "gradient": [0.1, 2.0], "step": [-2.5, 2e-4]})
+    log.experiment(Measurement(point=Point(-12.5, 1e-3), J=float("nan"), rms_theta1=float("nan"),
+                               refused="effective stiffness below zero"))
+    log.iteration({"iteration": 2, "Kp2": -7.5, "D2": 1.2e-3, "J": float("nan"),
+                   "refused": "effective stiffness below zero"})
+    path = log.close({"stop": "refused"})
+    entities, texts = {}, []
+    for c in chunk.RrdReader(str(path)).stream():
+        rb = c.to_record_batch()
+        if "Scalars:scalars" in rb.schema.names:
+            entities.setdefault(c.entity_path, []).extend(
+                np.asarray(rb.column("Scalars:scalars").flatten()).tolist())
+        for name in rb.schema.names:
+            if name.startswith("TextLog:text"):
+                texts += [t for row in rb.column(name).to_pylist() for t in (row or [])]
+    # (chunks come in no promised order: compare the values as sets of samples)
+    assert sorted(entities["/tuning/gains/Kp2"]) == [-7.5, -7.5, -5.0]
+    assert sorted(entities["/experiment/J"]) == [0.2, 0.26]  # the refused set has no J
+    assert sorted(entities["/experiment/rms_theta1"]) == pytest.approx([0.005, 0.01])
+    assert sum("refused: effective stiffness below zero" in t for t in texts) == 1
+    assert sum(t.startswith("iteration 2: effective stiffness") for t in texts) == 1

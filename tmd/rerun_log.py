@@ -245,22 +245,46 @@ def viewer_command(rrd, web: bool = False) -> list[str]:
 def _tuning_blueprint():
     import rerun.blueprint as rrb
 
+    whole = rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                          end=rrb.TimeRangeBoundary.infinite())
+
+    def series(origin, name):
+        return rrb.TimeSeriesView(
+            origin=origin, name=name, axis_x=rrb.TimeAxis(view_range=whole),
+            time_ranges=[_whole(t) for t in ("iteration", "experiment", "time")])
+
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="/tuning/gains", name="Kp2 [V/rad], D2 [V s/rad]"),
-                rrb.TimeSeriesView(origin="/tuning/J", name="J per iteration"),
-                rrb.TimeSeriesView(origin="/tuning/model", name="gradient, curvature, step"),
+                series("/tuning/gains/Kp2", "Kp2 [V/rad] per iteration"),
+                series("/tuning/gains/D2", "D2 [V s/rad] per iteration"),
+                series("/tuning/J", "J per iteration"),
+                series("/tuning/model", "gradient, curvature, step"),
             ),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="/experiment", name="each experiment: J, rms theta1"),
-                rrb.TimeSeriesView(origin="/signals", name="theta1, theta2 [rad] (rig)"),
+                series("/experiment", "each experiment: J, rms theta1, Kp2, D2"),
+                series("/signals", "theta1, theta2 [rad] (rig)"),
+                rrb.TextLogView(origin="/safety", name="safety: refused sets"),
             ),
             rrb.TextDocumentView(origin="/tune", name="tuning"),
             column_shares=[2, 2, 1],
         ),
-        collapse_panels=True,
+        rrb.TimePanel(timeline="iteration", state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
     )
+
+
+#: The tuning's series: name and colour.
+TUNING_SERIES = {"tuning/gains/Kp2": ("Kp2", (31, 119, 180)),
+                 "tuning/gains/D2": ("D2", (255, 127, 14)),
+                 "tuning/J": ("J", (44, 160, 44)),
+                 "experiment/J": ("J", (44, 160, 44)),
+                 "experiment/rms_theta1": ("rms θ1", (214, 39, 40)),
+                 "experiment/Kp2": ("Kp2", (31, 119, 180)),
+                 "experiment/D2": ("D2", (255, 127, 14)),
+                 "signals/theta1": ("θ1", COLORS["angles/theta1"]),
+                 "signals/theta2": ("θ2", COLORS["angles/theta2"])}
 
 
 class TuningLog:
@@ -291,6 +315,8 @@ class TuningLog:
             rr.spawn(connect=False, hide_welcome_screen=True)
             sinks.append(rr.GrpcSink("rerun+http://127.0.0.1:9876/proxy"))
         self.rec.set_sinks(*sinks, default_blueprint=_tuning_blueprint())
+        for entity, (label, color) in TUNING_SERIES.items():
+            self.rec.log(entity, rr.SeriesLines(colors=[color], names=[label]), static=True)
         self._n = 0
 
     def _scalar(self, entity, value):
@@ -306,6 +332,9 @@ class TuningLog:
         for name in ("gradient", "step", "law_step"):
             for axis, v in zip(("Kp2", "D2"), it.get(name) or ()):
                 self._scalar(f"tuning/model/{name}/{axis}", v)
+        if it.get("refused"):
+            self.rec.log("safety", self._rr.TextLog(
+                f"iteration {int(it['iteration'])}: {it['refused']}", level="WARN"))
         curvature = it.get("curvature")
         if curvature is not None:
             diag = np.diag(curvature) if np.ndim(curvature) == 2 else curvature
@@ -321,6 +350,10 @@ class TuningLog:
         self._scalar("experiment/rms_theta1", m.rms_theta1)
         self._scalar("experiment/Kp2", m.point.Kp2)
         self._scalar("experiment/D2", m.point.D2)
+        if getattr(m, "refused", ""):
+            self.rec.log("safety", self._rr.TextLog(
+                f"experiment {self._n - 1} (Kp2 {m.point.Kp2:.4g}, D2 {m.point.D2:.3g}): "
+                f"refused: {m.refused}", level="WARN"))
         if window is not None and len(window):
             rr = self._rr
             k = start + np.arange(len(window))
