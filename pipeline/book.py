@@ -111,7 +111,8 @@ def unit_text(unit: str) -> str:
     """A unit as printed: "kg m^2" -> "kg m²"; dimensionless -> ""."""
     if unit in ("1", "", None):
         return ""
-    return re.sub(r"\^(-?\d+)", lambda m: m.group(1).translate(_SUPERSCRIPT), unit)
+    return re.sub(r"\^(-?\d+)", lambda m: m.group(1).translate(_SUPERSCRIPT),
+                  unit).replace(" ", NBSP)
 
 
 def with_unit(x, unit: str, digits: int) -> str:
@@ -555,11 +556,9 @@ def assemble() -> None:
         new_text = annotate_figures(text, records, made_by, reasons, shown[page.stem])
         if new_text != text:
             page.write_text(new_text)
-    # a chapter's closing table: its rows not already shown under a figure of the page
-    on_page = {name: next((p.stem for p in ASSEMBLED.glob("*.md")
-                           if f"tables/{name}.md" in p.read_text()), None) for name in TABLES}
+    # a chapter's closing table: its rows not already shown under a figure of the book
+    seen = set().union(*shown.values())
     for name, keep in TABLES.items():
-        seen = shown.get(on_page[name], set())
         rows = [r for r in records if keep(r) and r["id"] not in seen]
         body = ledger_table(rows, name, reasons) or "Every row of it is shown under its figure above.\n"
         atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
