@@ -15,6 +15,9 @@ html:
   use_download_button: false
   home_page_in_navbar: true
 
+latex:
+  latex_engine: xelatex   # Unicode in the tables (1.62×10⁻⁶, θ1) with the FreeFont fonts
+
 launch_buttons:
   notebook_interface: ""
   binderhub_url: ""

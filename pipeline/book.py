@@ -122,8 +122,11 @@ def with_unit(x, unit: str, digits: int) -> str:
 
 
 def percent(rel) -> str:
+    """A relative error in %, two digits; below 1e-4 % (rounding) it is 0 %."""
     if rel is None:
         return ""
+    if abs(100 * rel) < 1e-4:
+        return f"0{NBSP}%"
     return f"{num(100 * rel, 2)}{NBSP}%"
 
 
@@ -190,12 +193,17 @@ def source_cell(r) -> str:
     return " ".join(keys)
 
 
-def ledger_table(records: list[dict], label: str = "", reasons: Reasons | None = None) -> str:
+def ledger_table(records: list[dict], label: str = "", reasons: Reasons | None = None,
+                 pdf: bool | None = None) -> str:
     """The rows as a table a reader reads: the quantity, the thesis's number with its unit
     and precision, ours, the error, the status (linked to its reason), what the scenarios
-    say where any was tried, and the keys in a small source column."""
+    say where any was tried, and the keys in a small source column. For the PDF
+    (:data:`PDF_LAYOUT`), five columns with widths that fit the page, the id under the
+    quantity and the scenarios' sentence under the status."""
     if not records:
         return ""
+    if PDF_LAYOUT if pdf is None else pdf:
+        return _pdf_table(records, reasons)
     scen = any(r.get("scenarios") for r in records)
     head = "| quantity | thesis | here | error | status |" + (" scenarios |" if scen else "") \
         + " source |"
@@ -213,6 +221,28 @@ def ledger_table(records: list[dict], label: str = "", reasons: Reasons | None =
         cells.append(source_cell(r))
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
+
+
+#: Set by :func:`assemble` for the LaTeX build: tables get the PDF layout.
+PDF_LAYOUT = False
+
+
+def _pdf_table(records: list[dict], reasons: Reasons | None) -> str:
+    lines = ["```{list-table}", ":header-rows: 1", ":widths: 32 19 19 9 21", "",
+             "* - quantity (section, where)", "  - thesis", "  - here", "  - error",
+             "  - status"]
+    for r in records:
+        digits = sig_digits(r["published"])
+        here = (with_unit(r["reproduced"], r["unit"], max(digits, 2))
+                if r["reproduced"] is not None else "not computed")
+        lines += [f"* - {plain(r['quantity'].replace('|', '/'))} ({r['section']}, {r['where']})",
+                  "", f"    `{r['id']}`",
+                  f"  - {with_unit(r['published'], r['unit'], digits)}", f"  - {here}",
+                  f"  - {percent(r['rel_error'])}", f"  - {status_cell(r, reasons)}"]
+        sentence = scenario_sentence(r)
+        if sentence:
+            lines += ["", f"    {plain(sentence)}"]
+    return "\n".join(lines) + "\n```\n"
 
 
 def summary_table(records: list[dict]) -> str:
@@ -267,6 +297,8 @@ def deviations_list(records: list[dict], reasons: Reasons | None = None) -> str:
 def all_rows_table(records: list[dict]) -> str:
     """Every ledger row, one line each, with its numbers: where it is, the thesis's value
     and ours, its status and the scenario that explains it."""
+    if PDF_LAYOUT:
+        return _pdf_all_rows(records)
     lines = ["| id | quantity (where) | thesis | here | status | best scenario |",
              "|---|---|--:|--:|---|---|"]
     for r in records:
@@ -279,6 +311,22 @@ def all_rows_table(records: list[dict]) -> str:
                      f"{with_unit(r['published'], r['unit'], digits)} | {here} | {r['status']} | "
                      f"{best} |")
     return "\n".join(lines) + "\n"
+
+
+def _pdf_all_rows(records: list[dict]) -> str:
+    """The every-row table for the PDF: five columns that fit the page, the id under the
+    quantity."""
+    lines = ["```{list-table}", ":header-rows: 1", ":widths: 34 19 19 12 16", "",
+             "* - quantity (where)", "  - thesis", "  - here", "  - status", "  - best scenario"]
+    for r in records:
+        digits = sig_digits(r["published"])
+        here = (with_unit(r["reproduced"], r["unit"], digits) if r["reproduced"] is not None
+                else "")
+        lines += [f"* - {plain(r['quantity'].replace('|', '/'))} ({r['section']}, {r['where']})",
+                  "", f"    `{r['id']}`", f"  - {with_unit(r['published'], r['unit'], digits)}",
+                  f"  - {here}", f"  - {r['status']}",
+                  f"  - {scenario_name(r['best_scenario']) if r.get('best_scenario') else ''}"]
+    return "\n".join(lines) + "\n```\n"
 
 
 _BOUND = {">=": "at least", "<=": "at most", ">": "above", "<": "below", "=": ""}
@@ -540,7 +588,9 @@ def substitutions() -> dict:
     return {"n": numbers}
 
 
-def assemble() -> None:
+def assemble(pdf: bool = False) -> None:
+    global PDF_LAYOUT
+    PDF_LAYOUT = pdf
     if ASSEMBLED.exists():
         shutil.rmtree(ASSEMBLED)
     shutil.copytree(SOURCE, ASSEMBLED)
@@ -571,6 +621,13 @@ def assemble() -> None:
                        ("report-all", all_rows_table(records))):
         atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
     atomic_write(ASSEMBLED / "reasons.md", reasons.page())
+    if pdf:  # LaTeX's running header says "Chapter 3."; the title need not say it again
+        for page in ASSEMBLED.glob("chapter-*.md"):
+            text = page.read_text()
+            new_text = re.sub(r"\A# Chapter \d+: (\w)", lambda m: "# " + m.group(1).upper(),
+                              text, count=1)
+            if new_text != text:
+                page.write_text(new_text)
     toc_path = ASSEMBLED / "_toc.yml"
     toc = yaml.safe_load(toc_path.read_text())
     toc = split_pages(ASSEMBLED, toc)
@@ -628,7 +685,7 @@ def main(argv=None) -> int:
                                                  or shutil.which("pdflatex"))):
         print(f"book: {TEX_HINT}; nothing was built", file=sys.stderr)
         return 1
-    assemble()
+    assemble(pdf=pdf)
     try:
         build_pdf() if pdf else build()
     except subprocess.CalledProcessError as exc:

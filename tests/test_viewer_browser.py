@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pipeline.screens import CHROMIUM_ARGS
 from tmd import load_params, rerun_log, runs
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -29,8 +30,6 @@ SCREENS = ROOT / "build" / "viewer-screens"
 RUN = ROOT / "data" / "runs" / "frf-tmd-kp-5.h5"
 VIEWPORT = {"width": 1600, "height": 1000}
 VIEWER_WAIT_S = 180.0
-CHROMIUM_ARGS = ["--headless=new", "--no-sandbox", "--use-angle=swiftshader",
-                 "--enable-unsafe-swiftshader", "--ignore-gpu-blocklist"]
 
 pytestmark = [
     pytest.mark.long,
