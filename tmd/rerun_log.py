@@ -11,6 +11,15 @@ timeline (integer nanoseconds)::
     /force                           force sensor [N]
     /run                             the run's metadata (static text)
 
+An identification run (its experiment names ``nperseg``) also holds its FRFs on
+the ``frequency_mHz`` timeline (a sequence: the frequency in mHz, as Rerun's views
+plot against a timeline)::
+
+    /frf/magnitude/<frf>   [dB]     /frf/phase/<frf>   [deg]     /frf/coherence/<frf>
+
+Every view shows the whole run (not a window behind the time cursor), and each
+series has its own colour and name.
+
 A run of more than `max_points` samples is down-sampled for viewing: each
 block of samples is shown by its smallest and its largest sample, at their
 own times, so that the envelope, the peaks and the limits stay visible (a
@@ -32,22 +41,84 @@ from ._io import atomic_path
 __all__ = ["write_rrd", "read_rrd_scalars", "viewer_command", "envelope", "MAX_POINTS", "TuningLog"]
 
 
-def _blueprint():
+#: Series colours (matplotlib's first colours): theta1 blue, theta2 orange, and so on.
+COLORS = {"angles/theta1": (31, 119, 180), "angles/theta2": (255, 127, 14),
+          "dac/dac1": (44, 160, 44), "dac/dac2": (214, 39, 40),
+          "current": (148, 103, 189), "force": (140, 86, 75)}
+NAMES = {"angles/theta1": "θ1", "angles/theta2": "θ2", "dac/dac1": "DAC 1", "dac/dac2": "DAC 2",
+         "current": "TMD current", "force": "force"}
+#: The FRFs an identification run shows, with their colours.
+FRF_SHOWN = {"theta1_over_U": (31, 119, 180), "theta2_over_U": (255, 127, 14),
+             "theta2_over_theta1": (44, 160, 44)}
+FREQUENCY_TIMELINE = "frequency_mHz"
+
+
+def _whole(timeline: str):
+    """A view's visible range: the whole timeline, whatever the time cursor."""
     import rerun.blueprint as rrb
 
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Vertical(
-                rrb.TimeSeriesView(origin="/angles", name="theta1, theta2 [rad]"),
-                rrb.TimeSeriesView(origin="/dac", name="DAC [V]"),
-                rrb.TimeSeriesView(origin="/current", name="TMD current [A]"),
-                rrb.TimeSeriesView(origin="/force", name="force [N]"),
-            ),
-            rrb.TextDocumentView(origin="/run", name="run"),
-            column_shares=[3, 1],
-        ),
-        collapse_panels=True,
+    return rrb.VisibleTimeRange(timeline, start=rrb.TimeRangeBoundary.infinite(),
+                                end=rrb.TimeRangeBoundary.infinite())
+
+
+def _blueprint(frf: bool = False):
+    import rerun.blueprint as rrb
+
+    def series(origin, name, timeline="time"):
+        whole = rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                              end=rrb.TimeRangeBoundary.infinite())
+        return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=[_whole(timeline)],
+                                  axis_x=rrb.TimeAxis(view_range=whole))
+
+    signals = rrb.Vertical(
+        series("/angles", "theta1, theta2 [rad]"),
+        series("/dac", "DAC [V]"),
+        series("/current", "TMD current [A]"),
+        series("/force", "force [N]"),
+        name="time series",
     )
+    left = signals
+    if frf:
+        frfs = rrb.Vertical(
+            series("/frf/magnitude", "FRF magnitude [dB]", FREQUENCY_TIMELINE),
+            series("/frf/phase", "FRF phase [deg]", FREQUENCY_TIMELINE),
+            series("/frf/coherence", "coherence [-]", FREQUENCY_TIMELINE),
+            name=f"FRF (timeline {FREQUENCY_TIMELINE})",
+        )
+        left = rrb.Tabs(signals, frfs, active_tab=0)
+    return rrb.Blueprint(
+        rrb.Horizontal(left, rrb.TextDocumentView(origin="/run", name="run"),
+                       column_shares=[3, 1]),
+        rrb.TimePanel(timeline="time", state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
+    )
+
+
+def _log_frfs(rec, recorded, band_hz=None) -> list[str]:
+    """Log the run's FRFs on the frequency timeline; the names logged."""
+    import rerun as rr
+
+    from .identify import frfs_from_run
+
+    frfs = frfs_from_run(recorded.run, int(recorded.experiment["nperseg"]))
+    logged = []
+    for name, color in FRF_SHOWN.items():
+        frf = frfs.get(name)
+        if frf is None:
+            continue
+        keep = (frf.f_hz > 0) & (frf.f_hz <= (band_hz or recorded.run.sample_rate / 2))
+        f, H = frf.f_hz[keep], frf.H[keep]
+        mhz = np.round(f * 1000).astype(np.int64)
+        phase = np.degrees(np.angle(H))
+        for kind, values in (("magnitude", 20 * np.log10(np.abs(H))), ("phase", phase),
+                             ("coherence", frf.coherence[keep])):
+            entity = f"frf/{kind}/{name}"
+            rec.log(entity, rr.SeriesLines(colors=[color], names=[name]), static=True)
+            rec.send_columns(entity, indexes=[rr.TimeColumn(FREQUENCY_TIMELINE, sequence=mhz)],
+                             columns=rr.Scalars.columns(scalars=values))
+        logged.append(name)
+    return logged
 
 
 #: Samples per series beyond which a run is down-sampled for viewing.
@@ -103,10 +174,13 @@ def write_rrd(path, recorded, *, shunt: float, force_sensitivity: float,
         "current": run.y[:, 2] / shunt,
         "force": run.y[:, 3] * force_sensitivity,
     }
+    frf = bool(recorded.experiment) and "nperseg" in recorded.experiment
     with atomic_path(path) as tmp:
         rec = rr.RecordingStream("tmd", recording_id=recorded.path.stem)
-        rec.save(str(tmp), default_blueprint=_blueprint())
+        rec.save(str(tmp), default_blueprint=_blueprint(frf))
         for entity, values in series.items():
+            rec.log(entity, rr.SeriesLines(colors=[COLORS[entity]], names=[NAMES[entity]]),
+                    static=True)
             k = envelope(values, block)
             ns = np.round(k * (1e9 / run.sample_rate)).astype(np.int64).astype("timedelta64[ns]")
             rec.send_columns(entity, indexes=[rr.TimeColumn("time", duration=ns)],
@@ -121,6 +195,11 @@ def write_rrd(path, recorded, *, shunt: float, force_sensitivity: float,
                 "experiment": recorded.experiment,
                 "controller": recorded.controller, "nonidealities": recorded.nonidealities,
                 "tmd_version": recorded.tmd_version}
+        if frf:
+            band = (recorded.experiment.get("bandwidth_hz") or None)
+            meta["frf"] = (f"{', '.join(_log_frfs(rec, recorded, band))} over frequency: "
+                           f"pick the timeline {FREQUENCY_TIMELINE} in the time panel and the "
+                           "FRF tab (Rerun's views plot against the selected timeline)")
         rec.log("run", rr.TextDocument("```json\n" + json.dumps(meta, indent=1) + "\n```",
                                        media_type=rr.MediaType.MARKDOWN), static=True)
         rec.flush()
@@ -168,22 +247,46 @@ def viewer_command(rrd, web: bool = False) -> list[str]:
 def _tuning_blueprint():
     import rerun.blueprint as rrb
 
+    whole = rrb.TimeRange(start=rrb.TimeRangeBoundary.infinite(),
+                          end=rrb.TimeRangeBoundary.infinite())
+
+    def series(origin, name):
+        return rrb.TimeSeriesView(
+            origin=origin, name=name, axis_x=rrb.TimeAxis(view_range=whole),
+            time_ranges=[_whole(t) for t in ("iteration", "experiment", "time")])
+
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="/tuning/gains", name="Kp2 [V/rad], D2 [V s/rad]"),
-                rrb.TimeSeriesView(origin="/tuning/J", name="J per iteration"),
-                rrb.TimeSeriesView(origin="/tuning/model", name="gradient, curvature, step"),
+                series("/tuning/gains/Kp2", "Kp2 [V/rad] per iteration"),
+                series("/tuning/gains/D2", "D2 [V s/rad] per iteration"),
+                series("/tuning/J", "J per iteration"),
+                series("/tuning/model", "gradient, curvature, step"),
             ),
             rrb.Vertical(
-                rrb.TimeSeriesView(origin="/experiment", name="each experiment: J, rms theta1"),
-                rrb.TimeSeriesView(origin="/signals", name="theta1, theta2 [rad] (rig)"),
+                series("/experiment", "each experiment: J, rms theta1, Kp2, D2"),
+                series("/signals", "theta1, theta2 [rad] (rig)"),
+                rrb.TextLogView(origin="/safety", name="safety: refused sets"),
             ),
             rrb.TextDocumentView(origin="/tune", name="tuning"),
             column_shares=[2, 2, 1],
         ),
-        collapse_panels=True,
+        rrb.TimePanel(timeline="iteration", state="collapsed"),
+        rrb.BlueprintPanel(state="collapsed"),
+        rrb.SelectionPanel(state="collapsed"),
     )
+
+
+#: The tuning's series: name and colour.
+TUNING_SERIES = {"tuning/gains/Kp2": ("Kp2", (31, 119, 180)),
+                 "tuning/gains/D2": ("D2", (255, 127, 14)),
+                 "tuning/J": ("J", (44, 160, 44)),
+                 "experiment/J": ("J", (44, 160, 44)),
+                 "experiment/rms_theta1": ("rms θ1", (214, 39, 40)),
+                 "experiment/Kp2": ("Kp2", (31, 119, 180)),
+                 "experiment/D2": ("D2", (255, 127, 14)),
+                 "signals/theta1": ("θ1", COLORS["angles/theta1"]),
+                 "signals/theta2": ("θ2", COLORS["angles/theta2"])}
 
 
 LIVE_PORT = 9876  # the Rerun viewer's gRPC port on 127.0.0.1
@@ -257,6 +360,8 @@ class TuningLog:
                 warnings.warn(f"--live: {self.live_problem}; the tuning is written to "
                               f"{self.path} only", RuntimeWarning, stacklevel=2)
         self.rec.set_sinks(*sinks, default_blueprint=_tuning_blueprint())
+        for entity, (label, color) in TUNING_SERIES.items():
+            self.rec.log(entity, rr.SeriesLines(colors=[color], names=[label]), static=True)
         self._n = 0
 
     def _scalar(self, entity, value):
@@ -272,6 +377,9 @@ class TuningLog:
         for name in ("gradient", "step", "law_step"):
             for axis, v in zip(("Kp2", "D2"), it.get(name) or ()):
                 self._scalar(f"tuning/model/{name}/{axis}", v)
+        if it.get("refused"):
+            self.rec.log("safety", self._rr.TextLog(
+                f"iteration {int(it['iteration'])}: {it['refused']}", level="WARN"))
         curvature = it.get("curvature")
         if curvature is not None:
             diag = np.diag(curvature) if np.ndim(curvature) == 2 else curvature
@@ -287,6 +395,10 @@ class TuningLog:
         self._scalar("experiment/rms_theta1", m.rms_theta1)
         self._scalar("experiment/Kp2", m.point.Kp2)
         self._scalar("experiment/D2", m.point.D2)
+        if getattr(m, "refused", ""):
+            self.rec.log("safety", self._rr.TextLog(
+                f"experiment {self._n - 1} (Kp2 {m.point.Kp2:.4g}, D2 {m.point.D2:.3g}): "
+                f"refused: {m.refused}", level="WARN"))
         if window is not None and len(window):
             rr = self._rr
             k = start + np.arange(len(window))
