@@ -321,4 +321,9 @@ def test_tune_live_without_a_viewer_keeps_the_tuning(tmp_path, monkeypatch):
     with pytest.warns(RuntimeWarning, match="cannot start the Rerun viewer"):
         code = cli.main(["tune", "--freq", "33", "--iterations", "1", "--live", "--rrd",
                          str(rrd), "--json", str(out)])
-    assert code == 0 and rrd.stat().st_size > 0 and json.loads(out.read_text())["rrd"] == str(rrd)
+    # one iteration stops on the iteration limit: its documented code, the tuning kept
+    from tmd.tuning import EXIT_CODES
+
+    result = json.loads(out.read_text())
+    assert code == EXIT_CODES[result["stop_reason"]] and rrd.stat().st_size > 0
+    assert result["rrd"] == str(rrd)
