@@ -156,12 +156,17 @@ def test_tiers_counted(records):
     # the engineering tier can only move rows out of "deviates"
     for s in ("reproduced", "arithmetic", "round-trip", "input"):
         assert c["engineering"][s] >= c["printed"][s], s
-    summary = book.summary_table(rows)
-    last = summary.strip().splitlines()[-1]
+    lines = book.summary_table(rows).strip().splitlines()
+    head = next(ln for ln in lines if ln.startswith("| chapter |"))
+    last = lines[-1]
     assert last.startswith("| **all** |")
+    names = [x.strip() for x in head.strip("|").split("|")[1:-1]]
     cells = [x.strip() for x in last.strip("|").split("|")[1:-1]]
     from pipeline.ledger import STATUSES
-    for s, cell in zip(STATUSES, cells):
+
+    # every status some row has, in either tier, is a column; its total is both counts
+    assert set(names) == {s for s in STATUSES if c["printed"][s] or c["engineering"][s]}
+    for s, cell in zip(names, cells):
         assert cell == f"{c['printed'][s]} / {c['engineering'][s]}", s
 
 
