@@ -24,3 +24,25 @@ def pipeline_built():
     subprocess.run(["make", "-s", f"VENV={venv}", "all"], cwd=ROOT, check=True,
                    stdout=subprocess.DEVNULL)
     return ROOT / "build"
+
+
+#: The emulated E/BOX's sync-manager watchdog in functional tests [s]. The real box's is
+#: about 0.1 s of wall-clock time; on a shared 2-core machine at load 5 a test process
+#: was stalled longer than that (a paced run lost the box at sample 40). Tests of what
+#: a command does give the box this watchdog; the watchdog itself is tested with a
+#: deliberate stall (test_ethercat.py), and timing is left to `make bench`.
+SHARED_MACHINE_WATCHDOG = 5.0
+
+
+@pytest.fixture
+def slow_watchdog(monkeypatch):
+    """Every emulated E/BOX made in this test (the CLI's too) has the watchdog
+    :data:`SHARED_MACHINE_WATCHDOG`, unless a test gives it one."""
+    from tmd import ethercat
+
+    class SharedMachineMaster(ethercat.EmulatedMaster):
+        def __init__(self, *args, watchdog=SHARED_MACHINE_WATCHDOG, **kwargs):
+            super().__init__(*args, watchdog=watchdog, **kwargs)
+
+    monkeypatch.setattr(ethercat, "EmulatedMaster", SharedMachineMaster)
+    return SHARED_MACHINE_WATCHDOG

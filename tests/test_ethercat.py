@@ -466,30 +466,59 @@ def test_invalid_flag_and_timing_are_recorded(tmp_path):
     assert back.seed is None
 
 
-def test_ebox_check_and_identify_through_the_emulator(tmp_path):
+def test_ebox_check_and_identify_through_the_emulator(tmp_path, slow_watchdog, capsys):
+    """The commands against the emulated box, in this process. A functional test on a
+    shared machine: the box's watchdog is 5 s (`slow_watchdog`, not the real 0.1 s a
+    stalled process loses) and the check accepts any share of missed cycles
+    (--max-miss-rate 1); the watchdog is tested by the deliberate stall below."""
     import json
-    import subprocess
+
+    from tmd.cli import main
 
     out = tmp_path / "check.json"
-    proc = subprocess.run([sys.executable, "-m", "tmd", "ebox", "check", "--emulate",
-                           "--max-miss-rate", "1", "--json", str(out)], capture_output=True,
-                          text=True)
-    assert proc.returncode == 0, proc.stderr
+    code = main(["ebox", "check", "--emulate", "--max-miss-rate", "1", "--json", str(out)])
+    assert code == 0, capsys.readouterr().err
     c = json.loads(out.read_text())
     assert c["slaves"][0]["name"] == "E/BOX" and c["timing"]["cycles"] == 2048 and c["valid"]
-    proc = subprocess.run([sys.executable, "-m", "tmd", "ebox", "check"], capture_output=True,
-                          text=True)
-    assert proc.returncode == 2 and "tmd ebox check needs --ifname IF" in proc.stderr
-    assert "--emulate" in proc.stderr and "--rig" not in proc.stderr
+    capsys.readouterr()
+    assert main(["ebox", "check"]) == 2
+    err = capsys.readouterr().err
+    assert "tmd ebox check needs --ifname IF" in err
+    assert "--emulate" in err and "--rig" not in err
     frf = tmp_path / "frf.json"
-    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "frf", "--rig", "ebox",
-                           "--emulate", "--duration", "20", "--runs", str(tmp_path), "--no-rrd",
-                           "--json", str(frf)], capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
+    code = main(["identify", "frf", "--rig", "ebox", "--emulate", "--duration", "8",
+                 "--resolution", "1", "--runs", str(tmp_path), "--no-rrd", "--json", str(frf)])
+    assert code == 0, capsys.readouterr().err
     from tmd import runs
 
     rec = runs.load_run(json.loads(frf.read_text())["run"])
     assert rec.backend == "ebox-emulated" and not rec.run.aborted
+    assert rec.run.y.shape[0] == 8 * 2048
+
+
+def test_a_stalled_loop_loses_the_box_to_its_watchdog():
+    """The box's own 0.1 s watchdog against a loop that stalls for 0.35 s (a controller
+    that sleeps): the box drops to SAFE-OP+ERROR, the run stops with the reason and 0 V
+    on the outputs. Load on the machine only lengthens the stall: the verdict holds."""
+    b, m = _backend()
+    assert m.watchdog == ec.WATCHDOG == 0.1
+    inner = pd_controller()
+    inner.reset(PARAMS.ebox.sample_rate)
+    calls = {"n": 0}
+
+    def stalling(y, fs):
+        calls["n"] += 1
+        if calls["n"] == 50:
+            time.sleep(0.35)
+        return inner(y, fs)
+
+    r = EBox(b, PARAMS).run(stalling, 0.5, np.full((1024, 2), 0.5))
+    assert r.aborted and "left OP" in r.reason and "SAFE-OP+ERROR" in r.reason, r.reason
+    assert "watchdog" in r.reason
+    assert 50 <= calls["n"] < 1024
+    assert r.dac[-1].tolist() == [0.0, 0.0]
+    assert m.read_state() == ec.SAFEOP and m.slaves[0].state == ec.SAFEOP | ec.STATE_ERROR
+    assert m.slaves[0].al_status == ec.AL_SM_WATCHDOG
 
 
 def test_a_lost_first_cycle_reports_unknown_inputs_not_a_crash():

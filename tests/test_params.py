@@ -129,3 +129,37 @@ def test_replace_validates():
         p.replace("tmd", k_rod=math.nan)
     with pytest.raises(ParamsError, match="no parameter 'I3'"):
         p.replace("tmd", I3=1.0)
+
+
+@pytest.mark.parametrize("fname,key,value,bounds", [
+    ("tmd.toml", "I2", "1e300", r"\[1e-10, 1000\] kg m\^2"),
+    ("tmd.toml", "I2", "1e-300", r"\[1e-10, 1000\] kg m\^2"),
+    ("ebox.toml", "sample_rate", "1e308", r"\[10, 100000\] Hz"),
+    ("ebox.toml", "sample_rate", "1e-300", r"\[10, 100000\] Hz"),
+    ("pato.toml", "m", "1e300", r"\[1e-06, 10000\] kg"),  # a key beyond the schema
+    ("rig.toml", "encoder_counts", "10000000000000", r"\[1, 2147483647\] counts/rev"),
+])
+def test_implausible_values_name_the_range(params_dir, fname, key, value, bounds):
+    _edit(params_dir / fname, key, "value", value)
+    with pytest.raises(ParamsError, match=rf"{re.escape(fname)}: key '{key}': .* is outside the "
+                                          rf"plausible range {bounds}"):
+        load_params(params_dir)
+
+
+def test_every_thesis_value_is_plausible():
+    """The ranges hold the thesis's rig with room on both sides (a factor 10 at least)."""
+    from tmd.params import plausible_range
+
+    p = load_params()
+    for name in ("pato", "payload", "tmd", "actuators", "ebox", "rig"):
+        for key, q in getattr(p, name).items():
+            lo, hi = plausible_range(q.unit, name, key)
+            if q.unit != "bit":  # 24 bits of at most 32
+                assert abs(q.value) <= hi / 10, (name, key)
+                assert lo <= 0 or q.value >= 10 * lo, (name, key)
+
+
+def test_not_utf8(params_dir):
+    (params_dir / "tmd.toml").write_bytes(b"# caf\xe9\n" + (params_dir / "tmd.toml").read_bytes())
+    with pytest.raises(ParamsError, match=r"tmd\.toml: not valid TOML: not UTF-8 text"):
+        load_params(params_dir)

@@ -4,14 +4,63 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from pathlib import Path
 
 from . import __version__
 from ._io import atomic_write, plain
+from .limits import LimitError, check_number, check_record, check_seed
 from .modes import SETUPS, modes, setup_system
-from .params import DEFAULT_DIR, ParamsError, load_params
+from .params import DEFAULT_DIR, ParamsError, load_params, plausible_range
 from .study import CRITERIA
+
+# argparse takes '-1e1', '-1E-3', '-inf' and '-nan' for options, since its own pattern
+# of a negative number (Python 3.11: '^-\d+$|^-\d*\.\d+$') has no exponent.
+_NEGATIVE_NUMBER = re.compile(r"^-(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?$|^-(?:inf|infinity|nan)$",
+                              re.IGNORECASE)
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse that reads negative numbers in every float form as values, and ends
+    with one ``tmd: error: ...`` line (exit status 2) like the commands' own errors."""
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._negative_number_matcher = _NEGATIVE_NUMBER
+
+    def error(self, message):
+        self.print_usage(sys.stderr)
+        self.exit(2, f"tmd: error: {message} (see '{self.prog} --help')\n")
+
+
+def _check_output(path, option: str = "--json") -> None:
+    """Refuse an output file that cannot be written, before any work is done."""
+    if path is None or str(path) == "-":
+        return
+    path = Path(path)
+    if path.is_dir():
+        raise LimitError(f"{option} {path}: is a folder; give the name of a file")
+    if not path.parent.is_dir():
+        raise LimitError(f"{option} {path}: folder {path.parent} does not exist")
+
+
+def _check_plausible(option: str, value, unit: str, lo_open: bool = False):
+    """A value of a physical option within the plausible range of its unit (the range
+    a parameter file's value of that unit must lie in, tmd.params.PLAUSIBLE)."""
+    if value is None:
+        return None
+    lo, hi = plausible_range(unit)
+    return check_number(option, value, lo, hi, unit=unit, lo_open=lo_open)
+
+
+def _not_for(args, options: dict, what: str) -> None:
+    """Refuse the options given (attribute -> option) that do not apply to `what`."""
+    given = [opt for attr, opt in options.items()
+             if getattr(args, attr, None) is not None and getattr(args, attr) is not False]
+    if given:
+        raise LimitError(f"{', '.join(given)} {'does' if len(given) == 1 else 'do'} not apply "
+                         f"to {what}")
 
 
 def _fmt(x) -> str:
@@ -53,6 +102,18 @@ def _cmd_study(args: argparse.Namespace) -> int:
     from . import models, study
     from .simulate import Protocol
 
+    _check_output(args.json)
+    if args.kind == "passive":
+        _not_for(args, {"Kp2_range": "--Kp2-range", "D2_range": "--D2-range", "k_rod": "--k-rod",
+                        "d2": "--d2"}, "a passive study (it maps k_rod and d2: --k-rod-range, "
+                 "--d2-range)")
+    else:
+        _not_for(args, {"k_rod_range": "--k-rod-range", "d2_range": "--d2-range"},
+                 "an active study (it maps Kp2 and D2 on a fixed rod: --Kp2-range, --D2-range, "
+                 "--k-rod, --d2)")
+    check_number("--amplitude", args.amplitude, 0, 1e6, unit="N m", lo_open=True)
+    _check_plausible("--k-rod", args.k_rod, "N m/rad")
+    _check_plausible("--d2", args.d2, "N m s/rad")
     params = load_params(args.params)
     try:
         proto = Protocol.parse(args.protocol, amplitude=args.amplitude,
@@ -328,16 +389,29 @@ def _ebox_backend(args, params, rig=None):
     return backend
 
 
+#: The fewest cycles `tmd ebox check` reads: fewer say nothing about the timing.
+MIN_CHECK_CYCLES = 100
+
+
 def _cmd_ebox_check(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .ebox import EBox, pd_controller
 
     params = load_params(args.params)
+    _check_output(args.json)
+    check_seed("--seed", args.seed)
+    check_number("--max-miss-rate", args.max_miss_rate, 0, 1)
+    fs = params.ebox.sample_rate
+    check_number("--seconds", args.seconds, MIN_CHECK_CYCLES / fs, unit="s",
+                 why=f"a check reads at least {MIN_CHECK_CYCLES} cycles at {fs:g} Hz")
+    n = check_record(args.seconds, fs, "--seconds: a check")
+    if args.emulate and args.ifname:
+        raise LimitError("--emulate and --ifname exclude each other: the emulated box, or the "
+                         "one on the interface")
     with _ebox_backend(args, params) as backend:
         slaves = backend.slaves_info
         box = EBox(backend, params)
-        n = int(round(args.seconds * box.sample_rate))
         run = box.run(pd_controller(), args.seconds, np.zeros((n, 2)), realtime=True,
                       max_miss_rate=args.max_miss_rate)
     out = {"interface": "emulated" if args.emulate else args.ifname, "slaves": slaves,
@@ -412,9 +486,27 @@ def _runs_dir(args) -> Path:
     return runs_dir
 
 
-def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
+def _check_rig_options(args) -> None:
+    """The options every command that records a run shares (identify, tune), checked
+    before a rig is opened: the seed, the E/BOX's options only with --rig ebox, and
+    the runs folder."""
+    check_seed("--seed", args.seed)
+    if args.rig != "ebox":
+        _not_for(args, {"emulate": "--emulate", "ifname": "--ifname", "recover": "--recover"},
+                 f"--rig {args.rig} (they are the E/BOX's: --rig ebox)")
+    elif args.emulate and args.ifname:
+        raise LimitError("--emulate and --ifname exclude each other: the emulated box, or the "
+                         "one on the interface")
+    elif args.ideal and not args.emulate:
+        raise LimitError("--ideal switches the virtual rig's non-idealities off; a real E/BOX "
+                         "has its own (use it with --emulate, or --rig virtual)")
+    _runs_dir(args)
+
+
+def _record(args, rig_kw: dict, experiment_fn, name, check=None, **kwargs):
     """Run an identification experiment on a rig built with `rig_kw` and record it;
     returns the parameters, the run, its settings, the controller and the run file.
+    `check(params)` refuses bad options before the rig is opened.
 
     The file is ``<name>-seed<S>[-ideal]-<backend>.h5`` (see :func:`_save`); it holds
     the backend and when the run was recorded.
@@ -422,10 +514,13 @@ def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
     from .ebox import RigLimitError
 
     params = load_params(args.params)
-    _runs_dir(args)
+    _check_output(args.json)
+    _check_rig_options(args)
     if not 0 <= args.max_saturation <= 1:
         raise RigLimitError(f"--max-saturation is a share of the samples, between 0 and 1; got "
                             f"{args.max_saturation:g}")
+    if check is not None:
+        check(params)
     backend, label, where, nonideal = _open_rig(args, params, rig_kw)
     run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
                                                 max_saturation=args.max_saturation, **kwargs)
@@ -442,11 +537,64 @@ def _finish(args, out, summary):
     return 0
 
 
+def _check_gains(args) -> None:
+    for option, attr, unit in (("--Kp2", "Kp2", "V/rad"), ("--D2", "D2", "V s/rad")):
+        _check_plausible(option, getattr(args, attr), unit)
+
+
+def _check_noise(args, params, resolution=None) -> None:
+    """--duration, --resolution, --rms and --bandwidth of a noise experiment, before
+    the rig is opened: the record fits in memory and holds four segments."""
+    from .identify import nperseg_for
+
+    fs = params.ebox.sample_rate
+    check_number("--duration", args.duration, 0, unit="s", lo_open=True)
+    check_number("--rms", args.rms, 0, params.ebox.dac_range, unit="V", lo_open=True,
+                 why="the DAC's range")
+    if args.bandwidth is not None:
+        check_number("--bandwidth", args.bandwidth, 0, fs / 2, unit="Hz", lo_open=True,
+                     hi_open=True, why=f"below the Nyquist frequency at {fs:g} Hz")
+    res = args.resolution if resolution is None else resolution
+    check_number("--resolution", res, 0, unit="Hz", lo_open=True)
+    try:
+        nperseg = nperseg_for(res, fs)
+    except ValueError as exc:
+        raise LimitError(f"--resolution: {exc}") from None
+    n = check_record(args.duration, fs, "--duration: a record")
+    if n < 4 * nperseg:
+        raise LimitError(f"--duration {args.duration:g} s is too short for a resolution of "
+                         f"{res:g} Hz: it needs at least {4 * nperseg / fs:g} s (4 segments)")
+
+
+def _check_ramp(args, params) -> None:
+    from .identify import check_ramp_period
+
+    if args.current is not None:
+        from .identify import MIN_FIT_COUNTS, min_stiffness_current
+
+        low = min_stiffness_current(params) if args.experiment == "stiffness" else 0
+        check_number("--current", args.current, low, params.rig.current_limit, unit="A",
+                     lo_open=low == 0, why="the amplifier's current limit (rig.toml)"
+                     + (f" and the least current that turns the rod by {MIN_FIT_COUNTS} "
+                        f"encoder counts" if low else ""))
+    check_number("--period", args.period, 0, unit="s", lo_open=True)
+    try:
+        check_ramp_period(params, args.period)
+    except ValueError as exc:
+        raise LimitError(f"--period: {exc}") from None
+    check_record(2 * args.period, params.ebox.sample_rate, "--period: a static test (2 periods)")
+
+
 def _cmd_identify_frf(args: argparse.Namespace) -> int:
     from . import identify
 
+    def check(params):
+        _check_gains(args)
+        _check_noise(args, params)
+
     params, run, experiment, controller, path = _record(
         args, {"config": args.config}, identify.frf_experiment, f"frf-{args.config}-kp{args.Kp2:g}-d{args.D2:g}",
+        check=check,
         duration=args.duration, rms=args.rms, seed=args.seed, Kp2=args.Kp2, D2=args.D2,
         resolution_hz=args.resolution, payload_controller=args.payload_controller,
         bandwidth=args.bandwidth)
@@ -462,8 +610,8 @@ def _cmd_identify_stiffness(args: argparse.Namespace) -> int:
 
     params, run, _, _, path = _record(
         args, identify.static_ramp_rig(1),
-        identify.static_ramp_experiment, "static-stiffness", dac=1, current=args.current,
-        period=args.period)
+        identify.static_ramp_experiment, "static-stiffness", check=lambda p: _check_ramp(args, p),
+        dac=1, current=args.current, period=args.period)
     fit = identify.stiffness_fit(run, params)
     out = {"k_rod": fit["k_rod"], "offset": fit["offset"], "max_angle": fit["max_angle"],
            "max_torque": fit["max_torque"], "run": str(path)}
@@ -475,8 +623,8 @@ def _cmd_identify_static_torque(args: argparse.Namespace) -> int:
 
     params, run, _, _, path = _record(
         args, identify.static_ramp_rig(2),
-        identify.static_ramp_experiment, "static-torque", dac=2, current=args.current,
-        period=args.period)
+        identify.static_ramp_experiment, "static-torque", check=lambda p: _check_ramp(args, p),
+        dac=2, current=args.current, period=args.period)
     fit = identify.static_torque_fit(run, params)
     out = {k: fit[k] for k in ("force_over_current", "offset", "max_torque_current")}
     out["run"] = str(path)
@@ -484,19 +632,32 @@ def _cmd_identify_static_torque(args: argparse.Namespace) -> int:
                               f"{fit['force_over_current']:.4f}, run {path}")
 
 
+#: `identify torque`: agreement is counted from this frequency [Hz], above the force
+#: sensor's AC coupling; and the widest agreement band it takes [dB].
+TORQUE_F_MIN = 5.0
+MAX_TOLERANCE_DB = 20.0
+
+
 def _cmd_identify_torque(args: argparse.Namespace) -> int:
     from . import identify
 
+    def check(params):
+        check_number("--tolerance", args.tolerance, 0, MAX_TOLERANCE_DB, unit="dB", lo_open=True)
+        _check_noise(args, params, resolution=0.25)
+
     params, run, experiment, _, path = _record(
         args, {"config": "tmd"}, identify.torque_experiment, f"torque-{args.bandwidth:g}hz",
-        bandwidth=args.bandwidth, duration=args.duration, rms=args.rms, seed=args.seed)
+        check=check, bandwidth=args.bandwidth, duration=args.duration, rms=args.rms,
+        seed=args.seed)
     F = identify.torque_frfs(run, params, experiment["nperseg"])
     fo = F["force_over_current"]
-    limit = identify.band_limit(fo, args.tolerance, 5.0)
+    limit = identify.band_limit(fo, args.tolerance, TORQUE_F_MIN)
     out = {"f_hz": fo.f_hz.tolist(), "run": str(path), "tolerance_db": args.tolerance,
            "within_tolerance_up_to_hz": limit, **{k: v.as_dict() for k, v in F.items()}}
+    where = (f"up to {limit:.1f} Hz" if limit == limit else
+             f"nowhere from {TORQUE_F_MIN:g} Hz on")
     return _finish(args, out, f"torque from the current within {args.tolerance:g} dB of the "
-                              f"force sensor up to {limit:.1f} Hz, run {path}")
+                              f"force sensor {where}, run {path}")
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -508,6 +669,8 @@ def _cmd_view(args: argparse.Namespace) -> int:
     rrd = path.with_suffix(".rrd")
     if path.suffix not in (".h5", ".rrd"):
         raise OSError(f"{path}: expected a run file (.h5) or its viewing copy (.rrd)")
+    if rrd.exists():
+        rerun_log.check_rrd(rrd)
     if not rrd.exists():
         params = load_params(args.params)
         rerun_log.write_rrd(rrd, runs.load_run(path.with_suffix(".h5")),
@@ -521,7 +684,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="tmd",
         description="Self-tuning active tuned-mass-damper: models, identification and tuning "
         "of a two-inertia rig.",
@@ -774,7 +937,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args)
     except (ParamsError, StudyError, TuningError, RigLimitError, RunFileError, OSError,
-            EtherCATError) as exc:
+            EtherCATError, LimitError) as exc:
         print(f"tmd: error: {exc}", file=sys.stderr)
         return 2
 

@@ -23,6 +23,7 @@ import scipy.signal
 from . import models
 from .ebox import (MAX_SATURATION, EBox, RigLimitError, Run, leadlag_controller, pd_controller,
                    white_noise)
+from .limits import LimitError, check_record
 from .params import RigParams
 from .virtual import random_streams
 
@@ -76,9 +77,20 @@ def frf_h1(x, y, fs: float, nperseg: int) -> FRF:
     return FRF(f, H, np.nan_to_num(coh))
 
 
+#: The shortest Welch segment [samples]: a resolution coarser than fs / MIN_NPERSEG
+#: leaves too few lines for an FRF.
+MIN_NPERSEG = 16
+
+
 def nperseg_for(resolution_hz: float, fs: float) -> int:
-    if not resolution_hz > 0:
-        raise RigLimitError(f"the frequency resolution must be positive, got {resolution_hz!r} Hz")
+    """The Welch segment, a power of 2, for a resolution of at most `resolution_hz`."""
+    if not (math.isfinite(resolution_hz) and resolution_hz > 0):
+        raise RigLimitError(f"the frequency resolution must be positive and finite, got "
+                            f"{resolution_hz!r} Hz")
+    if resolution_hz > fs / MIN_NPERSEG:
+        raise RigLimitError(f"a frequency resolution of {resolution_hz:g} Hz is coarser than "
+                            f"{fs / MIN_NPERSEG:g} Hz (segments of {MIN_NPERSEG} samples at "
+                            f"{fs:g} Hz): it leaves too few lines for an FRF")
     return int(2 ** math.ceil(math.log2(fs / resolution_hz)))
 
 
@@ -89,6 +101,8 @@ def _noise_plan(params, box, duration, rms, clip, resolution_hz, max_saturation)
     Gaussian samples would lie beyond the amplifier's current limit in more
     than `max_saturation` of the run even before the controller adds to them.
     """
+    nperseg = nperseg_for(resolution_hz, box.sample_rate)
+    n = _record_samples(duration, box.sample_rate)
     if not (math.isfinite(rms) and rms > 0):
         raise RigLimitError(f"the excitation rms must be positive, got {rms!r} V")
     if clip * rms > params.ebox.dac_range:
@@ -101,14 +115,17 @@ def _noise_plan(params, box, duration, rms, clip, resolution_hz, max_saturation)
                             f"{params.rig.current_limit:g} A ({v:g} V) in {beyond:.1%} of its "
                             f"samples, more than max_saturation = {max_saturation:.1%}: lower the "
                             f"rms")
-    if not (math.isfinite(duration) and duration > 0):
-        raise RigLimitError(f"the record length must be positive, got {duration!r} s")
-    n = int(round(duration * box.sample_rate))
-    nperseg = nperseg_for(resolution_hz, box.sample_rate)
     if n < 4 * nperseg:
         raise RigLimitError(f"{duration:g} s is too short for a resolution of {resolution_hz:g} Hz: "
                             f"it needs at least {4 * nperseg / box.sample_rate:g} s (4 segments)")
     return n, nperseg
+
+
+def _record_samples(duration, fs, what="the record") -> int:
+    try:
+        return check_record(duration, fs, what)
+    except LimitError as exc:
+        raise RigLimitError(str(exc)) from None
 
 
 def coherence_limit(frf: FRF, start: float = 20.0, level: float = 0.9) -> float:
@@ -278,10 +295,15 @@ def torque_frfs(run: Run, params: RigParams, nperseg: int) -> dict:
 
 def band_limit(frf: FRF, tolerance_db: float, f_min: float) -> float:
     """The highest frequency up to which |H| stays within +-tolerance_db of 0 dB,
-    counting from `f_min` (above the sensor's AC coupling)."""
+    counting from `f_min` (above the sensor's AC coupling); NaN when it is outside
+    the tolerance already at the first line from `f_min`."""
+    if not (math.isfinite(tolerance_db) and tolerance_db > 0):
+        raise RigLimitError(f"the tolerance must be positive, got {tolerance_db!r} dB")
     ok = np.abs(frf.mag_db) <= tolerance_db
-    start = np.searchsorted(frf.f_hz, f_min)
+    start = int(np.searchsorted(frf.f_hz, f_min))
     bad = np.flatnonzero(~ok[start:])
+    if start >= frf.f_hz.size or (bad.size and bad[0] == 0):
+        return float("nan")  # not within the tolerance at its first line from f_min
     return float(frf.f_hz[start + bad[0] - 1] if bad.size else frf.f_hz[-1])
 
 
@@ -289,6 +311,44 @@ def static_ramp_rig(dac: int) -> dict:
     """How the virtual rig is set up for :func:`static_ramp_experiment` on `dac`: the
     TMD mass held and a static force sensor on the driven motor."""
     return {"config": "clamped", "force_on": dac, "static_force_sensor": True}
+
+
+#: The angle-torque test turns the rod by at least this many encoder counts.
+MIN_FIT_COUNTS = 10
+
+
+def min_stiffness_current(params: RigParams) -> float:
+    """The smallest peak current [A] of the angle-torque test: the payload motor's torque
+    Ke I must turn the rod (k_rod, tmd.toml) by :data:`MIN_FIT_COUNTS` encoder counts."""
+    count = 2 * math.pi / params.rig.encoder_counts
+    return MIN_FIT_COUNTS * count * params.tmd.k_rod / params.actuators.Ke
+
+
+def _line_fit(x, y, what: str):
+    """Slope and offset of y over x; RigLimitError when x does not vary."""
+    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))) or np.ptp(x) == 0:
+        raise RigLimitError(f"{what}: the run gives no line to fit (the input does not vary, "
+                            f"or the run holds NaN)")
+    slope, offset = np.polyfit(x, y, 1)
+    return float(slope), float(offset)
+
+
+def min_ramp_period(params: RigParams) -> float:
+    """The shortest period of a static test's triangle [s]: 20 periods of the held rig's
+    resonance sqrt(k_rod / I1) (tmd.toml), so that the test stays quasi-static."""
+    t = params.tmd
+    return 20 * 2 * math.pi / math.sqrt(t.k_rod / t.I1)
+
+
+def check_ramp_period(params: RigParams, period: float) -> None:
+    """Refuse a triangle period that is not finite or too fast to be static."""
+    if not (math.isfinite(period) and period > 0):
+        raise RigLimitError(f"the period of the triangle must be positive, got {period!r} s")
+    low = min_ramp_period(params)
+    if period < low:
+        raise RigLimitError(f"a period of {period:g} s is too fast for a static test: at least "
+                            f"{low:.3g} s (20 periods of the held rig's resonance "
+                            f"sqrt(k_rod/I1) = {1 / low * 20:.3g} Hz)")
 
 
 def static_ramp_experiment(params: RigParams, backend, *, dac: int = 1,
@@ -313,9 +373,14 @@ def static_ramp_experiment(params: RigParams, backend, *, dac: int = 1,
                             f"limit of {params.rig.current_limit:g} A")
     if peak / ampl > params.ebox.dac_range:
         raise RigLimitError(f"{peak:g} A needs {peak / ampl:g} V, beyond the DAC's range")
+    if dac == 1 and peak < min_stiffness_current(params):
+        raise RigLimitError(f"a peak current of {peak:g} A turns the rod by less than "
+                            f"{MIN_FIT_COUNTS} encoder counts: the line fit needs at least "
+                            f"{min_stiffness_current(params):.3g} A")
     box = EBox(backend, params)
+    check_ramp_period(params, period)
     duration = period * cycles
-    n = int(round(duration * box.sample_rate))
+    n = _record_samples(duration, box.sample_rate, "a static test")
     t = np.arange(n) / box.sample_rate
     tri = 4 * np.abs((t / period + 0.25) % 1.0 - 0.5) - 1  # a triangle from 0, between -1 and 1
     exc = np.zeros((n, 2))
@@ -339,8 +404,8 @@ def current_torque(run: Run, params: RigParams) -> np.ndarray:
 def static_torque_fit(run: Run, params: RigParams) -> dict:
     """Line fit of the force sensor's torque over the current's, through a static test."""
     tau_f, tau_c = force_torque(run, params), current_torque(run, params)
-    slope, offset = np.polyfit(tau_c, tau_f, 1)
-    return {"force_over_current": float(slope), "offset": float(offset), "force": tau_f,
+    slope, offset = _line_fit(tau_c, tau_f, "the static torque test")
+    return {"force_over_current": slope, "offset": offset, "force": tau_f,
             "current": tau_c, "max_torque_current": float(np.max(np.abs(tau_c)))}
 
 
@@ -348,6 +413,6 @@ def stiffness_fit(run: Run, params: RigParams) -> dict:
     """Line fit torque = K_rod theta1 (+ offset) through the angle-torque test."""
     torque = force_torque(run, params)
     angle = run.y[:, 0]
-    slope, offset = np.polyfit(angle, torque, 1)
-    return {"k_rod": float(slope), "offset": float(offset), "angle": angle, "torque": torque,
+    slope, offset = _line_fit(angle, torque, "the angle-torque test")
+    return {"k_rod": slope, "offset": offset, "angle": angle, "torque": torque,
             "max_angle": float(np.max(np.abs(angle))), "max_torque": float(np.max(np.abs(torque)))}

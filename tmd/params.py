@@ -19,9 +19,13 @@ comes from) and an optional ``note``::
 
 Values are SI. Loading checks every file against :data:`SCHEMA`: a missing key,
 a wrong type, a wrong unit, NaN or inf, or a non-positive inertia, stiffness or
-rate raises :class:`ParamsError` naming the file, the key and the value. Keys
-beyond the schema are allowed (masses, radii, alternative values) and are
-checked for form and finiteness.
+rate raises :class:`ParamsError` naming the file, the key and the value. Every
+value whose unit :data:`PLAUSIBLE` lists must lie in that unit's plausible range
+(a bench-top rig's to a large machine's, :data:`PLAUSIBLE_KEYS` for the sample
+rate): an inertia of 1e-300 or 1e300 kg m^2 is a typing error, and the message
+names the range. Keys beyond the schema are allowed (masses, radii, alternative
+values) and are checked for form, finiteness and the range of their unit. A file
+that is not UTF-8 is refused like one that is not TOML.
 """
 
 from __future__ import annotations
@@ -32,7 +36,8 @@ import tomllib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
-__all__ = ["ParamsError", "Quantity", "ParamSet", "RigParams", "SCHEMA", "load_params"]
+__all__ = ["ParamsError", "Quantity", "ParamSet", "RigParams", "SCHEMA", "PLAUSIBLE",
+           "PLAUSIBLE_KEYS", "plausible_range", "load_params"]
 
 #: Default parameter directory, relative to the working directory.
 DEFAULT_DIR = Path("data/params")
@@ -91,6 +96,33 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
 # Units whose values must be positive wherever they appear (optional keys too).
 _POSITIVE_UNITS = {"kg m^2", "N m/rad", "kg", "m", "Hz"}
 
+#: The plausible range [lo, hi] of a value, by unit, wherever the unit appears: wide
+#: enough for any rig from a gram-scale rotor to a machine-tool axis, narrow enough to
+#: catch a wrong exponent. A value outside is refused, naming the range.
+PLAUSIBLE: dict[str, tuple[float, float]] = {
+    "kg m^2": (1e-10, 1e3),      # inertia
+    "kg": (1e-6, 1e4),           # mass
+    "m": (1e-6, 10.0),           # radius
+    "N m/rad": (1e-6, 1e7),      # torsional stiffness
+    "N m s/rad": (0.0, 1e4),     # torsional damping
+    "Hz": (1e-3, 1e6),           # frequencies (resonances, poles, couplings)
+    "1": (0.0, 10.0),            # damping ratios
+    "V/rad": (-1e6, 1e6),        # controller gains
+    "V s/rad": (-1e4, 1e4),
+    "A/V": (1e-4, 1e3),          # amplifier transconductance
+    "N m/A": (1e-5, 1e3),        # torque constant
+    "ohm": (1e-5, 1e6),          # shunt
+    "N/V": (1e-4, 1e6),          # force-sensor sensitivity
+    "V": (0.0, 1e3),             # converter ranges, noise levels
+    "A": (1e-4, 1e4),            # current limit
+    "bit": (1, 32),              # converter resolution
+    "counts/rev": (1, 2**31 - 1),  # encoder counts (int32 on the E/BOX)
+}
+#: Narrower ranges for single keys, (file, key) -> [lo, hi].
+PLAUSIBLE_KEYS: dict[tuple[str, str], tuple[float, float]] = {
+    ("ebox", "sample_rate"): (10.0, 1e5),  # a control loop's rate [Hz]
+}
+
 
 class ParamsError(ValueError):
     """A parameter file is missing, unreadable or fails validation."""
@@ -140,7 +172,7 @@ class ParamSet(Mapping[str, Quantity]):
             if key not in quantities:
                 raise ParamsError(f"{self.path}: no parameter {key!r} to replace")
             quantities[key] = dataclasses.replace(quantities[key], value=value)
-            _check_value(self.path, key, quantities[key], SCHEMA[self.name].get(key))
+            _check_value(self.path, key, quantities[key], SCHEMA[self.name].get(key), self.name)
         return ParamSet(self.name, self.path, quantities)
 
     def __repr__(self) -> str:
@@ -213,6 +245,13 @@ def _load_file(path: Path, name: str) -> ParamSet:
         raise ParamsError(f"{path}: parameter file is missing") from None
     except tomllib.TOMLDecodeError as exc:
         raise ParamsError(f"{path}: not valid TOML: {exc}") from None
+    except UnicodeDecodeError as exc:
+        raise ParamsError(f"{path}: not valid TOML: not UTF-8 text ({exc.reason} at byte "
+                          f"{exc.start})") from None
+    except IsADirectoryError:
+        raise ParamsError(f"{path}: is a folder, not a parameter file") from None
+    except OSError as exc:
+        raise ParamsError(f"{path}: cannot read the parameter file: {exc.strerror}") from None
     schema = SCHEMA[name]
     for key in schema:
         if key not in raw:
@@ -220,7 +259,7 @@ def _load_file(path: Path, name: str) -> ParamSet:
     quantities = {}
     for key, entry in raw.items():
         quantities[key] = _parse_entry(path, key, entry)
-        _check_value(path, key, quantities[key], schema.get(key))
+        _check_value(path, key, quantities[key], schema.get(key), name)
     return ParamSet(name, path, quantities)
 
 
@@ -241,7 +280,13 @@ def _parse_entry(path: Path, key: str, entry: object) -> Quantity:
     return Quantity(entry["value"], entry["unit"], entry["section"], entry.get("note", ""))
 
 
-def _check_value(path: Path, key: str, q: Quantity, rule: tuple[str, str, type] | None) -> None:
+def plausible_range(unit: str, name: str | None = None, key: str | None = None):
+    """The plausible [lo, hi] of a value of `unit` (of `key` in file `name`), or None."""
+    return PLAUSIBLE_KEYS.get((name, key), PLAUSIBLE.get(unit))
+
+
+def _check_value(path: Path, key: str, q: Quantity, rule: tuple[str, str, type] | None,
+                 name: str | None = None) -> None:
     value = q.value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParamsError(f"{path}: key {key!r}: value must be a number, got {value!r}")
@@ -250,6 +295,7 @@ def _check_value(path: Path, key: str, q: Quantity, rule: tuple[str, str, type] 
     if rule is None:
         if q.unit in _POSITIVE_UNITS and value <= 0:
             raise ParamsError(f"{path}: key {key!r}: value must be positive [{q.unit}], got {value!r}")
+        _check_plausible(path, key, q, name)
         return
     unit, constraint, kind = rule
     if kind is int and not isinstance(value, int):
@@ -260,3 +306,12 @@ def _check_value(path: Path, key: str, q: Quantity, rule: tuple[str, str, type] 
         raise ParamsError(f"{path}: key {key!r}: value must be positive [{unit}], got {value!r}")
     if constraint == "nonnegative" and value < 0:
         raise ParamsError(f"{path}: key {key!r}: value must be non-negative [{unit}], got {value!r}")
+    _check_plausible(path, key, q, name)
+
+
+def _check_plausible(path: Path, key: str, q: Quantity, name: str | None) -> None:
+    bounds = plausible_range(q.unit, name, key)
+    if bounds is not None and not bounds[0] <= q.value <= bounds[1]:
+        lo, hi = (str(b) if isinstance(b, int) else f"{b:g}" for b in bounds)
+        raise ParamsError(f"{path}: key {key!r}: {q.value!r} {q.unit} is outside the plausible "
+                          f"range [{lo}, {hi}] {q.unit}")

@@ -26,8 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from ._io import atomic_path
+from .runs import RunFileError
 
-__all__ = ["write_rrd", "read_rrd_scalars", "viewer_command", "envelope", "MAX_POINTS", "TuningLog"]
+__all__ = ["write_rrd", "check_rrd", "read_rrd_scalars", "viewer_command", "envelope", "MAX_POINTS", "TuningLog"]
 
 
 def _blueprint():
@@ -94,6 +95,9 @@ def write_rrd(path, recorded, *, shunt: float, force_sensitivity: float,
     n = run.y.shape[0]
     if max_points < 2:
         raise ValueError(f"max_points must be at least 2, got {max_points!r}")
+    if not (np.isfinite(run.sample_rate) and run.sample_rate > 0):
+        raise RunFileError(f"{recorded.path}: the sample rate must be positive and finite, got "
+                           f"{run.sample_rate!r} Hz")
     block = 1 if n <= max_points else -(-2 * n // max_points)
     series = {
         "angles/theta1": run.y[:, 0], "angles/theta2": run.y[:, 1],
@@ -123,6 +127,26 @@ def write_rrd(path, recorded, *, shunt: float, force_sensitivity: float,
                                        media_type=rr.MediaType.MARKDOWN), static=True)
         rec.flush()
         rec.disconnect()
+    return path
+
+
+#: The first bytes of a Rerun recording (the .rrd stream header's FourCC, RRF0 to RRF2).
+RRD_MAGIC = b"RRF"
+
+
+def check_rrd(path) -> Path:
+    """`path` if it is a file that begins like a Rerun recording; else RunFileError (a
+    text file named .rrd is not handed to the viewer)."""
+    path = Path(path)
+    if not path.is_file():
+        raise RunFileError(f"{path}: no such file" if not path.exists() else
+                           f"{path}: is not a file")
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not (head[:3] == RRD_MAGIC and head[3:4].isdigit()):
+        raise RunFileError(f"{path}: not a Rerun recording (it does not begin with "
+                           f"{RRD_MAGIC.decode()}n); remove it, and `tmd view` makes it again "
+                           f"from the .h5")
     return path
 
 

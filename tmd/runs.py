@@ -258,6 +258,77 @@ def save_run(path, run: Run, *, experiment: dict, controller: dict, backend: str
     return path
 
 
+#: The longest run a file may hold [samples per channel]: 2**26, 9.1 hours at 2048 Hz.
+MAX_RUN_SAMPLES = 2**26
+#: gzip (deflate) packs at most about 1032 bytes into one: a channel that claims more
+#: samples than 1100 times its stored bytes (plus 1 MiB) is a crafted or broken file.
+MAX_PACKING = 1100
+_PACKING_SLACK = 2**20
+#: The sample rates a run file may state [Hz] (tmd.params.PLAUSIBLE_KEYS for the E-box).
+SAMPLE_RATES = (10.0, 1e5)
+
+
+def _check_attrs(path: Path, attrs) -> None:
+    """The attributes a run is built from, of the right type and range."""
+    def number(v):
+        return isinstance(v, (int, float, np.integer, np.floating)) and not isinstance(
+            v, (bool, np.bool_))
+
+    fs = attrs["sample_rate"]
+    if not (number(fs) and SAMPLE_RATES[0] <= float(fs) <= SAMPLE_RATES[1]):
+        raise RunFileError(f"{path}: the sample rate {fs!r} is not a number within "
+                           f"[{SAMPLE_RATES[0]:g}, {SAMPLE_RATES[1]:g}] Hz")
+    if not (number(attrs["seed"]) and float(attrs["seed"]).is_integer()):
+        raise RunFileError(f"{path}: the seed {attrs['seed']!r} is not an integer")
+    for key in ("aborted", "valid"):
+        if not isinstance(attrs[key], (bool, np.bool_)):
+            raise RunFileError(f"{path}: attribute {key!r} is not true or false: {attrs[key]!r}")
+
+
+def _check_channels(path: Path, f) -> None:
+    """Every channel a 1-D numeric dataset of one length, no longer than
+    :data:`MAX_RUN_SAMPLES`, its size consistent with the bytes the file stores for
+    it, and all of them, decoded, within memory; checked before anything is read."""
+    from .limits import LimitError, check_memory
+
+    lengths = {}
+    for name in _CHANNELS:
+        d = f.get(name)
+        if d is None:
+            raise RunFileError(f"{path}: channel {name!r} is missing")
+        if not isinstance(d, h5py.Dataset) or d.dtype.kind not in "iuf" or len(d.shape) != 1:
+            raise RunFileError(f"{path}: channel {name!r} is not a 1-D numeric dataset "
+                               f"({type(d).__name__}, shape {getattr(d, 'shape', None)})")
+        n = d.shape[0]
+        if n > MAX_RUN_SAMPLES:
+            raise RunFileError(f"{path}: channel {name!r} claims {n} samples, more than the "
+                               f"{MAX_RUN_SAMPLES} a run file may hold")
+        stored = d.id.get_storage_size()
+        if n * d.dtype.itemsize > MAX_PACKING * stored + _PACKING_SLACK:
+            raise RunFileError(f"{path}: channel {name!r} claims {n} samples "
+                               f"({n * d.dtype.itemsize} bytes) but the file stores {stored} "
+                               f"bytes of it: crafted or broken")
+        lengths[name] = n
+    if len(set(lengths.values())) != 1:
+        raise RunFileError(f"{path}: channels of different lengths {lengths}")
+    try:
+        check_memory(8 * len(_CHANNELS) * 2 * n, f"reading {path} ({n} samples a channel)")
+    except LimitError as exc:
+        raise RunFileError(str(exc)) from None
+
+
+def _scale(path: Path, name: str, d):
+    """(num, den, order) of a channel stored as counts, checked."""
+    scale = np.asarray(d.attrs["scale"])
+    order = d.attrs.get("scale_order")
+    order = order.decode() if isinstance(order, bytes) else order
+    if (scale.shape != (2,) or scale.dtype.kind not in "iuf" or not np.all(np.isfinite(scale))
+            or scale[1] == 0 or order not in ("div-mul", "mul-div")):
+        raise RunFileError(f"{path}: channel {name!r} has a bad scale {scale.tolist()!r} "
+                           f"or scale order {order!r}")
+    return float(scale[0]), float(scale[1]), order
+
+
 def load_run(path) -> RecordedRun:
     """Read a run file, checking its schema.
 
@@ -265,7 +336,11 @@ def load_run(path) -> RecordedRun:
     ------
     RunFileError
         If the file is missing, truncated, not HDF5, of another schema or
-        version, or lacks a channel or attribute.
+        version, or lacks a channel or attribute; if a channel is not a 1-D
+        numeric dataset, claims more samples than :data:`MAX_RUN_SAMPLES` or than
+        its stored bytes can hold (:data:`MAX_PACKING`), or would not fit in
+        memory; if the sample rate is not a number within :data:`SAMPLE_RATES`.
+        Sizes are checked before any channel is read.
     """
     path = Path(path)
     if not path.is_file():
@@ -285,19 +360,16 @@ def load_run(path) -> RecordedRun:
                                f"the time of recording and the current limit): record it again")
         if missing:
             raise RunFileError(f"{path}: attributes missing: {missing}")
+        _check_attrs(path, f.attrs)
+        _check_channels(path, f)
         arrays = {}
         try:
             for name in _CHANNELS:
-                if name not in f:
-                    raise RunFileError(f"{path}: channel {name!r} is missing")
                 d = f[name]
-                arrays[name] = (_decode(d[()], *d.attrs["scale"], str(d.attrs["scale_order"]))
+                arrays[name] = (_decode(d[()], *_scale(path, name, d))
                                 if "scale" in d.attrs else np.asarray(d[()], dtype=np.float64))
         except (OSError, KeyError, TypeError, ValueError) as exc:
             raise RunFileError(f"{path}: cannot read the channels (corrupt?): {exc}") from None
-        lengths = {a.shape for a in arrays.values()}
-        if len(lengths) != 1 or len(next(iter(lengths))) != 1:
-            raise RunFileError(f"{path}: channels of different shapes {sorted(lengths)}")
         a = dict(f.attrs)
     try:
         meta = {k: json.loads(a[k]) for k in ("experiment", "controller", "nonidealities",

@@ -120,6 +120,19 @@ def lin_axis(lo: float, hi: float, n: int, name: str) -> np.ndarray:
     return np.linspace(lo, hi, n)
 
 
+def _check_rod(k_rod, d2) -> None:
+    """The rod's stiffness finite and the damping finite and non-negative (NaN fails
+    every comparison: the checks ask for what must hold, not for what must not)."""
+    def shown(a):
+        a = np.asarray(a, dtype=float)
+        return f"{float(a):g}" if a.ndim == 0 else f"values from {np.min(a):g} to {np.max(a):g}"
+
+    if not np.all(np.isfinite(np.asarray(k_rod, dtype=float))):
+        raise StudyError(f"the rod stiffness k_rod must be finite, got {shown(k_rod)}")
+    if not np.all(np.asarray(d2, dtype=float) >= 0) or not np.all(np.isfinite(d2)):
+        raise StudyError(f"the damping d2 must be finite and non-negative, got {shown(d2)}")
+
+
 def _check_size(shape) -> None:
     points = int(np.prod(shape))
     need = points * _BYTES_PER_POINT
@@ -191,8 +204,7 @@ def evaluate(params: RigParams, freq: float, protocol: Protocol, *, k_rod, d2, k
         each NaN where the set is unstable, and ``stable`` (bool).
     """
     check_frequency(freq, protocol)
-    if np.any(np.asarray(d2) < 0):
-        raise StudyError("the damping d2 must be non-negative")
+    _check_rod(k_rod, d2)
     t = params.tmd
     I2 = t.I2 if I2 is None else I2
     shape = np.broadcast_shapes(np.shape(k_rod), np.shape(d2), np.shape(k_act), np.shape(d_act))
@@ -350,8 +362,8 @@ def passive_study(params: RigParams, freq: float, protocol: Protocol, k_rod, d2,
                   criterion: str = "J") -> Study:
     """J and rms theta1 over the grid k_rod x d2 (no actuator)."""
     k_rod, d2 = np.asarray(k_rod, dtype=float), np.asarray(d2, dtype=float)
-    if np.any(d2 < 0):
-        raise StudyError("the damping d2 must be non-negative")
+    _check_rod(k_rod, d2)
+    _check_size((k_rod.size, d2.size))
     K, D = np.meshgrid(k_rod, d2, indexing="ij")
     maps = evaluate(params, freq, protocol, k_rod=K, d2=D, I2=I2)
     p = params if I2 is None else params.replace("tmd", I2=I2)
@@ -370,6 +382,7 @@ def active_study(params: RigParams, freq: float, protocol: Protocol, Kp2, D2, *,
     t, g = params.tmd, params.gain
     k_rod = t.k_rod if k_rod is None else k_rod
     d2 = t.d2 if d2 is None else d2
+    _check_size((Kp2.size, D2.size))
     KP, DD = np.meshgrid(Kp2, D2, indexing="ij")
     maps = evaluate(params, freq, protocol, k_rod=k_rod, d2=d2, k_act=KP * g, d_act=DD * g, I2=I2,
                     rms_power=True)

@@ -1,0 +1,497 @@
+"""Every input of the command line's fault campaign, as one table.
+
+Each case is a command, the exit status it must give and a fragment of the message it
+must print. A case that raises (a traceback) fails; a refused case (status 2) must
+print exactly one ``tmd: error:`` line, and leave no output file and no run file
+behind: bad input is refused before any measurement is spent on it.
+
+The cases run in this process (``tmd.cli.main(argv)``), not one interpreter each, so
+the table of some 300 cases takes seconds. Placeholders in a command: ``{out}`` an
+output file, ``{runs}`` a runs folder, ``{dir}`` an existing folder, ``{params:NAME}``
+a parameter folder spoiled by :data:`PARAM_EDITS` [NAME], ``{file:NAME}`` a file made
+by :data:`FILES` [NAME].
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import re
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from tmd.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+PARAMS = ROOT / "data" / "params"
+
+# ------------------------------------------------------------------ the commands
+
+STUDY_P = "study passive --freq 30 --grid 3 --protocol steady --json {out}"
+STUDY_A = "study active --freq 30 --grid 3 --protocol steady --json {out}"
+RIG = "--runs {runs} --no-rrd --json {out}"
+FRF = "identify frf --duration 8 --resolution 2 " + RIG
+STIFF = "identify stiffness --period 1 " + RIG
+STATIC = "identify static-torque --period 1 " + RIG
+TORQUE = "identify torque --duration 16 " + RIG
+CHECK = "ebox check --emulate --seconds 0.1 --max-miss-rate 1"
+BAD = ["0", "-1", "nan", "-nan", "inf", "-inf", "1e308", "-1e308"]
+
+
+def _numeric(base, option, bad, fragment, code=2):
+    """Cases `base option v` for each value of `bad`, all refused naming `fragment`."""
+    return [(f"{base} {option} {v}", code, fragment) for v in bad]
+
+
+CASES: list[tuple[str, int, str]] = [
+    # -- what runs (cheap settings): exit 0
+    ("modes --setup tmd", 0, ""),
+    ("modes --setup pato --json", 0, ""),
+    (STUDY_P, 0, ""),
+    (STUDY_A, 0, ""),
+    (STUDY_A + " --Kp2-range -1e1 -5e0", 0, ""),  # negative numbers with an exponent
+    (STUDY_A + " --Kp2-range -1E+1 -0.5e1 --d2 0", 0, ""),
+    (STUDY_P + " --k-rod-range 5e-2 1.5e-1 --d2-range 1e-6 1e-4", 0, ""),
+    (STIFF, 0, ""),
+    (STATIC + " --current 1", 0, ""),
+    ("view --print {file:good.h5}", 0, ""),
+    # -- argparse: missing or unknown options, bad types and choices
+    ("", 2, "required: COMMAND"),
+    ("nope", 2, "invalid choice"),
+    ("modes", 2, "--setup"),
+    ("modes --setup nope", 2, "invalid choice"),
+    ("modes --setup tmd --bogus", 2, "unrecognized arguments"),
+    ("study", 2, "kind"),
+    ("study passive --json {out}", 2, "--freq"),
+    ("study passive --freq 30", 2, "--json"),
+    ("study sideways --freq 30 --json {out}", 2, "invalid choice"),
+    ("study passive --freq x --json {out}", 2, "invalid float value"),
+    (STUDY_P + " --grid 2.5", 2, "invalid int value"),
+    (STUDY_P + " --grid nan", 2, "invalid int value"),
+    (STUDY_P + " --criterion nope", 2, "invalid choice"),
+    (STUDY_P + " --k-rod-range 1", 2, "expected 2 arguments"),
+    (STUDY_A + " --Kp2-range -1e1", 2, "expected 2 arguments"),
+    ("identify", 2, "EXPERIMENT"),
+    ("identify frf", 2, "--json"),
+    ("identify bogus --json {out}", 2, "invalid choice"),
+    (FRF + " --config nope", 2, "invalid choice"),
+    (FRF + " --payload-controller pid", 2, "invalid choice"),
+    (FRF + " --rig real", 2, "invalid choice"),
+    (FRF + " --seed x", 2, "invalid int value"),
+    (FRF + " --seed 1e23", 2, "invalid int value"),
+    (FRF + " --seed 1.5", 2, "invalid int value"),
+    ("ebox", 2, "COMMAND"),
+    ("ebox probe", 2, "invalid choice"),
+    (CHECK + " --seed x", 2, "invalid int value"),
+    ("view", 2, "RUN"),
+    # -- study: frequency, amplitude, grid, ranges, protocol, criterion
+    (STUDY_P.replace("--freq 30", "--freq 0"), 2, "must be positive"),
+    (STUDY_P.replace("--freq 30", "--freq -1e1"), 2, "must be positive"),
+    (STUDY_P.replace("--freq 30", "--freq nan"), 2, "must be positive"),
+    (STUDY_P.replace("--freq 30", "--freq inf"), 2, "must be positive"),
+    (STUDY_P.replace("--freq 30", "--freq -inf"), 2, "must be positive"),
+    (STUDY_P.replace("--freq 30", "--freq 1024"), 2, "Nyquist"),
+    (STUDY_P.replace("--freq 30", "--freq 1e308"), 2, "Nyquist"),
+    (STUDY_A.replace("--freq 30", "--freq 1024"), 2, "Nyquist"),
+    (STUDY_P.replace("steady", "rest-1s").replace("--freq 30", "--freq 1024"), 2, "Nyquist"),
+    *_numeric(STUDY_P, "--amplitude", BAD, "--amplitude"),
+    (STUDY_P + " --amplitude 1e7", 2, "--amplitude must be within"),
+    (STUDY_P + " --grid 0", 2, "--grid must be at least 1"),
+    (STUDY_P + " --grid -1", 2, "--grid must be at least 1"),
+    (STUDY_P + " --grid 4000", 2, "GiB"),
+    (STUDY_P + " --grid 100000", 2, "GiB"),
+    (STUDY_P + " --k-rod-range 0.1 0.05", 2, "is empty"),
+    (STUDY_P + " --k-rod-range 0 0.1", 2, "positive bounds"),
+    (STUDY_P + " --k-rod-range -0.1 0.1", 2, "positive bounds"),
+    (STUDY_P + " --k-rod-range nan 0.1", 2, "positive bounds"),
+    (STUDY_P + " --k-rod-range 0.1 inf", 2, "positive bounds"),
+    (STUDY_P + " --k-rod-range -inf 0.1", 2, "positive bounds"),
+    (STUDY_P + " --d2-range 1e-4 1e-6", 2, "is empty"),
+    (STUDY_P + " --d2-range -1e-6 1e-4", 2, "positive bounds"),
+    (STUDY_P + " --d2-range nan nan", 2, "positive bounds"),
+    (STUDY_P + " --d2-range 1e-6 inf", 2, "positive bounds"),
+    (STUDY_A + " --Kp2-range 1 -1", 2, "is empty"),
+    (STUDY_A + " --Kp2-range nan 1", 2, "must be finite"),
+    (STUDY_A + " --Kp2-range -inf 1", 2, "must be finite"),
+    (STUDY_A + " --Kp2-range 0 inf", 2, "must be finite"),
+    (STUDY_A + " --D2-range 1e-3 1e-5", 2, "is empty"),
+    (STUDY_A + " --D2-range -1e-5 1e-3", 2, "positive bounds"),
+    (STUDY_A + " --D2-range 0 1e-3", 2, "positive bounds"),
+    (STUDY_A + " --D2-range nan 1e-3", 2, "positive bounds"),
+    (STUDY_A.replace("--freq 30", "--freq 5") + " --Kp2-range -20 -13", 2, "no stable point"),
+    *_numeric(STUDY_A, "--k-rod", ["0", "-1", "nan", "inf", "-inf", "1e300", "1e-300"], "--k-rod"),
+    *_numeric(STUDY_A, "--d2", ["-1", "-1e-9", "nan", "-nan", "inf", "-inf", "1e300"], "--d2"),
+    (STUDY_A + " --d2 0", 0, ""),
+    (STUDY_P + " --Kp2-range -1 1", 2, "--Kp2-range does not apply to a passive study"),
+    (STUDY_P + " --D2-range 1e-5 1e-3", 2, "--D2-range does not apply to a passive study"),
+    (STUDY_P + " --k-rod 0.2", 2, "--k-rod does not apply to a passive study"),
+    (STUDY_P + " --d2 nan", 2, "--d2 does not apply to a passive study"),
+    (STUDY_P + " --k-rod 0.2 --d2 0", 2, "--k-rod, --d2 do not apply"),
+    (STUDY_A + " --k-rod-range 0.1 1", 2, "--k-rod-range does not apply to an active study"),
+    (STUDY_A + " --d2-range 1e-6 1e-4", 2, "--d2-range does not apply to an active study"),
+    (STUDY_P + " --criterion mean", 2, "has no controller"),
+    (STUDY_P + " --criterion extracted", 2, "has no controller"),
+    (STUDY_P.replace("steady", "rest-0s"), 2, "positive run"),
+    (STUDY_P.replace("steady", "rest-x"), 2, "protocol"),
+    (STUDY_P.replace("steady", "sometimes"), 2, "protocol"),
+    (STUDY_P.replace("steady", "rest-nans"), 2, "protocol"),
+    (STUDY_P.replace("steady", "rest-infs"), 2, "protocol"),
+    (STUDY_P.replace("steady", "rest-1s-last-2s"), 2, "protocol"),
+    (STUDY_P.replace("{out}", "{dir}"), 2, "is a folder"),
+    (STUDY_P.replace("{out}", "{dir}/nowhere/out.json"), 2, "does not exist"),
+    (STUDY_P + " --params {dir}/nowhere", 2, "does not exist"),
+    # -- identify frf: every numeric option
+    *_numeric(FRF, "--duration", BAD, "--duration"),
+    (FRF.replace("--duration 8", "--duration 1e7"), 2, "GiB"),
+    (FRF.replace("--duration 8", "--duration 1.5"), 2, "too short for a resolution"),
+    (FRF.replace("--duration 8", "--duration 1e-6"), 2, "less than one sample"),
+    *_numeric(FRF, "--rms", BAD, "--rms"),
+    (FRF + " --rms 20", 2, "--rms must be within"),
+    (FRF + " --rms 4", 2, "beyond the DAC's"),
+    (FRF + " --rms 1.5", 2, "current limit"),
+    *_numeric(FRF, "--resolution", BAD, "--resolution"),
+    (FRF + " --resolution 5000", 2, "too few lines"),
+    (FRF + " --resolution 1e-3", 2, "too short for a resolution"),
+    *_numeric(FRF, "--bandwidth", BAD, "--bandwidth"),
+    (FRF + " --bandwidth 1024", 2, "Nyquist"),
+    *_numeric(FRF, "--Kp2", ["nan", "inf", "-inf", "1e308", "-1e308"], "--Kp2"),
+    *_numeric(FRF, "--D2", ["nan", "inf", "-inf", "1e308", "-1e308"], "--D2"),
+    *_numeric(FRF, "--max-saturation", ["-0.1", "1.5", "nan", "inf", "-inf"], "--max-saturation"),
+    (FRF + " --seed -1", 2, "--seed must be an integer from 0"),
+    (FRF + " --seed 100000000000000000000000", 2, "--seed must be an integer from 0"),
+    (FRF + " --seed 9223372036854775808", 2, "--seed must be an integer from 0"),
+    (FRF + " --emulate", 2, "--emulate does not apply to --rig virtual"),
+    (FRF + " --ifname eth0", 2, "--ifname does not apply to --rig virtual"),
+    (FRF + " --recover", 2, "--recover does not apply to --rig virtual"),
+    (FRF + " --rig ebox", 2, "needs --ifname IF"),
+    (FRF + " --rig ebox --emulate --ifname eth0", 2, "exclude each other"),
+    (FRF + " --rig ebox --ideal --ifname eth0", 2, "--ideal"),
+    (FRF.replace("{runs}", "{dir}/nowhere"), 2, "does not exist"),
+    (FRF.replace("{runs}", "{file:notes.txt}"), 2, "does not exist"),
+    (FRF.replace("{out}", "{dir}"), 2, "is a folder"),
+    (FRF.replace("{out}", "{dir}/nowhere/f.json"), 2, "does not exist"),
+    (FRF + " --params {dir}/nowhere", 2, "does not exist"),
+    (FRF + " --params {file:notes.txt}", 2, "does not exist"),
+    # -- identify stiffness and static-torque
+    *[(f"{base} --period {v}", 2, "--period")
+      for base in (STIFF, STATIC) for v in BAD + ["1e-4", "1e-3", "0.5", "1e8"]],
+    *[(f"{base} --current {v}", 2, "--current")
+      for base in (STIFF, STATIC) for v in BAD + ["1.6", "100"]],
+    (STIFF + " --current 1e-5", 2, "turns the rod by 10 encoder counts"),
+    (STIFF + " --seed -1", 2, "--seed"),
+    (STATIC + " --emulate", 2, "--emulate does not apply"),
+    (STIFF.replace("{out}", "{dir}"), 2, "is a folder"),
+    # -- identify torque
+    *_numeric(TORQUE, "--tolerance", BAD, "--tolerance"),
+    (TORQUE + " --tolerance 21", 2, "--tolerance must be within (0, 20] dB"),
+    *_numeric(TORQUE, "--bandwidth", BAD, "--bandwidth"),
+    (TORQUE + " --bandwidth 1024", 2, "Nyquist"),
+    *_numeric(TORQUE, "--duration", BAD + ["1e7"], "--duration"),
+    (TORQUE.replace("--duration 16", "--duration 8"), 2, "too short for a resolution"),
+    *_numeric(TORQUE, "--rms", ["0", "nan", "inf", "-1"], "--rms"),
+    (TORQUE + " --max-saturation nan", 2, "--max-saturation"),
+    (TORQUE + " --seed -1", 2, "--seed"),
+    (TORQUE + " --ifname eth0", 2, "--ifname does not apply"),
+    # -- ebox check
+    *_numeric(CHECK, "--seconds", BAD + ["1e-6", "0.01", "1e7"], "--seconds"),
+    *_numeric(CHECK, "--max-miss-rate", ["-0.1", "nan", "-nan", "inf", "-inf", "2", "1e308"],
+              "--max-miss-rate"),
+    (CHECK + " --seed -1", 2, "--seed"),
+    ("ebox check", 2, "tmd ebox check needs --ifname IF"),
+    ("ebox check --seconds nan", 2, "--seconds"),
+    (CHECK + " --ifname eth0", 2, "exclude each other"),
+    (CHECK + " --json {dir}", 2, "is a folder"),
+    (CHECK + " --json {dir}/nowhere/c.json", 2, "does not exist"),
+    (CHECK + " --params {dir}/nowhere", 2, "does not exist"),
+    # -- view: run files and their viewing copies
+    ("view --print {dir}/missing.h5", 2, "no such run file"),
+    ("view --print {file:notes.txt}", 2, "expected a run file"),
+    ("view --print {file:text.rrd}", 2, "not a Rerun recording"),
+    ("view --print {file:text-beside.h5}", 2, "not a Rerun recording"),
+    ("view --print {file:folder.h5}", 2, "no such run file"),
+    ("view --print {file:empty.h5}", 2, "not a readable HDF5 file"),
+    ("view --print {file:truncated.h5}", 2, "not a readable HDF5 file"),
+    ("view --print {file:garbage.h5}", 2, "not a readable HDF5 file"),
+    ("view --print {file:foreign.h5}", 2, "not a tmd run file"),
+    ("view --print {file:old-schema.h5}", 2, "schema version"),
+    ("view --print {file:no-channel.h5}", 2, "channel 'theta2' is missing"),
+    ("view --print {file:no-attribute.h5}", 2, "attributes missing"),
+    ("view --print {file:string-rate.h5}", 2, "sample rate"),
+    ("view --print {file:zero-rate.h5}", 2, "sample rate"),
+    ("view --print {file:nan-rate.h5}", 2, "sample rate"),
+    ("view --print {file:huge-rate.h5}", 2, "sample rate"),
+    ("view --print {file:crafted.h5}", 2, "a run file may hold"),
+    ("view --print {file:crafted-below-limit.h5}", 2, "crafted or broken"),
+    ("view --print {file:too-long.h5}", 2, "more than the"),
+    ("view --print {file:ragged.h5}", 2, "different lengths"),
+    ("view --print {file:2d.h5}", 2, "not a 1-D numeric dataset"),
+    ("view --print {file:text-channel.h5}", 2, "not a 1-D numeric dataset"),
+    ("view --print {file:group-channel.h5}", 2, "not a 1-D numeric dataset"),
+    ("view --print {file:bad-scale.h5}", 2, "bad scale"),
+    ("view --print {file:bad-json.h5}", 2, "not valid JSON"),
+    ("view --print {file:bad-seed.h5}", 2, "seed"),
+    ("view --print {file:bad-valid.h5}", 2, "'valid'"),
+    ("view --print {file:flipped-bytes.h5}", 2, "corrupt"),
+    ("view --print {file:good.h5} --params {dir}/nowhere", 0, ""),  # the .rrd exists
+]
+
+# -- parameter files: each spoiled one way, read by `tmd modes` and by a recording
+PARAM_EDITS = {
+    "non-utf8": ("tmd.toml", None, b"\xff\xfe[I1]\nvalue = 1\n"),
+    "latin1-note": ("tmd.toml", "I1", ('note = "', 'note = "caf\xe9 ')),
+    "syntax": ("pato.toml", None, b"[I1\nvalue = 1\n"),
+    "empty": ("ebox.toml", None, b""),
+    "binary": ("rig.toml", None, bytes(range(256))),
+    "I2-negative": ("tmd.toml", "I2", "-2.51e-6"),
+    "I2-zero": ("tmd.toml", "I2", "0.0"),
+    "I2-huge": ("tmd.toml", "I2", "1e300"),
+    "I2-tiny": ("tmd.toml", "I2", "1e-300"),
+    "I1-huge": ("pato.toml", "I1", "1e300"),
+    "I1-tiny": ("payload.toml", "I1", "1e-300"),
+    "I-motor-huge": ("actuators.toml", "I_motor", "1e300"),
+    "k-rod-huge": ("tmd.toml", "k_rod", "1e300"),
+    "k-rod-tiny": ("tmd.toml", "k_rod", "1e-300"),
+    "d2-huge": ("tmd.toml", "d2", "1e300"),
+    "rate-huge": ("ebox.toml", "sample_rate", "1e308"),
+    "rate-tiny": ("ebox.toml", "sample_rate", "1e-300"),
+    "rate-one": ("ebox.toml", "sample_rate", "1.0"),
+    "rate-nan": ("ebox.toml", "sample_rate", "nan"),
+    "rate-string": ("ebox.toml", "sample_rate", '"fast"'),
+    "bits-huge": ("ebox.toml", "adc_bits", "4096"),
+    "counts-float": ("rig.toml", "encoder_counts", "2000.5"),
+    "counts-huge": ("rig.toml", "encoder_counts", "10000000000000"),
+    "limit-huge": ("rig.toml", "current_limit", "1e30"),
+    "ampl-tiny": ("actuators.toml", "ampl", "1e-30"),
+    "Ke-inf": ("actuators.toml", "Ke", "inf"),
+    "zeta-huge": ("payload.toml", "zeta", "1e6"),
+    "K1-huge": ("payload.toml", "K1", "1e300"),
+    "mass-huge": ("pato.toml", "m", "1e300"),
+    "radius-tiny": ("pato.toml", "r", "1e-300"),
+    "noise-huge": ("rig.toml", "force_noise", "1e300"),
+    "bool-value": ("tmd.toml", "k1", "true"),
+    "array-value": ("tmd.toml", "k1", "[1, 2]"),
+    "missing-file": ("ebox.toml", None, None),
+    "folder-file": ("ebox.toml", None, "folder"),
+}
+PARAM_MESSAGES = {
+    "non-utf8": "not UTF-8", "latin1-note": "not UTF-8", "syntax": "not valid TOML",
+    "empty": "required key", "binary": "not UTF-8", "I2-negative": "must be positive",
+    "I2-zero": "must be positive", "missing-file": "parameter file is missing",
+    "folder-file": "is a folder", "rate-nan": "must be finite", "Ke-inf": "must be finite",
+    "rate-string": "must be a number", "bool-value": "must be a number",
+    "array-value": "must be a number", "counts-float": "must be an integer",
+}
+for _name in PARAM_EDITS:
+    _msg = PARAM_MESSAGES.get(_name, "outside the plausible range")
+    CASES.append((f"modes --setup tmd --params {{params:{_name}}}", 2, _msg))
+    CASES.append((STIFF + f" --params {{params:{_name}}}", 2, _msg))
+CASES.append((STUDY_P + " --params {params:I2-tiny}", 2, "outside the plausible range [1e-10, 1000]"))
+CASES.append((CHECK + " --params {params:rate-huge}", 2, "outside the plausible range [10, 100000]"))
+
+# the tuner's options (its own issue): the two tracebacks of the campaign, kept here
+# so that the table holds every case; they pass once tune checks --d2 and --k-rod.
+TUNE_CASES = [
+    ("tune --freq 30 --d2 nan --json {out}", 2, "--d2"),
+    ("tune --freq 30 --k-rod nan --json {out}", 2, "--k-rod"),
+]
+
+
+# ------------------------------------------------------------------ the files
+
+
+def _edit_params(dst: Path, name: str) -> Path:
+    fname, key, new = PARAM_EDITS[name]
+    shutil.copytree(PARAMS, dst)
+    path = dst / fname
+    if key is None:
+        if new is None:
+            path.unlink()
+        elif new == "folder":
+            path.unlink()
+            path.mkdir()
+        else:
+            path.write_bytes(new)
+        return dst
+    text = path.read_text()
+    block = re.search(rf"^\[{re.escape(key)}\]\n(.*?)(?=^\[|\Z)", text, re.S | re.M)
+    if isinstance(new, tuple):  # a non-UTF-8 byte in the text
+        body = block.group(1).replace(*new)
+        path.write_bytes((text[: block.start(1)] + body + text[block.end(1):]).encode("latin-1"))
+        return dst
+    body = re.sub(r"^value = .*$", f"value = {new}", block.group(1), flags=re.M)
+    path.write_text(text[: block.start(1)] + body + text[block.end(1):])
+    return dst
+
+
+def _spoil(src: Path, dst: Path, how) -> Path:
+    shutil.copy(src, dst)
+    with h5py.File(dst, "r+") as f:
+        how(f)
+    return dst
+
+
+def _replace(name, **kw):
+    def how(f):
+        del f[name]
+        f.create_dataset(name, **kw)
+    return how
+
+
+def _set_attr(key, value):
+    def how(f):
+        f.attrs[key] = value
+    return how
+
+
+def _make_files(root: Path, good: Path) -> dict:
+    """Every file a case names, made from the good run `good`."""
+    files = {"good.h5": good}
+    (root / "notes.txt").write_text("not a run\n")
+    files["notes.txt"] = root / "notes.txt"
+    (root / "text.rrd").write_text("this is text, not a recording\n")
+    files["text.rrd"] = root / "text.rrd"
+    shutil.copy(good, root / "text-beside.h5")
+    (root / "text-beside.rrd").write_text("text\n")
+    files["text-beside.h5"] = root / "text-beside.h5"
+    (root / "folder.h5").mkdir()
+    files["folder.h5"] = root / "folder.h5"
+    (root / "empty.h5").write_bytes(b"")
+    files["empty.h5"] = root / "empty.h5"
+    data = good.read_bytes()
+    (root / "truncated.h5").write_bytes(data[: len(data) // 3])
+    files["truncated.h5"] = root / "truncated.h5"
+    (root / "garbage.h5").write_bytes(np.random.default_rng(1).bytes(9000))
+    files["garbage.h5"] = root / "garbage.h5"
+    with h5py.File(root / "foreign.h5", "w") as f:
+        f["x"] = np.arange(10.0)
+    files["foreign.h5"] = root / "foreign.h5"
+    with h5py.File(good) as f:
+        n = f["theta1"].shape[0]
+    spoils = {
+        "old-schema.h5": _set_attr("schema_version", 1),
+        "no-channel.h5": lambda f: f.__delitem__("theta2"),
+        "no-attribute.h5": lambda f: f.attrs.__delitem__("timing"),
+        "string-rate.h5": _set_attr("sample_rate", "fast"),
+        "zero-rate.h5": _set_attr("sample_rate", 0.0),
+        "nan-rate.h5": _set_attr("sample_rate", np.nan),
+        "huge-rate.h5": _set_attr("sample_rate", 1e300),
+        # 1e9 samples of float64 (7.45 GiB) declared in a file of a few KB
+        "crafted.h5": _replace("theta1", shape=(10**9,), dtype="f8", chunks=(2**16,)),
+        "crafted-below-limit.h5": _replace("theta1", shape=(2**26,), dtype="f8",
+                                           chunks=(2**16,)),
+        "too-long.h5": _replace("theta1", shape=(2**27,), dtype="i1", chunks=(2**16,),
+                                fillvalue=0),
+        "ragged.h5": _replace("theta1", data=np.zeros(n + 1)),
+        "2d.h5": _replace("theta1", data=np.zeros((n, 2))),
+        "text-channel.h5": _replace("theta1", data=np.array([b"x"] * n)),
+        "group-channel.h5": lambda f: (f.__delitem__("theta1"), f.create_group("theta1")),
+        "bad-scale.h5": lambda f: f["theta2"].attrs.__setitem__("scale", np.array([1.0, 0.0])),
+        "bad-json.h5": _set_attr("experiment", "{not json"),
+        "bad-seed.h5": _set_attr("seed", "zero"),
+        "bad-valid.h5": _set_attr("valid", "yes"),
+    }
+    for name, how in spoils.items():
+        files[name] = _spoil(good, root / name, how)
+    # a flipped byte in a channel's data: Fletcher-32 catches it
+    flipped = bytearray(data)
+    with h5py.File(good) as f:
+        offset = f["force"].id.get_chunk_info(0).byte_offset
+    flipped[offset + 10] ^= 0xFF
+    (root / "flipped-bytes.h5").write_bytes(bytes(flipped))
+    files["flipped-bytes.h5"] = root / "flipped-bytes.h5"
+    return files
+
+
+@pytest.fixture(scope="module")
+def world(tmp_path_factory):
+    """The files and folders the cases name, made once: a good run recorded on the
+    virtual rig (a 2 s static test), its viewing copy, and every spoiled variant."""
+    root = tmp_path_factory.mktemp("cases")
+    runs = root / "good-runs"
+    runs.mkdir()
+    code, _, err = _run(["identify", "stiffness", "--period", "1", "--runs", str(runs),
+                         "--json", str(root / "good.json")])
+    assert code == 0, err
+    (good,) = runs.glob("*.h5")
+    assert good.with_suffix(".rrd").is_file()
+    return {"root": root, "files": _make_files(root, good), "params": {}}
+
+
+def _run(argv):
+    """`tmd argv` in this process: (exit status, stdout, stderr); an exception is a
+    traceback and fails the case."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(argv)
+        except SystemExit as exc:  # argparse
+            code = exc.code
+    return code, out.getvalue(), err.getvalue()
+
+
+def _argv(command: str, world, tmp: Path) -> list[str]:
+    def sub(m):
+        kind, _, name = m.group(1).partition(":")
+        if kind == "out":
+            return str(tmp / "out.json")
+        if kind == "runs":
+            return str(tmp / "runs")
+        if kind == "dir":
+            return str(tmp)
+        if kind == "file":
+            return str(world["files"][name])
+        if kind == "params":
+            cache = world["params"]
+            if name not in cache:
+                cache[name] = _edit_params(world["root"] / f"params-{name}", name)
+            return str(cache[name])
+        raise KeyError(kind)
+
+    return [re.sub(r"\{([^}]+)\}", sub, word) for word in command.split()]
+
+
+def check_case(command, code, fragment, world, tmp):
+    (tmp / "runs").mkdir()
+    argv = _argv(command, world, tmp)
+    got, out, err = _run(argv)
+    assert "Traceback" not in out + err
+    assert got == code, f"tmd {' '.join(argv)}: exit {got}, expected {code}\n{err}"
+    assert fragment in err, f"tmd {' '.join(argv)}: {fragment!r} not in\n{err}"
+    if code == 2:
+        lines = [line for line in err.splitlines() if "error:" in line]
+        assert len(lines) == 1 and lines[0].startswith("tmd: error: "), err
+        assert not (tmp / "out.json").exists()
+        assert not list((tmp / "runs").iterdir()), "a run was recorded before the refusal"
+
+
+_SHORT = {STUDY_P: "study-passive", STUDY_A: "study-active", FRF: "frf", STIFF: "stiffness",
+          STATIC: "static-torque", TORQUE: "torque", CHECK: "ebox-check", RIG: ""}
+
+
+def _id(case):
+    command = case[0]
+    for base, short in _SHORT.items():
+        command = command.replace(base, short)
+    return command.replace(" ", "_") or "(nothing)"
+
+
+@pytest.mark.parametrize("command,code,fragment", CASES, ids=[_id(c) for c in CASES])
+def test_case(command, code, fragment, world, tmp_path):
+    check_case(command, code, fragment, world, tmp_path)
+
+
+@pytest.mark.parametrize("command,code,fragment", [
+    pytest.param(*c, marks=pytest.mark.xfail(reason="tune's own options (the tuner's issue)",
+                                             strict=False)) for c in TUNE_CASES])
+def test_tune_case(command, code, fragment, world, tmp_path):
+    check_case(command, code, fragment, world, tmp_path)
+
+
+def test_the_table_holds_every_campaign_case():
+    """About 240 cases in the campaign, plus the new options."""
+    assert len(CASES) + len(TUNE_CASES) >= 240
+    assert len({c[0] for c in CASES}) == len(CASES), "a case is listed twice"
