@@ -7,7 +7,8 @@
 #   make data       record the runs the rig figures need (data/runs)
 #   make book       the Jupyter Book report, HTML in build/book/
 #   make pdf        the same as build/book.pdf, where a TeX installation is present
-#   make test       the pipeline, then the test suite
+#   make test       the pipeline, then the whole test suite
+#   make test-fast  the pipeline, then the suite without the long end-to-end tests
 #   make bench      benchmarks, printed and written to build/bench.json
 #   make clean      remove build/
 #
@@ -32,7 +33,7 @@ STAGE_OUTPUTS :=
 PARAM_FILES := $(wildcard data/params/*.toml)
 BOOK_SOURCES := $(shell find book -type f -not -name '*.pyc' 2>/dev/null)
 
-.PHONY: all stages numbers data book pdf test bench clean help venv
+.PHONY: all stages numbers data book pdf test test-fast bench clean help venv
 
 all: $(STAGE_JSONS) build/numbers.json
 
@@ -80,6 +81,10 @@ pdf: build/numbers.json $(STAGE_JSONS) $(STAGE_OUTPUTS) | $(VENV_STAMP)
 
 test: all
 	$(PY) -m pytest
+
+# The developer's loop: the tests marked `long` (pyproject.toml) are left out.
+test-fast: all
+	$(PY) -m pytest -m "not long"
 
 bench: | $(VENV_STAMP)
 	$(PY) tests/bench_energy.py

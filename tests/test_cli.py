@@ -1,5 +1,7 @@
 """The `tmd` command line, on the thesis's parameters and on others."""
 
+import contextlib
+import io
 import json
 import math
 import re
@@ -13,12 +15,22 @@ from tmd.cli import main
 
 
 def run(*args):
-    proc = subprocess.run([sys.executable, "-m", "tmd", *args], capture_output=True, text=True)
-    return proc.returncode, proc.stdout, proc.stderr
+    """`tmd args` in this process (one interpreter per case cost 2-5 s of imports on a
+    busy machine): (exit status, stdout, stderr)."""
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main(list(args))
+        except SystemExit as exc:  # argparse: --help, usage errors
+            code = exc.code
+    return code, out.getvalue(), err.getvalue()
 
 
 def test_modes_json_keys_and_values():
-    code, out, _ = run("modes", "--setup", "tmd", "--json")
+    """Through `python -m tmd`, as a user runs it (the other tests call main())."""
+    proc = subprocess.run([sys.executable, "-m", "tmd", "modes", "--setup", "tmd", "--json"],
+                          capture_output=True, text=True)
+    code, out = proc.returncode, proc.stdout
     assert code == 0
     m = json.loads(out)
     assert set(m) == {"poles_hz", "zeros_hz", "damping", "resonance_hz", "antiresonance_hz"}

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 import tmd
+from conftest import SHARED_MACHINE_WATCHDOG
 from tmd import ethercat as ec
 from tmd.ebox import EBox, pd_controller, white_noise
 from tmd.virtual import Nonidealities, VirtualRig
@@ -30,8 +31,11 @@ def _close_backends():
 
 def _backend(recover=False, **faults):
     """A connected backend on the emulator; `faults` count frames from the next run's
-    first frame (the keep-alive is held until that run starts)."""
+    first frame (the keep-alive is held until that run starts). The box's watchdog is
+    the shared machine's (conftest.SHARED_MACHINE_WATCHDOG, 5 s: a busy machine stalls
+    a test longer than the real 0.1 s) unless a test of the watchdog gives it."""
     kw = {k: faults.pop(k) for k in ("watchdog", "transition") if k in faults}
+    kw.setdefault("watchdog", SHARED_MACHINE_WATCHDOG)
     rig = VirtualRig(PARAMS, "tmd", Nonidealities(), seed=1)
     master = ec.EmulatedMaster(rig, PARAMS, **kw)
     b = ec.EtherCATBackend(master, PARAMS, recover=recover)
@@ -368,7 +372,7 @@ def test_counter_gaps_are_counted():
 def test_watchdog_drop_to_safe_op_stops_the_run():
     # ~0.2 s of lost frames: the box's watchdog trips after 0.1 s; the next frame that
     # comes back shows it in SAFE-OP+ERROR
-    b, m = _backend(drop=set(range(100, 800)))
+    b, m = _backend(drop=set(range(100, 800)), watchdog=ec.WATCHDOG)
     b.max_consecutive_losses = 10_000
     r = EBox(b, PARAMS).run(pd_controller(), 1.0, np.full((2048, 2), 0.5))
     assert r.aborted and "left OP" in r.reason and "SAFE-OP+ERROR" in r.reason, r.reason
@@ -500,7 +504,7 @@ def test_a_stalled_loop_loses_the_box_to_its_watchdog():
     """The box's own 0.1 s watchdog against a loop that stalls for 0.35 s (a controller
     that sleeps): the box drops to SAFE-OP+ERROR, the run stops with the reason and 0 V
     on the outputs. Load on the machine only lengthens the stall: the verdict holds."""
-    b, m = _backend()
+    b, m = _backend(watchdog=ec.WATCHDOG)
     assert m.watchdog == ec.WATCHDOG == 0.1
     inner = pd_controller()
     inner.reset(PARAMS.ebox.sample_rate)
