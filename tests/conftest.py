@@ -1,3 +1,5 @@
+import contextlib
+import io
 import shutil
 import subprocess
 import sys
@@ -46,3 +48,18 @@ def slow_watchdog(monkeypatch):
 
     monkeypatch.setattr(ethercat, "EmulatedMaster", SharedMachineMaster)
     return SHARED_MACHINE_WATCHDOG
+
+
+def run_tmd(*args) -> subprocess.CompletedProcess:
+    """`tmd args` in this process (``tmd.cli.main``), as a CompletedProcess with its exit
+    status and output. An interpreter per call costs 2-10 s of imports on a busy
+    machine; an exception propagates (a traceback fails the test)."""
+    from tmd.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            code = main([str(a) for a in args])
+        except SystemExit as exc:  # argparse: --help, usage errors
+            code = exc.code
+    return subprocess.CompletedProcess(["tmd", *args], code, out.getvalue(), err.getvalue())

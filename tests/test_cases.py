@@ -14,8 +14,6 @@ by :data:`FILES` [NAME].
 
 from __future__ import annotations
 
-import contextlib
-import io
 import re
 import shutil
 from pathlib import Path
@@ -24,7 +22,7 @@ import h5py
 import numpy as np
 import pytest
 
-from tmd.cli import main
+from conftest import run_tmd
 
 ROOT = Path(__file__).resolve().parent.parent
 PARAMS = ROOT / "data" / "params"
@@ -424,13 +422,8 @@ def world(tmp_path_factory):
 def _run(argv):
     """`tmd argv` in this process: (exit status, stdout, stderr); an exception is a
     traceback and fails the case."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(argv)
-        except SystemExit as exc:  # argparse
-            code = exc.code
-    return code, out.getvalue(), err.getvalue()
+    proc = run_tmd(*argv)
+    return proc.returncode, proc.stdout, proc.stderr
 
 
 def _argv(command: str, world, tmp: Path) -> list[str]:

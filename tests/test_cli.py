@@ -1,7 +1,5 @@
 """The `tmd` command line, on the thesis's parameters and on others."""
 
-import contextlib
-import io
 import json
 import math
 import re
@@ -11,19 +9,14 @@ import sys
 import numpy as np
 import pytest
 
+from conftest import run_tmd
 from tmd.cli import main
 
 
 def run(*args):
-    """`tmd args` in this process (one interpreter per case cost 2-5 s of imports on a
-    busy machine): (exit status, stdout, stderr)."""
-    out, err = io.StringIO(), io.StringIO()
-    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
-        try:
-            code = main(list(args))
-        except SystemExit as exc:  # argparse: --help, usage errors
-            code = exc.code
-    return code, out.getvalue(), err.getvalue()
+    """`tmd args` in this process: (exit status, stdout, stderr)."""
+    proc = run_tmd(*args)
+    return proc.returncode, proc.stdout, proc.stderr
 
 
 def test_modes_json_keys_and_values():

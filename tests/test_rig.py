@@ -2,8 +2,6 @@
 
 import dataclasses
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import h5py
@@ -11,6 +9,7 @@ import numpy as np
 import pytest
 
 import tmd
+from conftest import run_tmd
 from tmd import identify, runs
 from tmd.ebox import EBox, RigLimitError, pd_controller, white_noise
 from tmd.virtual import Nonidealities, VirtualRig
@@ -268,9 +267,8 @@ def test_current_saturates():
 
 def test_identify_frf_cli(tmp_path):
     out = tmp_path / "frf.json"
-    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "frf", "--seed", "4",
-                           "--duration", "20", "--runs", str(tmp_path), "--json", str(out)],
-                          capture_output=True, text=True)
+    proc = run_tmd("identify", "frf", "--seed", "4",
+                   "--duration", "20", "--runs", str(tmp_path), "--json", str(out))
     assert proc.returncode == 0, proc.stderr
     s = json.loads(out.read_text())
     assert {"f_hz", "theta1_over_U", "theta2_over_U", "theta2_over_theta1", "run"} <= set(s)
@@ -298,8 +296,7 @@ def test_rrd_reads_back_the_same_samples(tmp_path):
 
 def test_view_command(tmp_path):
     _, path = _saved(tmp_path)
-    proc = subprocess.run([sys.executable, "-m", "tmd", "view", str(path), "--web", "--print"],
-                          capture_output=True, text=True)
+    proc = run_tmd("view", str(path), "--web", "--print")
     assert proc.returncode == 0, proc.stderr
     assert "--web-viewer --bind 127.0.0.1" in proc.stdout and proc.stdout.strip().endswith(".rrd")
     assert path.with_suffix(".rrd").exists()
@@ -354,28 +351,24 @@ def test_realtime_paces_the_loop():
 
 def test_identify_stiffness_and_torque_cli(tmp_path):
     out = tmp_path / "k.json"
-    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "stiffness", "--runs",
-                           str(tmp_path), "--no-rrd", "--json", str(out)], capture_output=True,
-                          text=True)
+    proc = run_tmd("identify", "stiffness", "--runs",
+                   str(tmp_path), "--no-rrd", "--json", str(out))
     assert proc.returncode == 0, proc.stderr
     assert json.loads(out.read_text())["k_rod"] == pytest.approx(0.26, rel=0.02)
-    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "torque", "--bandwidth", "1500",
-                           "--runs", str(tmp_path), "--json", str(out)], capture_output=True,
-                          text=True)
+    proc = run_tmd("identify", "torque", "--bandwidth", "1500",
+                   "--runs", str(tmp_path), "--json", str(out))
     assert proc.returncode == 2 and "Nyquist" in proc.stderr
 
 
 def test_identify_static_torque_and_leadlag_cli(tmp_path):
     out = tmp_path / "s.json"
-    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "static-torque", "--runs",
-                           str(tmp_path), "--no-rrd", "--json", str(out)], capture_output=True,
-                          text=True)
+    proc = run_tmd("identify", "static-torque", "--runs",
+                   str(tmp_path), "--no-rrd", "--json", str(out))
     assert proc.returncode == 0, proc.stderr
     assert json.loads(out.read_text())["force_over_current"] == pytest.approx(1.0, rel=0.01)
-    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "frf", "--config", "payload",
-                           "--payload-controller", "leadlag", "--duration", "20", "--runs",
-                           str(tmp_path), "--no-rrd", "--json", str(out)], capture_output=True,
-                          text=True)
+    proc = run_tmd("identify", "frf", "--config", "payload",
+                   "--payload-controller", "leadlag", "--duration", "20", "--runs",
+                   str(tmp_path), "--no-rrd", "--json", str(out))
     assert proc.returncode == 0, proc.stderr
     assert runs.load_run(json.loads(out.read_text())["run"]).controller["type"] == "leadlag"
 
@@ -520,14 +513,14 @@ def test_old_run_files_get_a_clear_error(tmp_path):
 
 def _identify(tmp_path, *extra):
     out = tmp_path / "out.json"
-    proc = subprocess.run([sys.executable, "-m", "tmd", "identify", "frf", "--duration", "4",
-                           "--resolution", "1", "--runs", str(tmp_path), "--no-rrd", "--json",
-                           str(out), *extra], capture_output=True, text=True)
+    proc = run_tmd("identify", "frf", "--duration", "4",
+                   "--resolution", "1", "--runs", str(tmp_path), "--no-rrd", "--json",
+                   str(out), *extra)
     assert proc.returncode == 0, proc.stderr
     return Path(json.loads(out.read_text())["run"])
 
 
-def test_a_recorded_run_is_never_overwritten(tmp_path):
+def test_a_recorded_run_is_never_overwritten(tmp_path, slow_watchdog):
     """The same settings twice, then on the emulated E/BOX: three files, each with its
     backend and time of recording; --overwrite replaces the file of that name."""
     from datetime import datetime
