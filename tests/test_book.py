@@ -46,6 +46,7 @@ def test_every_figure_is_in_the_book(html, pipeline_built):
         assert "{{" not in text and "_static/mathjax/tex-chtml.js" in text
 
 
+@pytest.mark.long  # end to end: a browser, or the guide's commands
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed")
 def test_math_renders_in_a_headless_browser(html, tmp_path):
     cmd = ["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
@@ -91,6 +92,7 @@ run();
 </script></body></html>"""
 
 
+@pytest.mark.long  # end to end: a browser, or the guide's commands
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed")
 def test_every_page_in_a_real_browser(html, tmp_path):
     """Every page of the built book, in headless Chromium: every image loaded, every
@@ -230,6 +232,7 @@ def test_make_pdf_builds_the_book_through_latex(html):
     assert head.startswith(b"%PDF-") and book.PDF.stat().st_size > 1_000_000
 
 
+@pytest.mark.long  # end to end: a browser, or the guide's commands
 def test_the_guides_virtual_rig_transcripts_are_what_the_commands_print(tmp_path):
     """Each `$ tmd ...` of a transcript in the guide, run again on the virtual rig (its run
     files into a temporary folder), prints what the guide shows, paths aside."""

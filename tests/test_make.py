@@ -49,12 +49,14 @@ def _touch(path):
     os.utime(path)
 
 
+@pytest.mark.long  # make on a fresh copy of the tree
 def test_second_make_does_nothing(tree):
     assert _make(tree, "-q", "stages").returncode == 0
     proc = _make(tree, "stages")
     assert "Nothing to be done" in proc.stdout
 
 
+@pytest.mark.long  # make on a fresh copy of the tree
 def test_touching_a_stage_rebuilds_only_its_outputs(tree):
     _touch(tree / "pipeline" / "conversions.py")
     out = _make(tree, "stages").stdout
@@ -63,12 +65,14 @@ def test_touching_a_stage_rebuilds_only_its_outputs(tree):
     assert _make(tree, "-q", "stages").returncode == 0
 
 
+@pytest.mark.long  # make on a fresh copy of the tree
 def test_touching_a_parameter_file_rebuilds_its_readers(tree):
     _touch(tree / "data" / "params" / "pato.toml")
     out = _make(tree, "stages").stdout
     assert "pipeline.run ch2_models" in out and "pipeline.run conversions" in out
 
 
+@pytest.mark.long  # make on a fresh copy of the tree
 def test_touching_a_library_module_rebuilds_its_importers(tree):
     _touch(tree / "tmd" / "modes.py")  # imported by ch2_models only
     out = _make(tree, "stages").stdout
@@ -76,6 +80,7 @@ def test_touching_a_library_module_rebuilds_its_importers(tree):
     assert "pipeline.run conversions" not in out
 
 
+@pytest.mark.long  # make on a fresh copy of the tree
 def test_a_deleted_figure_is_remade(tree):
     (tree / "build" / "figures" / "fig-2-13.svg").unlink()
     assert _make(tree, "-q", "stages").returncode != 0
@@ -83,6 +88,7 @@ def test_a_deleted_figure_is_remade(tree):
     assert (tree / "build" / "figures" / "fig-2-13.svg").exists()
 
 
+@pytest.mark.long  # make on a fresh copy of the tree
 def test_figures_are_byte_identical_on_rerun(tree, pipeline_built):
     """The parallel build from clean (the fixture's) and the working tree's own serial
     build give the same bytes, figure by figure."""

@@ -116,6 +116,7 @@ def _tmd(*args):
     return proc.returncode, proc.stdout, proc.stderr
 
 
+@pytest.mark.long  # minutes of rig time
 def test_tune_virtual_records_the_run_and_never_overwrites(tmp_path):
     out = tmp_path / "t.json"
     args = ("tune", "--rig", "virtual", "--freq", "30", "--criterion", "extracted",
@@ -167,6 +168,7 @@ def test_the_sampled_twin_is_the_ideal_rig(freq):
     assert g.rms_theta1 == pytest.approx(m.rms_theta1, rel=1e-3)
 
 
+@pytest.mark.long  # minutes of rig time
 def test_tuned_on_the_noisy_rig_within_the_spread_of_the_twins_optimum():
     """Encoder counts, ADC noise and the delay on: over seeds the tuned J lies within
     three spreads of the sampled twin's optimum; the gains, on a flat top, nearby."""
