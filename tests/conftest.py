@@ -33,7 +33,7 @@ def pipeline_built():
 #: was stalled longer than that (a paced run lost the box at sample 40). Tests of what
 #: a command does give the box this watchdog; the watchdog itself is tested with a
 #: deliberate stall (test_ethercat.py), and timing is left to `make bench`.
-SHARED_MACHINE_WATCHDOG = 5.0
+SHARED_MACHINE_WATCHDOG = 2.0
 
 
 @pytest.fixture

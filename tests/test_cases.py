@@ -102,6 +102,7 @@ CASES: list[tuple[str, int, str]] = [
     (STUDY_P + " --grid -1", 2, "--grid must be at least 1"),
     (STUDY_P + " --grid 4000", 2, "GiB"),
     (STUDY_P + " --grid 100000", 2, "GiB"),
+    (STUDY_P + " --grid 1000000000000000000000000000", 2, "GiB"),
     (STUDY_P + " --k-rod-range 0.1 0.05", 2, "is empty"),
     (STUDY_P + " --k-rod-range 0 0.1", 2, "positive bounds"),
     (STUDY_P + " --k-rod-range -0.1 0.1", 2, "positive bounds"),
@@ -113,6 +114,10 @@ CASES: list[tuple[str, int, str]] = [
     (STUDY_P + " --d2-range nan nan", 2, "positive bounds"),
     (STUDY_P + " --d2-range 1e-6 inf", 2, "positive bounds"),
     (STUDY_A + " --Kp2-range 1 -1", 2, "is empty"),
+    (STUDY_A + " --Kp2-range 0 2e304", 2, "--Kp2-range: each bound's size must be at most"),
+    (STUDY_A + " --D2-range 1e-5 1e300", 2, "--D2-range: each bound's size must be at most"),
+    (STUDY_P + " --k-rod-range 0.1 1e300", 2, "--k-rod-range: each bound's size"),
+    (STUDY_P + " --d2-range 1e-6 1e300", 2, "--d2-range: each bound's size"),
     (STUDY_A + " --Kp2-range nan 1", 2, "must be finite"),
     (STUDY_A + " --Kp2-range -inf 1", 2, "must be finite"),
     (STUDY_A + " --Kp2-range 0 inf", 2, "must be finite"),
@@ -290,12 +295,13 @@ for _name in PARAM_EDITS:
 CASES.append((STUDY_P + " --params {params:I2-tiny}", 2, "outside the plausible range [1e-10, 1000]"))
 CASES.append((CHECK + " --params {params:rate-huge}", 2, "outside the plausible range [10, 100000]"))
 
-# the tuner's options (its own issue): the two tracebacks of the campaign, kept here
-# so that the table holds every case; they pass once tune checks --d2 and --k-rod.
+# the tuner's options (its own issue, fixed there): the two tracebacks of the campaign
 TUNE_CASES = [
     ("tune --freq 30 --d2 nan --json {out}", 2, "--d2"),
     ("tune --freq 30 --k-rod nan --json {out}", 2, "--k-rod"),
+    ("tune --freq 30 --start -1e1 1e-4 --json {out}", 2, "start"),  # -1e1 read as a number
 ]
+CASES += TUNE_CASES
 
 
 # ------------------------------------------------------------------ the files
@@ -477,14 +483,7 @@ def test_case(command, code, fragment, world, tmp_path):
     check_case(command, code, fragment, world, tmp_path)
 
 
-@pytest.mark.parametrize("command,code,fragment", [
-    pytest.param(*c, marks=pytest.mark.xfail(reason="tune's own options (the tuner's issue)",
-                                             strict=False)) for c in TUNE_CASES])
-def test_tune_case(command, code, fragment, world, tmp_path):
-    check_case(command, code, fragment, world, tmp_path)
-
-
 def test_the_table_holds_every_campaign_case():
     """About 240 cases in the campaign, plus the new options."""
-    assert len(CASES) + len(TUNE_CASES) >= 240
+    assert len(CASES) >= 240
     assert len({c[0] for c in CASES}) == len(CASES), "a case is listed twice"

@@ -91,8 +91,9 @@ def test_any_value_gives_a_result_or_one_clear_error(command, option, count, val
             errors = [line for line in err.splitlines() if "error:" in line]
             if code == 2:
                 assert len(errors) == 1 and errors[0].startswith("tmd: error: "), err
-            elif code == 1:  # a bus check that missed too much says so; nothing else gives 1
-                assert argv[:2] == ["ebox", "check"] and "NOT valid" in out, (argv, out, err)
+            elif code == 1:  # a run recorded but not valid (saturated, missed cycles) says so
+                assert argv[0] in ("identify", "ebox"), (argv, out, err)
+                assert "not valid" in (out + err).lower() or "aborted" in out + err, (out, err)
             else:
                 assert code == 0 and not errors, (argv, code, err)
 

@@ -133,11 +133,18 @@ def _check_rod(k_rod, d2) -> None:
         raise StudyError(f"the damping d2 must be finite and non-negative, got {shown(d2)}")
 
 
-def _check_size(shape) -> None:
-    points = int(np.prod(shape))
+def check_grid(shape) -> None:
+    """Refuse a grid of `shape` whose maps would need more than MAX_GRID_BYTES, before
+    anything of it is made (Python integers: no overflow however large)."""
+    points = 1
+    for k in shape:
+        points *= int(k)
     need = points * _BYTES_PER_POINT
     if need > MAX_GRID_BYTES:
-        raise StudyError(f"a grid of {points} points needs about {need / 2**30:.1f} GiB, more "
+        big = need >= 2**100
+        size = "more than 2**70 GiB" if big else f"{need / 2**30:.1f} GiB"
+        raise StudyError(f"a grid of {'more than 2**60' if big else f'{points:.3g}'} points "
+                         f"needs {'' if big else 'about '}{size}, more "
                          f"than the {MAX_GRID_BYTES / 2**30:.0f} GiB allowed; use fewer points")
 
 
@@ -208,7 +215,7 @@ def evaluate(params: RigParams, freq: float, protocol: Protocol, *, k_rod, d2, k
     t = params.tmd
     I2 = t.I2 if I2 is None else I2
     shape = np.broadcast_shapes(np.shape(k_rod), np.shape(d2), np.shape(k_act), np.shape(d_act))
-    _check_size(shape)
+    check_grid(shape)
     A, B = tmd_matrices(t.I1, I2, t.k1, t.d1, k_rod, d2, k_act, d_act)
     Q, product = _quadratic_forms(shape, t.d1, d2, k_act, d_act)
     stable = is_stable(A)
@@ -363,7 +370,7 @@ def passive_study(params: RigParams, freq: float, protocol: Protocol, k_rod, d2,
     """J and rms theta1 over the grid k_rod x d2 (no actuator)."""
     k_rod, d2 = np.asarray(k_rod, dtype=float), np.asarray(d2, dtype=float)
     _check_rod(k_rod, d2)
-    _check_size((k_rod.size, d2.size))
+    check_grid((k_rod.size, d2.size))
     K, D = np.meshgrid(k_rod, d2, indexing="ij")
     maps = evaluate(params, freq, protocol, k_rod=K, d2=D, I2=I2)
     p = params if I2 is None else params.replace("tmd", I2=I2)
@@ -382,7 +389,7 @@ def active_study(params: RigParams, freq: float, protocol: Protocol, Kp2, D2, *,
     t, g = params.tmd, params.gain
     k_rod = t.k_rod if k_rod is None else k_rod
     d2 = t.d2 if d2 is None else d2
-    _check_size((Kp2.size, D2.size))
+    check_grid((Kp2.size, D2.size))
     KP, DD = np.meshgrid(Kp2, D2, indexing="ij")
     maps = evaluate(params, freq, protocol, k_rod=k_rod, d2=d2, k_act=KP * g, d_act=DD * g, I2=I2,
                     rms_power=True)
@@ -413,7 +420,7 @@ def white_noise_response(params: RigParams, *, k_rod, d2, k_act=0.0, d_act=0.0, 
     t = params.tmd
     I2 = t.I2 if I2 is None else I2
     shape = np.broadcast_shapes(np.shape(k_rod), np.shape(d2), np.shape(k_act), np.shape(d_act))
-    _check_size(shape)
+    check_grid(shape)
     A, B = tmd_matrices(t.I1, I2, t.k1, t.d1, k_rod, d2, k_act, d_act)
     n = 4
     eye = np.eye(n)
