@@ -15,6 +15,9 @@ html:
   use_download_button: false
   home_page_in_navbar: true
 
+latex:
+  latex_engine: xelatex   # Unicode in the tables (1.62×10⁻⁶, θ1) with the FreeFont fonts
+
 launch_buttons:
   notebook_interface: ""
   binderhub_url: ""
@@ -25,6 +28,7 @@ parse:
     - amsmath
     - dollarmath
     - colon_fence
+    - deflist
 
 sphinx:
   extra_extensions:
@@ -33,5 +37,5 @@ sphinx:
     html_show_sourcelink: false
     html_static_path: ["_static"]
     html_css_files: ["tables.css"]
-    numfig: true
+    numfig: false   # figures carry the thesis's numbers ("Fig. 3.9."), not Sphinx's
     suppress_warnings: ["myst.header"]

@@ -37,76 +37,252 @@ TABLES = {
 
 
 def fmt(x) -> str:
-    """Three significant digits; powers of ten outside [1e-3, 1e4)."""
-    if x is None:
-        return ""
-    if isinstance(x, list):
-        return ", ".join(fmt(v) for v in x)
-    if isinstance(x, bool) or not isinstance(x, (int, float)):
-        return str(x)
-    if x == 0 or 1e-3 <= abs(x) < 1e4:
-        return f"{x:.3g}"
-    exp = math.floor(math.log10(abs(x)))
-    return f"{x / 10**exp:.3g}e{exp}"
+    """A stage's number in the prose: three significant digits (a whole number below 1e5
+    whole), by :func:`num`."""
+    if isinstance(x, float) and x.is_integer() and abs(x) < 1e5:
+        return str(int(x))
+    return num(x, 3, trim=True)
 
 
 def plain(text: str) -> str:
-    """Ledger prose as Markdown text: its identifiers' underscores and stars stay literal."""
-    return text.replace("\\", "\\\\").replace("_", "\\_").replace("*", "\\*")
+    """Ledger prose as Markdown text: its identifiers' underscores and stars stay literal,
+    and its pointers to the book ("book, Findings: ...") become links."""
+    keys = re.compile(r"\b(?:%s)\.[A-Za-z][\w.]*\w" % "|".join(_stage_names()))
+    parts = keys.split(text)
+    found = keys.findall(text)
+    text = "".join(p.replace("\\", "\\\\").replace("_", "\\_").replace("*", "\\*")
+                   + (f"`{found[i]}`" if i < len(found) else "") for i, p in enumerate(parts))
+    text = re.sub(r"\(book, Findings(?::[^()]*(?:\([^()]*\)[^()]*)*)?\)",
+                  "(see {doc}`the Findings <findings>`)", text)
+    text = re.sub(r"\(book, report(?::[^()]*)?\)", "(see {doc}`the report <report>`)", text)
+    return text
 
 
-def ledger_table(records: list[dict], label: str) -> str:
-    lines = [
-        "| id | quantity (section, where) | published | reproduced | error | status | scenario |",
-        "|---|---|--:|--:|--:|---|---|",
-    ]
-    notes = []
+def _stage_names() -> list[str]:
+    """The pipeline's stage names (pipeline/stages.mk): a ``<stage>.<key>`` in ledger prose
+    is a source key, set as code."""
+    mk = (ROOT / "pipeline" / "stages.mk").read_text().replace("\\\n", " ")
+    return re.search(r"^STAGES := (.*)$", mk, re.M).group(1).split()
+
+
+_SUPERSCRIPT = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+NBSP = "\u00a0"
+
+
+def sig_digits(x) -> int:
+    """How many significant digits a printed number has (2048 -> 4, 1.62e-06 -> 3)."""
+    if not isinstance(x, (int, float)) or isinstance(x, bool) or x == 0 or not math.isfinite(x):
+        return 3
+    mant = f"{abs(x):.12e}".split("e")[0].rstrip("0").rstrip(".").replace(".", "")
+    return max(1, min(len(mant), 6))
+
+
+def num(x, digits: int = 3, trim: bool = False) -> str:
+    """A number for a reader: `digits` significant digits, plain decimals from 1e-3 to
+    1e5 (2048, 0.0086), otherwise a power of ten (1.62×10⁻⁶); a minus sign, not a hyphen."""
+    if x is None:
+        return ""
+    if isinstance(x, list):
+        return ", ".join(num(v, digits, trim) for v in x)
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return str(x)
+    if not math.isfinite(x):
+        return str(x)
+    if x == 0:
+        return "0"
+    exp = math.floor(math.log10(abs(x)))
+    if -3 <= exp < 5:
+        decimals = max(0, digits - 1 - exp)
+        out = f"{x:.{decimals}f}"
+        if trim and "." in out:
+            out = out.rstrip("0").rstrip(".")
+    else:
+        m = round(x / 10**exp, digits - 1)
+        if abs(m) >= 10:
+            m, exp = m / 10, exp + 1
+        mant = f"{m:.{digits - 1}f}"
+        if trim and "." in mant:
+            mant = mant.rstrip("0").rstrip(".")
+        out = f"{mant}×10{str(exp).translate(_SUPERSCRIPT)}"
+    return out.replace("-", "−", 1) if out.startswith("-") else out
+
+
+def unit_text(unit: str) -> str:
+    """A unit as printed: "kg m^2" -> "kg m²"; dimensionless -> ""."""
+    if unit in ("1", "", None):
+        return ""
+    return re.sub(r"\^(-?\d+)", lambda m: m.group(1).translate(_SUPERSCRIPT),
+                  unit).replace(" ", NBSP)
+
+
+def with_unit(x, unit: str, digits: int) -> str:
+    u = unit_text(unit)
+    text = num(x, digits)
+    return f"{text}{NBSP}{u}" if u and text and not isinstance(x, str) else text
+
+
+def percent(rel) -> str:
+    """A relative error in %, two digits; below 1e-4 % (rounding) it is 0 %."""
+    if rel is None:
+        return ""
+    if abs(100 * rel) < 1e-4:
+        return f"0{NBSP}%"
+    return f"{num(100 * rel, 2)}{NBSP}%"
+
+
+class Reasons:
+    """Each deviation reason once, numbered, with an anchor; rows link to it."""
+
+    def __init__(self, records: list[dict]):
+        self.index: dict[str, int] = {}
+        self.rows: dict[int, list[dict]] = {}
+        for r in records:
+            if r["status"] in ("deviates", "not-reproducible") and r["note"]:
+                n = self.index.setdefault(r["note"], len(self.index) + 1)
+                self.rows.setdefault(n, []).append(r)
+
+    def link(self, r, text=None) -> str:
+        n = self.index.get(r["note"])
+        if n is None:
+            return ""
+        return f"{{ref}}`{text or f'reason {n}'} <reason-{n}>`"
+
+    def page(self) -> str:
+        out = ["# Why rows deviate\n",
+               "Every reason a ledger row gives for deviating from the thesis, or for not "
+               "being reproducible here, said once. Each row of the chapters' tables links "
+               "to its reason.\n"]
+        for note, n in self.index.items():
+            rows = self.rows[n]
+            out.append(f"(reason-{n})=\n## Reason {n}\n\n{plain(note)}\n")
+            out.append("It applies to: " + "; ".join(
+                f"{plain(r['quantity'])} ({r['section']}, {r['where']})" for r in rows) + ".\n")
+        return "\n".join(out)
+
+
+def scenario_name(name: str) -> str:
+    return name.replace("-", " ")
+
+
+def scenario_sentence(r) -> str:
+    """What the scenarios say about a row, as a short sentence."""
+    scen = r.get("scenarios") or ()
+    if not scen:
+        return ""
+    digits = sig_digits(r["published"])
+    fitted = [sc for sc in scen if sc.get("role") == "fitted"]
+    good = [sc for sc in scen if sc.get("role") != "fitted" and sc["explains"]]
+    bad = [sc for sc in scen if sc.get("role") != "fitted" and not sc["explains"]]
+    parts = []
+    if good:
+        best = min(good, key=lambda sc: abs(sc["rel_error"]))
+        parts.append(f"Predicted by the {scenario_name(best['name'])} scenario: "
+                     f"{num(best['value'], digits)} ({percent(best['rel_error'])} off).")
+    if bad:
+        names = ", ".join(scenario_name(sc["name"]) for sc in bad)
+        parts.append(("Not by " if good else "No scenario predicts it: ") + names + ".")
+    if fitted:
+        names = ", ".join(scenario_name(sc["name"]) for sc in fitted)
+        parts.append(f"Fitted to it (no evidence): {names}.")
+    return " ".join(parts)
+
+
+def status_cell(r, reasons: Reasons | None) -> str:
+    link = reasons.link(r, "why") if reasons else ""
+    return f"{r['status']}, {link}" if link else r["status"]
+
+
+def source_cell(r) -> str:
+    keys = [f"`{r['id']}`"] + ([f"`{r['source']}`"] if r.get("source") else [])
+    return " ".join(keys)
+
+
+def ledger_table(records: list[dict], label: str = "", reasons: Reasons | None = None,
+                 pdf: bool | None = None) -> str:
+    """The rows as a table a reader reads: the quantity, the thesis's number with its unit
+    and precision, ours, the error, the status (linked to its reason), what the scenarios
+    say where any was tried, and the keys in a small source column. For the PDF
+    (:data:`PDF_LAYOUT`), five columns with widths that fit the page, the id under the
+    quantity and the scenarios' sentence under the status."""
+    if not records:
+        return ""
+    if PDF_LAYOUT if pdf is None else pdf:
+        return _pdf_table(records, reasons)
+    scen = any(r.get("scenarios") for r in records)
+    head = "| quantity | thesis | here | error | status |" + (" scenarios |" if scen else "") \
+        + " source |"
+    lines = [head, "|---|--:|--:|--:|---|" + ("---|" if scen else "") + "---|"]
     for r in records:
-        rel = "" if r["rel_error"] is None else f"{100 * r['rel_error']:.2g} %"
-        status = r["status"]
-        if r["status"] in ("deviates", "not-reproducible") and (r["note"] or r.get("verdict")):
-            notes.append(plain(" ".join(filter(None, (r["note"], r.get("verdict") and
-                                                      f"Against the scenarios: {r['verdict']}.")))))
-            status += f" [^{label}-{len(notes)}]"
-        quantity = plain(r["quantity"].replace("|", "/"))
-        unit = "" if r["unit"] == "1" else f" {r['unit']}"
-        scen = ""
-        for sc in r.get("scenarios") or ():
-            mark = "explains" if sc["explains"] else "off"
-            scen += f"{sc['name']}: {fmt(sc['value'])} ({100 * sc['rel_error']:.2g} %, {mark}) "
-        lines.append(f"| `{r['id']}` | {quantity} ({r['section']}, {r['where']}) | "
-                     f"{r['published']:.6g}{unit} | {fmt(r['reproduced'])} | {rel} | {status} | "
-                     f"{scen.strip()} |")
-    body = "\n".join(lines) + "\n"
-    if notes:
-        body += "\n" + "\n".join(f"[^{label}-{i}]: {n}" for i, n in enumerate(notes, 1)) + "\n"
-    return body
+        digits = sig_digits(r["published"])
+        where = f"{r['section']}, {r['where']}"
+        cells = [f"{plain(r['quantity'].replace('|', '/'))} ({where})",
+                 with_unit(r["published"], r["unit"], digits),
+                 with_unit(r["reproduced"], r["unit"], max(digits, 2))
+                 if r["reproduced"] is not None else "not computed",
+                 percent(r["rel_error"]), status_cell(r, reasons)]
+        if scen:
+            cells.append(plain(scenario_sentence(r)))
+        cells.append(source_cell(r))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+#: Set by :func:`assemble` for the LaTeX build: tables get the PDF layout.
+PDF_LAYOUT = False
+
+
+def _pdf_table(records: list[dict], reasons: Reasons | None) -> str:
+    lines = ["```{list-table}", ":header-rows: 1", ":widths: 32 19 19 9 21", "",
+             "* - quantity (section, where)", "  - thesis", "  - here", "  - error",
+             "  - status"]
+    for r in records:
+        digits = sig_digits(r["published"])
+        here = (with_unit(r["reproduced"], r["unit"], max(digits, 2))
+                if r["reproduced"] is not None else "not computed")
+        lines += [f"* - {plain(r['quantity'].replace('|', '/'))} ({r['section']}, {r['where']})",
+                  "", f"    `{r['id']}`",
+                  f"  - {with_unit(r['published'], r['unit'], digits)}", f"  - {here}",
+                  f"  - {percent(r['rel_error'])}", f"  - {status_cell(r, reasons)}"]
+        sentence = scenario_sentence(r)
+        if sentence:
+            lines += ["", f"    {plain(sentence)}"]
+    return "\n".join(lines) + "\n```\n"
 
 
 def summary_table(records: list[dict]) -> str:
-    """Counts of each status per chapter of the thesis."""
-    from .ledger import STATUSES
+    """Counts of each status per chapter of the thesis, in both tiers: as printed / within
+    engineering tolerance (statuses no row has in either tier are left out)."""
+    from .ledger import ENGINEERING_FLOOR, STATUSES
 
-    chapters = sorted({r["section"].split(".")[0] for r in records},
-                      key=lambda c: (not c.isdigit(), c.zfill(2)))
-    lines = ["| chapter | " + " | ".join(STATUSES) + " | all |",
-             "|---|" + "--:|" * (len(STATUSES) + 1)]
+    present = [s for s in STATUSES
+               if any(s in (r["status_printed"], r["status_engineering"]) for r in records)]
+    chapters = _chapters(records)
+    lines = [f"Each cell: as printed (within one unit of the last printed digit) / within "
+             f"engineering tolerance (max(that, {100 * ENGINEERING_FLOOR:g}{NBSP}%, one grid "
+             "step of the study that made the number)).\n",
+             "| chapter | " + " | ".join(present) + " | all |",
+             "|---|" + "--:|" * (len(present) + 1)]
     for c in chapters + ["all"]:
-        rows = [r for r in records if c == "all" or r["section"].split(".")[0] == c]
-        counts = [sum(r["status"] == s for r in rows) for s in STATUSES]
+        rows = [r for r in records if c == "all" or _chapter(r) == c]
+        counts = [f"{sum(r['status_printed'] == s for r in rows)} / "
+                  f"{sum(r['status_engineering'] == s for r in rows)}" for s in present]
         name = "**all**" if c == "all" else c
-        lines.append(f"| {name} | " + " | ".join(str(n) for n in counts) + f" | {len(rows)} |")
+        lines.append(f"| {name} | " + " | ".join(counts) + f" | {len(rows)} |")
     return "\n".join(lines) + "\n"
 
 
 def _signed(r) -> str:
     if r["reproduced"] is None or isinstance(r["reproduced"], str):
         return "not computed"
-    return f"{fmt(r['reproduced'])} ({100 * (r['reproduced'] / r['published'] - 1):+.2g} %)"
+    digits = sig_digits(r["published"])
+    return (f"{with_unit(r['reproduced'], r['unit'], digits)} "
+            f"({num(100 * (r['reproduced'] / r['published'] - 1), 2)}{NBSP}%)")
 
 
-def deviations_list(records: list[dict]) -> str:
-    """Every deviating and not-reproducible row with its reason and verdict, by chapter."""
+def deviations_list(records: list[dict], reasons: Reasons | None = None) -> str:
+    """Every deviating and not-reproducible row with a link to its reason and what the
+    scenarios say, by chapter."""
+    reasons = reasons or Reasons(records)
     out = []
     for chapter in _chapters(records):
         rows = [r for r in records if _chapter(r) == chapter
@@ -116,88 +292,181 @@ def deviations_list(records: list[dict]) -> str:
         out.append(f"### {'Chapter ' + chapter if chapter.isdigit() else 'Appendix ' + chapter}"
                    f" ({len(rows)})\n")
         for r in rows:
-            unit = "" if r["unit"] == "1" else f" {r['unit']}"
+            digits = sig_digits(r["published"])
             line = (f"- **`{r['id']}`** {plain(r['quantity'])} ({r['section']}, {r['where']}), "
-                    f"*{r['status']}*: published {r['published']:.6g}{unit}, reproduced "
-                    f"{_signed(r)}. {plain(r['note'])}")
-            if r.get("verdict"):
-                line += f" **Against the scenarios:** {plain(r['verdict'])}."
+                    f"*{r['status']}*: the thesis gives {with_unit(r['published'], r['unit'], digits)}, "
+                    f"here {_signed(r)}; {reasons.link(r, 'the reason')}.")
+            if r["status_engineering"] != r["status"]:
+                line += (f" Within engineering tolerance ({num(100 * r['tolerance_engineering'], 2)}"
+                         f"{NBSP}%): *{r['status_engineering']}*.")
+            sentence = scenario_sentence(r)
+            if sentence:
+                line += f" {plain(sentence)}"
             out.append(line)
         out.append("")
     return "\n".join(out) + "\n"
 
 
 def all_rows_table(records: list[dict]) -> str:
-    """Every ledger row, one line each: where it is, its status and best scenario."""
-    lines = ["| id | where | status | best scenario |", "|---|---|---|---|"]
+    """Every ledger row, one line each, with its numbers: where it is, the thesis's value
+    and ours, its status and the scenario that explains it."""
+    if PDF_LAYOUT:
+        return _pdf_all_rows(records)
+    lines = ["| id | quantity (where) | thesis | here | as printed | within engineering "
+             "tolerance | best scenario |", "|---|---|--:|--:|---|---|---|"]
     for r in records:
-        lines.append(f"| `{r['id']}` | {r['section']}, {r['where']} | {r['status']} | "
-                     f"{r.get('best_scenario') or ''} |")
+        digits = sig_digits(r["published"])
+        here = (with_unit(r["reproduced"], r["unit"], digits) if r["reproduced"] is not None
+                else "")
+        best = scenario_name(r["best_scenario"]) if r.get("best_scenario") else ""
+        lines.append(f"| `{r['id']}` | {plain(r['quantity'].replace('|', '/'))} "
+                     f"({r['section']}, {r['where']}) | "
+                     f"{with_unit(r['published'], r['unit'], digits)} | {here} | {r['status_printed']} | "
+                     f"{r['status_engineering']} | {best} |")
     return "\n".join(lines) + "\n"
 
 
+def _pdf_all_rows(records: list[dict]) -> str:
+    """The every-row table for the PDF: five columns that fit the page, the id under the
+    quantity."""
+    lines = ["```{list-table}", ":header-rows: 1", ":widths: 34 19 19 12 16", "",
+             "* - quantity (where)", "  - thesis", "  - here", "  - status (printed / engineering)",
+             "  - best scenario"]
+    for r in records:
+        digits = sig_digits(r["published"])
+        here = (with_unit(r["reproduced"], r["unit"], digits) if r["reproduced"] is not None
+                else "")
+        lines += [f"* - {plain(r['quantity'].replace('|', '/'))} ({r['section']}, {r['where']})",
+                  "", f"    `{r['id']}`", f"  - {with_unit(r['published'], r['unit'], digits)}",
+                  f"  - {here}", f"  - {r['status_printed']} / {r['status_engineering']}",
+                  f"  - {scenario_name(r['best_scenario']) if r.get('best_scenario') else ''}"]
+    return "\n".join(lines) + "\n```\n"
+
+
+_BOUND = {">=": "at least", "<=": "at most", ">": "above", "<": "below", "=": ""}
+
+
+def check_sentence(k) -> str:
+    value = num(k["value"], 4) if isinstance(k["value"], float) else str(k["value"])
+    op, _, ref = str(k["bound"]).partition(" ")
+    need = _BOUND.get(op)
+    if need is None:
+        need, ref = "", str(k["bound"])
+    needs = f"{need} {ref}".strip()
+    verdict = "holds" if k["ok"] else "fails"
+    if isinstance(k["value"], str):
+        return f"{k['what']}: {value}, as needed; {verdict}" if k["ok"] else \
+            f"{k['what']}: {value}, needs {needs}; {verdict}"
+    return f"{k['what']}: {value}, needs {needs}; {verdict}"
+
+
+def _claim_checks(group: dict, indent: str = "  ") -> list[str]:
+    """A group's checks as sentences with their numbers (the source keys in a small
+    column), then its caveats and what it leaves untested."""
+    out = []
+    if group["checks"]:
+        out.append(f"{indent}| check | source |\n{indent}|---|---|")
+        for k in group["checks"]:
+            keys = " ".join(f"`{key.strip()}`" for key in re.split(r"\s*[/*+-]\s+|\s+[/*]\s*",
+                                                                str(k["of"])) if key.strip())
+            out.append(f"{indent}| {plain(check_sentence(k))}. | {keys} |")
+        out.append("")
+    for cav in group["caveats"]:
+        out.append(f"{indent}- Caveat: {plain(cav)}.")
+    if group["untested"]:
+        out.append(f"{indent}- Not tested: {plain(group['untested'])}.")
+    return out
+
+
 def claims_list(claims: list[dict]) -> str:
-    """The thesis's conclusions with their verdict and the evidence for it."""
+    """The thesis's conclusions: its sentence, our reading, the verdict and the checks for
+    it, each a sentence with its number; then each further line of evidence with its own
+    verdict."""
     out = []
     for c in claims:
-        out.append(f"- **{c['section']} ({c['id']})**: {c['text']} "
-                   f"**Verdict: {c['verdict']}.**")
-        for k in c["checks"]:
-            mark = "holds" if k["ok"] else "fails"
-            value = f"{k['value']:.4g}" if isinstance(k["value"], float) else k["value"]
-            out.append(f"  - {k['what']}: `{k['of']}` = {value}, needs "
-                       f"{k['bound']}: {mark}.")
-        for cav in c["caveats"]:
-            out.append(f"  - Caveat: {cav}.")
-        if c["untested"]:
-            out.append(f"  - Not tested: {c['untested']}.")
+        out.append(f"- **{c['section']} ({c['id']})**: *\u201c{c.get('quote', '')}\u201d* "
+                   f"Tested as: {c['text']} **Verdict: {c['verdict']}.**\n")
+        out += _claim_checks(c)
+        for line in c.get("lines", []):
+            out.append(f"  - *Beside it, {line['name']}*: **{line['verdict']}.**\n")
+            out += _claim_checks(line, "    ")
+        out.append("")
     return "\n".join(out) + "\n"
 
 
+def _signed_list(group) -> str:
+    return ", ".join(f"`{r['id']}` ({100 * (sc['value'] / r['published'] - 1):+.2g} %)"
+                     for r, sc in group)
+
+
 def scenarios_section(records: list[dict]) -> str:
-    """Per scenario: its hypothesis and source, the rows it explains and contradicts, and
-    its figure (and its fit's, where it has a free parameter)."""
+    """Per scenario: its hypothesis and source, what it was fitted to, whether it is an
+    explanation or (too few rows held out) a description, the held-out rows it predicts in
+    each tier and those it contradicts, and its figure (and its fit's)."""
+    from . import scenarios as scenario_files
     from .forensics import load_scenarios
 
     out = []
     for s in load_scenarios():
         rows = [(r, sc) for r in records for sc in r.get("scenarios") or ()
                 if sc["name"] == s["name"]]
-        good = [(r, sc) for r, sc in rows if sc["explains"]]
-        bad = [(r, sc) for r, sc in rows if not sc["explains"]]
+        fitted = [(r, sc) for r, sc in rows if sc["role"] == "fitted"]
+        held = [(r, sc) for r, sc in rows if sc["role"] == "predicted"]
+        printed = [(r, sc) for r, sc in held if sc["within_printed"]]
+        eng = [(r, sc) for r, sc in held if sc["within_engineering"] and not sc["within_printed"]]
+        bad = [(r, sc) for r, sc in held if not sc["within_engineering"]]
+        kind = scenario_files.kind(s)
         out += [f"### {s['name']}\n", f"*Hypothesis:* {s['hypothesis']}\n",
-                f"*Source in the thesis:* {s['source']}\n",
-                f"It is evaluated on {len(rows)} rows: it explains {len(good)} and "
-                f"contradicts {len(bad)}.\n"]
-        for title, group in (("Explains", good), ("Contradicts", bad)):
+                f"*Source in the thesis:* {s['source']}\n"]
+        if fitted:
+            what = (f"`{s['fit']['param']}` fitted by least squares" if "fit" in s
+                    else "choices made")
+            out.append(f"*Fitted to* ({what}; these rows are no evidence): "
+                       f"{_signed_list(fitted)}.\n")
+        verdict = ("tested as an **explanation**" if kind == "explanation" else
+                   f"a **description**, not an explanation: fewer than "
+                   f"{scenario_files.MIN_HELD_OUT} rows are held out")
+        def values(group):  # a value compared with several printed copies counts once
+            return len({s["claims"][r["id"]] for r, _ in group})
+
+        out.append(f"Of its {len(rows)} rows: {len(fitted)} fitted, {len(held)} held "
+                   f"out ({values(held)} distinct values); so it is {verdict}. Held out, it "
+                   f"predicts {len(printed)} as printed and {len(eng)} more within engineering "
+                   f"tolerance ({values(printed + eng)} distinct values), and contradicts "
+                   f"{len(bad)}.\n")
+        for title, group in (("Predicted as printed", printed),
+                             ("Predicted within engineering tolerance", eng),
+                             ("Contradicted (held out)", bad)):
             if group:
-                items = ", ".join(f"`{r['id']}` ({100 * (sc['value'] / r['published'] - 1):+.2g} %)"
-                                  for r, sc in group)
-                out.append(f"{title}: {items}.\n")
+                out.append(f"{title}: {_signed_list(group)}.\n")
         out.append(f"```{{figure}} figures/fig-forensics-{s['name']}.png\n"
                    f":name: fig-forensics-{s['name']}\n:width: 85%\n\n"
                    f"The rows of scenario {s['name']}: each published number against the main "
                    "reproduction (the thesis as printed, under the fitted protocol) and against "
-                   "the scenario (green diamonds within 1 % or the row's tolerance). Stage "
-                   "`pipeline/forensics.py`.\n```\n")
+                   "the scenario: held-out rows green within their engineering tolerance, red "
+                   "outside; fitted rows grey.\n\nMade by `pipeline/forensics.py`.\n```\n")
         if "fit" in s:
             out.append(f"```{{figure}} figures/fig-forensics-fit-{s['name']}.png\n"
                        f":name: fig-forensics-fit-{s['name']}\n:width: 75%\n\n"
                        f"The least-squares fit of `{s['fit']['param']}` over the rows "
                        f"{', '.join(f'`{r}`' for r in s['fit']['rows'])}: each row's "
                        "residual and their sum of squares against the parameter, the fit "
-                       "and its one-sigma interval shaded. Stage `pipeline/forensics.py`.\n```\n")
+                       "and its one-sigma interval shaded (none with one row, solved "
+                       "exactly).\n\nMade by `pipeline/forensics.py`.\n```\n")
     return "\n".join(out) + "\n"
 
 
-def chapter3_verdict(records: list[dict]) -> str:
-    """The chapter-3, A and B rows off the thesis as printed: which a scenario explains,
-    which contradict every scenario tried, which no scenario was tried on."""
-    rows = [r for r in records if _chapter(r) in ("3", "A", "B")
+def chapter_verdict(records: list[dict], chapters: tuple, name: str) -> str:
+    """The rows of `chapters` off the thesis as printed: which a scenario predicts (held
+    out), which only a fitted scenario describes, which contradict every scenario tried,
+    which no scenario computes."""
+    rows = [r for r in records if _chapter(r) in chapters
             and r["status"] in ("deviates", "not-reproducible")]
     explained = [r for r in rows if r.get("best_scenario")]
-    contradicted = [r for r in rows if r.get("scenarios") and not r.get("best_scenario")]
-    untried = [r for r in rows if not r.get("scenarios")]
+    rest = [r for r in rows if not r.get("best_scenario")]
+    held = [r for r in rest if any(sc["role"] == "predicted" for sc in r.get("scenarios") or ())]
+    fitted_only = [r for r in rest if r.get("scenarios") and r not in held]
+    untried = [r for r in rest if not r.get("scenarios")]
 
     def ids(group):
         return ", ".join(f"`{r['id']}`" for r in group) or "none"
@@ -205,15 +474,53 @@ def chapter3_verdict(records: list[dict]) -> str:
     by = {}
     for r in explained:
         by.setdefault(r["best_scenario"], []).append(r)
-    out = [f"Of the {len(rows)} rows of chapter 3 and appendices A and B that the thesis as "
-           f"printed does not give, {len(explained)} are explained by a named scenario, "
-           f"{len(contradicted)} contradict every scenario tried, and {len(untried)} were "
-           "tried under none (each has its own reason "
+    out = [f"Of the {len(rows)} rows of {name} that the thesis as printed does not give, "
+           f"{len(explained)} are predicted by a named scenario that did not see them "
+           f"(within engineering tolerance), {len(fitted_only)} are only described by a "
+           f"scenario fitted to them, {len(held)} contradict every scenario that predicts "
+           f"them, and {len(untried)} no scenario computes (each has its own reason "
            "below).\n"]
-    out += [f"- Explained by *{name}*: {ids(group)}." for name, group in sorted(by.items())]
-    out += [f"- Contradicting every scenario tried: {ids(contradicted)}.",
-            f"- Tried under no scenario: {ids(untried)}."]
+    out += [f"- Predicted by *{n}*: {ids(group)}." for n, group in sorted(by.items())]
+    out += [f"- Only described (fitted): {ids(fitted_only)}.",
+            f"- Contradicting every scenario that predicts them: {ids(held)}.",
+            f"- Computed by no scenario: {ids(untried)}."]
     return "\n".join(out) + "\n"
+
+
+def chapter3_verdict(records: list[dict]) -> str:
+    return chapter_verdict(records, ("3", "A", "B"), "chapter 3 and appendices A and B")
+
+
+def trajectory_table(numbers: dict) -> str:
+    """The printed law's iterates against the thesis's tuned Kp2 and D2 (4.3), per start and
+    frequency: the errors after 10 iterations and at the iteration closest in D2."""
+    lines = ["| frequency | start | start (Kp2, D2) | stop | Kp2 after 10 | D2 after 10 | "
+             "closest in D2: iteration, Kp2, D2 |", "|---|---|---|---|--:|--:|---|"]
+
+    def pct(x):
+        return "" if x is None else f"{100 * x:+.3g} %"
+
+    for tag in ("5hz", "30hz", "70hz"):
+        for start in ("printed-optimum", "main-optimum", "unnormalized-power",
+                      "absorber-default"):
+            key = f"trajectory.{start}.{tag}"
+            if f"{key}.start" not in numbers:
+                continue
+            kp, d2 = numbers[f"{key}.start"]
+            stop = plain(str(numbers[f"{key}.stop"]))
+            if f"{key}.Kp2" not in numbers:
+                lines.append(f"| {tag[:-2]} Hz | {start} | {kp:.5g}, {fmt(d2)} | {stop} | | | |")
+                continue
+            lines.append(f"| {tag[:-2]} Hz | {start} | {kp:.5g}, {fmt(d2)} | {stop} | "
+                         f"{pct(numbers[f'{key}.kp_error_at_10'])} | "
+                         f"{pct(numbers[f'{key}.d2_error_at_10'])} | "
+                         f"{numbers[f'{key}.closest_iteration']}, "
+                         f"{pct(numbers[f'{key}.closest_kp_error'])}, "
+                         f"{pct(numbers[f'{key}.closest_d2_error'])} |")
+    out = "\n".join(lines) + "\n\n"
+    out += "\n".join(f"- {tag[:-2]} Hz: {numbers[f'trajectory.verdict_{tag}']}."
+                      for tag in ("5hz", "30hz", "70hz")) + "\n"
+    return out
 
 
 def _chapter(r) -> str:
@@ -259,28 +566,110 @@ def provenance() -> dict[str, tuple[str, list[str]]]:
     return out
 
 
-def annotate_figures(text: str, records: list[dict], made_by: dict) -> str:
-    """Each thesis figure's caption gains the stage and the runs it came from; its ledger
-    rows follow it."""
+_THESIS_LABEL = re.compile(r"\s*\(?[Tt]hesis\s+Figs?\.?\s*[0-9A-C]+\.\d+[a-z]?\)?\.?")
+
+
+def provenance_line(stage: str, runs: list[str]) -> str:
+    """One short line under a figure: the stage that drew it and the recorded runs it shows."""
+    if runs:
+        return (f"Made by `pipeline/{stage}.py` from the run{'s' if len(runs) > 1 else ''} "
+                + ", ".join(f"`data/runs/{r}`" for r in runs) + ".")
+    return f"Made by `pipeline/{stage}.py` from the models (no recording)."
+
+
+def annotate_figures(text: str, records: list[dict], made_by: dict,
+                     reasons: Reasons | None = None, shown: set | None = None) -> str:
+    """Each thesis figure's caption starts with the thesis's number, once ("Fig. 3.9."),
+    and ends in a short provenance line; its ledger rows follow it (their ids are added to
+    `shown`)."""
     def add(m):
         stem, number = m.group(1), f"{m.group(2)}-{m.group(3)}"
         block = m.group(0)
+        head, _, body = block.partition("\n\n")
+        caption = _THESIS_LABEL.sub("", body[:-len("```\n")].rstrip("\n"), count=1)
+        caption = re.sub(r"\s+\.", ".", caption).strip()
+        label = f"**Fig. {number.replace('-', '.')}.** "
         stage, runs = made_by.get(stem, (None, []))
-        if stage:
-            src = f"Made by `pipeline/{stage}.py`"
-            src += (" from the recorded run" + ("s " if len(runs) > 1 else " ")
-                    + ", ".join(f"`data/runs/{r}`" for r in runs) if runs
-                    else " (no recorded run)")
-            # a last paragraph inside the figure: its legend, under the caption
-            block = (block[:-len("```\n")].rstrip("\n")
-                     + f"\n\n*Thesis Fig. {number.replace('-', '.')}. {src}.*\n```\n")
-        parts = [block]
+        legend = f"\n\n{provenance_line(stage, runs)}" if stage else ""
+        parts = [f"{head}\n\n{label}{caption}{legend}\n```\n"]
         rows = [r for r in records if number in figure_numbers(r["where"])]
         if rows:
-            parts.append("\n" + ledger_table(rows, f"rows-{number}"))
+            parts.append("\n" + ledger_table(rows, f"rows-{number}", reasons))
+            if shown is not None:
+                shown.update(r["id"] for r in rows)
         return "".join(parts)
 
     return _FIGURE_BLOCK.sub(add, text)
+
+
+# ---- pages a person reads: one page per section, at most WORD_BUDGET words -------------
+
+#: The most words a page of the book may have.
+WORD_BUDGET = 4000
+#: A page whose source has more words than this is split at its sections ("## ").
+SPLIT_ABOVE = 2500
+#: Pages that stay whole whatever their length.
+NO_SPLIT = {"intro", "reasons"}
+
+
+def words(markdown: str, folder: Path | None = None) -> int:
+    """About how many words a reader sees in `markdown` (its {include}d tables counted,
+    directives' options and labels not)."""
+    def include(m):
+        path = (folder / m.group(1)) if folder else None
+        return path.read_text() if path and path.exists() else ""
+
+    text = re.sub(r"```\{include\} (\S+)\n```", include, markdown)
+    text = re.sub(r"^:\w+:.*$|^\(\S+\)=$|^```.*$", "", text, flags=re.M)
+    return len(re.findall(r"[A-Za-z0-9][\w.,'%-]*", text))
+
+
+def split_page(text: str) -> list[tuple[str, str]]:
+    """A page cut at its "## " headings: [(slug, markdown)], the first part keeping the
+    page's own title; each later part's heading becomes its page's title."""
+    chunks, labels = [[]], []
+    for line in text.splitlines(keepends=True):
+        if re.fullmatch(r"\(\S+\)=\n?", line):
+            labels.append(line)  # a label goes with what follows it
+            continue
+        if line.startswith("## "):
+            chunks.append([])
+        chunks[-1] += labels + [line]
+        labels = []
+    chunks[-1] += labels
+    out = [("", "".join(chunks[0]))]
+    for chunk in chunks[1:]:
+        i = next(k for k, ln in enumerate(chunk) if ln.startswith("## "))
+        title = chunk[i][3:].strip()
+        out.append((title, "".join(chunk[:i]) + f"# {title}\n" + "".join(chunk[i + 1:])))
+    return out
+
+
+def split_pages(folder: Path, toc: dict) -> dict:
+    """Split every long page of the toc into one page per section (``<page>-<n>.md``, its
+    sections in the sidebar under the page); returns the new toc."""
+    def walk(entries):
+        out = []
+        for e in entries:
+            e = dict(e)
+            name = e.get("file")
+            path = folder / f"{name}.md" if name else None
+            if path and path.exists() and name not in NO_SPLIT \
+                    and words(path.read_text(), folder) > SPLIT_ABOVE:
+                parts = split_page(path.read_text())
+                if len(parts) > 1:
+                    path.write_text(parts[0][1])
+                    subs = []
+                    for i, (_, body) in enumerate(parts[1:], 1):
+                        (folder / f"{name}-{i}.md").write_text(body)
+                        subs.append({"file": f"{name}-{i}"})
+                    e["sections"] = subs + list(e.get("sections", []))
+            out.append(e)
+        return out
+
+    toc = dict(toc)
+    toc["chapters"] = walk(toc.get("chapters", []))
+    return toc
 
 
 def substitutions() -> dict:
@@ -292,28 +681,54 @@ def substitutions() -> dict:
     return {"n": numbers}
 
 
-def assemble() -> None:
+def assemble(pdf: bool = False) -> None:
+    global PDF_LAYOUT
+    PDF_LAYOUT = pdf
     if ASSEMBLED.exists():
         shutil.rmtree(ASSEMBLED)
     shutil.copytree(SOURCE, ASSEMBLED)
     shutil.copytree(FIGURES, ASSEMBLED / "figures")
-    records = json.loads((BUILD / "numbers.json").read_text())["entries"]
-    for name, keep in TABLES.items():
-        atomic_write(ASSEMBLED / "tables" / f"{name}.md", ledger_table([r for r in records if keep(r)], name))
-    atomic_write(ASSEMBLED / "tables" / "ledger-summary.md", summary_table(records))
-    claims = json.loads((BUILD / "numbers.json").read_text()).get("claims", [])
-    for name, body in (("report-claims", claims_list(claims)),
-                       ("report-deviations", deviations_list(records)),
-                       ("report-scenarios", scenarios_section(records)),
-                       ("report-chapter3", chapter3_verdict(records)),
-                       ("report-all", all_rows_table(records))):
-        atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
+    data = json.loads((BUILD / "numbers.json").read_text())
+    records = data["entries"]
+    reasons = Reasons(records)
     made_by = provenance()
+    shown: dict[str, set] = {}
     for page in sorted(ASSEMBLED.glob("*.md")):
         text = page.read_text()
-        new_text = annotate_figures(text, records, made_by)
+        shown[page.stem] = set()
+        new_text = annotate_figures(text, records, made_by, reasons, shown[page.stem])
         if new_text != text:
             page.write_text(new_text)
+    # a chapter's closing table: its rows not already shown under a figure of the book
+    seen = set().union(*shown.values())
+    for name, keep in TABLES.items():
+        rows = [r for r in records if keep(r) and r["id"] not in seen]
+        body = ledger_table(rows, name, reasons) or "Every row of it is shown under its figure above.\n"
+        atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
+    atomic_write(ASSEMBLED / "tables" / "ledger-summary.md", summary_table(records))
+    claims = data.get("claims", [])
+    for name, body in (("report-claims", claims_list(claims)),
+                       ("report-deviations", deviations_list(records, reasons)),
+                       ("report-scenarios", scenarios_section(records)),
+                       ("report-chapter3", chapter3_verdict(records)),
+                       ("report-chapter45", chapter_verdict(records, ("4", "5"),
+                                                            "chapters 4 and 5")),
+                       ("report-trajectory", trajectory_table(
+                           stage_record("forensics")["numbers"])),
+                       ("report-all", all_rows_table(records))):
+        atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
+    atomic_write(ASSEMBLED / "reasons.md", reasons.page())
+    if pdf:  # LaTeX's running header says "Chapter 3."; the title need not say it again
+        for page in ASSEMBLED.glob("chapter-*.md"):
+            text = page.read_text()
+            new_text = re.sub(r"\A# Chapter \d+: (\w)", lambda m: "# " + m.group(1).upper(),
+                              text, count=1)
+            if new_text != text:
+                page.write_text(new_text)
+    toc_path = ASSEMBLED / "_toc.yml"
+    toc = yaml.safe_load(toc_path.read_text())
+    toc = split_pages(ASSEMBLED, toc)
+    toc_path.write_text(yaml.safe_dump(toc, sort_keys=False))
     config_path = ASSEMBLED / "_config.yml"
     config = yaml.safe_load(config_path.read_text())
     parse = config.setdefault("parse", {})
@@ -367,7 +782,7 @@ def main(argv=None) -> int:
                                                  or shutil.which("pdflatex"))):
         print(f"book: {TEX_HINT}; nothing was built", file=sys.stderr)
         return 1
-    assemble()
+    assemble(pdf=pdf)
     try:
         build_pdf() if pdf else build()
     except subprocess.CalledProcessError as exc:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import re
 import sys
@@ -13,6 +14,7 @@ from ._io import atomic_write, plain
 from .limits import LimitError, check_number, check_record, check_seed
 from .modes import SETUPS, modes, setup_system
 from .params import DEFAULT_DIR, ParamsError, load_params, plausible_range
+from .ebox import EtherCATBackend, EtherCATError
 from .ebox.stop import exit_status, stop_on_signals
 from .study import CRITERIA
 
@@ -292,7 +294,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                 window=args.window, settle_max=args.settle_max, max_seconds=args.max_seconds,
                 realtime=args.realtime, d2=d2,
                 observer=None if log is None else log.experiment)
-            with stop_on_signals(), experiment:  # a signal: the run ramps down, kept aborted
+            with stop_on_signals(), _closed_after(backend), experiment:  # a signal: ramped, kept
                 off = experiment.controller_off()
                 res = tuning.tune(experiment, safety, method=args.method, start=start,
                                   iterations=args.iterations, progress=progress,
@@ -427,6 +429,14 @@ def _ebox_backend(args, params, rig=None):
     else:
         master = ethercat.open_master(args.ifname)
     backend = ethercat.EtherCATBackend(master, params, recover=getattr(args, "recover", False))
+    if getattr(args, "rt", False):
+        from .ebox.loop import RealTime
+
+        if not 1 <= args.rt_priority <= 99:
+            raise OSError(f"--rt-priority is a SCHED_FIFO priority, 1 to 99 (40 is SOEM's); got "
+                          f"{args.rt_priority}")
+
+        backend.rt = RealTime(priority=args.rt_priority, cpu=args.rt_cpu)
     backend.connect()  # closes the master itself when it fails
     atexit.register(backend._close, quiet=True)
     return backend
@@ -476,6 +486,8 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
               f"lost frames {t.get('bus_lost_frames', 0)}, "
               f"working-counter errors {t.get('bus_wkc_errors', 0)}, counter gaps "
               f"{t.get('bus_counter_gaps', 0)}")
+    if "rt" in t:
+        print(f"  real-time: {t['rt']}")
     print("  " + ("valid" if run.valid and not run.aborted else f"NOT valid: {run.reason}"))
     if args.json:
         write_json(args.json, out)
@@ -518,6 +530,21 @@ def _cmd_ebox_simulate(args: argparse.Namespace) -> int:
           f"process data, {st['lost']} not answered (faults), {st['trips']} watchdog trips",
           flush=True)
     return 0
+
+
+@contextlib.contextmanager
+def _closed_after(backend):
+    """An E/BOX backend is closed (the box stepped down to INIT, the keep-alive ended)
+    when the experiment is done, not only when the process exits; a box that does not
+    step down is a warning, the run is kept."""
+    try:
+        yield backend
+    finally:
+        if isinstance(backend, EtherCATBackend):
+            try:
+                backend.close()
+            except EtherCATError as exc:
+                print(f"tmd: warning: {exc}", file=sys.stderr)
 
 
 def _open_rig(args, params, rig_kw: dict):
@@ -604,9 +631,10 @@ def _record(args, rig_kw: dict, experiment_fn, name, check=None, **kwargs):
         check(params)
     with stop_on_signals():  # Ctrl-C and SIGTERM: the run ramps to 0 V and is kept, aborted
         backend, label, where, nonideal = _open_rig(args, params, rig_kw)
-        run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
-                                                    max_saturation=args.max_saturation,
-                                                    **kwargs)
+        with _closed_after(backend):
+            run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
+                                                        max_saturation=args.max_saturation,
+                                                        **kwargs)
     experiment["rig"] = rig_kw
     path = _save(args, params, name, where, run, experiment=experiment, controller=controller,
                  label=label, nonideal=nonideal)
@@ -785,6 +813,16 @@ def _cmd_view(args: argparse.Namespace) -> int:
     return subprocess.call(cmd)
 
 
+def _rt_options(p: argparse.ArgumentParser, which: str = "") -> None:
+    p.add_argument("--rt", action="store_true",
+                   help=f"{which}run the cycle thread under SCHED_FIFO (root or CAP_SYS_NICE), "
+                   "as SOEM's ebox example does")
+    p.add_argument("--rt-priority", type=int, default=40, metavar="P",
+                   help="SCHED_FIFO priority with --rt (40; keep below 50)")
+    p.add_argument("--rt-cpu", type=int, metavar="N",
+                   help="with --rt, pin the cycle thread to CPU N (one kept free: isolcpus=)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="tmd",
@@ -858,6 +896,7 @@ def build_parser() -> argparse.ArgumentParser:
     rig_options.add_argument("--recover", action="store_true",
                              help="--rig ebox: when the box leaves OP, acknowledge and bring it back "
                              "(default: stop the run with 0 V on the outputs)")
+    _rt_options(rig_options, "--rig ebox: ")
     rig_options.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
                              help=f"parameter directory (default: {DEFAULT_DIR})")
     rig_options.add_argument("--seed", type=int, default=0,
@@ -1001,7 +1040,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "ebox", help="the real E/BOX over EtherCAT",
-        description="The real E/BOX over EtherCAT (pip install '.[ebox]' for pysoem). Wiring: "
+        description="The real E/BOX over EtherCAT (through pysoem), and a software E/BOX to "
+        "dry-run against (tmd ebox simulate). Wiring: "
         "the E/BOX on its own network interface; encoders 1 and 2 on the payload and the TMD "
         "mass; ADC 1 the TMD motor's shunt voltage, ADC 2 the force sensor; DAC 1 the payload "
         "amplifier, DAC 2 the TMD amplifier. Raw Ethernet needs root or CAP_NET_RAW "
@@ -1019,6 +1059,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--emulate", action="store_true", help="check against the emulated E/BOX")
     q.add_argument("--recover", action="store_true",
                    help="when the box leaves OP, acknowledge and bring it back")
+    _rt_options(q)
     q.add_argument("--seconds", type=float, default=1.0, help="how long to read (1 s)")
     q.add_argument("--max-miss-rate", type=float, default=1e-3,
                    help="share of missed cycles beyond which the loop is not valid (0.001)")
