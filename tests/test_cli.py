@@ -9,16 +9,21 @@ import sys
 import numpy as np
 import pytest
 
+from conftest import run_tmd
 from tmd.cli import main
 
 
 def run(*args):
-    proc = subprocess.run([sys.executable, "-m", "tmd", *args], capture_output=True, text=True)
+    """`tmd args` in this process: (exit status, stdout, stderr)."""
+    proc = run_tmd(*args)
     return proc.returncode, proc.stdout, proc.stderr
 
 
 def test_modes_json_keys_and_values():
-    code, out, _ = run("modes", "--setup", "tmd", "--json")
+    """Through `python -m tmd`, as a user runs it (the other tests call main())."""
+    proc = subprocess.run([sys.executable, "-m", "tmd", "modes", "--setup", "tmd", "--json"],
+                          capture_output=True, text=True)
+    code, out = proc.returncode, proc.stdout
     assert code == 0
     m = json.loads(out)
     assert set(m) == {"poles_hz", "zeros_hz", "damping", "resonance_hz", "antiresonance_hz"}
