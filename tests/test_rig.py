@@ -481,7 +481,10 @@ def test_runs_are_stored_compactly(tmp_path):
                          backend="virtual:tmd", seed=1, params=PARAMS, rrd=True)
     assert _mb(path) < 8.0, _mb(path)  # 19.7 MB as float64
     rrd = path.with_suffix(".rrd")
-    assert _mb(rrd) < 6.0, _mb(rrd)  # 42 MB with every sample of every channel
+    # 42 MB with every sample of every channel; about 6 MB of time series, and since the
+    # viewer shows an identification run's FRFs (magnitude, phase and coherence per
+    # frequency bin, on their own timeline) 6.86 MB in all
+    assert _mb(rrd) < 7.5, _mb(rrd)
     with h5py.File(path) as f:
         for name in ("theta1", "theta2", "u_shunt", "force", "dac1", "dac2"):
             assert f[name].dtype.kind == "i", name
