@@ -246,18 +246,19 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     finally:
         bar.close()
     # the model's grid optimum of the same criterion over the safe sets, for comparison
-    mkey = study.criterion_key(args.criterion)
+    isolation = args.criterion == "isolation"
+    mkey = "rms_theta1" if isolation else study.criterion_key(args.criterion)
     kp_ax, D_ax = study.default_active_axes(params, args.freq, 61)
     grid = study.active_study(params, args.freq, proto, kp_ax, D_ax, k_rod=k_rod, d2=d2,
-                              criterion=mkey)
+                              criterion="J_ctrl_mean" if isolation else mkey)
     KP, DD = np.meshgrid(kp_ax, D_ax, indexing="ij")
     grid.maps["stable"] = grid.maps["stable"] & safety.safe(KP, DD)
-    opt, low = grid.optimum(), grid.min_rms()
-    cols = ("Kp2", "D2", "k_eff", "d_eff", mkey, "rms_theta1")
+    opt, low = (grid.min_rms() if isolation else grid.optimum()), grid.min_rms()
+    cols = ("Kp2", "D2", "k_eff", "d_eff", *dict.fromkeys((mkey, "rms_theta1")))
     out = {
         "freq_hz": args.freq, "params": str(params.directory), "rig": args.rig,
         "method": args.method, "criterion": key,
-        "criterion_description": study.CRITERIA[args.criterion][1],
+        "criterion_description": tuning.CRITERIA[args.criterion][1],
         "protocol": proto.as_dict(), "disturbance_V": disturbance,
         "safety": safety.describe(),
         **res.as_dict(), **extra,
@@ -663,9 +664,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--method", choices=["thesis", "newton", "esc"], default="newton",
                    help="the update law (default newton); esc, classic extremum seeking, runs "
                    "on a rig for --max-seconds")
-    p.add_argument("--criterion", choices=list(CRITERIA), default="mean",
+    from .tuning import CRITERIA as TUNE_CRITERIA
+
+    p.add_argument("--criterion", choices=list(TUNE_CRITERIA), default="mean",
                    help="what is maximized (default mean, the thesis's 4.1): "
-                   + "; ".join(f"{k}: {v[1]}" for k, v in CRITERIA.items()))
+                   + "; ".join(f"{k}: {v[1]}" for k, v in TUNE_CRITERIA.items()))
     p.add_argument("--protocol", default="rest-5s", metavar="NAME",
                    help="--rig model: how a run becomes numbers, as in tmd study (default rest-5s)")
     p.add_argument("--iterations", type=int, default=15, metavar="N",

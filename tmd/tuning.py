@@ -63,6 +63,8 @@ __all__ = [
     "Uncertainty",
     "CONSTRAINTS",
     "EXIT_CODES",
+    "ISOLATION_KEY",
+    "CRITERIA",
 ]
 
 
@@ -517,7 +519,7 @@ class _ModelBase:
     def __init__(self, params, criterion, k_rod, d2, I2):
         t = params.tmd
         self.params, self.criterion = params, criterion
-        self.key = study.criterion_key(criterion)
+        self.key = ISOLATION_KEY if criterion == "isolation" else study.criterion_key(criterion)
         self.k_rod = t.k_rod if k_rod is None else float(k_rod)
         self.d2 = t.d2 if d2 is None else float(d2)
         self.I2 = t.I2 if I2 is None else float(I2)
@@ -565,6 +567,10 @@ class ModelExperiment(_ModelBase):
         r = study.evaluate(self.params, self.freq, self.protocol, k_rod=self.k_rod, d2=self.d2,
                            k_act=k_act, d_act=d_act, I2=self.I2,
                            rms_power=self.key == "J_ctrl_rms")
+        if self.key == ISOLATION_KEY:  # the disturbance torque over a free payload's response
+            w = 2 * math.pi * self.freq
+            r[ISOLATION_KEY] = self.protocol.amplitude / (
+                self.params.tmd.I1 * w * w * math.sqrt(2) * np.asarray(r["rms_theta1"]))
         out = []
         for i, p in enumerate(points):
             seconds = self._seconds
@@ -585,6 +591,18 @@ class ModelExperiment(_ModelBase):
                 "k_rod": self.k_rod, "d2": self.d2, "I2": self.I2}
 
 
+#: The criteria the tuner maximizes, by command-line name: (key, description).
+CRITERIA = {**study.CRITERIA, "isolation": (
+    "J_isolation", "isolation: the disturbance torque over the payload's motion at the "
+    "disturbance, |T| / (I1 w^2 |theta1|) (the encoder's lock-in on a rig): the least payload "
+    "motion, not the most dissipation")}
+
+#: The criterion that tunes for isolation directly (``--criterion isolation``): the
+#: amplitude of the disturbance torque over that of a free payload's response,
+#: ``|T| / (I1 omega^2 |theta1|)`` at the disturbance (larger: the payload moves less).
+ISOLATION_KEY = "J_isolation"
+
+
 class WhiteNoiseExperiment(_ModelBase):
     """Experiments under white-noise torque on the payload (beyond the thesis's single
     tones): the stationary response (:func:`tmd.study.white_noise_response`), each
@@ -597,8 +615,10 @@ class WhiteNoiseExperiment(_ModelBase):
     def __init__(self, params: RigParams, criterion: str = "extracted", *, k_rod=None, d2=None,
                  I2=None, seconds: float = 20.0):
         super().__init__(params, criterion, k_rod, d2, I2)
-        if self.key == "J_ctrl_rms":
-            raise TuningError("--criterion rms: white noise gives no rms of the power here")
+        if self.key in ("J_ctrl_rms", ISOLATION_KEY):
+            raise TuningError(f"--criterion {criterion}: white noise gives no single "
+                              f"{'rms of the power' if self.key == 'J_ctrl_rms' else 'tone'} "
+                              f"here")
         self.seconds = seconds
         self.protocol = None
 
@@ -1077,8 +1097,10 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
     -------
     TuneResult
         The stop reason is one of "converged", "boundary" (the maximum lies
-        outside the safe set; the result's `active_constraint` names the edge it
-        stopped on), "iterations", "no-progress",
+        outside the safe set, or, for "d2-floor", below the D2 floor of
+        :func:`d2_floor`, which the Newton law keeps to; the result's
+        `active_constraint` names the edge it stopped on), "iterations",
+        "no-progress",
         "nan" (a measurement failed), "refused" (the law asked for a set the
         safety check refused), "limit" (a run hit the amplifiers' limit),
         "aborted" (the rig stopped) or "interrupted" (Ctrl-C; on a rig the loop then
@@ -1107,7 +1129,9 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
     else:
         law = newton_law(start, newton, history, freq=safety.freq, I2=safety.I2,
                          k_rod=safety.k_rod, gain=params.gain, iterations=iterations,
-                         safe=lambda p: bool(safety.safe(p.Kp2, p.D2)), margins=safety.margins)
+                         safe=lambda p: p.D2 >= floor and bool(safety.safe(p.Kp2, p.D2)),
+                         margins=lambda p: {**safety.margins(p), "d2-floor": (
+                             math.log10(p.D2 / floor) if p.D2 > 0 else -math.inf)})
     measured: list[Measurement] = []
     refused_at = None
     reported = 0
@@ -1160,7 +1184,7 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
     if stop == "boundary":
         active = next((r["active_constraint"] for r in reversed(history)
                        if "active_constraint" in r), "")
-    elif stop == "refused" and refused_at is not None:
+    elif stop == "refused" and refused_at is not None:  # (a bound of the law's own is none)
         active = safety.violated(refused_at)
     return TuneResult(method, start, point, final.J, final.rms_theta1, stop, history, measured,
                       float(models.effective_stiffness(safety.k_rod, point.Kp2, g)),

@@ -26,7 +26,9 @@ disturbance torque ``T = ampl Ke U1`` from the commanded disturbance):
 ``extracted``       ``-tau_shunt omega2``, the power the grounded motor takes out;
 ``d2``              ``d2 (omega1 - omega2)^2`` alone;
 
-each over the window's mean input power ``T omega1``.
+each over the window's mean input power ``T omega1``; and
+``isolation``       ``|T| / (I1 omega^2 |Theta1|)``, the payload's motion from the
+                    encoder against a free payload's (larger: it moves less).
 """
 
 from __future__ import annotations
@@ -48,7 +50,7 @@ __all__ = ["RigExperiment", "SampledModelExperiment", "RIG_CRITERIA", "phasor_cr
 
 #: Criterion names (as ``tmd tune --criterion``) -> the key of the rig's measurement.
 RIG_CRITERIA = {"d2": "J", "mean": "J_ctrl_mean", "rms": "J_ctrl_rms", "partial": "J_partial",
-                "total": "J_total", "extracted": "J_extracted"}
+                "total": "J_total", "extracted": "J_extracted", "isolation": "J_isolation"}
 
 _STOP = object()
 
@@ -107,6 +109,8 @@ def phasor_criteria(params: RigParams, w: float, Th1, Th2, U2, Ush, Exc, *, dela
         "J_partial": mean(tau_shunt, E) / p_in,
         "J_total": (mean(tau_shunt, E) + d2_power) / p_in,
         "J_extracted": -mean(tau_shunt, W2) / p_in,
+        # the payload's motion from the encoder: the torque over a free payload's response
+        "J_isolation": abs(T) / (params.tmd.I1 * w * w * abs(Th1)) if abs(Th1) > 0 else math.inf,
         "p_in": p_in,
     }
 
