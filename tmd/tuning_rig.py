@@ -46,7 +46,7 @@ from .params import RigParams
 from .tuning import Measurement, Point, TuningError, check_frequency, settle_time
 
 __all__ = ["RigExperiment", "SampledModelExperiment", "RIG_CRITERIA", "phasor_criteria",
-           "harmonic_disturbance", "disturbance_phase"]
+           "harmonic_disturbance", "disturbance_phase", "stationarity"]
 
 #: Criterion names (as ``tmd tune --criterion``) -> the key of the rig's measurement.
 RIG_CRITERIA = {"d2": "J", "mean": "J_ctrl_mean", "rms": "J_ctrl_rms", "partial": "J_partial",
@@ -71,6 +71,39 @@ def harmonic_disturbance(n: int, sample_rate: float, amplitude: float, freq) -> 
 def _phasor(x, phase):
     """Complex amplitude X of x ~ Re(X exp(j phase)) over the window (a lock-in)."""
     return 2.0 * np.mean(x * np.exp(-1j * phase))
+
+
+def stationarity(x, phase) -> tuple[float, float]:
+    """Is the harmonic in x the same over the window's two halves? A lock-in on each half
+    (each a whole number of the disturbance's periods, so neither leaks), against their
+    noise.
+
+    Returns
+    -------
+    change, noise : float
+        ``|X_a - X_b| / |X|``, the relative change of the complex amplitude between
+        the halves, and its standard deviation from the sensors' noise alone (from
+        the first differences of the fit's residual over the whole window); a settled
+        window has ``change`` within a few ``noise``. NaN when the window holds fewer than two whole periods.
+    """
+    x, phase = np.asarray(x, dtype=float), np.unwrap(np.asarray(phase, dtype=float))
+    rel = phase - phase[0]
+    m = int(rel[-1] // (4 * np.pi))  # whole periods in each half
+    if m < 1:
+        return math.nan, math.nan
+    a = rel < 2 * np.pi * m
+    b = (rel >= 2 * np.pi * m) & (rel < 4 * np.pi * m)
+    Xa, Xb = _phasor(x[a], phase[a]), _phasor(x[b], phase[b])
+    X = _phasor(x[a | b], phase[a | b])
+    resid = x[a | b] - np.real(X * np.exp(1j * phase[a | b]))
+    # each half's phasor: 2 mean(x e^-j phi) over n samples; its noise 2 sigma / sqrt(n)
+    # (complex, sqrt(2) sigma / sqrt(n) per part); the difference of the two halves. The
+    # sensor noise sigma from the residual's first differences: a transient, smooth at the
+    # sample rate, drops out of them, where it would inflate the residual's own spread
+    sigma = float(np.std(np.diff(resid))) / math.sqrt(2)
+    noise = 2 * sigma * math.sqrt(1 / a.sum() + 1 / b.sum())
+    size = abs(X)
+    return (float(abs(Xa - Xb) / size), noise / size) if size > 0 else (math.nan, math.nan)
 
 
 def phasor_criteria(params: RigParams, w: float, Th1, Th2, U2, Ush, Exc, *, delay: int,
@@ -171,7 +204,8 @@ class SampledModelExperiment:
             u2 = pt.Kp2 * e + pt.D2 * fs * (e - e_prev)  # the PD's backward difference
             ush = shunt_gain * u2 * z ** (-(1 + self.delay))  # the current held before
             crit = phasor_criteria(p, w, th1, th2, u2, ush, exc, delay=self.delay, d2=self.d2)
-            settle = min(max(settle_time(p, pt.Kp2, pt.D2, d2=self.d2, delay=self.delay), 0.2), self.settle_max)
+            settle = min(max(settle_time(p, pt.Kp2, pt.D2, d2=self.d2, delay=self.delay), 0.2),
+                         self.settle_max)
             out.append(Measurement(pt, float(crit[self.key]), float(abs(th1) / math.sqrt(2)),
                                    settle + self.window, crit))
         return out
@@ -186,6 +220,7 @@ class _Request:
     point: Point
     settle: int  # samples
     window: int  # samples
+    extends: bool = False  # the same gains measured again: the window before was not settled
 
 
 class _TuningLoop:
@@ -223,7 +258,7 @@ class _TuningLoop:
                 self.phase, self.count = "settle", req.settle
                 self.schedule.append({"sample": self.k + 1, "Kp2": req.point.Kp2,
                                       "D2": req.point.D2, "settle": req.settle,
-                                      "window": req.window})
+                                      "window": req.window, "extends": req.extends})
         elif self.phase == "settle":
             self.count -= 1
             if self.count <= 0:
@@ -283,13 +318,18 @@ class RigExperiment:
     observer : callable, optional
         ``observer(measurement, window, first_sample, sample_rate)`` after each
         experiment, in the tuner's thread (for example :meth:`tmd.rerun_log.TuningLog.experiment`).
+    max_extensions : int
+        A window whose two halves disagree beyond their noise (:func:`stationarity`
+        of theta1: more than 4 noise deviations and 0.5 %) is measured again with the
+        same gains, at most this many times (each a window more of rig time); a
+        point still moving then is kept, flagged (``criteria["stationary"] = 0``).
     """
 
     def __init__(self, params: RigParams, backend, freq, criterion: str = "mean", *,
                  disturbance_V: float, window: float = 1.0, settle_max: float = 3.0,
                  max_seconds: float = 600.0, realtime: bool = False,
                  max_limit_fraction: float = 0.01, d2=None, nominal_freq=None, delay=None,
-                 observer=None):
+                 observer=None, max_extensions: int = 2):
         fs = float(params.ebox.sample_rate)
         self.nominal_freq = float(nominal_freq if nominal_freq is not None else
                                   (freq if not callable(freq) else math.nan))
@@ -317,6 +357,8 @@ class RigExperiment:
         self._results: queue.Queue = queue.Queue()
         self._thread = None
         self.observer = observer
+        self.max_extensions = int(max_extensions)
+        self.extensions = 0  # windows measured again, over the run
         self.windows: list[tuple[int, int]] = []  # (first sample, samples) of each window
         self.run = None
         self.error: BaseException | None = None
@@ -376,9 +418,21 @@ class RigExperiment:
         out = []
         window = int(round(self.window * self.sample_rate))
         for p in points:
-            self._requests.put(_Request(p, self._settle_samples(p), window))
-            got = self._results.get()
-            if got is None:  # the run ended: a fault, Ctrl-C, or its planned length
+            req = _Request(p, self._settle_samples(p), window)
+            spent = 0.0
+            for extension in range(self.max_extensions + 1):
+                self._requests.put(req)
+                got = self._results.get()
+                if got is None:  # the run ended: a fault, Ctrl-C, or its planned length
+                    break
+                m, window_samples, start = got
+                self.windows.append((start, len(window_samples)))
+                spent += m.seconds
+                if m.criteria.get("stationary", 1.0) or extension == self.max_extensions:
+                    break
+                self.extensions += 1  # still moving: the same gains, one window more
+                req = _Request(p, 0, window, extends=True)
+            if got is None:
                 run = self.run
                 why = (f"{type(self.error).__name__}: {self.error}" if self.error else
                        run.reason if run is not None and run.reason else
@@ -386,8 +440,7 @@ class RigExperiment:
                 out.append(Measurement(p, math.nan, aborted=why))
                 self._results.put(None)  # every later call sees the end too
                 break
-            m, window_samples, start = got
-            self.windows.append((start, len(window_samples)))
+            m.seconds = spent
             if self.observer is not None:
                 self.observer(m, window_samples, start, self.sample_rate)
             out.append(m)
@@ -411,6 +464,9 @@ class RigExperiment:
         limit = 0.999 * min(self.params.ebox.dac_range, self.params.rig.current_limit / a.ampl)
         at_limit = float(np.mean((np.abs(dac1) >= limit) | (np.abs(u2) >= limit)))
         J = float(crit[self.key]) if crit["p_in"] > 0 else math.nan
+        change, noise = stationarity(th1, phase)
+        crit["stationarity_change"], crit["stationarity_noise"] = change, noise
+        crit["stationary"] = float(not change > max(4 * noise, 5e-3))
         return Measurement(req.point, J, float(np.sqrt(np.mean(th1 * th1))),
                            (req.settle + req.window) / fs, crit, limit_fraction=at_limit)
 
@@ -435,7 +491,8 @@ class RigExperiment:
                 "delay_samples": self.delay,
                 "settle_max_s": self.settle_max, "disturbance_V": self.disturbance_V,
                 "d2": self.d2, "realtime": self.realtime,
-                "blocking_between_experiments": self.block}
+                "blocking_between_experiments": self.block,
+                "max_extensions": self.max_extensions, "extensions": self.extensions}
 
 
 # ------------------------------------------------------------ extremum seeking
