@@ -16,6 +16,8 @@ measured by a lock-in on the disturbance (`tmd.tuning_rig`).
   where it ended each time it converges, follows it.
 - The printed law, the Newton tuner and classic extremum seeking from one start:
   rig-seconds to within 1 % of the best J.
+- Which criterion isolates (fig-tuning-isolation): at 30 and 33 Hz, tuned for the
+  most dissipation and for the least payload motion, against the controller off.
 """
 
 from __future__ import annotations
@@ -268,12 +270,64 @@ def comparison(ctx, params):
     ctx.savefig(fig, "fig-tuning-esc", runs=[])
 
 
+ISOLATION_FREQS = (30.0, 33.0)
+ISOLATION_CRITERIA = ("mean", "extracted", "isolation")
+
+
+def isolation(ctx, params):
+    """Which criterion isolates: at 30 and 33 Hz on the virtual rig (all its
+    non-idealities), the payload's rms with the controller off, tuned for the most
+    dissipation (the thesis's booked power, the extracted power) and tuned for the least
+    payload motion (the encoder's lock-in); beside it the sampled twin's best for
+    isolation, with the rod's damping and without it (what bounds the depth)."""
+    rows = {}
+    for f in ISOLATION_FREQS:
+        tag = f"{f:g}hz"
+        safety = tuning.Safety(params, f, V, delay=1)
+        for crit in ISOLATION_CRITERIA:
+            with tuning_rig.RigExperiment(params, _rig(params, SEED), f, crit,
+                                          disturbance_V=V) as ex:
+                off = ex.controller_off()
+                r = tuning.tune(ex, safety, newton=tuning.NewtonSettings.for_rig())
+            rows[f, crit] = r.rms_theta1 / off.rms_theta1
+            if crit == ISOLATION_CRITERIA[0]:  # the same reference in every run (one seed)
+                ctx.number(f"iso_rms_off_{tag}", off.rms_theta1)
+            ctx.number(f"iso_{crit}_rms_{tag}", r.rms_theta1)
+            ctx.number(f"iso_{crit}_ratio_{tag}", rows[f, crit])
+            ctx.number(f"iso_{crit}_stop_{tag}", r.stop_reason)
+            ctx.number(f"iso_{crit}_experiments_{tag}", len(r.experiments))
+            ctx.number(f"iso_{crit}_k_eff_{tag}", r.k_eff)
+        for name, d2 in (("twin", None), ("twin_no_rod_damping", 0.0)):
+            tw = tuning_rig.SampledModelExperiment(params, f, "isolation", disturbance_V=V,
+                                                   d2=d2)
+            (off,) = tw.measure([tuning.Point(0.0, 0.0)])
+            r = tuning.tune(tw, safety, iterations=20)
+            ctx.number(f"iso_{name}_ratio_{tag}", r.rms_theta1 / off.rms_theta1)
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    width = 0.25
+    labels = {"mean": "most booked power (4.1)", "extracted": "most extracted power",
+              "isolation": "least payload motion (isolation)"}
+    for n, crit in enumerate(ISOLATION_CRITERIA):
+        x = np.arange(len(ISOLATION_FREQS)) + (n - 1) * width
+        ax.bar(x, [rows[f, crit] for f in ISOLATION_FREQS], width, label=labels[crit])
+    ax.axhline(1.0, color="k", lw=0.8, label="controller off")
+    ax.axhline(0.5, color="0.5", ls=":", lw=0.8, label="half the controller-off motion")
+    ax.set_xticks(np.arange(len(ISOLATION_FREQS)), [f"{f:g} Hz" for f in ISOLATION_FREQS])
+    ax.set_ylabel(r"rms $\theta_1$ / controller off [-]")
+    ax.set_title("Tuned on the virtual rig: what each criterion does to the payload", fontsize=9)
+    ax.legend(fontsize=7, loc="upper right")
+    ax.set_ylim(0, 1.7)
+    fig.tight_layout()
+    ctx.savefig(fig, "fig-tuning-isolation", runs=[])
+
+
 def main(ctx: Context) -> None:
     params = tmd.load_params()
     section55(ctx, params)
     noise_study(ctx, params)
     drift(ctx, params)
     comparison(ctx, params)
+    isolation(ctx, params)
 
 
 

@@ -281,10 +281,11 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         if "run" in out:
             print(f"  controller off: rms theta1 = {out['rms_theta1_controller_off']:.4g} rad; "
                   f"run {out['run']}")
-        print(f"  the model ({proto.name}): grid optimum Kp2 = {opt['Kp2']:.5g}, D2 = "
-              f"{opt['D2']:.4g}: {mkey} = {opt[mkey]:.5g}, rms theta1 = "
-              f"{opt['rms_theta1']:.4g} rad; least payload motion at Kp2 = {low['Kp2']:.5g}, "
-              f"D2 = {low['D2']:.4g}: {low['rms_theta1']:.4g} rad")
+        best = "" if isolation else (
+            f"grid optimum Kp2 = {opt['Kp2']:.5g}, D2 = {opt['D2']:.4g}: {mkey} = "
+            f"{opt[mkey]:.5g}, rms theta1 = {opt['rms_theta1']:.4g} rad; ")
+        print(f"  the model ({proto.name}): {best}least payload motion at Kp2 = "
+              f"{low['Kp2']:.5g}, D2 = {low['D2']:.4g}: {low['rms_theta1']:.4g} rad")
     return res.exit_code
 
 

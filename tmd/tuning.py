@@ -16,9 +16,15 @@ measured with them (and rms theta1, and the time it took). Two kinds:
 The update laws are generators (:func:`thesis_law`, :func:`newton_law`): they
 yield the gain sets they want measured and receive the measurements, so the
 same law runs on any experiment. :class:`Safety` checks every set before it
-is commanded: the effective stiffness must stay positive with a margin, the
-sampled closed loop (with the E-box's one-sample delay) stable, and the
-amplifiers out of their current limit at the present disturbance.
+is commanded, at every corner of a box of model error (:class:`Uncertainty`:
+I2 and k_rod +-10 %, the gain +-5 %, one more sample of delay): the effective
+stiffness must stay positive (above a margin at the files' values), the
+sampled closed loop with the E-box's delay must let a transient decay to 1 %
+within 2 s, and the amplifiers stay out of their current limit at the present
+disturbance. A maximum outside the safe set ends the Newton tuner on its edge
+with the stop reason "boundary" and the active constraint named; each stop
+reason has an exit status of ``tmd tune`` (:data:`EXIT_CODES`), 0 only for
+"converged". ``criterion="isolation"`` tunes for the least payload motion.
 
 The printed law (4.3)-(4.10) reduces, for each parameter, to
 ``x <- x - gamma J / J'``: a damped Newton step toward a *zero* of J (book,

@@ -461,7 +461,7 @@ class RigExperiment:
         crit = phasor_criteria(self.params, w, _phasor(th1, phase), _phasor(th2, phase),
                                _phasor(u2, phase), _phasor(ush, phase), _phasor(exc, phase),
                                delay=self.delay, d2=self.d2)
-        limit = 0.999 * min(self.params.ebox.dac_range, self.params.rig.current_limit / a.ampl)
+        limit = 0.999 * self.params.drive_limit_V
         at_limit = float(np.mean((np.abs(dac1) >= limit) | (np.abs(u2) >= limit)))
         J = float(crit[self.key]) if crit["p_in"] > 0 else math.nan
         change, noise = stationarity(th1, phase)
