@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -11,6 +12,8 @@ from . import __version__
 from ._io import atomic_write, plain
 from .modes import SETUPS, modes, setup_system
 from .params import DEFAULT_DIR, ParamsError, load_params
+from .ebox import EtherCATBackend, EtherCATError
+from .ebox.stop import exit_status, stop_on_signals
 from .study import CRITERIA
 
 
@@ -221,7 +224,7 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                 window=args.window, settle_max=args.settle_max, max_seconds=args.max_seconds,
                 realtime=args.realtime, d2=d2,
                 observer=None if log is None else log.experiment)
-            with experiment:
+            with stop_on_signals(), _closed_after(backend), experiment:  # a signal: ramped, kept
                 off = experiment.controller_off()
                 res = tuning.tune(experiment, safety, method=args.method, start=start,
                                   iterations=args.iterations, progress=progress,
@@ -238,7 +241,8 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             extra.update(run=str(path), backend=label, controller_off=off.as_dict(),
                          rms_theta1_controller_off=off.rms_theta1,
                          rig_settings=experiment.describe(),
-                         run_valid=run.valid, run_reason=run.reason)
+                         run_valid=run.valid, run_reason=run.reason,
+                         valid=bool(run.valid and not run.aborted), aborted=bool(run.aborted))
     except BaseException:
         if log is not None:
             log.abandon()
@@ -286,6 +290,9 @@ def _cmd_tune(args: argparse.Namespace) -> int:
             f"{opt[mkey]:.5g}, rms theta1 = {opt['rms_theta1']:.4g} rad; ")
         print(f"  the model ({proto.name}): {best}least payload motion at Kp2 = "
               f"{low['Kp2']:.5g}, D2 = {low['D2']:.4g}: {low['rms_theta1']:.4g} rad")
+    if extra.get("aborted", False) or not extra.get("valid", True):
+        # the rig's run was stopped or is not valid: a signal's status (130/143), else 1
+        return exit_status(failed=True)
     return res.exit_code
 
 
@@ -354,6 +361,14 @@ def _ebox_backend(args, params, rig=None):
     else:
         master = ethercat.open_master(args.ifname)
     backend = ethercat.EtherCATBackend(master, params, recover=getattr(args, "recover", False))
+    if getattr(args, "rt", False):
+        from .ebox.loop import RealTime
+
+        if not 1 <= args.rt_priority <= 99:
+            raise OSError(f"--rt-priority is a SCHED_FIFO priority, 1 to 99 (40 is SOEM's); got "
+                          f"{args.rt_priority}")
+
+        backend.rt = RealTime(priority=args.rt_priority, cpu=args.rt_cpu)
     backend.connect()  # closes the master itself when it fails
     atexit.register(backend._close, quiet=True)
     return backend
@@ -365,7 +380,7 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
     from .ebox import EBox, pd_controller
 
     params = load_params(args.params)
-    with _ebox_backend(args, params) as backend:
+    with stop_on_signals(), _ebox_backend(args, params) as backend:
         slaves = backend.slaves_info
         box = EBox(backend, params)
         n = int(round(args.seconds * box.sample_rate))
@@ -390,10 +405,65 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
               f"lost frames {t.get('bus_lost_frames', 0)}, "
               f"working-counter errors {t.get('bus_wkc_errors', 0)}, counter gaps "
               f"{t.get('bus_counter_gaps', 0)}")
+    if "rt" in t:
+        print(f"  real-time: {t['rt']}")
     print("  " + ("valid" if run.valid and not run.aborted else f"NOT valid: {run.reason}"))
     if args.json:
         write_json(args.json, out)
-    return 0 if run.valid and not run.aborted else 1
+    return exit_status(failed=run.aborted or not run.valid)
+
+
+def _cmd_ebox_simulate(args: argparse.Namespace) -> int:
+    import signal
+    import time
+
+    from .ebox.softbox import Faults, SoftBox
+    from .virtual import VirtualRig
+
+    params = load_params(args.params)
+    try:
+        faults = Faults.parse(args.faults)
+    except ValueError as exc:
+        raise OSError(str(exc)) from None
+    if not (args.watchdog > 0):
+        raise OSError(f"--watchdog must be positive, got {args.watchdog!r} s")
+    box = SoftBox(VirtualRig(params, args.config, seed=args.seed), params, faults,
+                  watchdog=args.watchdog)
+    box.on_state = lambda text: print(f"software E/BOX on {args.ifname}: {text}", flush=True)
+    stopped = []
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, lambda signum, frame: stopped.append(signum))
+    end = time.monotonic() + (args.seconds if args.seconds else float("inf"))
+
+    def ready():
+        print(f"software E/BOX on {args.ifname}: ready (watchdog {args.watchdog:g} s"
+              f"{', faults ' + args.faults if args.faults else ''})", flush=True)
+
+    try:
+        box.serve(args.ifname, stop=lambda: bool(stopped) or time.monotonic() > end, ready=ready)
+    except OSError as exc:
+        raise OSError(f"cannot serve EtherCAT on {args.ifname!r}: {exc} (root or CAP_NET_RAW "
+                      f"needed)") from None
+    st = box.stats
+    print(f"software E/BOX on {args.ifname}: {st['frames']} frames, {st['pd_frames']} with "
+          f"process data, {st['lost']} not answered (faults), {st['trips']} watchdog trips",
+          flush=True)
+    return 0
+
+
+@contextlib.contextmanager
+def _closed_after(backend):
+    """An E/BOX backend is closed (the box stepped down to INIT, the keep-alive ended)
+    when the experiment is done, not only when the process exits; a box that does not
+    step down is a warning, the run is kept."""
+    try:
+        yield backend
+    finally:
+        if isinstance(backend, EtherCATBackend):
+            try:
+                backend.close()
+            except EtherCATError as exc:
+                print(f"tmd: warning: {exc}", file=sys.stderr)
 
 
 def _open_rig(args, params, rig_kw: dict):
@@ -457,20 +527,33 @@ def _record(args, rig_kw: dict, experiment_fn, name, **kwargs):
     if not 0 <= args.max_saturation <= 1:
         raise RigLimitError(f"--max-saturation is a share of the samples, between 0 and 1; got "
                             f"{args.max_saturation:g}")
-    backend, label, where, nonideal = _open_rig(args, params, rig_kw)
-    run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
-                                                max_saturation=args.max_saturation, **kwargs)
+    with stop_on_signals():  # Ctrl-C and SIGTERM: the run ramps to 0 V and is kept, aborted
+        backend, label, where, nonideal = _open_rig(args, params, rig_kw)
+        with _closed_after(backend):
+            run, experiment, controller = experiment_fn(params, backend, realtime=args.realtime,
+                                                        max_saturation=args.max_saturation,
+                                                        **kwargs)
     experiment["rig"] = rig_kw
     path = _save(args, params, name, where, run, experiment=experiment, controller=controller,
                  label=label, nonideal=nonideal)
     return params, run, experiment, controller, path
 
 
-def _finish(args, out, summary):
+def _finish(args, out, summary, run):
+    """Write the JSON with how the run ended (``valid``, ``aborted``, ``reason``); the
+    exit status is 0 only for a complete, valid run (:func:`tmd.ebox.exit_status`)."""
+    out = {"valid": bool(run.valid and not run.aborted), "aborted": bool(run.aborted),
+           "reason": run.reason, **out}
     write_json(args.json, out)
     if str(args.json) != "-":
         print(f"{summary} -> {args.json}")
-    return 0
+    return exit_status(failed=run.aborted or not run.valid)
+
+
+def _aborted(args, run, path):
+    """An aborted run is saved, but not analysed: its record is partial."""
+    return _finish(args, {"run": str(path)}, f"run {path} aborted, not analysed: {run.reason}",
+                   run)
 
 
 def _cmd_identify_frf(args: argparse.Namespace) -> int:
@@ -481,11 +564,13 @@ def _cmd_identify_frf(args: argparse.Namespace) -> int:
         duration=args.duration, rms=args.rms, seed=args.seed, Kp2=args.Kp2, D2=args.D2,
         resolution_hz=args.resolution, payload_controller=args.payload_controller,
         bandwidth=args.bandwidth)
+    if run.aborted:
+        return _aborted(args, run, path)
     frfs = identify.frfs_from_run(run, experiment["nperseg"])
     out = {"f_hz": frfs["theta1_over_U"].f_hz.tolist(), "run": str(path), "config": args.config,
            "controller": controller, **{k: v.as_dict() for k, v in frfs.items()}}
     return _finish(args, out, f"frf of the {args.config} configuration: {len(out['f_hz'])} lines, "
-                              f"run {path}")
+                              f"run {path}", run)
 
 
 def _cmd_identify_stiffness(args: argparse.Namespace) -> int:
@@ -495,10 +580,13 @@ def _cmd_identify_stiffness(args: argparse.Namespace) -> int:
         args, identify.static_ramp_rig(1),
         identify.static_ramp_experiment, "static-stiffness", dac=1, current=args.current,
         period=args.period)
+    if run.aborted:
+        return _aborted(args, run, path)
     fit = identify.stiffness_fit(run, params)
     out = {"k_rod": fit["k_rod"], "offset": fit["offset"], "max_angle": fit["max_angle"],
            "max_torque": fit["max_torque"], "run": str(path)}
-    return _finish(args, out, f"K_rod = {fit['k_rod']:.5g} N m/rad from the line fit, run {path}")
+    return _finish(args, out, f"K_rod = {fit['k_rod']:.5g} N m/rad from the line fit, run {path}",
+                   run)
 
 
 def _cmd_identify_static_torque(args: argparse.Namespace) -> int:
@@ -508,11 +596,13 @@ def _cmd_identify_static_torque(args: argparse.Namespace) -> int:
         args, identify.static_ramp_rig(2),
         identify.static_ramp_experiment, "static-torque", dac=2, current=args.current,
         period=args.period)
+    if run.aborted:
+        return _aborted(args, run, path)
     fit = identify.static_torque_fit(run, params)
     out = {k: fit[k] for k in ("force_over_current", "offset", "max_torque_current")}
     out["run"] = str(path)
     return _finish(args, out, f"static torque: force sensor over current = "
-                              f"{fit['force_over_current']:.4f}, run {path}")
+                              f"{fit['force_over_current']:.4f}, run {path}", run)
 
 
 def _cmd_identify_torque(args: argparse.Namespace) -> int:
@@ -521,13 +611,15 @@ def _cmd_identify_torque(args: argparse.Namespace) -> int:
     params, run, experiment, _, path = _record(
         args, {"config": "tmd"}, identify.torque_experiment, f"torque-{args.bandwidth:g}hz",
         bandwidth=args.bandwidth, duration=args.duration, rms=args.rms, seed=args.seed)
+    if run.aborted:
+        return _aborted(args, run, path)
     F = identify.torque_frfs(run, params, experiment["nperseg"])
     fo = F["force_over_current"]
     limit = identify.band_limit(fo, args.tolerance, 5.0)
     out = {"f_hz": fo.f_hz.tolist(), "run": str(path), "tolerance_db": args.tolerance,
            "within_tolerance_up_to_hz": limit, **{k: v.as_dict() for k, v in F.items()}}
     return _finish(args, out, f"torque from the current within {args.tolerance:g} dB of the "
-                              f"force sensor up to {limit:.1f} Hz, run {path}")
+                              f"force sensor up to {limit:.1f} Hz, run {path}", run)
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -549,6 +641,16 @@ def _cmd_view(args: argparse.Namespace) -> int:
         print(" ".join(cmd))
         return 0
     return subprocess.call(cmd)
+
+
+def _rt_options(p: argparse.ArgumentParser, which: str = "") -> None:
+    p.add_argument("--rt", action="store_true",
+                   help=f"{which}run the cycle thread under SCHED_FIFO (root or CAP_SYS_NICE), "
+                   "as SOEM's ebox example does")
+    p.add_argument("--rt-priority", type=int, default=40, metavar="P",
+                   help="SCHED_FIFO priority with --rt (40; keep below 50)")
+    p.add_argument("--rt-cpu", type=int, metavar="N",
+                   help="with --rt, pin the cycle thread to CPU N (one kept free: isolcpus=)")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -624,6 +726,7 @@ def build_parser() -> argparse.ArgumentParser:
     rig_options.add_argument("--recover", action="store_true",
                              help="--rig ebox: when the box leaves OP, acknowledge and bring it back "
                              "(default: stop the run with 0 V on the outputs)")
+    _rt_options(rig_options, "--rig ebox: ")
     rig_options.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
                              help=f"parameter directory (default: {DEFAULT_DIR})")
     rig_options.add_argument("--seed", type=int, default=0,
@@ -769,7 +872,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser(
         "ebox", help="the real E/BOX over EtherCAT",
-        description="The real E/BOX over EtherCAT (pip install '.[ebox]' for pysoem). Wiring: "
+        description="The real E/BOX over EtherCAT (through pysoem), and a software E/BOX to "
+        "dry-run against (tmd ebox simulate). Wiring: "
         "the E/BOX on its own network interface; encoders 1 and 2 on the payload and the TMD "
         "mass; ADC 1 the TMD motor's shunt voltage, ADC 2 the force sensor; DAC 1 the payload "
         "amplifier, DAC 2 the TMD amplifier. Raw Ethernet needs root or CAP_NET_RAW "
@@ -787,6 +891,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--emulate", action="store_true", help="check against the emulated E/BOX")
     q.add_argument("--recover", action="store_true",
                    help="when the box leaves OP, acknowledge and bring it back")
+    _rt_options(q)
     q.add_argument("--seconds", type=float, default=1.0, help="how long to read (1 s)")
     q.add_argument("--max-miss-rate", type=float, default=1e-3,
                    help="share of missed cycles beyond which the loop is not valid (0.001)")
@@ -795,6 +900,30 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seed", type=int, default=0, help="seed of the emulated rig's noise")
     q.add_argument("--json", metavar="OUT", help="also write the report as JSON")
     q.set_defaults(func=_cmd_ebox_check)
+
+    q = esub.add_parser(
+        "simulate", help="a software E/BOX on a network interface, the virtual rig behind it",
+        description="Answer EtherCAT frames on IF as an E/BOX would (ESC registers, SII "
+        "EEPROM, AL states, CoE mailbox with the SDO objects, FMMUs, the ~100 ms watchdog), "
+        "with the virtual rig behind it: a real master (tmd ebox check --ifname, tmd "
+        "identify --rig ebox, tmd tune --rig ebox through SOEM) on the other end of the "
+        "link drives it unchanged. Use a veth pair, or a spare NIC cabled to the master's. "
+        "Needs root or CAP_NET_RAW. Runs until Ctrl-C or SIGTERM (or --seconds).")
+    q.add_argument("--ifname", required=True, metavar="IF", help="network interface to answer on")
+    q.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
+                   help=f"parameter directory (default: {DEFAULT_DIR})")
+    q.add_argument("--config", choices=["tmd", "pato", "payload"], default="tmd",
+                   help="the rig behind the box (default tmd)")
+    q.add_argument("--seed", type=int, default=0, help="seed of the rig's noise")
+    q.add_argument("--watchdog", type=float, default=0.1, metavar="S",
+                   help="the sync-manager watchdog [s] (0.1, as the box)")
+    q.add_argument("--seconds", type=float, help="stop after this long [s]")
+    q.add_argument("--faults", metavar="LIST",
+                   help="comma-separated faults for tests: lose:FROM:N (N process-data frames "
+                   "from the FROM-th after OP go unanswered), wkc:FROM:N (answered with a "
+                   "working counter one short), sdo-abort (the PDO assignment is aborted), "
+                   "refuse-map (the mapping's read is aborted)")
+    q.set_defaults(func=_cmd_ebox_simulate)
 
     p = sub.add_parser("view", help="open a recorded run in the Rerun viewer",
                        description="Open a run (its .h5 or .rrd) in the Rerun viewer: theta1, "

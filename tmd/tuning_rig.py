@@ -41,7 +41,7 @@ import threading
 import numpy as np
 
 from . import energy
-from .ebox import EBox, EndRun, pd_controller
+from .ebox import EBox, EndRun, StopRequest, pd_controller
 from .params import RigParams
 from .tuning import Measurement, Point, TuningError, check_frequency, settle_time
 
@@ -220,6 +220,7 @@ class _Request:
     point: Point
     settle: int  # samples
     window: int  # samples
+    prepared: tuple | None = None  # the PD's matrices, built in the tuner's thread
     extends: bool = False  # the same gains measured again: the window before was not settled
 
 
@@ -242,6 +243,9 @@ class _TuningLoop:
     def reset(self, fs):
         self.pd.reset(fs)
 
+    def skip(self, missed, y_before, y_after, fs):
+        self.pd.skip(missed, y_before, y_after, fs)
+
     def __call__(self, y, fs):
         u = self.pd(y, fs)
         exp = self.exp
@@ -254,7 +258,7 @@ class _TuningLoop:
                 raise EndRun("the tuner is done")
             if req is not None:
                 self.req = req
-                self.pd.set(Kp2=req.point.Kp2, D2=req.point.D2)  # from the next sample
+                self.pd.swap(req.prepared)  # by reference, from the next sample
                 self.phase, self.count = "settle", req.settle
                 self.schedule.append({"sample": self.k + 1, "Kp2": req.point.Kp2,
                                       "D2": req.point.D2, "settle": req.settle,
@@ -271,7 +275,7 @@ class _TuningLoop:
             self.count += 1
             if self.count == self.req.window:
                 start = self.k + 1 - self.req.window
-                exp._results.put((exp._measurement(self.req, self.buf), self.buf, start))
+                exp._results.put((self.req, self.buf, start))  # measured in the tuner's thread
                 self.phase = "idle"
         self.k += 1
         return u
@@ -352,7 +356,10 @@ class RigExperiment:
         self.d2 = params.tmd.d2 if d2 is None else float(d2)
         self.delay = int(getattr(backend, "delay_samples", 1) if delay is None else delay)
         self.sample_rate = fs
-        self.block = not (realtime or getattr(backend, "needs_realtime", False))
+        # the loop may wait for the tuner between samples only on a rig that can wait: an
+        # E/BOX's watchdog trips after ~100 ms without frames (can_wait False)
+        self.block = (not (realtime or getattr(backend, "needs_realtime", False))
+                      and getattr(backend, "can_wait", True))
         self._requests: queue.Queue = queue.Queue()
         self._results: queue.Queue = queue.Queue()
         self._thread = None
@@ -374,11 +381,12 @@ class RigExperiment:
         box = EBox(self.backend, self.params)
         box.check(self.max_seconds, exc)  # refuse what the rig cannot do before anything runs
         self.loop = _TuningLoop(self, exc[:, 0], phase)
+        self._stop = StopRequest()
 
         def target():
             try:
                 self.run = box.run(self.loop, self.max_seconds, exc, per_sample=True,
-                                   realtime=self.realtime)
+                                   realtime=self.realtime, stop=self._stop)
             except BaseException as e:  # noqa: BLE001 - handed to the tuner
                 self.error = e
             finally:
@@ -402,7 +410,9 @@ class RigExperiment:
     def __enter__(self):
         return self.start()
 
-    def __exit__(self, *exc):
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is not None:  # a Ctrl-C or a fault in the tuner: the run is aborted
+            self._stop.request(f"interrupted ({exc_type.__name__} in the tuner)")
         self.close()
         return False
 
@@ -418,20 +428,24 @@ class RigExperiment:
         out = []
         window = int(round(self.window * self.sample_rate))
         for p in points:
-            req = _Request(p, self._settle_samples(p), window)
+            prepared = self.loop.pd.prepare(self.sample_rate, Kp2=p.Kp2, D2=p.D2)
+            req = _Request(p, self._settle_samples(p), window, prepared)
             spent = 0.0
             for extension in range(self.max_extensions + 1):
                 self._requests.put(req)
                 got = self._results.get()
                 if got is None:  # the run ended: a fault, Ctrl-C, or its planned length
                     break
-                m, window_samples, start = got
+                done, window_samples, start = got
+                m = self._measurement(done, window_samples)  # in the tuner's thread
                 self.windows.append((start, len(window_samples)))
                 spent += m.seconds
                 if m.criteria.get("stationary", 1.0) or extension == self.max_extensions:
                     break
                 self.extensions += 1  # still moving: the same gains, one window more
-                req = _Request(p, 0, window, extends=True)
+                req = _Request(p, 0, window,
+                               self.loop.pd.prepare(self.sample_rate, Kp2=p.Kp2, D2=p.D2),
+                               extends=True)
             if got is None:
                 run = self.run
                 why = (f"{type(self.error).__name__}: {self.error}" if self.error else
@@ -455,7 +469,7 @@ class RigExperiment:
         differentiated counts would bias the criteria (the D2 term and the
         velocity share the same quantization noise).
         """
-        a, fs = self.params.actuators, self.sample_rate
+        fs = self.sample_rate
         th1, th2, ush, u2, dac1, exc, phase = buf.T
         w = float(np.mean(np.gradient(np.unwrap(phase), 1.0 / fs)))  # angular frequency
         crit = phasor_criteria(self.params, w, _phasor(th1, phase), _phasor(th2, phase),
