@@ -17,7 +17,7 @@ from tmd import models
 from tmd.modes import modes
 
 from .plots import bode_axes, bode_curve, mark_frequencies
-from .stage import Context, run_stage
+from .stage import PARAMS_DIR, Context, run_stage
 
 # Readings the thesis takes off its measured FRFs and then computes with.
 # They are inputs to its arithmetic here; the rig stages read them off
@@ -111,7 +111,7 @@ def tmd_configuration(ctx: Context, params: tmd.RigParams) -> None:
 
 
 def main(ctx: Context) -> None:
-    params = tmd.load_params()
+    params = tmd.load_params(PARAMS_DIR)
     pato(ctx, params)
     payload(ctx, params)
     tmd_configuration(ctx, params)

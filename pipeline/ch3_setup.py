@@ -18,7 +18,7 @@ import tmd
 from tmd.simulate import Protocol
 
 from .ledger import load_ledger
-from .stage import stage_record
+from .stage import PARAMS_DIR, stage_record
 
 FREQS = (5.0, 30.0, 70.0)
 AMPLITUDE = 1.0  # N m, T = sin(2 pi f t) (3.3.2)
@@ -31,7 +31,7 @@ def stage_numbers(stage: str) -> dict:
 
 def simulation_params() -> tmd.RigParams:
     """The rig's parameters with the inferred I2 of the thesis's simulations."""
-    return tmd.load_params().replace("tmd", I2=stage_numbers("conversions")["I2_inferred"])
+    return tmd.load_params(PARAMS_DIR).replace("tmd", I2=stage_numbers("conversions")["I2_inferred"])
 
 
 def chosen_protocol() -> Protocol:

@@ -33,7 +33,7 @@ from tmd.simulate import discretize, simulate, tmd_matrices
 
 from .ch3_setup import (AMPLITUDE, FREQS, chosen_protocol, published, simulation_params,
                         stage_numbers)
-from .stage import Context, run_stage
+from .stage import PARAMS_DIR, Context, run_stage
 
 ITERATIONS = 15
 CRITERION = "mean"  # (4.1): the controller's booked dissipation over the input energy
@@ -212,7 +212,7 @@ def broadband(ctx):
     classic absorber tunings (Den Hartog, and the H2 optima of the payload's
     displacement and velocity). White noise fixes the input power, so the largest
     share the motor extracts is the least payload velocity variance."""
-    params = tmd.load_params()
+    params = tmd.load_params(PARAMS_DIR)
     t, g = params.tmd, params.gain
     w1 = float(np.sqrt(t.k1 / t.I1))  # the payload's natural frequency [rad/s]
     f1 = w1 / (2 * np.pi)

@@ -16,7 +16,7 @@ import numpy as np
 import tmd
 from tmd import models
 
-from .stage import Context, run_stage
+from .stage import PARAMS_DIR, Context, run_stage
 
 # Optimal settings printed by the thesis: name -> (Kp2 [V/rad], D2 [V s/rad]).
 PRINTED_SETTINGS = {
@@ -38,7 +38,7 @@ TORQUE_ACCURACY = 0.05  # required relative accuracy of the torque estimate (3.5
 
 
 def main(ctx: Context) -> None:
-    params = tmd.load_params()
+    params = tmd.load_params(PARAMS_DIR)
     p, g = params.tmd, params.gain
     ctx.number("gain", g)
     ctx.number("kp_lower_bound", models.kp_lower_bound(p.k_rod, g))

@@ -48,8 +48,9 @@ from .ch3_setup import (AMPLITUDE, FREQS, chosen_protocol, published, simulation
                         stage_numbers)
 from .energy_passive import CORNER_5HZ, D_POINTS, D_RANGE, GRID_N, K_RANGE
 from .ledger import engineering_tolerance, load_ledger, stage_number
+from .plots import MIN_FONT_PT, PAGE_WIDTH_IN
 from .scenarios import ScenarioError
-from .stage import Context, run_stage
+from .stage import PARAMS_DIR, Context, run_stage
 
 ACTIVE_FREQS = (30.0, 70.0)
 POWER_ACTIVE_FREQS = (5.0, 30.0, 70.0)  # the active grids of unnormalized-power (3.4, B, 4.3)
@@ -369,7 +370,7 @@ CRITERIA = {"mean_power_d2": _mean_power_d2, "rms_payload_alone": _rms_payload_a
 
 def scenario_values(s: dict, params: tmd.RigParams | None = None, for_fit: bool = False) -> dict:
     """What scenario `s` computes, by name, on `params` (the rig's) with its overrides."""
-    p = with_overrides(params or tmd.load_params(), s.get("params", {}))
+    p = with_overrides(params or tmd.load_params(PARAMS_DIR), s.get("params", {}))
     return CRITERIA[s["criterion"]](p, s, for_fit)
 
 
@@ -434,7 +435,7 @@ def fit_scenario(ctx, s) -> dict:
     param, rows = fit["param"], fit["rows"]
     lo, hi, n = fit["log10_range"]
     targets = dict(zip(rows, published(*rows)))
-    base = tmd.load_params()
+    base = tmd.load_params(PARAMS_DIR)
 
     def values_at(x):
         v = scenario_values({**s, "params": {**s.get("params", {}), param: float(x)}}, base,
@@ -581,7 +582,7 @@ def one_setting(ctx, fitted: dict) -> None:
     power, alone = scen["unnormalized-power"], scen["payload-alone-d1"]
     rows = power["fit"]["rows"]
     rms_rows = ["ch3.rms_none_5hz", "ch3.rms_none_30hz", "A.rms_none_70hz"]
-    base = tmd.load_params()
+    base = tmd.load_params(PARAMS_DIR)
     target, rms_target = np.array(published(*rows)), np.array(published(*rms_rows))
 
     def errors(d1):
@@ -640,8 +641,8 @@ def trajectory(ctx, power_values: dict) -> None:
     against the thesis's. At 5 Hz Kp2 is nearly forced (k_eff near I2 w^2 puts it near
     -11.74 V/rad whatever the start), so there only D2 tests the hypothesis."""
     scen = {x["name"]: x for x in load_scenarios()}["printed-law-iterate"]
-    p = with_overrides(tmd.load_params(), scen.get("params", {}))
-    fig, axs = plt.subplots(2, 3, figsize=(10.0, 5.6), sharex=True)
+    p = with_overrides(tmd.load_params(PARAMS_DIR), scen.get("params", {}))
+    fig, axs = plt.subplots(2, 3, figsize=(PAGE_WIDTH_IN, 0.9 * PAGE_WIDTH_IN), sharex=True)
     for col, f in enumerate(FREQS):
         tag = _tag(f)
         kp_pub, d2_pub = published(*_TUNED[f])
@@ -681,17 +682,18 @@ def trajectory(ctx, power_values: dict) -> None:
             axs[row, col].set_ylabel(label)
         axs[1, col].set_yscale("log")
         axs[1, col].set_xlabel("iteration")
-        axs[0, col].set_title(f"{f:g} Hz", fontsize=9)
+        axs[0, col].set_title(f"{f:g} Hz", fontsize=MIN_FONT_PT + 1)
         ctx.number(f"trajectory.holds_{tag}", bool(holds))
         ctx.number(f"trajectory.verdict_{tag}",
                    ("the thesis's Kp2 within 1 % and D2 within 10 % at iteration 8-12 from: "
                     + ", ".join(holds)) if holds else
                    "from no start does an iterate at 8-12 iterations come within 1 % in Kp2 and "
                    "10 % in D2 of the thesis's")
-    axs[0, 0].legend(fontsize=6)
-    fig.suptitle("The printed law (4.3-4.10) from each start: Kp2 and D2 per iteration against "
-                 "the thesis's tuned values (dotted)", fontsize=9)
-    fig.tight_layout()
+    handles, labels = axs[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=MIN_FONT_PT, frameon=False)
+    fig.suptitle("The printed law (4.3-4.10) from each start: Kp2 and D2 per\niteration "
+                 "against the thesis's tuned values (dotted)", fontsize=MIN_FONT_PT + 1)
+    fig.tight_layout(rect=(0, 0.16, 1, 1))
     ctx.savefig(fig, "fig-forensics-trajectory", runs=[])
 
 
@@ -716,7 +718,7 @@ def claim_evidence(ctx) -> None:
 
 
 def main(ctx: Context) -> None:
-    params = tmd.load_params()
+    params = tmd.load_params(PARAMS_DIR)
     entries = {e.id: e for e in load_ledger()}
     cache: dict = {}
     fitted_d1, power_values = {}, {}

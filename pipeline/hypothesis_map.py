@@ -26,7 +26,7 @@ from tmd.simulate import Protocol
 
 from .ch3_setup import AMPLITUDE, chosen_protocol
 from .plots import PAGE_WIDTH_IN, plain_log_ticks
-from .stage import Context, run_stage
+from .stage import PARAMS_DIR, Context, run_stage
 
 FREQS = np.unique(np.round(np.concatenate([np.geomspace(2.0, 150.0, 41),
                                            [5.0, 30.0, 45.0, 70.0]]), 3))
@@ -180,7 +180,7 @@ def example_45hz(ctx, p) -> None:
 
 
 def main(ctx: Context) -> None:
-    p = tmd.load_params()
+    p = tmd.load_params(PARAMS_DIR)
     proto = chosen_protocol()
     steady = Protocol.parse("steady", amplitude=AMPLITUDE)
     ctx.number("protocol", proto.name)

@@ -15,7 +15,7 @@ import tmd
 
 from . import claims
 from .ledger import ENGINEERING_FLOOR, STATUSES, TIERS, compare, load_ledger
-from .stage import BUILD, atomic_write
+from .stage import BUILD, PARAMS_DIR, atomic_write
 
 NUMBERS = BUILD / "numbers.json"
 
@@ -63,7 +63,7 @@ def main(argv=None) -> int:
     if args.table:
         table(json.loads(NUMBERS.read_text())["entries"])
         return 0
-    records = compare(load_ledger(), tmd.load_params())
+    records = compare(load_ledger(), tmd.load_params(PARAMS_DIR))
     judged = claims.evaluate(claims.load_claims())
     atomic_write(NUMBERS, json.dumps({"entries": records, "claims": judged}, indent=1) + "\n")
     unexpected = [r["id"] for r in records if r["expected"] not in (None, r["status"])]

@@ -17,7 +17,7 @@ from tmd import identify, models, runs
 
 from .plots import bode_axes, bode_curve, mark_frequencies
 from .rig_runs import RUNS
-from .stage import Context, run_stage
+from .stage import PARAMS_DIR, Context, run_stage
 
 FIGURES = {
     # run, figure, FRF key, title, model (setup, output row or "tr")
@@ -110,7 +110,7 @@ def payload(ctx, params, frfs):
 
 
 def main(ctx: Context) -> None:
-    params = tmd.load_params()
+    params = tmd.load_params(PARAMS_DIR)
     frfs, controllers = {}, {}
     for name in sorted({v[0] for v in FIGURES.values()} | {"frf-payload-pd", "frf-payload-leadlag"}):
         rec = runs.load_run(ctx.add_input(RUNS / f"{name}.h5"))

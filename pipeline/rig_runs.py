@@ -18,7 +18,7 @@ import tmd
 from tmd import identify, runs
 from tmd.virtual import Nonidealities, VirtualRig
 
-from .stage import ROOT, Context, run_stage
+from .stage import PARAMS_DIR, ROOT, Context, run_stage
 
 RUNS = ROOT / "data" / "runs"
 SEED = 1
@@ -47,7 +47,7 @@ EXPERIMENTS = {
 
 
 def main(ctx: Context) -> None:
-    params = tmd.load_params()
+    params = tmd.load_params(PARAMS_DIR)
     nonideal = Nonidealities()
     for name, (rig_kw, experiment_fn, settings, figs) in tqdm.tqdm(
             EXPERIMENTS.items(), desc="recording runs", unit="run"):

@@ -16,7 +16,7 @@ from tmd import identify, runs
 
 from .plots import bode_axes, bode_curve, mark_frequencies
 from .rig_runs import RUNS, TORQUE_BANDWIDTHS
-from .stage import Context, run_stage
+from .stage import PARAMS_DIR, Context, run_stage
 
 TORQUE_ACCURACY_DB = 0.5  # the required accuracy, 5 % (3.5.2)
 F_MIN = 5.0  # Hz: the band is counted from above the force sensor's AC coupling
@@ -116,7 +116,7 @@ def dynamic_torque(ctx, params):
 
 
 def main(ctx: Context) -> None:
-    params = tmd.load_params()
+    params = tmd.load_params(PARAMS_DIR)
     stiffness(ctx, params)
     static_torque(ctx, params)
     dynamic_torque(ctx, params)

@@ -32,7 +32,7 @@ from tmd.simulate import Protocol
 from tmd.virtual import Nonidealities, VirtualRig
 
 from .rig_runs import RUNS
-from .stage import Context, run_stage
+from .stage import PARAMS_DIR, Context, run_stage
 
 SEED = 1
 V = 1.5  # disturbance on DAC 1 [V]: half the amplifiers' range
@@ -322,7 +322,7 @@ def isolation(ctx, params):
 
 
 def main(ctx: Context) -> None:
-    params = tmd.load_params()
+    params = tmd.load_params(PARAMS_DIR)
     section55(ctx, params)
     noise_study(ctx, params)
     drift(ctx, params)

@@ -33,6 +33,9 @@ from tmd._io import atomic_write as _atomic_write
 
 ROOT = Path(__file__).resolve().parent.parent
 BUILD = ROOT / "build"
+#: The rig's parameters the pipeline reads: this tree's data/params, named explicitly so that
+#: a copy of the tree reads its own files, not those of the tree the package was installed from.
+PARAMS_DIR = ROOT / "data" / "params"
 FIGURES = BUILD / "figures"
 NUMBERS = BUILD / "numbers"
 

@@ -196,7 +196,9 @@ def test_a_nan_gain_on_the_command_line_is_a_clear_error(tmp_path, capsys):
     code = cli.main(["identify", "frf", "--Kp2", "nan", "--duration", "8", "--resolution", "1",
                      "--runs", str(tmp_path), "--json", str(tmp_path / "o.json")])
     err = capsys.readouterr().err
-    assert code == 2 and err.startswith("tmd: error:") and "Kp2 = nan" in err
+    # refused before the run starts, naming the option and the value
+    assert code == 2 and err.startswith("tmd: error:") and "--Kp2" in err and "nan" in err
+    assert err.count("\n") == 1
     assert list(tmp_path.iterdir()) == []
 
 
