@@ -82,12 +82,18 @@ book: build/book/index.html
 pdf: build/numbers.json $(STAGE_JSONS) $(STAGE_OUTPUTS) | $(VENV_STAMP)
 	$(PY) -m pipeline.book --pdf
 
+# The suite runs in one process per core (pytest-xdist), a test file per process at a
+# time, so a file's shared fixtures (a built tree, a network namespace) are made once.
+# Each process keeps its linear algebra to one thread, so they do not oversubscribe.
+PYTEST := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
+	$(PY) -m pytest -n auto --dist loadfile
+
 test: all
-	$(PY) -m pytest
+	$(PYTEST)
 
 # The developer's loop: the tests marked `long` (pyproject.toml) are left out.
 test-fast: all
-	$(PY) -m pytest -m "not long"
+	$(PYTEST) -m "not long"
 
 bench: | $(VENV_STAMP)
 	$(PY) tests/bench_energy.py

@@ -1,5 +1,7 @@
 import contextlib
+import fcntl
 import io
+import os
 import shutil
 import subprocess
 import sys
@@ -19,13 +21,46 @@ def params_dir(tmp_path):
     return dst
 
 
+@contextlib.contextmanager
+def exclusive(name):
+    """Hold the lock file build/.NAME.lock: `make test` runs the suite in several
+    processes (pytest-xdist), and a step that writes the tree's shared outputs must
+    not run in two of them at once."""
+    lock = ROOT / "build" / f".{name}.lock"
+    lock.parent.mkdir(exist_ok=True)
+    with open(lock, "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
 @pytest.fixture(scope="session")
 def pipeline_built():
     """Bring the pipeline's outputs up to date (a no-op after `make`)."""
     venv = Path(sys.prefix)  # the virtual environment running the tests
-    subprocess.run(["make", "-s", f"VENV={venv}", "all"], cwd=ROOT, check=True,
-                   stdout=subprocess.DEVNULL)
+    with exclusive("pipeline"):
+        subprocess.run(["make", "-s", f"VENV={venv}", "all"], cwd=ROOT, check=True,
+                       stdout=subprocess.DEVNULL)
     return ROOT / "build"
+
+
+@pytest.fixture(scope="session")
+def book_html(pipeline_built, request):
+    """The book's HTML, built once per test run: under pytest-xdist the first process
+    to need it builds it, and the others find the stamp of the same run."""
+    from pipeline import book
+
+    workerinput = getattr(request.config, "workerinput", None)
+    run = workerinput["testrunuid"] if workerinput else f"pid-{os.getpid()}"
+    stamp = ROOT / "build" / ".book-built-by"
+    with exclusive("book"):
+        if not (stamp.exists() and stamp.read_text() == run and book.OUTPUT.is_dir()):
+            subprocess.run([sys.executable, "-m", "pipeline.book"], cwd=ROOT, check=True,
+                           stdout=subprocess.DEVNULL)
+            stamp.write_text(run)
+    return book.OUTPUT
 
 
 #: The emulated E/BOX's sync-manager watchdog in functional tests [s]. The real box's is

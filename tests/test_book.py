@@ -11,16 +11,15 @@ from urllib.parse import unquote, urlparse
 
 import pytest
 
+from conftest import exclusive
 from pipeline import book
 
 FIGURES = ["fig-2-6", "fig-2-7", "fig-2-8", "fig-2-13", "fig-2-17", "fig-2-18", "fig-2-19"]
 
 
-@pytest.fixture(scope="module")
-def html(pipeline_built):
-    subprocess.run([sys.executable, "-m", "pipeline.book"], cwd=book.ROOT, check=True,
-                   stdout=subprocess.DEVNULL)
-    return book.OUTPUT
+@pytest.fixture
+def html(book_html):
+    return book_html
 
 
 def test_chapter2_has_figures_table_and_local_math(html):
@@ -230,8 +229,9 @@ def test_the_guides_commands_are_ones_the_cli_accepts():
 @pytest.mark.skipif(not (shutil.which("latexmk") and shutil.which("xelatex")),
                     reason="no TeX installation (make pdf says what to install)")
 def test_make_pdf_builds_the_book_through_latex(html):
-    subprocess.run([sys.executable, "-m", "pipeline.book", "--pdf"], cwd=book.ROOT, check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    with exclusive("book"):  # it assembles build/book-src again, which others read
+        subprocess.run([sys.executable, "-m", "pipeline.book", "--pdf"], cwd=book.ROOT,
+                       check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     head = book.PDF.read_bytes()[:8]
     assert head.startswith(b"%PDF-") and book.PDF.stat().st_size > 1_000_000
 

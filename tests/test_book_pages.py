@@ -4,13 +4,12 @@ prose free of code vocabulary and of unrendered Markdown."""
 from __future__ import annotations
 
 import re
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
 from bs4 import BeautifulSoup
 
+from conftest import exclusive
 from pipeline import book
 
 #: The book's text column [CSS px] at a 1280 px window (measured in chromium with
@@ -24,11 +23,9 @@ STAGES = re.search(r"^STAGES := (.*?)(?<!\\)$", (book.ROOT / "pipeline" / "stage
                    .replace("\\\n", " "), re.M).group(1).split()
 
 
-@pytest.fixture(scope="module")
-def html(pipeline_built):
-    subprocess.run([sys.executable, "-m", "pipeline.book"], cwd=book.ROOT, check=True,
-                   stdout=subprocess.DEVNULL)
-    return book.OUTPUT
+@pytest.fixture
+def html(book_html):
+    return book_html
 
 
 def _pages(html: Path) -> dict[str, BeautifulSoup]:
@@ -86,8 +83,10 @@ def test_text_px_from_size_and_dpi():
 
 def _small_text(html) -> dict:
     shown = {}
-    for page in book.ASSEMBLED.glob("*.md"):
-        for m in re.finditer(r"```\{figure\} figures/(\S+)\.png\n((?::\w+:.*\n)*)", page.read_text()):
+    with exclusive("book"):  # the PDF's build assembles build/book-src again
+        pages = {page: page.read_text() for page in book.ASSEMBLED.glob("*.md")}
+    for page, text in pages.items():
+        for m in re.finditer(r"```\{figure\} figures/(\S+)\.png\n((?::\w+:.*\n)*)", text):
             width = re.search(r":width: (\d+)%", m.group(2))
             shown[m.group(1)] = float(width.group(1)) if width else None
     assert len(shown) >= 50

@@ -24,6 +24,7 @@ import numpy as np
 import pytest
 
 import tmd
+from conftest import SHARED_MACHINE_WATCHDOG
 from tmd import runs
 
 pytestmark = pytest.mark.long
@@ -86,7 +87,9 @@ class Link:
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                                 cwd=ROOT)
 
-    def start_box(self, *extra, watchdog=0.1):
+    def start_box(self, *extra, watchdog=SHARED_MACHINE_WATCHDOG):
+        """The box, with the watchdog of a shared machine unless a test of the watchdog
+        gives the real box's 0.1 s (tests/conftest.py)."""
         rt = ["chrt", "-f", "10"] if shutil.which("chrt") else []
         self.box = subprocess.Popen(
             ["ip", "netns", "exec", self.ns, *rt, PY, "-m", "tmd", "ebox", "simulate",
@@ -240,7 +243,7 @@ def test_working_counter_errors_through_soem(link, tmp_path):
 def test_a_master_stalled_past_the_watchdog(link, tmp_path):
     """The master's process stopped (SIGSTOP) for four watchdog periods: the box drops to
     SAFE-OP+ERROR; the driver sees it on the next frame and ends the run."""
-    link.start_box()
+    link.start_box(watchdog=0.1)  # the real box's
     proc = link.popen(*_frf(link, tmp_path, "6"))
     link.wait_box("OP")
     time.sleep(1.0)  # cycling in the run
@@ -329,8 +332,9 @@ class _InNamespace:
         os.close(self._home)
 
 
-def _observe(m, sdo_error):
-    """What the backend relies on, through a pysoem-shaped master `m` (opened)."""
+def _observe(m, sdo_error, watchdog):
+    """What the backend relies on, through a pysoem-shaped master `m` (opened), whose
+    box trips after `watchdog` seconds without process data."""
     from tmd import ethercat as ec
 
     seen = {}
@@ -361,7 +365,7 @@ def _observe(m, sdo_error):
             break
     m.send_processdata()
     seen["op_wkc"] = m.receive_processdata(2000)  # a frame in OP
-    time.sleep(0.3)  # no frames: the watchdog trips
+    time.sleep(watchdog + 0.3)  # no frames: the watchdog trips
     seen["read_state_after_trip"] = m.read_state()
     seen["slave_state_after_trip"] = s.state
     seen["al_status_after_trip"] = hex(s.al_status)
@@ -395,12 +399,12 @@ def test_the_emulator_and_the_stand_in_follow_real_soem(box_link):
     with _InNamespace(box_link.ns):
         real_m = pysoem.Master()
         real_m.open(box_link.master_if)
-    real = _observe(real_m, pysoem.SdoError)
-    emu = ec.EmulatedMaster(VirtualRig(PARAMS, "tmd", seed=0), PARAMS)
-    emulated = _observe(emu, ec.EmulatedSdoError)
+    real = _observe(real_m, pysoem.SdoError, SHARED_MACHINE_WATCHDOG)
+    emu = ec.EmulatedMaster(VirtualRig(PARAMS, "tmd", seed=0), PARAMS, watchdog=0.1)
+    emulated = _observe(emu, ec.EmulatedSdoError, 0.1)
     fake = FakeMaster()
     fake.open("fake0")
-    stand_in = _observe(fake, SdoError)
+    stand_in = _observe(fake, SdoError, 0.1)
     for name, seen in (("emulator", emulated), ("stand-in", stand_in)):
         diff = {k: (real[k], seen.get(k)) for k in real if seen.get(k) != real[k]}
         assert not diff, f"{name} differs from SOEM: {diff}"
