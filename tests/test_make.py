@@ -49,6 +49,19 @@ def _touch(path):
     os.utime(path)
 
 
+def _would_run(tree, path):
+    """What `make -n` (a dry run) would rebuild after `path` is touched; the file's
+    time is put back after, so the tree stays up to date. A real rebuild of these
+    stages takes a minute or two (the energy grids); the tests that rebuild for real
+    touch the cheap ch2_models, and the fixture's build from clean runs them all."""
+    before = path.stat()
+    _touch(path)
+    try:
+        return _make(tree, "-n", "stages").stdout
+    finally:
+        os.utime(path, ns=(before.st_atime_ns, before.st_mtime_ns))
+
+
 @pytest.mark.long  # make on a fresh copy of the tree
 def test_second_make_does_nothing(tree):
     assert _make(tree, "-q", "stages").returncode == 0
@@ -58,8 +71,7 @@ def test_second_make_does_nothing(tree):
 
 @pytest.mark.long  # make on a fresh copy of the tree
 def test_touching_a_stage_rebuilds_only_its_outputs(tree):
-    _touch(tree / "pipeline" / "conversions.py")
-    out = _make(tree, "stages").stdout
+    out = _would_run(tree, tree / "pipeline" / "conversions.py")
     assert "pipeline.run conversions" in out
     assert "pipeline.run ch2_models" not in out
     assert _make(tree, "-q", "stages").returncode == 0
@@ -67,9 +79,9 @@ def test_touching_a_stage_rebuilds_only_its_outputs(tree):
 
 @pytest.mark.long  # make on a fresh copy of the tree
 def test_touching_a_parameter_file_rebuilds_its_readers(tree):
-    _touch(tree / "data" / "params" / "pato.toml")
-    out = _make(tree, "stages").stdout
+    out = _would_run(tree, tree / "data" / "params" / "pato.toml")
     assert "pipeline.run ch2_models" in out and "pipeline.run conversions" in out
+    assert _make(tree, "-q", "stages").returncode == 0
 
 
 @pytest.mark.long  # make on a fresh copy of the tree
