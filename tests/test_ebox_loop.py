@@ -67,10 +67,17 @@ def _thread_alive(name):
 def test_ctrl_c_in_the_caller_keeps_a_paced_run(emulated):
     """Old loop: Thread.join interrupted by KeyboardInterrupt (CPython 90882) left the
     live loop marked finished: KeyError 'run', the run lost, the loop still cycling."""
-    n = int(5 * FS)
-    t = _signal_when(_thread_alive("ebox-loop"), signal.SIGINT, delay=0.3)
-    r = EBox(emulated, PARAMS).run(lambda y, fs: np.array([1.0, -0.5]), 5.0, np.zeros((n, 2)),
-                                   realtime=True)
+    calls = []
+
+    def ctl(y, fs):
+        calls.append(1)
+        return np.array([1.0, -0.5])
+
+    # The Ctrl-C comes after 200 cycles, however long a busy machine takes to run
+    # them, into a run long enough that it is still going then.
+    n = int(60 * FS)
+    t = _signal_when(lambda: len(calls) >= 200, signal.SIGINT, delay=0.0)
+    r = EBox(emulated, PARAMS).run(ctl, 60.0, np.zeros((n, 2)), realtime=True)
     t.join()
     assert r.aborted and "Ctrl-C" in r.reason and 0 < r.y.shape[0] < n
     assert np.all(r.dac[-1] == 0.0)
@@ -80,10 +87,10 @@ def test_ctrl_c_in_the_caller_keeps_a_paced_run(emulated):
 def test_sigterm_is_a_stop_request_not_the_end_of_the_process(emulated):
     """Old: SIGTERM was handled nowhere; nothing was saved, the box waited for its
     watchdog."""
-    n = int(5 * FS)
+    n = int(60 * FS)  # still running when the signal comes, however busy the machine
     with stop_on_signals():
         t = _signal_when(_thread_alive("ebox-loop"), signal.SIGTERM, delay=0.3)
-        r = EBox(emulated, PARAMS).run(pd_controller(), 5.0, np.zeros((n, 2)), realtime=True)
+        r = EBox(emulated, PARAMS).run(pd_controller(), 60.0, np.zeros((n, 2)), realtime=True)
         t.join()
     assert r.aborted and "SIGTERM" in r.reason and r.y.shape[0] < n
     assert STOP.signum == signal.SIGTERM

@@ -300,7 +300,9 @@ def _pysoem(monkeypatch, **box):
 
 
 def _fake_backend(monkeypatch, connect=True, **box):
-    made = _pysoem(monkeypatch, **box)
+    """A backend on the stand-in, whose watchdog is the shared machine's unless a test
+    of the watchdog gives one (see _backend)."""
+    made = _pysoem(monkeypatch, **{"watchdog": SHARED_MACHINE_WATCHDOG, **box})
     b = ec.EtherCATBackend(ec.open_master("eth7"), PARAMS)
     _OPEN.append(b)
     if connect:
@@ -637,13 +639,23 @@ def test_a_state_not_reached_times_out_and_leaves_cleanly(monkeypatch):
     assert m.al == ec.INIT and not m.is_open
 
 
+def _frames_flow(m, n=20, timeout=30.0):
+    """True once the box has had `n` more frames: the keep-alive's, while no run owns
+    the bus (a generous timeout, so a busy machine only makes it slower)."""
+    start, end = m.frames, time.monotonic() + timeout
+    while m.frames < start + n and time.monotonic() < end:
+        time.sleep(0.01)
+    return m.frames >= start + n
+
+
 def test_the_bus_keeps_cycling_between_runs(monkeypatch):
-    """The box's ~100 ms watchdog does not trip while the command does something
-    else between connecting and a run, and between two runs."""
+    """Between connecting and a run, and between two runs, the keep-alive sends
+    process data, so the box's ~100 ms watchdog is fed while the command does
+    something else. (Whether a loaded machine feeds it in time is for `make bench`.)"""
     b, m = _fake_backend(monkeypatch)
-    time.sleep(0.3)
+    assert _frames_flow(m)
     r1 = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
-    time.sleep(0.3)
+    assert _frames_flow(m)
     r2 = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
     assert not r1.aborted and not r2.aborted, (r1.reason, r2.reason)
     assert m.trips == 0 and m.read_state() == ec.OP
