@@ -217,3 +217,41 @@ def test_extremum_seeking_runs_safely_and_climbs():
     with pytest.raises(tuning.TuningError, match="start point is not safe"):
         tuning_rig.esc_tune(PARAMS, _rig(), f, "extracted", safety, disturbance_V=V,
                             start=tuning.Point(-20.0, 1e-3))
+
+
+@pytest.mark.parametrize("signum,code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_stops_extremum_seeking_as_it_stops_newton(tmp_path, signum, code):
+    """Old: tune --method esc ran outside the signal handlers; a Ctrl-C raised in the
+    waiting main thread, the run was lost and the exit was Python's. Now it takes the
+    one stop path: ramped to 0 V, the run saved aborted with the reason, exit 128 + N."""
+    import os
+    import signal
+    import threading
+    import time
+
+    from tmd import cli
+
+    sig = getattr(signal, signum)
+
+    def send():
+        end = time.monotonic() + 60
+        while time.monotonic() < end and not any(
+                t.name == "ebox-loop" and t.is_alive() for t in threading.enumerate()):
+            time.sleep(0.01)
+        time.sleep(0.5)
+        os.kill(os.getpid(), sig)
+
+    t = threading.Thread(target=send, daemon=True)
+    t.start()
+    out = tmp_path / "o.json"
+    got = cli.main(["tune", "--rig", "virtual", "--method", "esc", "--freq", "33",
+                    "--realtime", "--max-seconds", "60", "--runs", str(tmp_path), "--no-rrd",
+                    "--json", str(out)])
+    t.join()
+    doc = json.loads(out.read_text())
+    rec = runs.load_run(doc["run"])
+    assert got == code and doc["aborted"] and doc["valid"] is False
+    assert doc["stop_reason"] == "aborted"
+    assert rec.run.aborted and signum in rec.run.reason
+    assert rec.run.dac[-1].tolist() == [0.0, 0.0]
+    assert 0 < rec.run.y.shape[0] < 60 * PARAMS.ebox.sample_rate

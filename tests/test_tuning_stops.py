@@ -204,7 +204,7 @@ def test_exit_code_follows_the_stop_reason(tmp_path):
     (["--rig", "ebox", "--runs", "/nonexistent/runs"], "--rig ebox needs --ifname IF"),
     (["--rig", "ebox", "--ifname", "nosuchif0", "--runs", "/nonexistent/runs"],
      "--ifname: no network interface named 'nosuchif0'"),
-    (["--rig", "virtual", "--ifname", "lo"], "--ifname is for --rig ebox"),
+    (["--rig", "virtual", "--ifname", "lo"], "--ifname does not apply to --rig virtual"),
 ])
 def test_bad_options_are_one_clear_line(tmp_path, args, message):
     out = tmp_path / "t.json"

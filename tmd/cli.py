@@ -192,82 +192,41 @@ def _cmd_study(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_tune(args: argparse.Namespace) -> int:
-    import math
+def _tune_request(args: argparse.Namespace):
+    """The options of ``tmd tune`` as a :class:`tmd.tuning.TuneRequest`."""
+    from .tuning import TuneRequest
 
-    import numpy as np
+    return TuneRequest(
+        freq=args.freq, rig=args.rig, method=args.method, criterion=args.criterion,
+        protocol=args.protocol, iterations=args.iterations,
+        start=None if args.start is None else tuple(args.start), disturbance=args.disturbance,
+        k_rod=args.k_rod, d2=args.d2, uncertainty=tuple(args.uncertainty),
+        decay_time=args.decay_time, window=args.window, settle_max=args.settle_max,
+        max_seconds=args.max_seconds, realtime=args.realtime)
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
     import tqdm
 
-    from . import study, tuning
-    from .simulate import Protocol
+    from . import tuning
 
+    _check_output(args.json)
+    if args.rrd is not None:
+        _check_output(args.rrd, "--rrd")
     params = load_params(args.params)
-    fs = params.ebox.sample_rate
-    tuning.check_frequency(args.freq, fs)
-    t = params.tmd
-    k_rod, d2 = tuning.check_rod(params, args.k_rod, args.d2)
-    for name in ("disturbance", "window", "settle_max", "max_seconds", "decay_time"):
-        v = getattr(args, name)
-        if v is not None and not (math.isfinite(v) and v > 0):
-            raise tuning.TuningError(f"--{name.replace('_', '-')} must be positive, got {v!r}")
-    limit = params.drive_limit_V
-    disturbance = 0.5 * limit if args.disturbance is None else args.disturbance
-    if disturbance > limit:
-        raise tuning.TuningError(f"--disturbance: {disturbance:g} V is beyond the drive limit "
-                                 f"{limit:.3g} V (the DAC's range or the current limit over "
-                                 f"the amplifier's gain)")
-    start = None
-    if args.start is not None:
-        if not all(math.isfinite(v) for v in args.start):
-            raise tuning.TuningError(f"--start: Kp2 and D2 must be finite, got {args.start}")
-        start = tuning.Point(*args.start)
-    i2, kr, gn, dl = args.uncertainty
-    if not float(dl).is_integer():
-        raise tuning.TuningError(f"--uncertainty: the extra delay is a whole number of samples, "
-                                 f"got {dl:g}")
-    try:
-        box = tuning.Uncertainty(i2, kr, gn, int(dl))
-    except tuning.TuningError as exc:
-        raise tuning.TuningError(f"--uncertainty: {exc}") from None
-    safety = tuning.Safety(params, args.freq, disturbance, k_rod=k_rod, d2=d2, uncertainty=box,
-                           decay_time=args.decay_time)
-    try:
-        proto = Protocol.parse(args.protocol if args.rig == "model" else "steady",
-                               amplitude=params.gain * disturbance, sample_rate=fs)
-    except ValueError as exc:
-        raise tuning.TuningError(f"--protocol: {exc}") from None
-    if args.rig == "ebox" and not args.emulate:
-        import socket
-
-        if not args.ifname:
-            raise tuning.TuningError("--rig ebox needs --ifname IF (the network interface of "
-                                     "the E/BOX), or --emulate to try it without one")
-        try:
-            socket.if_nametoindex(args.ifname)
-        except OSError:
-            raise tuning.TuningError(f"--ifname: no network interface named {args.ifname!r} "
-                                     f"on this machine (ip link lists them)") from None
-    elif args.ifname:
-        raise tuning.TuningError(f"--ifname is for --rig ebox, not --rig {args.rig}"
-                                 + (" (--emulate needs none)" if args.emulate else ""))
-    if args.rig != "model":
-        if args.k_rod is not None and k_rod != t.k_rod:
-            raise tuning.TuningError("--k-rod: the rod of a rig is the rig's own (tmd.toml)")
-        _runs_dir(args)
-    if args.method == "esc":
-        if args.rig == "model":
-            raise tuning.TuningError("--method esc needs a rig (--rig virtual or ebox): "
-                                     "extremum seeking dithers the gains of a running loop")
-        return _tune_esc(args, params, safety, disturbance, start, d2, proto)
-    tag = f"tune-{args.method}-{args.criterion}-{args.freq:g}hz"
+    _check_rig_options(args, runs=args.rig != "model")
+    plan = tuning.plan_tuning(_tune_request(args), params)
+    req = plan.request
+    tag = f"tune-{req.method}-{req.criterion}-{req.freq:g}hz"
     log = None
-    if args.rrd is not None or args.live:
+    if req.method != "esc" and (args.rrd is not None or args.live):
         from .rerun_log import TuningLog
 
         rrd = Path(args.rrd) if args.rrd else Path(args.runs) / f"{tag}.rrd"
         log = TuningLog(rrd, live=args.live, name=tag)
-    bar = tqdm.tqdm(total=args.iterations, unit="it", desc=f"tune {args.method} {args.freq:g} Hz",
-                    disable=not sys.stderr.isatty() or str(args.json) == "-", leave=False)
+    bar = tqdm.tqdm(total=req.iterations, unit="it", desc=f"tune {req.method} {req.freq:g} Hz",
+                    disable=(not sys.stderr.isatty() or str(args.json) == "-"
+                             or req.method == "esc"), leave=False)
 
     def progress(rec):
         bar.update(1)
@@ -275,138 +234,65 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         if log is not None:
             log.iteration(rec)
 
-    extra: dict = {}
     try:
-        if args.rig == "model":
-            experiment = tuning.ModelExperiment(params, args.freq, proto, args.criterion,
-                                                k_rod=k_rod, d2=d2)
-            res = tuning.tune(experiment, safety, method=args.method, start=start,
-                              iterations=args.iterations, progress=progress)
-            key = experiment.key
-            extra["rms_theta1_without_tmd"] = experiment.without_tmd()
+        if req.rig == "model":
+            done = tuning.run_tuning(plan, progress=progress)
         else:
-            from .tuning_rig import RigExperiment
-
-            backend, label, where, nonideal = _open_rig(args, params, {"config": "tmd"})
-            safety.delay = getattr(backend, "delay_samples", 1)
-            experiment = RigExperiment(
-                params, backend, args.freq, args.criterion, disturbance_V=disturbance,
-                window=args.window, settle_max=args.settle_max, max_seconds=args.max_seconds,
-                realtime=args.realtime, d2=d2,
-                observer=None if log is None else log.experiment)
-            with stop_on_signals(), _closed_after(backend), experiment:  # a signal: ramped, kept
-                off = experiment.controller_off()
-                res = tuning.tune(experiment, safety, method=args.method, start=start,
-                                  iterations=args.iterations, progress=progress,
-                                  newton=tuning.NewtonSettings.for_rig())
-            key = experiment.key
-            run = experiment.run
-            settings = experiment.record_settings(
-                method=args.method, stop_reason=res.stop_reason,
-                result={"Kp2": res.point.Kp2, "D2": res.point.D2, "J": res.J})
-            path = _save(args, params, tag, where, run, experiment=settings,
-                         controller={"type": "pd", "K1": params.payload.K1,
-                                     "D1": params.payload.D1, "Kp2": "tuned", "D2": "tuned"},
-                         label=label, nonideal=nonideal)
-            extra.update(run=str(path), backend=label, controller_off=off.as_dict(),
-                         rms_theta1_controller_off=off.rms_theta1,
-                         rig_settings=experiment.describe(),
-                         run_valid=run.valid, run_reason=run.reason,
-                         valid=bool(run.valid and not run.aborted), aborted=bool(run.aborted))
+            with stop_on_signals():  # a signal: the outputs ramped to 0 V, the run kept
+                backend, label, where, nonideal = _open_rig(args, params, {"config": "tmd"})
+                with _closed_after(backend):
+                    done = tuning.run_tuning(plan, backend=backend, progress=progress,
+                                             observer=None if log is None else log.experiment)
     except BaseException:
         if log is not None:
             log.abandon()
         raise
     finally:
         bar.close()
-    # the model's grid optimum of the same criterion over the safe sets, for comparison
-    isolation = args.criterion == "isolation"
-    mkey = "rms_theta1" if isolation else study.criterion_key(args.criterion)
-    kp_ax, D_ax = study.default_active_axes(params, args.freq, 61)
-    grid = study.active_study(params, args.freq, proto, kp_ax, D_ax, k_rod=k_rod, d2=d2,
-                              criterion="J_ctrl_mean" if isolation else mkey)
-    KP, DD = np.meshgrid(kp_ax, D_ax, indexing="ij")
-    grid.maps["stable"] = grid.maps["stable"] & safety.safe(KP, DD)
-    opt, low = (grid.min_rms() if isolation else grid.optimum()), grid.min_rms()
-    cols = ("Kp2", "D2", "k_eff", "d_eff", *dict.fromkeys((mkey, "rms_theta1")))
-    out = {
-        "freq_hz": args.freq, "params": str(params.directory), "rig": args.rig,
-        "method": args.method, "criterion": key,
-        "criterion_description": tuning.CRITERIA[args.criterion][1],
-        "protocol": proto.as_dict(), "disturbance_V": disturbance,
-        "safety": safety.describe(),
-        **res.as_dict(), **extra,
-        "grid_optimum": {k: opt[k] for k in cols},
-        "grid_min_rms": {k: low[k] for k in cols},
-        "model_protocol": proto.name,
-        "tuned_stiffness": safety.I2 * (2 * math.pi * args.freq) ** 2,
-    }
+    out = done.as_dict()
+    if done.run is not None:
+        controller = {"type": "pd", "K1": params.payload.K1, "D1": params.payload.D1,
+                      **dict.fromkeys(("Kp2", "D2"), "dithered" if req.method == "esc"
+                                      else "tuned")}
+        path = _save(args, params, tag, where, done.run, experiment=done.record,
+                     controller=controller, label=label, nonideal=nonideal)
+        out.update(run=str(path), backend=label)
     if log is not None:
         out["rrd"] = str(log.close({k: v for k, v in out.items()
                                     if k not in ("experiments", "iterations")}))
     write_json(args.json, out)
     if str(args.json) != "-":
-        print(f"tune {args.method} on the {args.rig} at {args.freq:g} Hz ({key}): "
-              f"{res.stop_reason} after {len(res.iterations)} iterations, "
-              f"{len(res.experiments)} experiments, {res.rig_seconds:.1f} rig-seconds -> {args.json}")
-        print(f"  Kp2 = {res.point.Kp2:.5g} V/rad, D2 = {res.point.D2:.4g} V s/rad "
-              f"(k_eff = {res.k_eff:.4g} N m/rad, d_eff = {res.d_eff:.3g} N m s/rad): "
-              f"{key} = {res.J:.5g}, rms theta1 = {res.rms_theta1:.4g} rad")
-        if "run" in out:
-            print(f"  controller off: rms theta1 = {out['rms_theta1_controller_off']:.4g} rad; "
-                  f"run {out['run']}")
-        best = "" if isolation else (
-            f"grid optimum Kp2 = {opt['Kp2']:.5g}, D2 = {opt['D2']:.4g}: {mkey} = "
-            f"{opt[mkey]:.5g}, rms theta1 = {opt['rms_theta1']:.4g} rad; ")
-        print(f"  the model ({proto.name}): {best}least payload motion at Kp2 = "
-              f"{low['Kp2']:.5g}, D2 = {low['D2']:.4g}: {low['rms_theta1']:.4g} rad")
-    if extra.get("aborted", False) or not extra.get("valid", True):
+        _print_tuning(args, done, out)
+    if done.run is not None and (done.run.aborted or not done.run.valid):
         # the rig's run was stopped or is not valid: a signal's status (130/143), else 1
         return exit_status(failed=True)
-    return res.exit_code
+    return done.exit_code
 
 
-def _tune_esc(args, params, safety, disturbance, start, d2, proto) -> int:
-    """tmd tune --method esc: classic extremum seeking on a rig, for comparison."""
-    import dataclasses
-
-    from . import models, tuning
-    from .tuning_rig import RIG_CRITERIA, ESCSettings, esc_tune
-
-    _runs_dir(args)
-    backend, label, where, nonideal = _open_rig(args, params, {"config": "tmd"})
-    safety.delay = getattr(backend, "delay_samples", 1)
-    start = start or tuning.default_start(params, args.freq, safety=safety)
-    settings = ESCSettings(seconds=args.max_seconds)
-    res = esc_tune(params, backend, args.freq, args.criterion, safety, disturbance_V=disturbance,
-                   start=start, settings=settings, d2=d2, realtime=args.realtime)
-    key = RIG_CRITERIA[args.criterion]
-    path = _save(args, params, f"tune-esc-{args.criterion}-{args.freq:g}hz", where, res.run,
-                 experiment=plain({"kind": "tune", "method": "esc", "freq_hz": args.freq,
-                                   "criterion": key, "settings": dataclasses.asdict(settings),
-                                   "trajectory": res.trajectory}),
-                 controller={"type": "pd", "K1": params.payload.K1, "D1": params.payload.D1,
-                             "Kp2": "dithered", "D2": "dithered"},
-                 label=label, nonideal=nonideal)
-    g = params.gain
-    out = {"freq_hz": args.freq, "rig": args.rig, "method": "esc", "criterion": key,
-           "Kp2": res.point.Kp2, "D2": res.point.D2,
-           "k_eff": float(models.effective_stiffness(safety.k_rod, res.point.Kp2, g)),
-           "d_eff": float(models.active_damping(res.point.D2, g)), "J": res.J,
-           "stop_reason": res.stop_reason, "refused_updates": res.refused,
-           "rig_seconds": res.run.y.shape[0] / params.ebox.sample_rate,
-           "iterations": [], "experiments": [], "trajectory": res.trajectory,
-           "start": dataclasses.asdict(start), "run": str(path), "backend": label,
-           "settings": dataclasses.asdict(settings), "disturbance_V": disturbance}
-    write_json(args.json, out)
-    if str(args.json) != "-":
-        print(f"tune esc on the {args.rig} at {args.freq:g} Hz ({key}): {out['rig_seconds']:.0f} "
-              f"rig-seconds -> {args.json}")
+def _print_tuning(args, done, out) -> None:
+    req, res, key = done.plan.request, done.result, done.key
+    where = f"on the {req.rig} at {req.freq:g} Hz ({key})"
+    if req.method == "esc":
+        print(f"tune esc {where}: {res.stop_reason} after {out['rig_seconds']:.0f} rig-seconds "
+              f"-> {args.json}")
         print(f"  Kp2 = {res.point.Kp2:.5g} V/rad, D2 = {res.point.D2:.4g} V s/rad: {key} = "
-              f"{res.J:.5g}; run {path}")
-    # extremum seeking never decides it converged: its planned run is the iteration limit
-    return tuning.EXIT_CODES[{"seconds": "iterations", "ended": "nan"}.get(res.stop_reason,
-                                                                            res.stop_reason)]
+              f"{res.J:.5g}; run {out['run']}")
+        return
+    print(f"tune {req.method} {where}: {res.stop_reason} after {len(res.iterations)} "
+          f"iterations, {len(res.experiments)} experiments, {res.rig_seconds:.1f} rig-seconds "
+          f"-> {args.json}")
+    print(f"  Kp2 = {res.point.Kp2:.5g} V/rad, D2 = {res.point.D2:.4g} V s/rad "
+          f"(k_eff = {res.k_eff:.4g} N m/rad, d_eff = {res.d_eff:.3g} N m s/rad): "
+          f"{key} = {res.J:.5g}, rms theta1 = {res.rms_theta1:.4g} rad")
+    if "run" in out:
+        print(f"  controller off: rms theta1 = {out['rms_theta1_controller_off']:.4g} rad; "
+              f"run {out['run']}")
+    opt, low, mkey = out["grid_optimum"], out["grid_min_rms"], out["model_key"]
+    best = "" if req.criterion == "isolation" else (
+        f"grid optimum Kp2 = {opt['Kp2']:.5g}, D2 = {opt['D2']:.4g}: {mkey} = "
+        f"{opt[mkey]:.5g}, rms theta1 = {opt['rms_theta1']:.4g} rad; ")
+    print(f"  the model ({out['model_protocol']}): {best}least payload motion at Kp2 = "
+          f"{low['Kp2']:.5g}, D2 = {low['D2']:.4g}: {low['rms_theta1']:.4g} rad")
 
 
 def _ebox_backend(args, params, rig=None):
@@ -596,10 +482,12 @@ def _runs_dir(args) -> Path:
     return runs_dir
 
 
-def _check_rig_options(args) -> None:
+def _check_rig_options(args, runs: bool = True) -> None:
     """The options every command that records a run shares (identify, tune), checked
-    before a rig is opened: the seed, the E/BOX's options only with --rig ebox, and
-    the runs folder."""
+    before a rig is opened: the seed, the E/BOX's options only with --rig ebox (its
+    interface present on this machine), and (with `runs`) the runs folder."""
+    import socket
+
     check_seed("--seed", args.seed)
     if args.rig != "ebox":
         _not_for(args, {"emulate": "--emulate", "ifname": "--ifname", "recover": "--recover"},
@@ -610,7 +498,17 @@ def _check_rig_options(args) -> None:
     elif args.ideal and not args.emulate:
         raise LimitError("--ideal switches the virtual rig's non-idealities off; a real E/BOX "
                          "has its own (use it with --emulate, or --rig virtual)")
-    _runs_dir(args)
+    elif not args.emulate:
+        if not args.ifname:
+            raise LimitError("--rig ebox needs --ifname IF (the network interface of the "
+                             "E/BOX), or --emulate to try it without one")
+        try:
+            socket.if_nametoindex(args.ifname)
+        except OSError:
+            raise LimitError(f"--ifname: no network interface named {args.ifname!r} on this "
+                             f"machine (ip link lists them)") from None
+    if runs:
+        _runs_dir(args)
 
 
 def _record(args, rig_kw: dict, experiment_fn, name, check=None, **kwargs):
@@ -933,15 +831,15 @@ def build_parser() -> argparse.ArgumentParser:
         "run ended); 5 no-progress; 6 refused (the law asked for an unsafe set); 7 nan (a "
         "measurement failed); 8 limit (the amplifiers' current limit); 9 aborted (the rig "
         "stopped); 130 interrupted (Ctrl-C).")
-    p.add_argument("--rig", choices=["model", "virtual", "ebox"], default="model",
+    from .tuning import CRITERIA as TUNE_CRITERIA, RIGS as TUNE_RIGS, RUNNERS
+
+    p.add_argument("--rig", choices=list(TUNE_RIGS), default="model",
                    help="where the experiments run (default model)")
     p.add_argument("--freq", type=float, required=True, metavar="F",
                    help="disturbance frequency [Hz], 0 < F < Nyquist")
-    p.add_argument("--method", choices=["thesis", "newton", "esc"], default="newton",
+    p.add_argument("--method", choices=list(RUNNERS), default="newton",
                    help="the update law (default newton); esc, classic extremum seeking, runs "
                    "on a rig for --max-seconds")
-    from .tuning import CRITERIA as TUNE_CRITERIA
-
     p.add_argument("--criterion", choices=list(TUNE_CRITERIA), default="mean",
                    help="what is maximized (default mean, the thesis's 4.1): "
                    + "; ".join(f"{k}: {v[1]}" for k, v in TUNE_CRITERIA.items()))

@@ -540,6 +540,7 @@ class ESCResult:
     refused: int  # updates the safety check held back
     stop_reason: str
     run: object = None
+    start: Point | None = None
 
     def seconds_to_within(self, J_opt: float, rel: float = 0.01) -> float | None:
         """Rig-seconds until the lock-in estimate of J stays within `rel` of J_opt."""

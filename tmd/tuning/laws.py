@@ -1,0 +1,321 @@
+"""The update laws: generators that yield the gain sets they want measured and
+receive the measurements, so the same law runs on any experiment."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Generator
+
+import numpy as np
+
+from .base import Measurement, Point
+
+
+@dataclasses.dataclass(frozen=True)
+class ThesisSettings:
+    """The printed law's settings (4.2): perturbations and damped-Newton factors."""
+
+    delta_kp: float = 1e-6  # V/rad
+    delta_d2: float = 1e-7  # V s/rad
+    gamma_k: float = 0.015
+    gamma_d: float = 0.025
+    tol: float = 1e-6  # relative change of both gains that counts as converged
+
+
+@dataclasses.dataclass(frozen=True)
+class NewtonSettings:
+    """The sound maximizer's settings.
+
+    The gains are tuned in scaled coordinates: the effective stiffness as a
+    share of the tuned stiffness I2 (2 pi f)^2, and log10 of D2. The
+    perturbations are large enough that a difference of J stands well above
+    the noise of one measurement on a rig: 2 % in stiffness and 0.1 decade in
+    D2 change J by about 0.1 % and 1 % near the optimum, against a spread of
+    J between repeated windows on the virtual rig of about 1e-4 (see the
+    book's chapter 4).
+    """
+
+    h_stiffness: float = 0.02  # perturbation of k_eff / (I2 w^2)
+    h_log_d2: float = 0.1  # perturbation of log10 D2 [decades]
+    radius: float = 0.1  # initial trust radius, in k_eff / (I2 w^2) (and 5x in decades)
+    radius_max: float = 0.4
+    radius_min: float = 1e-3
+    tol: float = 2e-3  # a step shorter than this (scaled) is convergence
+    rel_improvement: float = 1e-5  # a predicted gain of J below this share is convergence
+    noise: float = 0.0  # relative spread of one measurement of J: gains below 3x are noise
+
+    @classmethod
+    def for_rig(cls) -> "NewtonSettings":
+        """Settings for measured experiments: perturbations of 5 % in stiffness and a
+        quarter decade in D2 move J by a few 1e-3 near the optimum, well above the
+        spread of one 1-s window on the virtual rig (1e-3 of J, measured by repeating
+        a set; the book's chapter 4), and a predicted gain below three times that
+        spread ends the tuning."""
+        return cls(h_stiffness=0.05, h_log_d2=0.25, radius=0.15, noise=1e-3)
+
+
+def _scales(freq, I2, k_rod, gain):
+    k_tuned = I2 * (2 * math.pi * freq) ** 2
+
+    def to_z(p: Point):
+        return np.array([(k_rod + p.Kp2 * gain) / k_tuned, math.log10(max(p.D2, 1e-300))])
+
+    def to_point(z):
+        return Point(float((z[0] * k_tuned - k_rod) / gain), float(10.0 ** z[1]))
+
+    return to_z, to_point
+
+
+Law = Generator[list[Point], list[Measurement], tuple[str, Point]]
+
+
+def thesis_law(start: Point, settings: ThesisSettings, history: list, *,
+               iterations: int = 20, bound: Callable[[Point, Point], Point] | None = None) -> Law:
+    """The update law as printed, (4.3)-(4.10), in the sequence of Fig. 4.2.
+
+    Each iteration runs three experiments: the reference (Kp2, D2), Kp2
+    perturbed by delta_kp and D2 perturbed by delta_d2 (both from the
+    reference). With the gradients g_k, g_d and the Hessian approximations
+    H = g^2 (4.4, 4.9), the update (4.3, 4.8) is::
+
+        Kp2 <- Kp2 - gamma_k H_k^-1 g_k J = Kp2 - gamma_k J / g_k
+        D2  <- D2  - gamma_d J / g_d
+
+    `bound` (from the tuner) may shorten a step; the iteration records say so.
+    Returns the stop reason and the last gains measured.
+    """
+    x = last = start
+    for i in range(iterations):
+        pts = [x, Point(x.Kp2 + settings.delta_kp, x.D2), Point(x.Kp2, x.D2 + settings.delta_d2)]
+        m = yield pts
+        J0, Jk, Jd = (mm.J for mm in m)
+        rec = {"iteration": i, "Kp2": x.Kp2, "D2": x.D2, "J": J0, "rms_theta1": m[0].rms_theta1,
+               "experiments": 3}
+        if not all(math.isfinite(v) for v in (J0, Jk, Jd)):
+            history.append(rec)
+            refused = [mm.refused for mm in m if mm.refused]
+            if refused:
+                rec["refused"] = refused[0]
+            return ("refused" if refused else "nan"), last
+        last = x
+        gk, gd = (Jk - J0) / settings.delta_kp, (Jd - J0) / settings.delta_d2
+        rec.update(gradient=[gk, gd], curvature=[gk * gk, gd * gd])
+        if gk == 0 or gd == 0:
+            rec["step"] = [0.0, 0.0]
+            history.append(rec)
+            return "no-progress", x
+        new = Point(x.Kp2 - settings.gamma_k * J0 / gk, x.D2 - settings.gamma_d * J0 / gd)
+        rec["law_step"] = [new.Kp2 - x.Kp2, new.D2 - x.D2]  # as printed, before any bound
+        if bound is not None:
+            bounded = bound(x, new)
+            rec["bounded"] = bounded != new
+            new = bounded
+        rec["step"] = [new.Kp2 - x.Kp2, new.D2 - x.D2]
+        history.append(rec)
+        if (abs(new.Kp2 - x.Kp2) <= settings.tol * max(abs(x.Kp2), 1e-12)
+                and abs(new.D2 - x.D2) <= settings.tol * max(abs(x.D2), 1e-12)):
+            return "converged", x
+        x = new
+    return "iterations", Point(history[-1]["Kp2"], history[-1]["D2"])  # the last one measured
+
+
+def _quadratic_1d(f0, a1, f1, a2, f2):
+    """Slope and curvature at 0 of the parabola through (0, f0), (a1, f1), (a2, f2)."""
+    s1, s2 = (f1 - f0) / a1, (f2 - f0) / a2
+    curv = 2 * (s1 - s2) / (a1 - a2)
+    return s1 - 0.5 * curv * a1, curv
+
+
+def _stencil(z, h, safe, to_point):
+    """Probe offsets around z: along each axis two points, centred where both are safe,
+    else one-sided toward the safe side; then one diagonal point. None if no safe
+    stencil (even with the perturbation quartered)."""
+    for shrink in (1.0, 0.5, 0.25):
+        axes = []
+        for k in range(2):
+            e = np.zeros(2)
+            e[k] = h[k] * shrink
+            for a in ((1, -1), (-1, -2), (1, 2)):
+                if all(safe(to_point(z + c * e)) for c in a):
+                    axes.append([c * e for c in a])
+                    break
+            else:
+                break
+        if len(axes) < 2:
+            continue
+        su = 1.0 if axes[0][0][0] > 0 else -1.0
+        sv = 1.0 if axes[1][0][1] > 0 else -1.0
+        for cu, cv in ((su, sv), (su, -sv), (-su, sv), (-su, -sv)):
+            d = np.array([cu * h[0] * shrink, cv * h[1] * shrink])
+            if safe(to_point(z + d)):
+                return axes[0] + axes[1] + [d]
+    return None
+
+
+def _active_constraint(margins, point: Point) -> str:
+    """The constraint `point` violates most (its margin the lowest), or "safety" without
+    margins."""
+    if margins is None:
+        return "safety"
+    m = margins(point)
+    return min(m, key=lambda k: m[k])
+
+
+def _edge_step(z, step_w, gw, Hw, scale, radius, settings, safe, margins, to_point, active):
+    """The best safe step along the edge of the safe set, in trust-region coordinates.
+
+    Two candidates: the step cut back (halved) until it is safe, and the step
+    projected onto the active constraint's edge (its normal by finite
+    differences of its margin; the model's maximum along the edge, within the
+    radius, then cut back until safe). Returns the one the quadratic model
+    prefers, and its length.
+    """
+    def cut(s):
+        n = float(np.linalg.norm(s))
+        while n > settings.radius_min and not safe(to_point(z + s * scale)):
+            s, n = s / 2, n / 2
+        return (s, n) if safe(to_point(z + s * scale)) else (np.zeros(2), 0.0)
+
+    def gain(s):
+        return float(gw @ s + 0.5 * s @ Hw @ s)
+
+    best = cut(step_w.copy())
+    if margins is None or active not in margins(to_point(z)):
+        return best
+    h = 1e-4
+    m0 = margins(to_point(z))[active]
+    normal = np.array([(margins(to_point(z + h * e * scale))[active] - m0) / h
+                       for e in np.eye(2)])
+    nn = float(np.linalg.norm(normal))
+    if not (math.isfinite(nn) and nn > 0):
+        return best
+    normal /= nn  # into the safe set
+    tangent = np.array([-normal[1], normal[0]])
+    slope = float(gw @ tangent)
+    if slope < 0:
+        tangent, slope = -tangent, -slope
+    curv = float(tangent @ Hw @ tangent)
+    length = radius if curv >= 0 else min(radius, slope / -curv)
+    along = cut(tangent * length)
+    return along if gain(along[0]) > gain(best[0]) else best
+
+
+def newton_law(start: Point, settings: NewtonSettings, history: list, *, freq: float, I2: float,
+               k_rod: float, gain: float, iterations: int = 20,
+               safe: Callable[[Point], bool] = lambda p: True,
+               margins: Callable[[Point], dict] | None = None) -> Law:
+    """A sound maximizer: Newton on a local quadratic model, in a trust region.
+
+    Each iteration measures J around the centre: two points along each scaled
+    coordinate (centred, or one-sided where the safety check refuses a side)
+    and one diagonal point (5 experiments; the centre is known from the step
+    before), fits the quadratic model through them (gradient and full
+    Hessian), and steps to its maximum when the model is concave, else along
+    the gradient, never beyond the trust radius and never onto a set `safe`
+    refuses (the step is shortened first, at no cost). A step is taken only if
+    the measured J rose; the radius grows after good steps and shrinks after
+    bad ones, and after a bad step the model is reused.
+
+    Where the safety check cuts the step (the model's maximum lies outside the
+    safe set), the step is projected onto the edge: the component of the step
+    across the active constraint's edge (its normal from `margins`, by finite
+    differences, at no experiment's cost) is removed, and the model's best step
+    along the edge is taken. When the gain the model predicts along the edge is
+    below the convergence floor while the unconstrained step's is not, the
+    gradient points out of the safe set: the stop is ``"boundary"``, and the
+    iteration's record names the active constraint.
+
+    Convergence is decided on the unconstrained step, before any cut. Returns
+    the stop reason and the centre it ended on.
+    """
+    to_z, to_point = _scales(freq, I2, k_rod, gain)
+    h = np.array([settings.h_stiffness, settings.h_log_d2])
+    scale = np.array([1.0, h[1] / h[0]])  # decades per unit of stiffness share, trust region
+    z = to_z(start)
+    (centre,) = yield [start]
+    if not math.isfinite(centre.J):
+        history.append({"iteration": 0, "Kp2": start.Kp2, "D2": start.D2, "J": centre.J,
+                        "experiments": 1})
+        return ("refused" if centre.refused else "nan"), start
+    radius = settings.radius
+    rejected = 0
+    spent = 1
+    model = None
+    for i in range(iterations):
+        rec = {"iteration": i, "Kp2": centre.point.Kp2, "D2": centre.point.D2, "J": centre.J,
+               "rms_theta1": centre.rms_theta1, "radius": radius}
+        J0 = centre.J
+        if model is None:
+            offsets = _stencil(z, h, safe, to_point)
+            if offsets is None:
+                rec["experiments"] = spent
+                history.append(rec)
+                return "refused", centre.point
+            m = yield [to_point(z + o) for o in offsets]
+            spent += len(offsets)
+            J = [mm.J for mm in m]
+            if not all(math.isfinite(v) for v in J):
+                rec["experiments"] = spent
+                history.append(rec)
+                return "nan", centre.point
+            (u1, u2, v1, v2, d) = offsets
+            gu, huu = _quadratic_1d(J0, u1[0], J[0], u2[0], J[1])
+            gv, hvv = _quadratic_1d(J0, v1[1], J[2], v2[1], J[3])
+            huv = (J[4] - J0 - gu * d[0] - gv * d[1] - 0.5 * huu * d[0] ** 2
+                   - 0.5 * hvv * d[1] ** 2) / (d[0] * d[1])
+            model = (np.array([gu, gv]), np.array([[huu, huv], [huv, hvv]]))
+        g, H = model
+        rec.update(gradient=g.tolist(), curvature=H.tolist())
+        gw, Hw = g * scale, H * np.outer(scale, scale)  # trust-region coordinates
+        concave = bool(np.all(np.linalg.eigvalsh(Hw) < 0))
+        if concave:
+            step_w = -np.linalg.solve(Hw, gw)
+        else:
+            step_w = gw / max(np.linalg.norm(gw), 1e-300) * radius
+        norm = float(np.linalg.norm(step_w))
+        if norm > radius:
+            step_w *= radius / norm
+            norm = radius
+        predicted = float(gw @ step_w + 0.5 * step_w @ Hw @ step_w)
+        rec.update(step=(step_w * scale).tolist(), predicted=predicted, concave=concave)
+        floor = max(settings.rel_improvement, 3 * settings.noise) * abs(J0)
+        if concave and (norm < settings.tol or predicted <= floor):
+            rec["experiments"] = spent
+            history.append(rec)
+            return "converged", centre.point
+        if not safe(to_point(z + step_w * scale)):
+            active = _active_constraint(margins, to_point(z + step_w * scale))
+            step_w, norm = _edge_step(z, step_w, gw, Hw, scale, radius, settings, safe, margins,
+                                      to_point, active)
+            predicted = float(gw @ step_w + 0.5 * step_w @ Hw @ step_w)
+            rec.update(step=(step_w * scale).tolist(), predicted=predicted,
+                       active_constraint=active)
+            if norm < settings.tol or predicted <= floor:
+                rec["experiments"] = spent
+                history.append(rec)
+                return "boundary", centre.point  # the gradient points out of the safe set
+        z_new = z + step_w * scale
+        (trial,) = yield [to_point(z_new)]
+        spent += 1
+        rec["experiments"] = spent
+        spent = 0
+        actual = trial.J - J0 if math.isfinite(trial.J) else -math.inf
+        rho = actual / predicted if predicted > 0 else -1.0
+        rec["accepted"] = bool(actual > 0)
+        history.append(rec)
+        if actual > 0:
+            z, centre, model = z_new, trial, None
+            rejected = 0
+            if rho > 0.75 and norm >= 0.99 * radius:
+                radius = min(2 * radius, settings.radius_max)
+            elif rho < 0.25:
+                radius = max(radius / 2, settings.radius_min)
+        else:
+            rejected += 1
+            radius = min(radius, norm) / 2
+            if concave and predicted <= 2 * floor:  # what is left to gain is noise
+                return ("boundary" if "active_constraint" in rec else "converged"), centre.point
+            if radius < settings.radius_min or rejected >= 6:
+                return "no-progress", centre.point
+    return "iterations", centre.point

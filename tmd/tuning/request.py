@@ -1,0 +1,320 @@
+"""One call that builds and runs a tuning from its settings: :class:`TuneRequest`,
+:func:`plan_tuning` (every setting checked, before a rig is opened) and
+:func:`run_tuning` (the experiment, the law, on the model or on a rig's backend).
+
+``tmd tune`` only parses its options into a :class:`TuneRequest`, opens the rig it
+names and prints what :func:`run_tuning` returns.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from .. import study
+from ..params import RigParams
+from ..simulate import Protocol
+from .base import Point, TuningError, check_frequency, check_rod
+from .experiments import CRITERIA, ModelExperiment
+from .laws import NewtonSettings
+from .result import EXIT_CODES, TuneResult
+from .safety import Safety, Uncertainty
+from .tuner import check_start, default_start, tune
+
+#: The update laws ``tmd tune --method`` names: those of :func:`tune`, and extremum
+#: seeking (a rig only, :func:`tmd.tuning_rig.esc_tune`).
+RUNNERS = ("thesis", "newton", "esc")
+RIGS = ("model", "virtual", "ebox")
+
+
+@dataclasses.dataclass(frozen=True)
+class TuneRequest:
+    """What a tuning is asked to do (the options of ``tmd tune``).
+
+    Attributes
+    ----------
+    freq : float
+        Disturbance frequency [Hz].
+    rig : {"model", "virtual", "ebox"}
+        Where the experiments run.
+    method : {"thesis", "newton", "esc"}
+    criterion : str
+        A name of :data:`CRITERIA`.
+    protocol : str
+        On the model: how a run becomes numbers (:meth:`tmd.simulate.Protocol.parse`);
+        a rig always measures the steady state.
+    iterations : int
+    start : (Kp2, D2), optional
+        Default :func:`default_start`.
+    disturbance : float, optional
+        Amplitude on the payload's DAC [V]; default half the drive limit.
+    k_rod, d2 : float, optional
+        The rod (default tmd.toml's; a rig's stiffness is its own).
+    uncertainty : (I2, k_rod, gain, extra delay)
+        The model error every set must survive (:class:`Uncertainty`).
+    decay_time : float
+        A transient decays to 1 % within this [s] (:class:`Safety`).
+    window, settle_max, max_seconds : float
+        A rig: the measuring window, the longest wait after a gain change and the
+        run's planned length [s].
+    realtime : bool
+        Pace the virtual rig to the sample rate.
+    """
+
+    freq: float
+    rig: str = "model"
+    method: str = "newton"
+    criterion: str = "mean"
+    protocol: str = "rest-5s"
+    iterations: int = 15
+    start: tuple | None = None
+    disturbance: float | None = None
+    k_rod: float | None = None
+    d2: float | None = None
+    uncertainty: tuple = (0.1, 0.1, 0.05, 1)
+    decay_time: float = 2.0
+    window: float = 1.0
+    settle_max: float = 3.0
+    max_seconds: float = 600.0
+    realtime: bool = False
+
+
+@dataclasses.dataclass
+class TunePlan:
+    """A checked :class:`TuneRequest`: the values it resolves to."""
+
+    request: TuneRequest
+    params: RigParams
+    k_rod: float
+    d2: float
+    disturbance: float
+    start: Point | None
+    safety: Safety
+    protocol: Protocol
+
+
+def plan_tuning(request: TuneRequest, params: RigParams) -> TunePlan:
+    """Check every setting of `request` and resolve its defaults (no experiment runs).
+
+    Raises
+    ------
+    TuningError
+        Naming the option that is wrong.
+    """
+    r = request
+    fs = params.ebox.sample_rate
+    check_frequency(r.freq, fs)
+    if r.rig not in RIGS:
+        raise TuningError(f"--rig: unknown rig {r.rig!r}; choose from {', '.join(RIGS)}")
+    if r.method not in RUNNERS:
+        raise TuningError(f"--method: unknown method {r.method!r}; choose from "
+                          f"{', '.join(RUNNERS)}")
+    if r.criterion not in CRITERIA:
+        raise TuningError(f"--criterion: unknown criterion {r.criterion!r}; choose from "
+                          f"{', '.join(CRITERIA)}")
+    if r.method == "esc" and r.rig == "model":
+        raise TuningError("--method esc needs a rig (--rig virtual or ebox): extremum seeking "
+                          "dithers the gains of a running loop")
+    if not (isinstance(r.iterations, int) and r.iterations >= 1):
+        raise TuningError(f"--iterations must be a positive integer, got {r.iterations!r}")
+    k_rod, d2 = check_rod(params, r.k_rod, r.d2)
+    if r.rig != "model" and r.k_rod is not None and k_rod != params.tmd.k_rod:
+        raise TuningError("--k-rod: the rod of a rig is the rig's own (tmd.toml)")
+    for name in ("disturbance", "window", "settle_max", "max_seconds", "decay_time"):
+        v = getattr(r, name)
+        if v is not None and not (math.isfinite(v) and v > 0):
+            raise TuningError(f"--{name.replace('_', '-')} must be positive, got {v!r}")
+    limit = params.drive_limit_V
+    disturbance = 0.5 * limit if r.disturbance is None else float(r.disturbance)
+    if disturbance > limit:
+        raise TuningError(f"--disturbance: {disturbance:g} V is beyond the drive limit "
+                          f"{limit:.3g} V (the DAC's range or the current limit over the "
+                          f"amplifier's gain)")
+    start = None
+    if r.start is not None:
+        if not all(math.isfinite(v) for v in r.start):
+            raise TuningError(f"--start: Kp2 and D2 must be finite, got {list(r.start)}")
+        start = Point(*map(float, r.start))
+    i2, kr, gn, dl = r.uncertainty
+    if not float(dl).is_integer():
+        raise TuningError(f"--uncertainty: the extra delay is a whole number of samples, "
+                          f"got {dl:g}")
+    try:
+        box = Uncertainty(i2, kr, gn, int(dl))
+    except TuningError as exc:
+        raise TuningError(f"--uncertainty: {exc}") from None
+    safety = Safety(params, r.freq, disturbance, k_rod=k_rod, d2=d2, uncertainty=box,
+                    decay_time=r.decay_time)
+    try:
+        proto = Protocol.parse(r.protocol if r.rig == "model" else "steady",
+                               amplitude=params.gain * disturbance, sample_rate=fs)
+    except ValueError as exc:
+        raise TuningError(f"--protocol: {exc}") from None
+    if start is not None:
+        check_start(safety, start)
+    return TunePlan(r, params, k_rod, d2, disturbance, start, safety, proto)
+
+
+@dataclasses.dataclass
+class Tuning:
+    """What :func:`run_tuning` returns.
+
+    `result` is a :class:`TuneResult` (or, for extremum seeking, a
+    :class:`tmd.tuning_rig.ESCResult`); on a rig, `run` is the recorded run,
+    `record` the run file's experiment settings and `controller_off` the
+    measurement with the TMD controller off. `summary` holds the JSON fields
+    beyond the result's own (:meth:`as_dict`).
+    """
+
+    plan: TunePlan
+    result: object
+    key: str
+    run: object = None
+    record: dict | None = None
+    controller_off: object = None
+    summary: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def exit_code(self) -> int:
+        """The stop reason's exit status (:data:`EXIT_CODES`); extremum seeking never
+        decides it converged, its planned run is the iteration limit."""
+        if isinstance(self.result, TuneResult):
+            return self.result.exit_code
+        return EXIT_CODES[{"seconds": "iterations", "ended": "nan"}.get(
+            self.result.stop_reason, self.result.stop_reason)]
+
+    def as_dict(self) -> dict:
+        p, r = self.plan, self.plan.request
+        out = {"freq_hz": r.freq, "params": str(p.params.directory), "rig": r.rig,
+               "method": r.method, "criterion": self.key,
+               "criterion_description": CRITERIA[r.criterion][1],
+               "protocol": p.protocol.as_dict(), "disturbance_V": p.disturbance,
+               "safety": p.safety.describe()}
+        if isinstance(self.result, TuneResult):
+            out.update(self.result.as_dict())
+        else:
+            res, g = self.result, p.params.gain
+            from .. import models
+
+            out.update({"Kp2": res.point.Kp2, "D2": res.point.D2,
+                        "k_eff": float(models.effective_stiffness(p.k_rod, res.point.Kp2, g)),
+                        "d_eff": float(models.active_damping(res.point.D2, g)), "J": res.J,
+                        "stop_reason": res.stop_reason, "exit_code": self.exit_code,
+                        "refused_updates": res.refused,
+                        "rig_seconds": res.run.y.shape[0] / p.params.ebox.sample_rate,
+                        "iterations": [], "experiments": [], "trajectory": res.trajectory,
+                        "start": dataclasses.asdict(res.start)})
+        out.update(self.summary)
+        return out
+
+
+def model_reference(plan: TunePlan, n: int = 61) -> dict:
+    """The model's grid optimum of the tuning's criterion over the safe sets (and its
+    least payload motion), under the plan's protocol, for comparison: ``grid_optimum``
+    and ``grid_min_rms``, each Kp2, D2, k_eff, d_eff, the criterion and rms theta1."""
+    r, params = plan.request, plan.params
+    isolation = r.criterion == "isolation"
+    mkey = "rms_theta1" if isolation else study.criterion_key(r.criterion)
+    kp_ax, D_ax = study.default_active_axes(params, r.freq, n)
+    grid = study.active_study(params, r.freq, plan.protocol, kp_ax, D_ax, k_rod=plan.k_rod,
+                              d2=plan.d2, criterion="J_ctrl_mean" if isolation else mkey)
+    KP, DD = np.meshgrid(kp_ax, D_ax, indexing="ij")
+    grid.maps["stable"] = grid.maps["stable"] & plan.safety.safe(KP, DD)
+    opt, low = (grid.min_rms() if isolation else grid.optimum()), grid.min_rms()
+    cols = ("Kp2", "D2", "k_eff", "d_eff", *dict.fromkeys((mkey, "rms_theta1")))
+    return {"grid_optimum": {k: opt[k] for k in cols},
+            "grid_min_rms": {k: low[k] for k in cols},
+            "model_protocol": plan.protocol.name, "model_key": mkey,
+            "tuned_stiffness": plan.safety.I2 * (2 * math.pi * r.freq) ** 2}
+
+
+def run_tuning(request: TuneRequest | TunePlan, params: RigParams | None = None, *,
+               backend=None, progress: Callable[[dict], None] | None = None,
+               observer: Callable | None = None, reference: bool = True) -> Tuning:
+    """Build the tuning `request` asks for and run it.
+
+    Parameters
+    ----------
+    request : TuneRequest or TunePlan
+        A request (checked here by :func:`plan_tuning` with `params`), or a plan.
+    backend : object, optional
+        For ``rig != "model"``: the E-box backend to run on (the virtual rig, the
+        emulated or the real E/BOX), already connected; the caller closes it. A stop
+        request (:data:`tmd.ebox.stop.STOP`, set by a signal under
+        :func:`tmd.ebox.stop.stop_on_signals`) ends the run, ramped to 0 V and kept,
+        marked aborted.
+    progress : callable, optional
+        Called with each iteration's record.
+    observer : callable, optional
+        A rig: called after each experiment (:class:`tmd.tuning_rig.RigExperiment`).
+    reference : bool
+        Add the model's grid optimum (:func:`model_reference`) to the summary.
+    """
+    plan = request if isinstance(request, TunePlan) else plan_tuning(request, params)
+    r, params, safety = plan.request, plan.params, plan.safety
+    summary: dict = {}
+    if r.rig == "model":
+        experiment = ModelExperiment(params, r.freq, plan.protocol, r.criterion,
+                                     k_rod=plan.k_rod, d2=plan.d2)
+        res = tune(experiment, safety, method=r.method, start=plan.start,
+                   iterations=r.iterations, progress=progress)
+        summary["rms_theta1_without_tmd"] = experiment.without_tmd()
+        out = Tuning(plan, res, experiment.key, summary=summary)
+    else:
+        if backend is None:
+            raise TuningError(f"--rig {r.rig}: a tuning on a rig needs its backend")
+        safety.delay = int(getattr(backend, "delay_samples", 1))
+        out = (_run_esc(plan, backend) if r.method == "esc"
+               else _run_rig(plan, backend, progress, observer))
+    if reference:
+        out.summary.update(model_reference(plan))
+    return out
+
+
+def _run_rig(plan: TunePlan, backend, progress, observer) -> Tuning:
+    from ..tuning_rig import RigExperiment
+
+    r, params, safety = plan.request, plan.params, plan.safety
+    experiment = RigExperiment(params, backend, r.freq, r.criterion,
+                               disturbance_V=plan.disturbance, window=r.window,
+                               settle_max=r.settle_max, max_seconds=r.max_seconds,
+                               realtime=r.realtime, d2=plan.d2, observer=observer)
+    with experiment:
+        off = experiment.controller_off()
+        res = tune(experiment, safety, method=r.method, start=plan.start,
+                   iterations=r.iterations, progress=progress,
+                   newton=NewtonSettings.for_rig())
+    run = experiment.run
+    record = experiment.record_settings(
+        method=r.method, stop_reason=res.stop_reason,
+        result={"Kp2": res.point.Kp2, "D2": res.point.D2, "J": res.J})
+    summary = {"controller_off": off.as_dict(), "rms_theta1_controller_off": off.rms_theta1,
+               "rig_settings": experiment.describe(), "run_valid": run.valid,
+               "run_reason": run.reason, "valid": bool(run.valid and not run.aborted),
+               "aborted": bool(run.aborted)}
+    return Tuning(plan, res, experiment.key, run, record, off, summary)
+
+
+def _run_esc(plan: TunePlan, backend) -> Tuning:
+    from .._io import plain
+    from ..tuning_rig import RIG_CRITERIA, ESCSettings, esc_tune
+
+    r, params, safety = plan.request, plan.params, plan.safety
+    start = plan.start or default_start(params, r.freq, k_rod=plan.k_rod, safety=safety)
+    settings = ESCSettings(seconds=r.max_seconds)
+    res = esc_tune(params, backend, r.freq, r.criterion, safety,
+                   disturbance_V=plan.disturbance, start=start, settings=settings, d2=plan.d2,
+                   realtime=r.realtime)
+    res.start = start
+    key = RIG_CRITERIA[r.criterion]
+    record = plain({"kind": "tune", "method": "esc", "freq_hz": r.freq, "criterion": key,
+                    "settings": dataclasses.asdict(settings), "trajectory": res.trajectory,
+                    "stop_reason": res.stop_reason})
+    run = res.run
+    summary = {"settings": dataclasses.asdict(settings), "run_valid": run.valid,
+               "run_reason": run.reason, "valid": bool(run.valid and not run.aborted),
+               "aborted": bool(run.aborted)}
+    return Tuning(plan, res, key, run, record, None, summary)
