@@ -129,7 +129,9 @@ def test_tune_virtual_records_the_run_and_never_overwrites(tmp_path):
     assert s["rig"] == "virtual" and s["stop_reason"] in ("iterations", "converged")
     assert s["rig_settings"]["delay_samples"] == 1
     rec = runs.load_run(s["run"])
-    assert rec.experiment["kind"] == "tune" and len(rec.experiment["schedule"]) >= 7
+    assert rec.experiment["kind"] == "tune" and s["method"] == "prior"  # the default
+    sched = [x for x in rec.experiment["schedule"] if not x["extends"]]
+    assert len(sched) == 1 + s["n_experiments"] >= 4  # the controller off, then the tuning
     assert rec.backend == "virtual:tmd" and rec.recorded_at
     # the viewing copy carries the run's own samples: every theta1 it shows is one the
     # run file recorded, exactly

@@ -177,7 +177,8 @@ def _tmd(*args):
 
 def test_exit_code_follows_the_stop_reason(tmp_path):
     out = tmp_path / "t.json"
-    code, _, err = _tmd("--freq", "30", "--iterations", "1", "--json", str(out))
+    code, _, err = _tmd("--freq", "30", "--method", "newton", "--iterations", "1", "--json",
+                        str(out))
     s = json.loads(out.read_text())
     assert s["stop_reason"] == "iterations" and s["exit_code"] == 4
     assert code == 4, err  # it used to exit 0

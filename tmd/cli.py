@@ -821,8 +821,12 @@ def build_parser() -> argparse.ArgumentParser:
         "uncertainty (--uncertainty): the effective stiffness stays above 0.2 I2 (2 pi F)^2, "
         "the sampled closed loop with the E-box's delay lets a transient decay to 1 %% within "
         "--decay-time; and the amplifiers stay below their current limit at the disturbance.",
-        epilog="methods: thesis (the printed Gauss-Newton law 4.3-4.10, 3 experiments an "
-        "iteration; it steps toward J = 0), newton (a trust-region Newton maximizer, 5-6 "
+        epilog="methods: prior (the default: the identified model as the prior; the first "
+        "set is the model's best safe one, the rig corrects only the model's offset and "
+        "gradient, its curvature is the model's; a step costs one experiment, two more "
+        "where the points near the centre do not span both gains; on a rig the model is "
+        "its sampled twin with the E-box's delay), thesis (the printed Gauss-Newton law "
+        "4.3-4.10, 3 experiments an iteration; it steps toward J = 0), newton (a trust-region Newton maximizer, 5-6 "
         "experiments an iteration), esc (classic extremum seeking: sinusoidal dither of the "
         "gains, high-pass, demodulation, integrator; a rig only). Exit status (stop_reason and "
         "exit_code in the JSON): 0 converged (only then); 2 bad input; 3 boundary (the "
@@ -837,9 +841,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="where the experiments run (default model)")
     p.add_argument("--freq", type=float, required=True, metavar="F",
                    help="disturbance frequency [Hz], 0 < F < Nyquist")
-    p.add_argument("--method", choices=list(RUNNERS), default="newton",
-                   help="the update law (default newton); esc, classic extremum seeking, runs "
-                   "on a rig for --max-seconds")
+    p.add_argument("--method", choices=list(RUNNERS), default="prior",
+                   help="the update law (default prior: the identified model as the prior, "
+                   "the rig measuring only its offset and gradient); esc, classic extremum "
+                   "seeking, runs on a rig for --max-seconds")
     p.add_argument("--criterion", choices=list(TUNE_CRITERIA), default="mean",
                    help="what is maximized (default mean, the thesis's 4.1): "
                    + "; ".join(f"{k}: {v[1]}" for k, v in TUNE_CRITERIA.items()))

@@ -174,41 +174,60 @@ class SampledModelExperiment:
         self.d2 = params.tmd.d2 if d2 is None else float(d2)
         self.window, self.settle_max = max(window, 10.0 / freq), settle_max
         self.protocol = None
+        self._mech = None
 
     def measure(self, points: list[Point]) -> list[Measurement]:
-        from .tuning import sampled_closed_loop
-
-        p, fs = self.params, float(self.params.ebox.sample_rate)
-        w = 2 * math.pi * self.freq
-        z = np.exp(1j * w / fs)
-        shunt_gain = p.actuators.ampl * p.actuators.shunt
+        p = self.params
         out = []
-        for pt in points:
-            M = sampled_closed_loop(p, pt.Kp2, pt.D2, d2=self.d2, delay=self.delay)
-            n = M.shape[0]
-            exc = -1j * self.disturbance_V  # V sin(w t) = Re(-j V exp(j w t))
-            b = np.zeros(n, dtype=complex)
-            if self.delay == 0:
-                from .simulate import discretize, tmd_matrices
-
-                t = p.tmd
-                A, _ = tmd_matrices(t.I1, t.I2, 0.0, 0.0, t.k_rod, self.d2)
-                B = np.zeros((4, 1))
-                B[2, 0] = p.gain / t.I1
-                b[:4] = discretize(A, B, 1.0 / fs)[1][:, 0] * exc
-            else:
-                b[6] = exc  # the disturbance enters with DAC 1's output, one sample late
-            X = np.linalg.solve(z * np.eye(n) - M, b)
-            th1, th2 = X[0], X[1]
-            e, e_prev = th1 - th2, X[5]
-            u2 = pt.Kp2 * e + pt.D2 * fs * (e - e_prev)  # the PD's backward difference
-            ush = shunt_gain * u2 * z ** (-(1 + self.delay))  # the current held before
-            crit = phasor_criteria(p, w, th1, th2, u2, ush, exc, delay=self.delay, d2=self.d2)
+        for pt, (crit, th1) in zip(points, self._criteria(points)):
             settle = min(max(settle_time(p, pt.Kp2, pt.D2, d2=self.d2, delay=self.delay), 0.2),
                          self.settle_max)
             out.append(Measurement(pt, float(crit[self.key]), float(abs(th1) / math.sqrt(2)),
                                    settle + self.window, crit))
         return out
+
+    def values(self, points: list[Point]) -> np.ndarray:
+        """The criterion at each point, without the rest of a measurement (the settle
+        time): what a tuner that uses this twin as its prior asks of it."""
+        return np.array([crit[self.key] for crit, _ in self._criteria(points)], dtype=float)
+
+    def _criteria(self, points):
+        """Each point's criteria (:func:`phasor_criteria`) and theta1's complex amplitude
+        (the steady states of all points solved at once)."""
+        from .tuning.safety import _close_loop, _held_mechanics
+
+        if not points:
+            return
+        p, fs = self.params, float(self.params.ebox.sample_rate)
+        w = 2 * math.pi * self.freq
+        z = np.exp(1j * w / fs)
+        shunt_gain = p.actuators.ampl * p.actuators.shunt
+        if self._mech is None:  # held once: only the gains change between points
+            self._mech = _held_mechanics(p, d2=self.d2)
+        kp = np.array([pt.Kp2 for pt in points], dtype=float)
+        dd = np.array([pt.D2 for pt in points], dtype=float)
+        M = _close_loop(self._mech, kp, dd, p.payload.K1, p.payload.D1, fs, self.delay)
+        n = M.shape[-1]
+        exc = -1j * self.disturbance_V  # V sin(w t) = Re(-j V exp(j w t))
+        b = np.zeros(n, dtype=complex)
+        if self.delay == 0:
+            from .simulate import discretize, tmd_matrices
+
+            t = p.tmd
+            A, _ = tmd_matrices(t.I1, t.I2, 0.0, 0.0, t.k_rod, self.d2)
+            B = np.zeros((4, 1))
+            B[2, 0] = p.gain / t.I1
+            b[:4] = discretize(A, B, 1.0 / fs)[1][:, 0] * exc
+        else:
+            b[6] = exc  # the disturbance enters with DAC 1's output, one sample late
+        X = np.linalg.solve(z * np.eye(n) - M, np.broadcast_to(b, M.shape[:-1])[..., None])[..., 0]
+        for i, pt in enumerate(points):
+            th1, th2 = X[i, 0], X[i, 1]
+            e, e_prev = th1 - th2, X[i, 5]
+            u2 = pt.Kp2 * e + pt.D2 * fs * (e - e_prev)  # the PD's backward difference
+            ush = shunt_gain * u2 * z ** (-(1 + self.delay))  # the current held before
+            yield phasor_criteria(p, w, th1, th2, u2, ush, exc, delay=self.delay,
+                                  d2=self.d2), th1
 
     def describe(self) -> dict:
         return {"runner": "sampled-model", "criterion": self.key, "delay_samples": self.delay,

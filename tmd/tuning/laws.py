@@ -54,6 +54,15 @@ class NewtonSettings:
         spread ends the tuning."""
         return cls(h_stiffness=0.05, h_log_d2=0.25, radius=0.15, noise=1e-3)
 
+    @classmethod
+    def for_prior(cls) -> "NewtonSettings":
+        """Settings of the prior tuner (:func:`prior_law`) on a rig: it fits only an offset
+        and a gradient to the rig, so its probes may be longer (10 % in stiffness, a
+        quarter decade in D2), which lifts a gradient out of the noise where the
+        criterion is flat in stiffness (the mean criterion on the virtual rig changes
+        by 1 % over 0.17 of the tuned stiffness at 30 Hz)."""
+        return cls(h_stiffness=0.1, h_log_d2=0.25, radius=0.2, noise=1e-3)
+
 
 def _scales(freq, I2, k_rod, gain):
     k_tuned = I2 * (2 * math.pi * freq) ** 2
@@ -319,3 +328,200 @@ def newton_law(start: Point, settings: NewtonSettings, history: list, *, freq: f
             if radius < settings.radius_min or rejected >= 6:
                 return "no-progress", centre.point
     return "iterations", centre.point
+
+
+def _weak_directions(D: np.ndarray, h: float) -> list[np.ndarray]:
+    """Unit directions (trust coordinates) in which the displacements `D` (rows) of the
+    points around a centre span less than `h`: where the rig's gradient is not known."""
+    if D.shape[0] == 0:
+        return [np.array([1.0, 0.0]), np.array([0.0, 1.0])]
+    _, s, vt = np.linalg.svd(D, full_matrices=True)
+    s = np.concatenate([s, np.zeros(2 - s.size)])
+    return [vt[k] for k in range(2) if s[k] < 0.5 * h]
+
+
+def prior_law(start: Point, settings: NewtonSettings, history: list, *, freq: float,
+              I2: float, k_rod: float, gain: float, model: Callable[[list], np.ndarray],
+              candidates: np.ndarray, iterations: int = 20,
+              safe_many: Callable[[list], np.ndarray] = lambda pts: np.ones(len(pts), bool),
+              margins: Callable[[Point], dict] | None = None, grid: int = 11) -> Law:
+    """A tuner that takes the identified model as its prior and measures only what the
+    model does not know: the rig's offset and gradient from the model.
+
+    The surrogate of the rig's criterion is the model's plus a correction that is
+    linear in the scaled gains (stiffness share, log10 D2)::
+
+        S(z) = J_model(z) + r0 + b . (z - z_c)
+
+    its curvature is the model's (no Hessian is measured), its offset r0 and gradient
+    correction b are fitted (least squares) to the rig's measurements near the centre
+    z_c. Each step goes to the surrogate's best safe set within the trust radius (a
+    grid search on the model, at no experiment's cost); a step is taken if the measured
+    J rose. The first experiment is the model's best safe set over `candidates` (the
+    start only names where the tuning began: it is not measured, so a start far off, at
+    4x the tuned stiffness, costs nothing). Where the points measured near the centre
+    do not span both coordinates by a perturbation (`settings.h_*`), one is added
+    along the missing direction: two at the first centre, then mostly none (each step
+    adds a point), so after the first a step costs one experiment.
+
+    `model(points)` returns the model's criterion at the points; `safe_many(points)`
+    which are safe. Stops: "converged" when the surrogate's best gain is below the
+    floor (``max(rel_improvement, 3 noise) |J|``), "boundary" when that best lies on
+    the safe set's edge while the unconstrained one would gain more (the record names
+    the active constraint), "no-progress", "refused", "nan", "iterations".
+    """
+    to_z, to_point = _scales(freq, I2, k_rod, gain)
+    h = float(settings.h_stiffness)
+    scale = np.array([1.0, settings.h_log_d2 / settings.h_stiffness])  # z = w * scale
+
+    # the model's best safe set over the candidates, refined on finer grids around it
+    C = np.asarray(candidates, dtype=float)
+    pts = [to_point(z) for z in C]
+    Jm = np.where(safe_many(pts), model(pts), -np.inf)
+    if not np.isfinite(Jm).any():
+        history.append({"iteration": 0, "Kp2": start.Kp2, "D2": start.D2, "J": math.nan,
+                        "experiments": 0, "refused": "no candidate of the model is safe"})
+        return "refused", start
+    wc = C[int(np.argmax(Jm))] / scale
+    for span in (0.05, 0.01, 0.002):
+        u = np.linspace(-span, span, grid)
+        W = wc + np.stack(np.meshgrid(u, u, indexing="ij"), -1).reshape(-1, 2)
+        pts = [to_point(w * scale) for w in W]
+        v = np.where(safe_many(pts), model(pts), -np.inf)
+        if np.isfinite(v).any():
+            wc = W[int(np.argmax(v))]
+    first = to_point(wc * scale)
+    (centre,) = yield [first]
+    W_meas = [wc]
+    J_meas = [centre.J]
+    M_meas = [float(model([first])[0])]
+    if not math.isfinite(centre.J):
+        history.append({"iteration": 0, "Kp2": first.Kp2, "D2": first.D2, "J": centre.J,
+                        "experiments": 1, "prior": True})
+        return ("refused" if centre.refused else "nan"), first
+    radius = settings.radius
+    rejected = 0
+    spent = 1
+    for i in range(iterations):
+        rec = {"iteration": i, "Kp2": centre.point.Kp2, "D2": centre.point.D2, "J": centre.J,
+               "rms_theta1": centre.rms_theta1, "radius": radius}
+        J0 = centre.J
+        # the rig's points near the centre; perturbations where they do not span a direction
+        reach = max(2 * radius, 2.5 * h)
+        near = [k for k, w in enumerate(W_meas) if np.linalg.norm(w - wc) <= reach]
+        D = np.array([W_meas[k] - wc for k in near if np.linalg.norm(W_meas[k] - wc) > 0])
+        weak = _weak_directions(D.reshape(-1, 2), h)
+        probes = []
+        for e in weak:
+            up, down = model([to_point((wc + c * h * e) * scale) for c in (1.0, -1.0)])
+            for c in ((1.0, -1.0, 0.5, -0.5) if up >= down else (-1.0, 1.0, -0.5, 0.5)):
+                p = to_point((wc + c * h * e) * scale)
+                if safe_many([p])[0]:
+                    probes.append((wc + c * h * e, p))
+                    break
+            else:
+                rec["experiments"] = spent
+                history.append(rec)
+                return "refused", centre.point
+        if probes:  # each on the side where the model is higher
+            got = yield [p for _, p in probes]
+            spent += len(probes)
+            for (w, p), m in zip(probes, got):
+                W_meas.append(w)
+                J_meas.append(m.J)
+                M_meas.append(float(model([p])[0]))
+            if not all(math.isfinite(m.J) for m in got):
+                rec["experiments"] = spent
+                history.append(rec)
+                return "nan", centre.point
+            near += list(range(len(W_meas) - len(probes), len(W_meas)))
+            k = int(np.argmax([m.J for m in got]))
+            if got[k].J > J0:  # a probe did better than the centre: it is the centre now
+                wc, centre, J0 = probes[k][0], got[k], got[k].J
+                rec["probe_taken"] = True
+        r0, b, Cq = _correction(np.array([W_meas[k] for k in near]) - wc,
+                                np.array([J_meas[k] - M_meas[k] for k in near]), h, abs(J0))
+        rec.update(correction=[r0, *(b / scale).tolist()],
+                   curvature_correction=(Cq / np.outer(scale, scale)).tolist())
+        S0 = M_meas[_index_of(W_meas, wc)] + r0
+
+        def surrogate(W):
+            d = W - wc
+            return r0 + d @ b + 0.5 * np.einsum("ni,ij,nj->n", d, Cq, d)
+        # the surrogate's best within the trust radius: a grid, then a finer one
+        best_w, best_S, free_w, free_S = wc, S0, wc, S0
+        for span in (radius, radius / (grid - 1) * 2):
+            u = np.linspace(-span, span, grid)
+            W = best_w + np.stack(np.meshgrid(u, u, indexing="ij"), -1).reshape(-1, 2)
+            W = W[np.linalg.norm(W - wc, axis=1) <= radius * (1 + 1e-9)]
+            pts = [to_point(w * scale) for w in W]
+            S = model(pts) + surrogate(W)
+            ok = safe_many(pts)
+            if np.isfinite(np.where(ok, S, -np.inf)).any():
+                k = int(np.argmax(np.where(ok, S, -np.inf)))
+                if S[k] > best_S:
+                    best_w, best_S = W[k], float(S[k])
+            k = int(np.nanargmax(S))
+            if S[k] > free_S:
+                free_w, free_S = W[k], float(S[k])
+        step = best_w - wc
+        norm = float(np.linalg.norm(step))
+        predicted = best_S - S0
+        rec.update(step=(step * scale).tolist(), predicted=predicted)
+        floor = max(settings.rel_improvement, 3 * settings.noise) * abs(J0)
+        edge = free_S - S0 > max(2 * predicted, floor) and not np.allclose(free_w, best_w)
+        if edge:
+            rec["active_constraint"] = _active_constraint(margins, to_point(free_w * scale))
+        if predicted <= floor or norm < settings.tol:
+            rec["experiments"] = spent
+            history.append(rec)
+            return ("boundary" if edge else "converged"), centre.point
+        new = to_point(best_w * scale)
+        (trial,) = yield [new]
+        spent += 1
+        rec["experiments"] = spent
+        spent = 0
+        W_meas.append(best_w)
+        J_meas.append(trial.J)
+        M_meas.append(float(model([new])[0]))
+        actual = trial.J - J0 if math.isfinite(trial.J) else -math.inf
+        rho = actual / predicted if predicted > 0 else -1.0
+        rec["accepted"] = bool(actual > 0)
+        history.append(rec)
+        if actual > 0:
+            wc, centre = best_w, trial
+            rejected = 0
+            if rho > 0.75 and norm >= 0.99 * radius:
+                radius = min(2 * radius, settings.radius_max)
+            elif rho < 0.25:
+                radius = max(radius / 2, settings.radius_min)
+        else:
+            rejected += 1  # the trial is a point of the next fit: it corrects the curvature
+            radius = min(radius, norm) / 2
+            if radius < settings.radius_min or rejected >= 6:
+                return "no-progress", centre.point
+    return "iterations", centre.point
+
+
+def _correction(D: np.ndarray, R: np.ndarray, h: float, J: float, ridge: float = 1e-3):
+    """The rig's correction to the model near a centre, from the residuals `R` (rig
+    minus model) at displacements `D` (trust coordinates): an offset and a gradient,
+    fitted by weighted least squares (a point's weight falls with its distance beyond
+    `h`), and a curvature correction that only the points beyond what the offset and
+    gradient explain determine (ridge-regularized toward 0: with three points it is 0,
+    the curvature the model's). Returns (r0, b, C)."""
+    f = D / h
+    wt = 1.0 / (1.0 + np.sum(f * f, axis=1))
+    A = np.column_stack([np.ones(len(R)), f, 0.5 * f[:, 0] ** 2, 0.5 * f[:, 1] ** 2,
+                         f[:, 0] * f[:, 1]])
+    y = R / max(J, 1e-300)
+    pen = np.zeros((3, 6))
+    pen[:, 3:] = math.sqrt(ridge) * np.eye(3)
+    coef = np.linalg.lstsq(np.vstack([A * wt[:, None], pen]),
+                           np.concatenate([y * wt, np.zeros(3)]), rcond=None)[0] * J
+    C = np.array([[coef[3], coef[5]], [coef[5], coef[4]]]) / (h * h)
+    return float(coef[0]), coef[1:3] / h, C
+
+
+def _index_of(W: list, w) -> int:
+    return next(k for k, v in enumerate(W) if np.array_equal(v, w))

@@ -26,7 +26,7 @@ from .tuner import check_start, default_start, tune
 
 #: The update laws ``tmd tune --method`` names: those of :func:`tune`, and extremum
 #: seeking (a rig only, :func:`tmd.tuning_rig.esc_tune`).
-RUNNERS = ("thesis", "newton", "esc")
+RUNNERS = ("prior", "newton", "thesis", "esc")
 RIGS = ("model", "virtual", "ebox")
 
 
@@ -40,7 +40,10 @@ class TuneRequest:
         Disturbance frequency [Hz].
     rig : {"model", "virtual", "ebox"}
         Where the experiments run.
-    method : {"thesis", "newton", "esc"}
+    method : {"prior", "newton", "thesis", "esc"}
+        "prior" (the default) takes the identified model as its prior: on the model
+        the model, on a rig its sampled twin
+        (:class:`tmd.tuning_rig.SampledModelExperiment`).
     criterion : str
         A name of :data:`CRITERIA`.
     protocol : str
@@ -66,7 +69,7 @@ class TuneRequest:
 
     freq: float
     rig: str = "model"
-    method: str = "newton"
+    method: str = "prior"
     criterion: str = "mean"
     protocol: str = "rest-5s"
     iterations: int = 15
@@ -260,7 +263,7 @@ def run_tuning(request: TuneRequest | TunePlan, params: RigParams | None = None,
         experiment = ModelExperiment(params, r.freq, plan.protocol, r.criterion,
                                      k_rod=plan.k_rod, d2=plan.d2)
         res = tune(experiment, safety, method=r.method, start=plan.start,
-                   iterations=r.iterations, progress=progress)
+                   iterations=r.iterations, progress=progress, prior=experiment)
         summary["rms_theta1_without_tmd"] = experiment.without_tmd()
         out = Tuning(plan, res, experiment.key, summary=summary)
     else:
@@ -275,9 +278,12 @@ def run_tuning(request: TuneRequest | TunePlan, params: RigParams | None = None,
 
 
 def _run_rig(plan: TunePlan, backend, progress, observer) -> Tuning:
-    from ..tuning_rig import RigExperiment
+    from ..tuning_rig import RigExperiment, SampledModelExperiment
 
     r, params, safety = plan.request, plan.params, plan.safety
+    twin = SampledModelExperiment(params, r.freq, r.criterion, disturbance_V=plan.disturbance,
+                                  delay=safety.delay, d2=plan.d2, window=r.window,
+                                  settle_max=r.settle_max)
     experiment = RigExperiment(params, backend, r.freq, r.criterion,
                                disturbance_V=plan.disturbance, window=r.window,
                                settle_max=r.settle_max, max_seconds=r.max_seconds,
@@ -286,7 +292,8 @@ def _run_rig(plan: TunePlan, backend, progress, observer) -> Tuning:
         off = experiment.controller_off()
         res = tune(experiment, safety, method=r.method, start=plan.start,
                    iterations=r.iterations, progress=progress,
-                   newton=NewtonSettings.for_rig())
+                   newton=(NewtonSettings.for_prior() if r.method == "prior"
+                           else NewtonSettings.for_rig()), prior=twin)
     run = experiment.run
     record = experiment.record_settings(
         method=r.method, stop_reason=res.stop_reason,

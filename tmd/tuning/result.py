@@ -8,7 +8,9 @@ import math
 from .base import Point
 
 
-METHODS = ("thesis", "newton")
+#: The update laws of :func:`tmd.tuning.tune`: the printed law, the Newton maximizer, and the
+#: tuner with the identified model as its prior.
+METHODS = ("thesis", "newton", "prior")
 
 #: Each stop reason of :func:`tune` and the exit status of ``tmd tune`` it gives. Only a
 #: tuning that converged (a maximum inside the safe set, to the law's tolerance) exits 0;

@@ -6,10 +6,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+import numpy as np
+
 from .. import models
 from ..params import RigParams
 from .base import Measurement, Point, TuningError
-from .laws import NewtonSettings, ThesisSettings, newton_law, thesis_law
+from .laws import NewtonSettings, ThesisSettings, newton_law, prior_law, thesis_law
 from .result import METHODS, TuneResult
 from .safety import Safety
 
@@ -84,6 +86,21 @@ def check_start(safety: Safety, start: Point | None) -> Point:
     return start
 
 
+def prior_candidates(safety: Safety, floor: float, n: int = 31) -> np.ndarray:
+    """Where the prior tuner looks for the model's best set: scaled gains (stiffness
+    share of the tuned stiffness, log10 D2), 0.5 to 2 times the tuned stiffness and D2
+    from the floor up 3 decades, n x n."""
+    k = np.linspace(0.5, 2.0, n)
+    d = np.linspace(math.log10(floor), math.log10(floor) + 3.0, n)
+    return np.stack(np.meshgrid(k, d, indexing="ij"), -1).reshape(-1, 2)
+
+
+def _safe_many(safety: Safety, floor: float, pts) -> np.ndarray:
+    kp = np.array([p.Kp2 for p in pts], dtype=float)
+    d = np.array([p.D2 for p in pts], dtype=float)
+    return (d >= floor) & np.asarray(safety.safe(kp, d), dtype=bool)
+
+
 def _bounder(params, freq, I2, k_rod, max_stiffness_step=0.25, max_d2_factor=3.0):
     """Bound a step: at most `max_stiffness_step` of I2 w^2 in effective stiffness and a
     factor `max_d2_factor` in D2 (and D2 stays positive)."""
@@ -101,7 +118,7 @@ def _bounder(params, freq, I2, k_rod, max_stiffness_step=0.25, max_d2_factor=3.0
 
 def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | None = None,
          iterations: int = 20, thesis: ThesisSettings = ThesisSettings(),
-         newton: NewtonSettings = NewtonSettings(),
+         newton: NewtonSettings = NewtonSettings(), prior=None,
          progress: Callable[[dict], None] | None = None) -> TuneResult:
     """Run an update law on an experiment, every set checked by `safety` first.
 
@@ -110,7 +127,11 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
     experiment : ModelExperiment or RigExperiment
         ``measure(points) -> measurements``.
     safety : Safety
-    method : {"thesis", "newton"}
+    method : {"thesis", "newton", "prior"}
+    prior : experiment, optional
+        For "prior": the identified model the tuner takes as its prior (its
+        ``values(points)``, else ``measure``): on a rig its digital twin
+        (:class:`tmd.tuning_rig.SampledModelExperiment`), on the model the model.
     start : Point, optional
         Default :func:`default_start`.
     iterations : int
@@ -136,18 +157,33 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
     if not (isinstance(iterations, int) and iterations >= 1):
         raise TuningError(f"--iterations must be a positive integer, got {iterations!r}")
     params = safety.params
-    start = check_start(safety, start)
     floor = d2_floor(params, safety.freq, I2=safety.I2)
     history: list = []
+
+    def margins(p):
+        return {**safety.margins(p), "d2-floor": (math.log10(p.D2 / floor) if p.D2 > 0
+                                                  else -math.inf)}
+
+    if method == "prior":  # the start is never commanded: the first set is the model's best
+        if prior is None:
+            raise TuningError("--method prior needs the model to use as its prior")
+        values = getattr(prior, "values", None) or (lambda pts: np.array(
+            [m.J for m in prior.measure(pts)], dtype=float))
+        law = prior_law(start or Point(math.nan, math.nan), newton, history, freq=safety.freq,
+                        I2=safety.I2, k_rod=safety.k_rod, gain=params.gain,
+                        iterations=iterations, model=values,
+                        candidates=prior_candidates(safety, floor),
+                        safe_many=lambda pts: _safe_many(safety, floor, pts), margins=margins)
+    else:
+        start = check_start(safety, start)
     if method == "thesis":
         law = thesis_law(start, thesis, history, iterations=iterations,
                          bound=_bounder(params, safety.freq, safety.I2, safety.k_rod))
-    else:
+    elif method == "newton":
         law = newton_law(start, newton, history, freq=safety.freq, I2=safety.I2,
                          k_rod=safety.k_rod, gain=params.gain, iterations=iterations,
                          safe=lambda p: p.D2 >= floor and bool(safety.safe(p.Kp2, p.D2)),
-                         margins=lambda p: {**safety.margins(p), "d2-floor": (
-                             math.log10(p.D2 / floor) if p.D2 > 0 else -math.inf)})
+                         margins=margins)
     measured: list[Measurement] = []
     refused_at = None
     reported = 0
@@ -193,6 +229,8 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
     if progress is not None:
         for rec in history[reported:]:
             progress(rec)
+    if start is None:  # the prior's: where it began measuring
+        start = measured[0].point if measured else Point(math.nan, math.nan)
     at = [m for m in measured if m.point == point]
     final = at[-1] if at else Measurement(point, math.nan)
     g = params.gain
