@@ -9,13 +9,13 @@ measured by a lock-in on the disturbance (`tmd.tuning_rig`).
   anti-resonance on the disturbance, then Kp2 swept at the D2 of maximal
   dissipation; the dissipation of all dissipative elements (the controller's,
   from the shunt, and the rod's d2) and rms theta1. The runs are recorded.
-- The noise study: the Newton tuner on the virtual rig with 20 seeds at 30 Hz,
-  the spread of its results beside the optimum of the sampled twin (the E-box's
+- The noise study: the prior tuner (tmd tune's default) on the virtual rig with 20
+  seeds at 30 Hz, the spread of its results beside the optimum of the sampled twin (the E-box's
   loop, modelled) and of the continuous model of chapter 4.
 - A drifting disturbance, 30 to 36 Hz over a minute: the tuner, restarted from
   where it ended each time it converges, follows it.
-- The printed law, the Newton tuner and classic extremum seeking from one start:
-  rig-seconds to within 1 % of the best J.
+- The printed law, the Newton tuner, the prior tuner and classic extremum seeking
+  from one start: rig-seconds to within 1 % of the best J.
 - Which criterion isolates (fig-tuning-isolation): at 30 and 33 Hz, tuned for the
   most dissipation and for the least payload motion, against the controller off.
 """
@@ -126,11 +126,12 @@ def section55(ctx, params):
 
 
 def noise_study(ctx, params):
-    """20 seeds of the Newton tuner on the virtual rig, against the twin and the model."""
+    """20 seeds of the prior tuner on the virtual rig, against the twin and the model."""
     f = F_NOISE
     safety = tuning.Safety(params, f, V, delay=1)
-    twin = tuning.tune(tuning_rig.SampledModelExperiment(params, f, CRITERION_NOISE,
-                                                         disturbance_V=V, delay=1), safety)
+    twin_ex = tuning_rig.SampledModelExperiment(params, f, CRITERION_NOISE, disturbance_V=V,
+                                                delay=1)
+    twin = tuning.tune(twin_ex, safety)
     steady = Protocol.parse("steady", amplitude=V * params.gain)
     cont = tuning.tune(tuning.ModelExperiment(params, f, steady, CRITERION_NOISE), safety)
     res = []
@@ -138,7 +139,8 @@ def noise_study(ctx, params):
         with tuning_rig.RigExperiment(params, _rig(params, seed), f, CRITERION_NOISE,
                                       disturbance_V=V) as ex:
             off = ex.controller_off()
-            r = tuning.tune(ex, safety, newton=tuning.NewtonSettings.for_rig())
+            r = tuning.tune(ex, safety, method="prior", prior=twin_ex,
+                            newton=tuning.NewtonSettings.for_prior())
         res.append((r.k_eff, r.d_eff, r.J, r.rms_theta1, off.rms_theta1, len(r.experiments),
                     r.rig_seconds, r.stop_reason == "converged"))
     a = np.array(res, dtype=float)
@@ -233,18 +235,23 @@ def drift(ctx, params):
 
 
 def comparison(ctx, params):
-    """The printed law, the Newton tuner and classic extremum seeking from the same far
-    start on the same rig (30 Hz, the total dissipation of 5.2): rig-seconds until J is
+    """The printed law, the Newton tuner, the prior tuner (the sampled twin its prior) and
+    classic extremum seeking from the same far start on the same rig (30 Hz, the total dissipation of 5.2): rig-seconds until J is
     within 1 % of the best the Newton tuner measured."""
     f = F_NOISE
     safety = tuning.Safety(params, f, V, delay=1)
     start = tuning.absorber_point(params, f, stiffness=0.6, zeta=0.1)  # far from the optimum
     laws = {}
+    twin = tuning_rig.SampledModelExperiment(params, f, "total", disturbance_V=V, delay=1)
     for method in tuning.METHODS:
         with tuning_rig.RigExperiment(params, _rig(params, SEED), f, "total",
                                       disturbance_V=V) as ex:
-            laws[method] = tuning.tune(ex, safety, method=method, start=start, iterations=15,
-                                       newton=tuning.NewtonSettings.for_rig())
+            laws[method] = tuning.tune(
+                ex, safety, method=method, start=start, iterations=15, prior=twin,
+                newton=(tuning.NewtonSettings.for_prior() if method == "prior"
+                        else tuning.NewtonSettings.for_rig()))
+        ctx.number(f"compare_{method}_experiments", len(laws[method].experiments))
+        ctx.number(f"compare_{method}_rig_seconds", laws[method].rig_seconds)
     esc = tuning_rig.esc_tune(params, _rig(params, SEED), f, "total", safety, disturbance_V=V,
                               start=start, settings=tuning_rig.ESCSettings(seconds=ESC_SECONDS))
     J_opt = max(m.J for m in laws["newton"].experiments if np.isfinite(m.J))
@@ -264,7 +271,7 @@ def comparison(ctx, params):
     ax.set_xscale("log")
     ax.set_xlabel("rig-seconds")
     ax.set_ylabel("total dissipation over the input [-]")
-    ax.set_title(f"Three tuners from one start on the virtual rig, {f:g} Hz", fontsize=9)
+    ax.set_title(f"{len(laws) + 1} tuners from one start on the virtual rig, {f:g} Hz", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
     ctx.savefig(fig, "fig-tuning-esc", runs=[])
@@ -288,7 +295,9 @@ def isolation(ctx, params):
             with tuning_rig.RigExperiment(params, _rig(params, SEED), f, crit,
                                           disturbance_V=V) as ex:
                 off = ex.controller_off()
-                r = tuning.tune(ex, safety, newton=tuning.NewtonSettings.for_rig())
+                twin = tuning_rig.SampledModelExperiment(params, f, crit, disturbance_V=V)
+                r = tuning.tune(ex, safety, method="prior", prior=twin,
+                                newton=tuning.NewtonSettings.for_prior())
             rows[f, crit] = r.rms_theta1 / off.rms_theta1
             if crit == ISOLATION_CRITERIA[0]:  # the same reference in every run (one seed)
                 ctx.number(f"iso_rms_off_{tag}", off.rms_theta1)

@@ -469,7 +469,9 @@ def prior_law(start: Point, settings: NewtonSettings, history: list, *, freq: fl
         predicted = best_S - S0
         rec.update(step=(step * scale).tolist(), predicted=predicted)
         floor = max(settings.rel_improvement, 3 * settings.noise) * abs(J0)
-        edge = free_S - S0 > max(2 * predicted, floor) and not np.allclose(free_w, best_w)
+        # on the edge: the unconstrained best lies beyond it and gains more than the
+        # safe one by a share of the floor (the gradient points out of the safe set)
+        edge = free_S - best_S > 0.1 * floor and not np.allclose(free_w, best_w)
         if edge:
             rec["active_constraint"] = _active_constraint(margins, to_point(free_w * scale))
         if predicted <= floor or norm < settings.tol:
