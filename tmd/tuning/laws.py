@@ -348,14 +348,16 @@ def prior_law(start: Point, settings: NewtonSettings, history: list, *, freq: fl
     """A tuner that takes the identified model as its prior and measures only what the
     model does not know: the rig's offset and gradient from the model.
 
-    The surrogate of the rig's criterion is the model's plus a correction that is
-    linear in the scaled gains (stiffness share, log10 D2)::
+    The surrogate of the rig's criterion is the model's plus a correction in the
+    scaled gains z (stiffness share, log10 D2)::
 
-        S(z) = J_model(z) + r0 + b . (z - z_c)
+        S(z) = J_model(z) + r0 + b . (z - z_c) + (z - z_c)' C (z - z_c) / 2
 
-    its curvature is the model's (no Hessian is measured), its offset r0 and gradient
-    correction b are fitted (least squares) to the rig's measurements near the centre
-    z_c. Each step goes to the surrogate's best safe set within the trust radius (a
+    its offset r0 and gradient correction b are fitted (weighted least squares,
+    :func:`_correction`) to the rig's measurements near the centre z_c; its
+    curvature is the model's, corrected (C) only as far as points beyond those an
+    offset and a gradient need ask for it (a ridge toward C = 0: with the first
+    three points C is 0; a rejected step is such a point). Each step goes to the surrogate's best safe set within the trust radius (a
     grid search on the model, at no experiment's cost); a step is taken if the measured
     J rose. The first experiment is the model's best safe set over `candidates` (the
     start only names where the tuning began: it is not measured, so a start far off, at
