@@ -265,7 +265,12 @@ def comparison(ctx, params):
         t = np.cumsum([m.seconds for m in r.experiments])
         ax.plot(t, [m.J for m in r.experiments], ".-", ms=3, lw=0.8,
                 label=f"{'printed law' if method == 'thesis' else method}, per experiment")
-    ctx.number("compare_esc_seconds_to_1pct", esc.seconds_to_within(J_opt))
+    esc_secs = esc.seconds_to_within(J_opt)
+    ctx.number("compare_esc_seconds_to_1pct", esc_secs)
+    ctx.number("compare_esc_result", (
+        f"stays within 1 % after {esc_secs:.0f} rig-seconds" if esc_secs is not None else
+        f"does not stay within 1 % in its {ESC_SECONDS:g} rig-seconds (its estimate ends at "
+        f"{esc.J / J_opt:.3f} of the best)"))
     ax.plot(esc.trajectory["t"], esc.trajectory["J"], lw=0.8, label="extremum seeking (lock-in)")
     ax.axhline(J_opt * 0.99, color="0.4", ls=":", lw=0.8, label="1 % below the best")
     ax.set_xscale("log")
