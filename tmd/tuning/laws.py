@@ -309,25 +309,35 @@ def newton_law(start: Point, settings: NewtonSettings, history: list, *, freq: f
         spent += 1
         rec["experiments"] = spent
         spent = 0
-        actual = trial.J - J0 if math.isfinite(trial.J) else -math.inf
-        rho = actual / predicted if predicted > 0 else -1.0
-        rec["accepted"] = bool(actual > 0)
-        history.append(rec)
-        if actual > 0:
+        accepted, radius = _judged(trial, J0, predicted, radius, norm, settings, rec, history)
+        if accepted:
             z, centre, model = z_new, trial, None
             rejected = 0
-            if rho > 0.75 and norm >= 0.99 * radius:
-                radius = min(2 * radius, settings.radius_max)
-            elif rho < 0.25:
-                radius = max(radius / 2, settings.radius_min)
         else:
             rejected += 1
-            radius = min(radius, norm) / 2
             if concave and predicted <= 2 * floor:  # what is left to gain is noise
                 return ("boundary" if "active_constraint" in rec else "converged"), centre.point
             if radius < settings.radius_min or rejected >= 6:
                 return "no-progress", centre.point
     return "iterations", centre.point
+
+
+def _judged(trial, J0, predicted, radius, norm, settings, rec, history):
+    """A trial step of length `norm` judged: taken if it raised J above `J0` (the record
+    says so and is kept), and the trust radius after it: doubled after a good full
+    step, halved after a poor one, and after a step that lowered J half the shorter of
+    the radius and the step. Returns (taken, radius)."""
+    actual = trial.J - J0 if math.isfinite(trial.J) else -math.inf
+    rho = actual / predicted if predicted > 0 else -1.0
+    rec["accepted"] = bool(actual > 0)
+    history.append(rec)
+    if not actual > 0:
+        return False, min(radius, norm) / 2
+    if rho > 0.75 and norm >= 0.99 * radius:
+        return True, min(2 * radius, settings.radius_max)
+    if rho < 0.25:
+        return True, max(radius / 2, settings.radius_min)
+    return True, radius
 
 
 def _weak_directions(D: np.ndarray, h: float) -> list[np.ndarray]:
@@ -488,20 +498,12 @@ def prior_law(start: Point, settings: NewtonSettings, history: list, *, freq: fl
         W_meas.append(best_w)
         J_meas.append(trial.J)
         M_meas.append(float(model([new])[0]))
-        actual = trial.J - J0 if math.isfinite(trial.J) else -math.inf
-        rho = actual / predicted if predicted > 0 else -1.0
-        rec["accepted"] = bool(actual > 0)
-        history.append(rec)
-        if actual > 0:
+        accepted, radius = _judged(trial, J0, predicted, radius, norm, settings, rec, history)
+        if accepted:
             wc, centre = best_w, trial
             rejected = 0
-            if rho > 0.75 and norm >= 0.99 * radius:
-                radius = min(2 * radius, settings.radius_max)
-            elif rho < 0.25:
-                radius = max(radius / 2, settings.radius_min)
         else:
             rejected += 1  # the trial is a point of the next fit: it corrects the curvature
-            radius = min(radius, norm) / 2
             if radius < settings.radius_min or rejected >= 6:
                 return "no-progress", centre.point
     return "iterations", centre.point
