@@ -270,7 +270,7 @@ def comparison(ctx, params):
     ctx.number("compare_esc_result", (
         f"stays within 1 % after {esc_secs:.0f} rig-seconds" if esc_secs is not None else
         f"does not stay within 1 % in its {ESC_SECONDS:g} rig-seconds (its estimate ends at "
-        f"{esc.J / J_opt:.3f} of the best)"))
+        f"{esc.J / J_opt:.4f} of the best)"))
     ax.plot(esc.trajectory["t"], esc.trajectory["J"], lw=0.8, label="extremum seeking (lock-in)")
     ax.axhline(J_opt * 0.99, color="0.4", ls=":", lw=0.8, label="1 % below the best")
     ax.set_xscale("log")
