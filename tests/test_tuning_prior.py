@@ -98,3 +98,29 @@ def test_the_prior_meets_the_goal_on_the_virtual_rig_at_33_hz():
 @pytest.mark.long  # a minute of wall time on a loaded machine
 def test_the_prior_meets_the_goal_on_the_virtual_rig_at_30_hz():
     _goal(30.0)
+
+
+def test_a_prior_stopped_before_its_first_iteration_ends_keeps_its_best_set():
+    """Old: a stop (a signal, the rig's end) during the prior's first probes left the
+    result without a point (AttributeError, the run's JSON never written). Now the
+    result is the best set measured so far."""
+    f = 30.0
+    safety = tuning.Safety(PARAMS, f, V, d2=0.0)
+    model = tuning.ModelExperiment(PARAMS, f, PROTO, "mean", d2=0.0)
+
+    class StopsAfterOne:
+        n = 0
+
+        def measure(self, points):
+            out = []
+            for p in points:
+                self.n += 1
+                if self.n > 1:
+                    out.append(tuning.Measurement(p, math.nan, aborted="the rig stopped"))
+                    break
+                out.extend(model.measure([p]))
+            return out
+
+    r = tuning.tune(StopsAfterOne(), safety, method="prior", prior=model)
+    assert r.stop_reason == "aborted" and len(r.experiments) == 1
+    assert r.point == r.experiments[0].point and math.isfinite(r.J) and r.J > 0

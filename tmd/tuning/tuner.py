@@ -231,6 +231,9 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
             progress(rec)
     if start is None:  # the prior's: where it began measuring
         start = measured[0].point if measured else Point(math.nan, math.nan)
+    if point is None:  # the prior stopped before its first iteration ended: its best so far
+        done_J = [m for m in measured if math.isfinite(m.J)]
+        point = max(done_J, key=lambda m: m.J).point if done_J else start
     at = [m for m in measured if m.point == point]
     final = at[-1] if at else Measurement(point, math.nan)
     g = params.gain
