@@ -157,8 +157,9 @@ def test_tune_on_the_emulated_ebox(tmp_path):
     assert runs.load_run(s["run"]).experiment["schedule"]
     if s["stop_reason"] == "aborted":
         # the busy machine starved the paced loop past the box's 100-ms watchdog: the run
-        # stops, kept, with the outputs at 0 V, and the exit status says so
-        assert code == 9 and "watchdog" in s["run_reason"], err
+        # stops, kept, with the outputs at 0 V, and the exit status says so: 1, an aborted
+        # run (the driver's convention), the tuner's own stop code 9 in the JSON
+        assert code == 1 and s["exit_code"] == 9 and "watchdog" in s["run_reason"], err
         return
     assert len(s["experiments"]) == 3 and all(np.isfinite(m["J"]) for m in s["experiments"])
     assert s["stop_reason"] == "iterations" and code == 4, err
