@@ -129,7 +129,9 @@ def test_tune_virtual_records_the_run_and_never_overwrites(tmp_path):
     assert s["rig"] == "virtual" and s["stop_reason"] in ("iterations", "converged")
     assert s["rig_settings"]["delay_samples"] == 1
     rec = runs.load_run(s["run"])
-    assert rec.experiment["kind"] == "tune" and len(rec.experiment["schedule"]) >= 7
+    assert rec.experiment["kind"] == "tune" and s["method"] == "prior"  # the default
+    sched = [x for x in rec.experiment["schedule"] if not x["extends"]]
+    assert len(sched) == 1 + s["n_experiments"] >= 4  # the controller off, then the tuning
     assert rec.backend == "virtual:tmd" and rec.recorded_at
     # the viewing copy carries the run's own samples: every theta1 it shows is one the
     # run file recorded, exactly
@@ -155,8 +157,9 @@ def test_tune_on_the_emulated_ebox(tmp_path):
     assert runs.load_run(s["run"]).experiment["schedule"]
     if s["stop_reason"] == "aborted":
         # the busy machine starved the paced loop past the box's 100-ms watchdog: the run
-        # stops, kept, with the outputs at 0 V, and the exit status says so
-        assert code == 9 and "watchdog" in s["run_reason"], err
+        # stops, kept, with the outputs at 0 V, and the exit status says so: 1, an aborted
+        # run (the driver's convention), the tuner's own stop code 9 in the JSON
+        assert code == 1 and s["exit_code"] == 9 and "watchdog" in s["run_reason"], err
         return
     assert len(s["experiments"]) == 3 and all(np.isfinite(m["J"]) for m in s["experiments"])
     assert s["stop_reason"] == "iterations" and code == 4, err
@@ -217,3 +220,41 @@ def test_extremum_seeking_runs_safely_and_climbs():
     with pytest.raises(tuning.TuningError, match="start point is not safe"):
         tuning_rig.esc_tune(PARAMS, _rig(), f, "extracted", safety, disturbance_V=V,
                             start=tuning.Point(-20.0, 1e-3))
+
+
+@pytest.mark.parametrize("signum,code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_stops_extremum_seeking_as_it_stops_newton(tmp_path, signum, code):
+    """Old: tune --method esc ran outside the signal handlers; a Ctrl-C raised in the
+    waiting main thread, the run was lost and the exit was Python's. Now it takes the
+    one stop path: ramped to 0 V, the run saved aborted with the reason, exit 128 + N."""
+    import os
+    import signal
+    import threading
+    import time
+
+    from tmd import cli
+
+    sig = getattr(signal, signum)
+
+    def send():
+        end = time.monotonic() + 60
+        while time.monotonic() < end and not any(
+                t.name == "ebox-loop" and t.is_alive() for t in threading.enumerate()):
+            time.sleep(0.01)
+        time.sleep(0.5)
+        os.kill(os.getpid(), sig)
+
+    t = threading.Thread(target=send, daemon=True)
+    t.start()
+    out = tmp_path / "o.json"
+    got = cli.main(["tune", "--rig", "virtual", "--method", "esc", "--freq", "33",
+                    "--realtime", "--max-seconds", "60", "--runs", str(tmp_path), "--no-rrd",
+                    "--json", str(out)])
+    t.join()
+    doc = json.loads(out.read_text())
+    rec = runs.load_run(doc["run"])
+    assert got == code and doc["aborted"] and doc["valid"] is False
+    assert doc["stop_reason"] == "aborted"
+    assert rec.run.aborted and signum in rec.run.reason
+    assert rec.run.dac[-1].tolist() == [0.0, 0.0]
+    assert 0 < rec.run.y.shape[0] < 60 * PARAMS.ebox.sample_rate

@@ -177,7 +177,8 @@ def _tmd(*args):
 
 def test_exit_code_follows_the_stop_reason(tmp_path):
     out = tmp_path / "t.json"
-    code, _, err = _tmd("--freq", "30", "--iterations", "1", "--json", str(out))
+    code, _, err = _tmd("--freq", "30", "--method", "newton", "--iterations", "1", "--json",
+                        str(out))
     s = json.loads(out.read_text())
     assert s["stop_reason"] == "iterations" and s["exit_code"] == 4
     assert code == 4, err  # it used to exit 0
@@ -204,7 +205,7 @@ def test_exit_code_follows_the_stop_reason(tmp_path):
     (["--rig", "ebox", "--runs", "/nonexistent/runs"], "--rig ebox needs --ifname IF"),
     (["--rig", "ebox", "--ifname", "nosuchif0", "--runs", "/nonexistent/runs"],
      "--ifname: no network interface named 'nosuchif0'"),
-    (["--rig", "virtual", "--ifname", "lo"], "--ifname is for --rig ebox"),
+    (["--rig", "virtual", "--ifname", "lo"], "--ifname does not apply to --rig virtual"),
 ])
 def test_bad_options_are_one_clear_line(tmp_path, args, message):
     out = tmp_path / "t.json"
