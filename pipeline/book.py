@@ -20,6 +20,7 @@ from pathlib import Path
 
 import yaml
 
+from .forensics import TRAJECTORY_START_WORDS
 from .stage import BUILD, FIGURES, ROOT, atomic_write, stage_record
 
 SOURCE = ROOT / "book"
@@ -501,17 +502,17 @@ def trajectory_table(numbers: dict) -> str:
         return "" if x is None else f"{100 * x:+.3g} %"
 
     for tag in ("5hz", "30hz", "70hz"):
-        for start in ("printed-optimum", "main-optimum", "unnormalized-power",
-                      "absorber-default"):
+        for start in TRAJECTORY_START_WORDS:
             key = f"trajectory.{start}.{tag}"
             if f"{key}.start" not in numbers:
                 continue
             kp, d2 = numbers[f"{key}.start"]
             stop = plain(str(numbers[f"{key}.stop"]))
+            words = TRAJECTORY_START_WORDS[start]
             if f"{key}.Kp2" not in numbers:
-                lines.append(f"| {tag[:-2]} Hz | {start} | {kp:.5g}, {fmt(d2)} | {stop} | | | |")
+                lines.append(f"| {tag[:-2]} Hz | {words} | {kp:.5g}, {fmt(d2)} | {stop} | | | |")
                 continue
-            lines.append(f"| {tag[:-2]} Hz | {start} | {kp:.5g}, {fmt(d2)} | {stop} | "
+            lines.append(f"| {tag[:-2]} Hz | {words} | {kp:.5g}, {fmt(d2)} | {stop} | "
                          f"{pct(numbers[f'{key}.kp_error_at_10'])} | "
                          f"{pct(numbers[f'{key}.d2_error_at_10'])} | "
                          f"{numbers[f'{key}.closest_iteration']}, "

@@ -33,6 +33,7 @@ from tmd.simulate import discretize, simulate, tmd_matrices
 
 from .ch3_setup import (AMPLITUDE, FREQS, chosen_protocol, published, simulation_params,
                         stage_numbers)
+from .plots import MIN_FONT_PT, PAGE_WIDTH_IN
 from .stage import PARAMS_DIR, Context, run_stage
 
 ITERATIONS = 15
@@ -40,10 +41,13 @@ CRITERION = "mean"  # (4.1): the controller's booked dissipation over the input 
 FIG = {5.0: ("fig-4-3", "fig-4-4"), 30.0: ("fig-4-5", "fig-4-6"), 70.0: ("fig-4-7", "fig-4-8")}
 PUBLISHED = {5.0: ("ch4.kp_5hz", "ch4.d2_5hz"), 30.0: ("ch4.kp_30hz", "ch4.d2_30hz"),
              70.0: ("ch4.kp_70hz", "ch4.d2_70hz")}
-RESPONSE_SECONDS = 2.0  # of theta1 shown in Figs 4.4-4.8
+RESPONSE_PERIODS = 4  # of the disturbance, at the run's end, shown in Figs 4.4-4.8 and 5.3
 F_52 = 30.0  # 5.2 states no frequency; its rms of 0.012 rad matches the 30 Hz cases of 4.3
 D2_ROD = 5e-5  # N m s/rad, the rod's damping identified in 2.3.4 (5.2)
 BROADBAND_V = 0.1  # V: the current check's sine at the payload's resonance, for white noise
+CLASSIC_WORDS = {"den_hartog": "Den Hartog", "h2_displacement": "H2 optimum of the displacement",
+                 "h2_velocity": "H2 optimum of the velocity"}
+CRITERION_WORDS = {"total": "the total energy", "partial": "the controller's part"}  # 5.2, 5.1
 
 
 def _safety(params, f, d2):
@@ -69,7 +73,7 @@ def _theta1(params, proto, f, point, d2, seconds):
 
 
 def _trajectory_figure(ctx, stem, f, results, pub):
-    fig, axs = plt.subplots(3, 1, sharex=True, figsize=(6.4, 7.0))
+    fig, axs = plt.subplots(3, 1, sharex=True, figsize=(PAGE_WIDTH_IN, 1.05 * PAGE_WIDTH_IN))
     for (name, r), style in zip(results.items(), ("o-", "s--")):
         it = np.arange(len(r.iterations))
         axs[0].plot(it, [x["Kp2"] for x in r.iterations], style, ms=3, label=name)
@@ -82,9 +86,56 @@ def _trajectory_figure(ctx, stem, f, results, pub):
     axs[1].set_yscale("log")
     axs[2].set_ylabel("J (4.1) [-]")
     axs[2].set_xlabel("iteration")
+    axs[2].xaxis.set_major_locator(plt.MaxNLocator(integer=True))
     axs[0].set_title(f"Self-tuning at {f:g} Hz on the model: Kp2, D2 and J per iteration")
-    axs[0].legend(fontsize=7)
+    axs[0].legend(fontsize=MIN_FONT_PT)
     fig.tight_layout()
+    ctx.savefig(fig, stem)
+
+
+def _steady_amplitude(x, fs, f):
+    """The peak |x| over the last RESPONSE_PERIODS periods of `f` (the steady amplitude)."""
+    return float(np.max(np.abs(x[-int(round(RESPONSE_PERIODS * fs / f)):])))
+
+
+def _envelope(x, fs, f):
+    """The running peak |x| over one period of `f` [Hz], centred (the envelope of a tone)."""
+    n = max(int(np.ceil(fs / f)), 1)
+    padded = np.pad(np.abs(x), (n // 2, n - 1 - n // 2), mode="edge")
+    return np.lib.stride_tricks.sliding_window_view(padded, n).max(axis=1)
+
+
+def _response_figure(ctx, stem, params, f, proto, t, x_none, x_tmd, rms_none, rms_tmd):
+    """theta1 with the tuned TMD and without it, over the steady amplitude without it: the
+    envelope over the whole run from rest, and the last periods. The model is linear, so
+    the ratio does not depend on the disturbance's amplitude (the printed 1 N m moves the
+    payload by radians no rig reaches; the book's Findings: the rms values without a TMD)."""
+    fs = proto.sample_rate
+    ref = _steady_amplitude(x_none, fs, f)
+    # the envelope's window: a period of the disturbance or of the payload's own mode
+    # (the transient from rest), whichever is longer
+    f_slow = min(f, float(np.sqrt(params.tmd.k1 / params.tmd.I1)) / (2 * np.pi))
+    ratio = rms_tmd / rms_none
+    labels = ("without TMD", f"tuned TMD (Newton): rms {ratio:.3g} of that without "
+              f"({20 * np.log10(ratio):+.1f} dB)")
+    fig, axs = plt.subplots(2, 1, figsize=(PAGE_WIDTH_IN, 0.8 * PAGE_WIDTH_IN))
+    for x, label, color in ((x_none, labels[0], "C0"), (x_tmd, labels[1], "C1")):
+        axs[0].plot(t, _envelope(x, fs, f_slow) / ref, lw=1.2, color=color, label=label)
+    axs[0].set_xlim(0, t[-1])
+    axs[0].set_ylim(0, None)
+    axs[0].set_xlabel("t [s]")
+    axs[0].set_ylabel(r"envelope of $|\theta_1|$ [-]")
+    axs[0].set_title(f"Payload at {f:g} Hz from rest ({proto.name} run), over its steady "
+                     "amplitude without TMD")
+    show = t >= t[-1] - RESPONSE_PERIODS / f
+    for x, color in ((x_none, "C0"), (x_tmd, "C1")):
+        axs[1].plot(1e3 * (t[show] - t[-1]), x[show] / ref, lw=1.2, color=color)
+    axs[1].set_xlabel("t before the run's end [ms]")
+    axs[1].set_ylabel(r"$\theta_1$ [-]")
+    axs[1].set_title(f"The last {RESPONSE_PERIODS} periods")
+    fig.legend(*axs[0].get_legend_handles_labels(), loc="lower center", ncol=1,
+               fontsize=MIN_FONT_PT, frameon=False)
+    fig.tight_layout(rect=(0, 0.09, 1, 1))
     ctx.savefig(fig, stem)
 
 
@@ -125,18 +176,8 @@ def chapter4(ctx, params, proto):
         ctx.number(f"rms_tmd_{tag}", rms_tmd)
         ctx.number(f"rms_none_{tag}", rms_none)
         ctx.number(f"reduction_{tag}", 100 * (1 - rms_tmd / rms_none))
-        show = t >= proto.duration - RESPONSE_SECONDS
-        fig, ax = plt.subplots(figsize=(6.4, 3.6))
-        ax.plot(t[show], x_none[show, 0], lw=0.8, label=f"without TMD, rms {rms_none:.3g} rad")
-        ax.plot(t[show], x_tmd[show, 0], lw=0.8,
-                label=f"tuned TMD (Newton), rms {rms_tmd:.3g} rad")
-        ax.set_xlabel("t [s]")
-        ax.set_ylabel(r"$\theta_1$ [rad]")
-        ax.set_title(f"Payload at {f:g} Hz, last {RESPONSE_SECONDS:g} s of the {proto.name} run "
-                     f"(rms over the whole run)")
-        ax.legend(fontsize=7, loc="upper right")
-        fig.tight_layout()
-        ctx.savefig(fig, FIG[f][1])
+        _response_figure(ctx, FIG[f][1], params, f, proto, t, x_none[:, 0], x_tmd[:, 0], rms_none,
+                         rms_tmd)
     # 4.3: the tuned damping at 70 Hz against the passive grid's optimum of 3.3 (its 14 %)
     d_grid = stage_numbers("energy_passive")["grid_d_opt_70hz"]
     d_tuned = ctx.numbers["newton_d_eff_70hz"]
@@ -158,20 +199,22 @@ def section52(ctx, params, proto):
         ex = tuning.ModelExperiment(params, f, proto, crit, d2=D2_ROD)
         res[crit] = tuning.tune(ex, safety, method="newton", start=start, iterations=ITERATIONS)
     both = tuning.ModelExperiment(params, f, proto, "total", d2=D2_ROD)
-    fig, axs = plt.subplots(1, 3, figsize=(12, 3.8))
-    for crit, style in zip(res, ("o-", "s--")):
+    fig, mosaic = plt.subplot_mosaic([["J", "J"], ["K", "D"]],
+                                     figsize=(PAGE_WIDTH_IN, 0.95 * PAGE_WIDTH_IN))
+    axs = [mosaic["J"], mosaic["K"], mosaic["D"]]
+    for crit, style, c in zip(res, ("o-", "s-"), ("C0", "C1")):
         r = res[crit]
         pts = [tuning.Point(x["Kp2"], x["D2"]) for x in r.iterations]
         m = both.measure(pts)  # both energies at each iterate
         it = np.arange(len(pts))
-        axs[0].plot(it, [mm.criteria["J_total"] for mm in m], style, ms=3,
-                    label=f"tuned on {crit}: total (5.2)")
+        axs[0].plot(it, [mm.criteria["J_total"] for mm in m], style, color=c, ms=4,
+                    label=f"tuned on {CRITERION_WORDS[crit]}: total (5.2)")
         part = [mm.criteria["J_ctrl_mean"] for mm in m]
-        axs[0].plot(it, part, style, ms=3, alpha=0.5,
-                    label=f"tuned on {crit}: controller's part (5.1)")
+        axs[0].plot(it, part, style[0] + "--", color=c, ms=4, mfc="none",
+                    label=f"tuned on {CRITERION_WORDS[crit]}: controller's part (5.1)")
         ctx.number(f"{crit}_controller_peak_iteration", int(np.argmax(part)))
-        axs[1].plot(it, [p.Kp2 for p in pts], style, ms=3, label=f"tuned on {crit}")
-        axs[2].plot(it, [p.D2 for p in pts], style, ms=3, label=f"tuned on {crit}")
+        axs[1].plot(it, [p.Kp2 for p in pts], style, color=c, ms=4)
+        axs[2].plot(it, [p.D2 for p in pts], style, color=c, ms=4)
         ctx.number(f"{crit}_Kp2", r.point.Kp2)
         ctx.number(f"{crit}_D2", r.point.D2)
         ctx.number(f"{crit}_iterations", len(r.iterations))
@@ -179,30 +222,37 @@ def section52(ctx, params, proto):
         # iterations until the criterion is within 1 % of its final value
         J = np.array([x["J"] for x in r.iterations])
         ctx.number(f"{crit}_iterations_to_1pct", int(np.argmax(J >= J[-1] - 0.01 * abs(J[-1]))))
-    axs[0].set_ylabel("energy over the input energy [-]")
-    axs[0].set_title(f"5.2 at {f:g} Hz, d2 = {D2_ROD:g} N m s/rad", fontsize=9)
+    axs[0].set_ylabel("energy / input energy [-]")
+    axs[0].set_title(f"5.2 at {f:g} Hz, the rod's damping $d_2$ = {D2_ROD:g} N m s/rad")
+    axs[0].legend(fontsize=MIN_FONT_PT, loc="center right")
     axs[1].set_ylabel(r"$K_{p2}$ [V/rad]")
     axs[2].set_ylabel(r"$D_2$ [V s/rad]")
     axs[2].set_yscale("log")
-    axs[1].set_title("PD settings per iteration", fontsize=9)
+    axs[1].set_title("the PD settings per iteration (colours as above)", loc="left")
     for ax in axs:
         ax.set_xlabel("iteration")
-        ax.legend(fontsize=7)
     fig.tight_layout()
     ctx.savefig(fig, "fig-5-2")
 
-    fig, axs = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    fig, axs = plt.subplots(2, 1, figsize=(PAGE_WIDTH_IN, 0.8 * PAGE_WIDTH_IN), sharex=True,
+                            sharey=True)
+    _, x_none = _theta1(params, proto, f, None, D2_ROD, proto.duration)
+    ref = _steady_amplitude(x_none[:, 0], proto.sample_rate, f)  # theta1 without the TMD
+    rms_none = both.without_tmd()  # over the whole run, as the tuned rms
     for ax, crit in zip(axs, res):
         t, x = _theta1(params, proto, f, res[crit].point, D2_ROD, proto.duration)
         rms = res[crit].rms_theta1  # over the whole run, as the tuner measured it
         ctx.number(f"rms_{crit}", rms)
-        show = t >= proto.duration - 0.2
-        ax.plot(t[show], x[show, 0], lw=0.8, label=r"$\theta_1$")
-        ax.plot(t[show], x[show, 1], lw=0.8, label=r"$\theta_2$")
-        ax.set_title(f"tuned on the {crit} energy: rms $\\theta_1$ {rms:.3g} rad", fontsize=9)
-        ax.set_xlabel("t [s]")
-    axs[0].set_ylabel("angle [rad]")
-    axs[0].legend(fontsize=7)
+        show = t >= t[-1] - RESPONSE_PERIODS / f
+        ms = 1e3 * (t[show] - t[-1])
+        ax.plot(ms, x[show, 0] / ref, lw=1.2, label=r"payload $\theta_1$")
+        ax.plot(ms, x[show, 1] / ref, lw=1.2, label=r"TMD $\theta_2$")
+        rel = rms / rms_none
+        ax.set_title(f"tuned on {CRITERION_WORDS[crit]}: rms $\\theta_1$ over the run {rel:.3g} "
+                     "of that without TMD", fontsize=MIN_FONT_PT + 1)
+        ax.set_ylabel(r"angle / $\theta_1$ without TMD [-]", fontsize=MIN_FONT_PT)
+    axs[1].set_xlabel("t before the run's end [ms]")
+    axs[0].legend(fontsize=MIN_FONT_PT, loc="upper left", bbox_to_anchor=(1.0, 1.0))
     fig.tight_layout()
     ctx.savefig(fig, "fig-5-3")
 
@@ -245,22 +295,24 @@ def broadband(ctx):
     ctx.number("broadband_grid_min_var_omega1_d", float(D[i_v]))
     ctx.number("broadband_grid_min_var_theta1_k", float(K[i_x]))
     ctx.number("broadband_grid_min_var_theta1_d", float(D[i_x]))
-    fig, ax = plt.subplots(figsize=(6.4, 4.6))
+    fig, ax = plt.subplots(figsize=(PAGE_WIDTH_IN, 0.72 * PAGE_WIDTH_IN))
     cs = ax.contourf(K / k_dh, D / d_dh, wn["J_extracted"], levels=30, cmap="viridis")
     fig.colorbar(cs, ax=ax, label="extracted power over the input power [-]")
     ax.contour(K / k_dh, D / d_dh, wn["var_theta1"] / np.nanmin(wn["var_theta1"]),
                levels=[1.01, 1.05, 1.2], colors="w", linewidths=0.7)
     for name, (kc, dc), m in zip(classic, classic.values(), ("s", "^", "v")):
-        ax.plot([kc / k_dh], [dc / d_dh], m, mfc="none", mec="r", ms=9, label=name)
+        ax.plot([kc / k_dh], [dc / d_dh], m, mfc="none", mec="r", ms=9,
+                label=CLASSIC_WORDS.get(name, name))
     ax.plot([r.k_eff / k_dh], [r.d_eff / d_dh], "X", color="w", mec="k", ms=10,
             label="tuned (Newton, extracted power)")
-    ax.plot([K[i_x] / k_dh], [D[i_x] / d_dh], "o", color="w", mec="k", ms=6,
+    ax.plot([K[i_x] / k_dh], [D[i_x] / d_dh], "o", color="w", mec="k", ms=6, clip_on=False,
+            zorder=5,
             label=r"least var $\theta_1$ (white contours: +1, 5, 20 %)")
     ax.set_yscale("log")
     ax.set_xlabel(r"$k_{eff}$ / Den Hartog's")
     ax.set_ylabel(r"$d_{eff}$ / Den Hartog's")
-    ax.set_title(f"White-noise torque on the payload (mass ratio {mu:.3f})", fontsize=9)
-    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title(f"White-noise torque on the payload (mass ratio {mu:.3f})")
+    ax.legend(fontsize=MIN_FONT_PT, loc="upper right")
     fig.tight_layout()
     ctx.savefig(fig, "fig-tuning-broadband")
 

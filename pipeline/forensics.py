@@ -303,6 +303,11 @@ TRAJECTORY_ITERATIONS = 15  # as chapter 4's tuning stage runs the printed law
 TRAJECTORY_AT = 10  # "after roughly 10 iterations" (4.3)
 TRAJECTORY_WINDOW = (8, 12)  # "roughly": the iterations that count
 TRAJECTORY_TOL = {"Kp2": 0.01, "D2": 0.1}  # Kp2 within 1 %; D2 within 10 %
+#: The trajectory's starts in words, for its figure, verdicts and table.
+TRAJECTORY_START_WORDS = {"printed-optimum": "the thesis's chapter-3 optimum",
+                          "main-optimum": "this reproduction's chapter-3 optimum",
+                          "unnormalized-power": "the optimum of the unnormalized power",
+                          "absorber-default": "the tuner's default start (absorber)"}
 _TUNED = {5.0: ("ch4.kp_5hz", "ch4.d2_5hz"), 30.0: ("ch4.kp_30hz", "ch4.d2_30hz"),
           70.0: ("ch4.kp_70hz", "ch4.d2_70hz")}
 
@@ -671,10 +676,10 @@ def trajectory(ctx, power_values: dict) -> None:
                     if abs(kp_err[j]) <= TRAJECTORY_TOL["Kp2"]
                     and abs(d2_err[j]) <= TRAJECTORY_TOL["D2"]]
             if near:
-                holds.append(f"{name} (iteration {near[0]})")
+                holds.append(f"{TRAJECTORY_START_WORDS[name]} (iteration {near[0]})")
             it = np.arange(len(kp))
-            axs[0, col].plot(it, kp, "o-", ms=3, lw=1, label=name)
-            axs[1, col].plot(it, d2, "o-", ms=3, lw=1, label=name)
+            axs[0, col].plot(it, kp, "o-", ms=3, lw=1, label=TRAJECTORY_START_WORDS[name])
+            axs[1, col].plot(it, d2, "o-", ms=3, lw=1, label=TRAJECTORY_START_WORDS[name])
         for row, (v, label) in enumerate(((kp_pub, r"$K_{p2}$ [V/rad]"),
                                           (d2_pub, r"$D_2$ [V s/rad]"))):
             axs[row, col].axhline(v, color="r", ls=":", lw=1.2, label="thesis, tuned (4.3)")

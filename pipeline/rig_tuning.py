@@ -31,6 +31,7 @@ from tmd import models, runs, tuning, tuning_rig
 from tmd.simulate import Protocol
 from tmd.virtual import Nonidealities, VirtualRig
 
+from .plots import MIN_FONT_PT, PAGE_WIDTH_IN
 from .rig_runs import RUNS
 from .stage import PARAMS_DIR, Context, run_stage
 
@@ -38,11 +39,15 @@ SEED = 1
 V = 1.5  # disturbance on DAC 1 [V]: half the amplifiers' range
 F_55 = 33.0  # Hz, the experiments of 5.5 (the amplifiers saturate at 5, 30 and 70 Hz)
 D2_SWEEP = np.geomspace(1e-5, 3e-2, 25)  # V s/rad
-KP_SWEEP_SPAN = 0.25  # Kp2 swept over +-25 % of the tuned stiffness
+# Kp2 swept from 0.4 to 1.5 times the tuned stiffness: wide enough that the dissipation
+# peaks inside (on the sampled twin near 0.55, the least rms near 1.2; over +-25 % the
+# maximum lay on the sweep's edge), and above the stiffness margin and the loop's decay
+KP_SWEEP = (0.4, 1.5, 23)
 F_NOISE, CRITERION_NOISE, SEEDS = 30.0, "extracted", 20
 DRIFT = (30.0, 36.0, 60.0)  # from, to [Hz], over [s]
 TRACK_WINDOW, TRACK_SETTLE = 0.5, 0.5  # s: shorter experiments to follow the drift
 ESC_SECONDS = 300.0  # of extremum seeking in the comparison
+METHOD_WORDS = {"thesis": "printed law (4.3-4.10)", "newton": "trust-region Newton"}
 
 
 def _rig(params, seed):
@@ -64,7 +69,7 @@ def _record(ctx, params, name, ex, **extra):
 def _sweep_figure(ctx, stem, title, x, ms, xlabel, log, run):
     """Total dissipation [W] and rms theta1 over a sweep; returns the indices of the
     largest dissipation and of the least motion, and both series."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    fig, ax = plt.subplots(figsize=(PAGE_WIDTH_IN, 0.6 * PAGE_WIDTH_IN))
     E = [m.criteria["J_total"] * m.criteria["p_in"] for m in ms]
     rms = [m.rms_theta1 for m in ms]
     ax.plot(x, E, "o-", ms=3, color="C0", label="total dissipation (5.2)")
@@ -78,7 +83,12 @@ def _sweep_figure(ctx, stem, title, x, ms, xlabel, log, run):
     i, j = int(np.argmax(E)), int(np.argmin(rms))
     ax.axvline(x[i], color="C0", lw=0.8, ls=":")
     ax2.axvline(x[j], color="C3", lw=0.8, ls=":")
-    ax.set_title(title, fontsize=9)
+    for k, name, color in ((i, "most dissipation", "C0"), (j, "least motion", "C3")):
+        edge = " (the sweep's edge)" if k in (0, len(x) - 1) else ""
+        ax.annotate(name + edge, xy=(x[k], 1.0), xycoords=("data", "axes fraction"),
+                    xytext=(0, 3), textcoords="offset points", ha="center", va="bottom",
+                    fontsize=MIN_FONT_PT, color=color)
+    ax.set_title(title, pad=16)
     fig.tight_layout()
     ctx.savefig(fig, stem, runs=[run])
     return i, j, E, rms
@@ -108,8 +118,8 @@ def section55(ctx, params):
         ctx.number("sweep_d2_d_eff_at_E_max", d_best * g)
         ctx.number("sweep_d2_D2_at_rms_min", pts[j].D2)
         ctx.number("sweep_d2_rms_min", rms[j])
-        span = KP_SWEEP_SPAN * k_tuned / g
-        kps = np.linspace(kp0 - span, kp0 + span, 25)
+        lo, hi, n = KP_SWEEP
+        kps = kp0 + (np.linspace(lo, hi, n) - 1.0) * k_tuned / g
         pts2 = [p for p in (tuning.Point(k, d_best) for k in kps) if not safety.check(p)]
         ms2 = ex.measure(pts2)
     _record(ctx, params, "sweeps-33hz", ex, figures="5.7, 5.8", points_d2=len(pts),
@@ -153,8 +163,9 @@ def noise_study(ctx, params):
         ctx.number(f"{name}_J", r.J)
         ctx.number(f"{name}_rms_theta1", r.rms_theta1)
     ctx.number("tuned_stiffness_30hz", params.tmd.I2 * (2 * np.pi * f) ** 2)
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4))
-    axs[0].plot(a[:, 0], a[:, 1], "o", ms=4, label=f"virtual rig, {SEEDS} seeds")
+    fig, axs = plt.subplots(2, 1, figsize=(PAGE_WIDTH_IN, 1.05 * PAGE_WIDTH_IN),
+                            gridspec_kw=dict(height_ratios=(1.6, 1)))
+    axs[0].plot(a[:, 0], a[:, 1], "o", ms=4, mfc="none", label=f"virtual rig, {SEEDS} seeds")
     for name, r, m in (("sampled twin", twin, "X"), ("continuous model", cont, "*")):
         axs[0].plot([r.k_eff], [r.d_eff], m, ms=10, label=name)
     axs[0].axvline(params.tmd.I2 * (2 * np.pi * f) ** 2, color="0.5", ls=":",
@@ -162,14 +173,21 @@ def noise_study(ctx, params):
     axs[0].set_xlabel(r"$k_{eff}$ [N m/rad]")
     axs[0].set_ylabel(r"$d_{eff}$ [N m s/rad]")
     axs[0].set_yscale("log")
-    axs[0].set_title(f"Tuned at {f:g} Hz on the {CRITERION_NOISE} power", fontsize=9)
-    axs[0].legend(fontsize=7)
-    axs[1].hist(a[:, 3], bins=8, alpha=0.7, label="tuned")
-    axs[1].hist(a[:, 4], bins=8, alpha=0.7, label="controller off")
-    axs[1].set_xlabel(r"rms $\theta_1$ [rad]")
+    axs[0].set_title(f"Tuned at {f:g} Hz on the {CRITERION_NOISE} power")
+    axs[0].legend(fontsize=MIN_FONT_PT, loc="lower right")
+    # the payload's rms per seed over its own controller-off rms: the bins span the values
+    # with a margin (one value, or all alike, gets a +-1 % range, not matplotlib's +-0.5)
+    ratio = a[:, 3] / a[:, 4]
+    lo, hi = min(ratio.min(), 1.0), max(ratio.max(), 1.0)
+    pad = max(0.1 * (hi - lo), 0.01)
+    axs[1].hist(ratio, bins=np.linspace(lo - pad, hi + pad, 25), color="C0", alpha=0.8,
+                label=f"tuned, {SEEDS} seeds")
+    axs[1].axvline(1.0, color="k", lw=1.2, label="controller off")
+    axs[1].set_xlabel(r"rms $\theta_1$ tuned / rms $\theta_1$ controller off [-]")
     axs[1].set_ylabel("seeds")
-    axs[1].legend(fontsize=7)
-    axs[1].set_title("Payload motion over the seeds", fontsize=9)
+    axs[1].yaxis.set_major_locator(plt.MaxNLocator(integer=True))
+    axs[1].legend(fontsize=MIN_FONT_PT, loc="upper left")
+    axs[1].set_title("Payload motion over the seeds")
     fig.tight_layout()
     ctx.savefig(fig, "fig-tuning-noise", runs=[])
 
@@ -209,7 +227,7 @@ def drift(ctx, params):
     k_eff = np.array([models.effective_stiffness(params.tmd.k_rod, s["Kp2"], params.gain)
                       for s in sched])
     tt = np.linspace(0, ts[-1], 200)
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    fig, ax = plt.subplots(figsize=(PAGE_WIDTH_IN, 0.6 * PAGE_WIDTH_IN))
     ax.plot(ts, k_eff, ".", ms=3, label=r"commanded $k_{eff}$ (every experiment)")
     ax.plot(tt, params.tmd.I2 * (2 * np.pi * freq(tt)) ** 2, "-", lw=1,
             label=r"$I_2\omega(t)^2$ of the disturbance")
@@ -220,8 +238,8 @@ def drift(ctx, params):
     ax.set_xlabel("t [s]")
     ax.set_ylabel(r"$k_{eff}$ [N m/rad]")
     ax.set_title(f"Tracking a disturbance drifting {f0:g} to {f1:g} Hz over {T:g} s "
-                 f"({CRITERION_NOISE} power)", fontsize=9)
-    ax.legend(fontsize=7)
+                 f"({CRITERION_NOISE} power)")
+    ax.legend(fontsize=MIN_FONT_PT)
     fig.tight_layout()
     ctx.savefig(fig, "fig-tuning-drift", runs=["drift-30-36hz"])
     late = ts > T
@@ -250,22 +268,22 @@ def comparison(ctx, params):
     J_opt = max(m.J for m in laws["newton"].experiments if np.isfinite(m.J))
     ctx.number("compare_J_opt", J_opt)
     ctx.number("compare_J_start", laws["newton"].experiments[0].J)
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    fig, ax = plt.subplots(figsize=(PAGE_WIDTH_IN, 0.6 * PAGE_WIDTH_IN))
     for method, r in laws.items():
         n, secs = r.to_within(J_opt)
         ctx.number(f"compare_{method}_experiments_to_1pct", n)
         ctx.number(f"compare_{method}_seconds_to_1pct", secs)
         t = np.cumsum([m.seconds for m in r.experiments])
         ax.plot(t, [m.J for m in r.experiments], ".-", ms=3, lw=0.8,
-                label=f"{'printed law' if method == 'thesis' else method}, per experiment")
+                label=f"{METHOD_WORDS.get(method, method)}, per experiment")
     ctx.number("compare_esc_seconds_to_1pct", esc.seconds_to_within(J_opt))
     ax.plot(esc.trajectory["t"], esc.trajectory["J"], lw=0.8, label="extremum seeking (lock-in)")
     ax.axhline(J_opt * 0.99, color="0.4", ls=":", lw=0.8, label="1 % below the best")
     ax.set_xscale("log")
     ax.set_xlabel("rig-seconds")
     ax.set_ylabel("total dissipation over the input [-]")
-    ax.set_title(f"Three tuners from one start on the virtual rig, {f:g} Hz", fontsize=9)
-    ax.legend(fontsize=7)
+    ax.set_title(f"Three tuners from one start on the virtual rig, {f:g} Hz")
+    ax.legend(fontsize=MIN_FONT_PT)
     fig.tight_layout()
     ctx.savefig(fig, "fig-tuning-esc", runs=[])
 
@@ -303,7 +321,7 @@ def isolation(ctx, params):
             (off,) = tw.measure([tuning.Point(0.0, 0.0)])
             r = tuning.tune(tw, safety, iterations=20)
             ctx.number(f"iso_{name}_ratio_{tag}", r.rms_theta1 / off.rms_theta1)
-    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    fig, ax = plt.subplots(figsize=(PAGE_WIDTH_IN, 0.6 * PAGE_WIDTH_IN))
     width = 0.25
     labels = {"mean": "most booked power (4.1)", "extracted": "most extracted power",
               "isolation": "least payload motion (isolation)"}
@@ -314,8 +332,8 @@ def isolation(ctx, params):
     ax.axhline(0.5, color="0.5", ls=":", lw=0.8, label="half the controller-off motion")
     ax.set_xticks(np.arange(len(ISOLATION_FREQS)), [f"{f:g} Hz" for f in ISOLATION_FREQS])
     ax.set_ylabel(r"rms $\theta_1$ / controller off [-]")
-    ax.set_title("Tuned on the virtual rig: what each criterion does to the payload", fontsize=9)
-    ax.legend(fontsize=7, loc="upper right")
+    ax.set_title("Tuned on the virtual rig: what each criterion does to the payload")
+    ax.legend(fontsize=MIN_FONT_PT, loc="upper right")
     ax.set_ylim(0, 1.7)
     fig.tight_layout()
     ctx.savefig(fig, "fig-tuning-isolation", runs=[])

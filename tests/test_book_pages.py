@@ -18,8 +18,6 @@ from pipeline import book
 COLUMN_PX = 752
 #: The smallest legible text in a figure at page width [CSS px].
 MIN_TEXT_PX = 8.0
-#: Figures of the tuning stage (its engineer's) still drawn 10-12 in wide with 7 pt text.
-TUNING_PENDING = {"fig-5-2", "fig-5-3", "fig-tuning-noise"}
 STAGES = re.search(r"^STAGES := (.*?)(?<!\\)$", (book.ROOT / "pipeline" / "stages.mk").read_text()
                    .replace("\\\n", " "), re.M).group(1).split()
 
@@ -84,46 +82,57 @@ def test_text_px_from_size_and_dpi():
     assert text_px(720, 7, 100) < MIN_TEXT_PX
 
 
-def _small_text(html) -> dict:
+def _small_text(html) -> tuple[dict, set]:
     shown = {}
     for page in book.ASSEMBLED.glob("*.md"):
         for m in re.finditer(r"```\{figure\} figures/(\S+)\.png\n((?::\w+:.*\n)*)", page.read_text()):
             width = re.search(r":width: (\d+)%", m.group(2))
             shown[m.group(1)] = float(width.group(1)) if width else None
     assert len(shown) >= 50
-    small = {}
+    small, measured = {}, set()
     for stem, pct in shown.items():
         svg = book.FIGURES / f"{stem}.svg"
         if not svg.exists():
             continue
+        measured.add(stem)
         w, font = _svg_text(svg)
         px = text_px(w, font, pct)
         if px < MIN_TEXT_PX:
             small[stem] = f"{font:g} pt in {w / 72:.1f} in at {pct or 'natural'} %: {px:.1f} px"
-    return small
+    return small, measured
 
 
 def test_figure_text_is_legible_at_page_width(html):
-    small = _small_text(html)
-    assert not set(small) - TUNING_PENDING, small
-
-
-@pytest.mark.xfail(strict=True, reason="the tuning stage's figures 5.2, 5.3 and tuning-noise "
-                   "are drawn 10-12 in wide with 7 pt text (6-7 px at page width)")
-def test_the_tuning_figures_are_legible_at_page_width(html):
-    small = _small_text(html)
-    assert not set(small) & TUNING_PENDING, small
+    small, measured = _small_text(html)
+    assert not small, small
+    # the tuning figures are measured too (they were 10-12 in wide at 7 pt: 6-7 px)
+    assert {"fig-5-2", "fig-5-3", "fig-tuning-noise", "fig-4-8", "fig-tuning-esc"} <= measured
 
 
 def _prose(article):
-    """The article's text outside code, source columns and math."""
-    for tag in article.select("code, pre, .math, mjx-container, script"):
+    """The article's text outside its source columns and source lines (where stage keys
+    belong), code blocks and math. Inline code elsewhere counts: a ledger note that names
+    a stage key, set as code, is code vocabulary in the prose."""
+    for tag in article.select("pre, .math, mjx-container, script, .source"):
         tag.decompose()
+    for table in article.select("table"):
+        heads = [th.get_text(strip=True).lower() for th in table.select("thead th")]
+        if "source" in heads:
+            col = heads.index("source")
+            for row in table.select("tbody tr"):
+                cells = row.find_all("td", recursive=False)
+                if len(cells) > col:
+                    cells[col].decompose()
     return article.get_text(" ")
 
 
+def stage_key_pattern(stages=STAGES) -> re.Pattern:
+    """``<stage>.<key>``, not a stage's module (``forensics.py``)."""
+    return re.compile(r"\b(?:%s)\.(?!py\b)[A-Za-z]\w*" % "|".join(map(re.escape, stages)))
+
+
 def test_generated_prose_has_no_stage_keys_or_unrendered_markup(html):
-    key = re.compile(r"\b(?:%s)\.[A-Za-z]\w*" % "|".join(map(re.escape, STAGES)))
+    key = stage_key_pattern()
     for name, article in _pages(html).items():
         for p in article.select("p, li, td, figcaption"):
             text = p.get_text()
@@ -136,11 +145,34 @@ def test_generated_prose_has_no_stage_keys_or_unrendered_markup(html):
 
 def test_the_checks_see_code_keys_and_a_deflist():
     soup = BeautifulSoup("<article><p>reproduced\n: a simulation</p>"
-                         "<p>ch4_tuning.newton_J_30hz = 1</p></article>", "html.parser")
+                         "<p>ch4_tuning.newton_J_30hz = 1</p>"
+                         "<p>a note (<code>forensics.ode45_J_ratio_5hz</code>)</p>"
+                         "<p>made by <code>pipeline/forensics.py</code></p>"
+                         "<div class='source'><p>Source: <code>forensics.T_sign</code></p></div>"
+                         "<table><thead><tr><th>quantity</th><th>source</th></tr></thead>"
+                         "<tbody><tr><td>J</td><td><code>rig_tuning.sweep_kp_E_max</code></td>"
+                         "</tr></tbody></table></article>", "html.parser")
     a = soup.article
     assert re.search(r"(^|\n)\s*: \S", a.p.get_text())
-    key = re.compile(r"\b(?:%s)\.[A-Za-z]\w*" % "|".join(STAGES))
-    assert key.findall(_prose(a)) == ["ch4_tuning.newton_J_30hz"]
+    assert stage_key_pattern().findall(_prose(a)) == ["ch4_tuning.newton_J_30hz",
+                                                      "forensics.ode45_J_ratio_5hz"]
+
+
+def test_ledger_sentences_write_their_numbers(html):
+    """A reason's {<stage>.<key>} is the stage's number in the sentence, and the key is
+    named only in its source line."""
+    note = ("ends at {rig_torque.k_rod_fit_max_torque} N m and "
+            "{rig_torque.k_rod_fit_max_angle} rad")
+    numbers = book.stage_record("rig_torque")["numbers"]
+    text = book.plain(note)
+    assert text == (f"ends at {book.fmt(numbers['k_rod_fit_max_torque'])} N m and "
+                    f"{book.fmt(numbers['k_rod_fit_max_angle'])} rad")
+    assert book.sources(note) == ["rig_torque.k_rod_fit_max_torque",
+                                  "rig_torque.k_rod_fit_max_angle"]
+    with pytest.raises(KeyError, match="rig_torque.no_such"):
+        book.plain("{rig_torque.no_such}")
+    reasons = BeautifulSoup((html / "reasons.html").read_text(), "html.parser")
+    assert reasons.select(".source code"), "the reasons page names its sources"
 
 
 def test_numbers_keep_their_form():
