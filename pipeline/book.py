@@ -45,9 +45,35 @@ def fmt(x) -> str:
     return num(x, 3, trim=True)
 
 
+def _placeholder() -> re.Pattern:
+    """``{<stage>.<key>}`` in ledger prose: the stage's number, written in the sentence."""
+    return re.compile(r"\{((?:%s)\.[A-Za-z][\w.\-]*)\}" % "|".join(_stage_names()))
+
+
+def sources(text: str) -> list[str]:
+    """The stage keys whose numbers a ledger sentence writes (its ``{<stage>.<key>}``)."""
+    return list(dict.fromkeys(_placeholder().findall(text)))
+
+
+def _number_text(key: str) -> str:
+    """A stage's number as a sentence writes it (:func:`fmt`; a list joined by "and")."""
+    stage, name = key.split(".", 1)
+    numbers = stage_record(stage)["numbers"]
+    if name not in numbers:
+        raise KeyError(f"a ledger sentence writes {{{key}}}, which stage {stage} did not record")
+    value = numbers[name]
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, list):
+        return " and ".join(fmt(v) for v in value)
+    return fmt(value)
+
+
 def plain(text: str) -> str:
-    """Ledger prose as Markdown text: its identifiers' underscores and stars stay literal,
-    and its pointers to the book ("book, Findings: ...") become links."""
+    """Ledger prose as Markdown text: its ``{<stage>.<key>}`` become the stage's numbers,
+    its identifiers' underscores and stars stay literal, and its pointers to the book
+    ("book, Findings: ...") become links."""
+    text = _placeholder().sub(lambda m: _number_text(m.group(1)), text)
     keys = re.compile(r"\b(?:%s)\.[A-Za-z][\w.]*\w" % "|".join(_stage_names()))
     parts = keys.split(text)
     found = keys.findall(text)
@@ -156,6 +182,9 @@ class Reasons:
         for note, n in self.index.items():
             rows = self.rows[n]
             out.append(f"(reason-{n})=\n## Reason {n}\n\n{plain(note)}\n")
+            if sources(note):
+                out.append(":::{container} source\nSource: "
+                           + ", ".join(f"`{k}`" for k in sources(note)) + ".\n:::\n")
             out.append("It applies to: " + "; ".join(
                 f"{plain(r['quantity'])} ({r['section']}, {r['where']})" for r in rows) + ".\n")
         return "\n".join(out)

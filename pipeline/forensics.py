@@ -695,7 +695,8 @@ def trajectory(ctx, power_values: dict) -> None:
                    "from no start does an iterate at 8-12 iterations come within 1 % in Kp2 and "
                    "10 % in D2 of the thesis's")
     handles, labels = axs[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=MIN_FONT_PT, frameon=False)
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=MIN_FONT_PT, frameon=False,
+               title="the printed law started from", title_fontsize=MIN_FONT_PT)
     fig.suptitle("The printed law (4.3-4.10) from each start: Kp2 and D2 per\niteration "
                  "against the thesis's tuned values (dotted)", fontsize=MIN_FONT_PT + 1)
     fig.tight_layout(rect=(0, 0.16, 1, 1))
