@@ -8,6 +8,7 @@ of the text column in CSS px (written to build/book-screens/layout.json).
 
 from __future__ import annotations
 
+import io
 import json
 import shutil
 import sys
@@ -37,6 +38,34 @@ def pages(book: Path = BOOK) -> list[Path]:
                   if p.name not in skip and "_static" not in p.parts and "_sources" not in p.parts)
 
 
+#: The height of one capture [CSS px]: headless chromium's full-page shot of a page
+#: taller than about 7,600 px repeats the page's top below that (seen on chapter 5,
+#: 10,215 px), so a tall page is shot in clips of this height and stitched.
+SEGMENT_PX = 4000
+
+
+def _full_page(page, height: int, target: Path) -> None:
+    """A full-page PNG of `page` (`height` CSS px) at `target`, from clips of
+    :data:`SEGMENT_PX`. animations="disabled" ends the theme's sidebar transition first
+    (a shot during it cut the sidebar's left 80 px off)."""
+    from PIL import Image
+
+    shots = []
+    for top in range(0, height, SEGMENT_PX):
+        clip = {"x": 0, "y": top, "width": VIEWPORT["width"],
+                "height": min(SEGMENT_PX, height - top)}
+        shots.append(Image.open(io.BytesIO(page.screenshot(full_page=True, clip=clip,
+                                                           animations="disabled"))))
+    whole = Image.new("RGB", (shots[0].width, sum(s.height for s in shots)), "white")
+    y = 0
+    for shot in shots:
+        whole.paste(shot, (0, y))
+        y += shot.height
+    buf = io.BytesIO()
+    whole.save(buf, format="PNG")
+    atomic_write(target, buf.getvalue())
+
+
 def shoot(book: Path = BOOK, out: Path = SCREENS) -> dict:
     """Screenshot every page; return the layout measured (column width, page heights)."""
     from playwright.sync_api import sync_playwright
@@ -59,7 +88,7 @@ def shoot(book: Path = BOOK, out: Path = SCREENS) -> dict:
             }""")
             layout["pages"][rel.as_posix()] = info
             target = out / f"{rel.as_posix().replace('/', '--')}.png"
-            page.screenshot(path=str(target), full_page=True)
+            _full_page(page, info["height"], target)
         browser.close()
     atomic_write(out / "layout.json", json.dumps(layout, indent=1) + "\n")
     return layout

@@ -99,7 +99,7 @@ def test_every_page_in_a_real_browser(html, tmp_path):
     """Every page of the built book, in headless Chromium: every image loaded, every
     internal link and anchor resolves, the math was typeset without a MathJax error,
     and nothing was fetched from outside the book's folder. A screenshot of each
-    page's first screen goes to build/book-screens for a reviewer."""
+    page's first screen goes to build/book-screens/first-screen for a reviewer."""
     pages = sorted(p for p in html.glob("*.html") if p.name not in ("genindex.html",
                                                                    "search.html"))
     assert len(pages) >= 7
@@ -132,8 +132,9 @@ def test_every_page_in_a_real_browser(html, tmp_path):
         for res in r["resources"]:
             where = Path(unquote(urlparse(res).path)).resolve()
             assert res.startswith("file://") and root in where.parents, (page.name, res)
-    shots = root.parent / "book-screens"
-    shots.mkdir(exist_ok=True)
+    # first screens apart from pipeline.screens' full pages (build/book-screens/<page>.png)
+    shots = root.parent / "book-screens" / "first-screen"
+    shots.mkdir(parents=True, exist_ok=True)
     for p in pages:
         subprocess.run([*CHROMIUM, f"--user-data-dir={tmp_path / 'shots'}",
                         "--window-size=1200,900", "--virtual-time-budget=5000",
