@@ -181,7 +181,9 @@ class Reasons:
                "to its reason.\n"]
         for note, n in self.index.items():
             rows = self.rows[n]
-            out.append(f"(reason-{n})=\n## Reason {n}\n\n{plain(note)}\n")
+            # a paragraph, not a heading: 38 headings filled the PDF's contents and the
+            # page's sidebar with "Reason 1 ... Reason 38"
+            out.append(f"(reason-{n})=\n**Reason {n}.** {plain(note)}\n")
             if sources(note):
                 out.append(":::{container} source\nSource: "
                            + ", ".join(f"`{k}`" for k in sources(note)) + ".\n:::\n")
@@ -378,11 +380,15 @@ _BOUND = {">=": "at least", "<=": "at most", ">": "above", "<": "below", "=": ""
 
 def check_sentence(k) -> str:
     value = num(k["value"], 4) if isinstance(k["value"], float) else str(k["value"])
+    between = re.fullmatch(r">=? (\S+) and <=? (\S+)", str(k["bound"]))
     op, _, ref = str(k["bound"]).partition(" ")
     need = _BOUND.get(op)
-    if need is None:
-        need, ref = "", str(k["bound"])
-    needs = f"{need} {ref}".strip()
+    if between:  # ">= 0.99 and <= 1.01"
+        needs = f"{between.group(1)} to {between.group(2)}"
+    elif need is None:
+        needs = str(k["bound"])
+    else:
+        needs = f"{need} {ref}".strip()
     verdict = "holds" if k["ok"] else "fails"
     if isinstance(k["value"], str):
         return f"{k['what']}: {value}, as needed; {verdict}" if k["ok"] else \
@@ -748,13 +754,6 @@ def assemble(pdf: bool = False) -> None:
                        ("report-all", all_rows_table(records))):
         atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
     atomic_write(ASSEMBLED / "reasons.md", reasons.page())
-    if pdf:  # LaTeX's running header says "Chapter 3."; the title need not say it again
-        for page in ASSEMBLED.glob("chapter-*.md"):
-            text = page.read_text()
-            new_text = re.sub(r"\A# Chapter \d+: (\w)", lambda m: "# " + m.group(1).upper(),
-                              text, count=1)
-            if new_text != text:
-                page.write_text(new_text)
     toc_path = ASSEMBLED / "_toc.yml"
     toc = yaml.safe_load(toc_path.read_text())
     toc = split_pages(ASSEMBLED, toc)
@@ -764,6 +763,13 @@ def assemble(pdf: bool = False) -> None:
     parse = config.setdefault("parse", {})
     parse.setdefault("myst_enable_extensions", []).append("substitution")
     parse["myst_substitutions"] = substitutions()
+    if pdf:
+        # one chapter label, the thesis's: LaTeX numbers no chapter or section (it counted
+        # the report and the reasons as chapters 1 and 2, so the thesis's chapter 3 was
+        # "Chapter 5"); the titles carry the thesis's numbers ("Chapter 3: ...", "(3.2)")
+        latex = config.setdefault("sphinx", {}).setdefault("config", {}).setdefault(
+            "latex_elements", {})
+        latex["preamble"] = latex.get("preamble", "") + "\\setcounter{secnumdepth}{-1}\n"
     config_path.write_text(yaml.safe_dump(config, sort_keys=False))
 
 

@@ -458,14 +458,13 @@ def fit_scenario(ctx, s) -> dict:
     ctx.number(f"{name}.fit.rms_residual", float(np.sqrt(res["ssr_min"] / len(rows))))
     ctx.number(f"{name}.fit.worst_row_error", float(np.max(np.abs(np.expm1(res["at_fit"])))))
 
-    fig, (ax, ax2) = plt.subplots(2, 1, sharex=True, figsize=(6.4, 6.4))
+    fig, (ax, ax2) = plt.subplots(2, 1, sharex=True, figsize=(PAGE_WIDTH_IN, PAGE_WIDTH_IN))
     for r, row in zip(rows, res["residuals"]):
         ax.plot(res["xs"], 100 * np.expm1(row), "o-", ms=3, lw=1, label=r)
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_ylabel("scenario / published - 1 [%]")
     ax.set_ylim(-60, 60)
-    ax.legend(fontsize=6, ncol=2)
-    ax.set_title(f"{name}: the rows of the fit against {param}", fontsize=9)
+    ax.set_title(f"{name}: the rows of the fit against {param}", fontsize=MIN_FONT_PT + 1)
     ax2.plot(res["xs"], res["ssr"], "ko-", ms=3)
     for a in (ax, ax2):
         if res["x_lo"] is not None:
@@ -477,8 +476,11 @@ def fit_scenario(ctx, s) -> dict:
     ax2.set_ylabel("sum of squared log residuals")
     interval = (f" ({res['x_lo']:.3g} .. {res['x_hi']:.3g}, one sigma)"
                 if res["x_lo"] is not None else " (one row: solved exactly, no interval)")
-    ax2.set_title(f"fit: {param} = {res['x']:.3g}{interval}", fontsize=9)
-    fig.tight_layout()
+    ax2.set_title(f"fit: {param} = {res['x']:.3g}{interval}", fontsize=MIN_FONT_PT + 1)
+    # the rows' legend below both axes (inside, at 6 pt, it was unreadable and covered lines)
+    handles, labels = ax.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=MIN_FONT_PT, frameon=False)
+    fig.tight_layout(rect=(0, 0.035 * (1 + (len(labels) + 2) // 3), 1, 1))
     ctx.savefig(fig, f"fig-forensics-fit-{name}", runs=[])
     return {**s, "params": {**s.get("params", {}), param: res["x"]}}
 
@@ -561,17 +563,19 @@ def _scenario_figure(ctx, s, got, as_printed, tol):
                              ref[np.isfinite(ref) & (ref > 0)]])
     if finite.max() / finite.min() > 3:
         ax.set_xscale("log")
-    ax.set_yticks(y, ids, fontsize=7)
+    ax.set_yticks(y, ids, fontsize=MIN_FONT_PT - 1)
     ax.invert_yaxis()
     ax.set_xlabel("reproduced / published")
     held = int((~fitted).sum())
     good = int((within & ~fitted).sum()) if explanation else 0
     what = "" if explanation else " (a description: too few rows held out)"
-    ax.set_title(f"{s['name']}: {good} of {held} held-out rows predicted within the "
-                 f"engineering tier; {int(fitted.sum())} fitted{what}", fontsize=9)
+    # two lines: on one, the title ran past the figure's right edge (cut off in the page)
+    ax.set_title(f"{s['name']}: {good} of {held} held-out rows predicted within the\n"
+                 f"engineering tier; {int(fitted.sum())} fitted{what}", fontsize=MIN_FONT_PT)
     handles, labels = ax.get_legend_handles_labels()
     fig.set_figheight(fig.get_figheight() + 0.18 * len(labels))
-    fig.legend(handles, labels, fontsize=7, loc="lower center", ncol=1, frameon=False)
+    fig.legend(handles, labels, fontsize=MIN_FONT_PT, loc="lower center", ncol=1,
+               frameon=False)
     fig.tight_layout(rect=(0, (0.1 + 0.18 * len(labels)) / fig.get_figheight(), 1, 1))
     ctx.savefig(fig, f"fig-forensics-{s['name']}", runs=[])
 

@@ -182,3 +182,10 @@ def test_numbers_keep_their_form():
     assert book.num(-7.927, 4) == "−7.927"
     assert book.with_unit(0.0086, "%", 2) == "0.0086\u00a0%"
     assert book.fmt(2048.0) == "2048"
+
+
+def test_a_check_reads_as_a_sentence():
+    k = {"what": "tuned k_eff over the grid's optimum, 5 Hz", "value": 1.509, "ok": False}
+    assert book.check_sentence({**k, "bound": ">= 0.99 and <= 1.01"}) == \
+        "tuned k_eff over the grid's optimum, 5 Hz: 1.509, needs 0.99 to 1.01; fails"
+    assert book.check_sentence({**k, "bound": "<= 1.05"}).endswith("needs at most 1.05; fails")
