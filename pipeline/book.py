@@ -770,6 +770,10 @@ def assemble(pdf: bool = False) -> None:
         latex = config.setdefault("sphinx", {}).setdefault("config", {}).setdefault(
             "latex_elements", {})
         latex["preamble"] = latex.get("preamble", "") + "\\setcounter{secnumdepth}{-1}\n"
+        # and no running figure number ("Fig. 49:"): the caption starts with the thesis's
+        latex["preamble"] += "\\usepackage{caption}\\captionsetup[figure]{labelformat=empty}\n"
+        # a chapter starts on the next page, not the next odd one (no blank pages)
+        latex["extraclassoptions"] = "openany,oneside"
     config_path.write_text(yaml.safe_dump(config, sort_keys=False))
 
 
