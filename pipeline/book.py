@@ -20,6 +20,7 @@ from pathlib import Path
 
 import yaml
 
+from .forensics import TRAJECTORY_START_WORDS
 from .stage import BUILD, FIGURES, ROOT, atomic_write, stage_record
 
 SOURCE = ROOT / "book"
@@ -44,9 +45,35 @@ def fmt(x) -> str:
     return num(x, 3, trim=True)
 
 
+def _placeholder() -> re.Pattern:
+    """``{<stage>.<key>}`` in ledger prose: the stage's number, written in the sentence."""
+    return re.compile(r"\{((?:%s)\.[A-Za-z][\w.\-]*)\}" % "|".join(_stage_names()))
+
+
+def sources(text: str) -> list[str]:
+    """The stage keys whose numbers a ledger sentence writes (its ``{<stage>.<key>}``)."""
+    return list(dict.fromkeys(_placeholder().findall(text)))
+
+
+def _number_text(key: str) -> str:
+    """A stage's number as a sentence writes it (:func:`fmt`; a list joined by "and")."""
+    stage, name = key.split(".", 1)
+    numbers = stage_record(stage)["numbers"]
+    if name not in numbers:
+        raise KeyError(f"a ledger sentence writes {{{key}}}, which stage {stage} did not record")
+    value = numbers[name]
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, list):
+        return " and ".join(fmt(v) for v in value)
+    return fmt(value)
+
+
 def plain(text: str) -> str:
-    """Ledger prose as Markdown text: its identifiers' underscores and stars stay literal,
-    and its pointers to the book ("book, Findings: ...") become links."""
+    """Ledger prose as Markdown text: its ``{<stage>.<key>}`` become the stage's numbers,
+    its identifiers' underscores and stars stay literal, and its pointers to the book
+    ("book, Findings: ...") become links."""
+    text = _placeholder().sub(lambda m: _number_text(m.group(1)), text)
     keys = re.compile(r"\b(?:%s)\.[A-Za-z][\w.]*\w" % "|".join(_stage_names()))
     parts = keys.split(text)
     found = keys.findall(text)
@@ -154,7 +181,12 @@ class Reasons:
                "to its reason.\n"]
         for note, n in self.index.items():
             rows = self.rows[n]
-            out.append(f"(reason-{n})=\n## Reason {n}\n\n{plain(note)}\n")
+            # a paragraph, not a heading: 38 headings filled the PDF's contents and the
+            # page's sidebar with "Reason 1 ... Reason 38"
+            out.append(f"(reason-{n})=\n**Reason {n}.** {plain(note)}\n")
+            if sources(note):
+                out.append(":::{container} source\nSource: "
+                           + ", ".join(f"`{k}`" for k in sources(note)) + ".\n:::\n")
             out.append("It applies to: " + "; ".join(
                 f"{plain(r['quantity'])} ({r['section']}, {r['where']})" for r in rows) + ".\n")
         return "\n".join(out)
@@ -348,11 +380,15 @@ _BOUND = {">=": "at least", "<=": "at most", ">": "above", "<": "below", "=": ""
 
 def check_sentence(k) -> str:
     value = num(k["value"], 4) if isinstance(k["value"], float) else str(k["value"])
+    between = re.fullmatch(r">=? (\S+) and <=? (\S+)", str(k["bound"]))
     op, _, ref = str(k["bound"]).partition(" ")
     need = _BOUND.get(op)
-    if need is None:
-        need, ref = "", str(k["bound"])
-    needs = f"{need} {ref}".strip()
+    if between:  # ">= 0.99 and <= 1.01"
+        needs = f"{between.group(1)} to {between.group(2)}"
+    elif need is None:
+        needs = str(k["bound"])
+    else:
+        needs = f"{need} {ref}".strip()
     verdict = "holds" if k["ok"] else "fails"
     if isinstance(k["value"], str):
         return f"{k['what']}: {value}, as needed; {verdict}" if k["ok"] else \
@@ -501,17 +537,17 @@ def trajectory_table(numbers: dict) -> str:
         return "" if x is None else f"{100 * x:+.3g} %"
 
     for tag in ("5hz", "30hz", "70hz"):
-        for start in ("printed-optimum", "main-optimum", "unnormalized-power",
-                      "absorber-default"):
+        for start in TRAJECTORY_START_WORDS:
             key = f"trajectory.{start}.{tag}"
             if f"{key}.start" not in numbers:
                 continue
             kp, d2 = numbers[f"{key}.start"]
             stop = plain(str(numbers[f"{key}.stop"]))
+            words = TRAJECTORY_START_WORDS[start]
             if f"{key}.Kp2" not in numbers:
-                lines.append(f"| {tag[:-2]} Hz | {start} | {kp:.5g}, {fmt(d2)} | {stop} | | | |")
+                lines.append(f"| {tag[:-2]} Hz | {words} | {kp:.5g}, {fmt(d2)} | {stop} | | | |")
                 continue
-            lines.append(f"| {tag[:-2]} Hz | {start} | {kp:.5g}, {fmt(d2)} | {stop} | "
+            lines.append(f"| {tag[:-2]} Hz | {words} | {kp:.5g}, {fmt(d2)} | {stop} | "
                          f"{pct(numbers[f'{key}.kp_error_at_10'])} | "
                          f"{pct(numbers[f'{key}.d2_error_at_10'])} | "
                          f"{numbers[f'{key}.closest_iteration']}, "
@@ -718,13 +754,6 @@ def assemble(pdf: bool = False) -> None:
                        ("report-all", all_rows_table(records))):
         atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
     atomic_write(ASSEMBLED / "reasons.md", reasons.page())
-    if pdf:  # LaTeX's running header says "Chapter 3."; the title need not say it again
-        for page in ASSEMBLED.glob("chapter-*.md"):
-            text = page.read_text()
-            new_text = re.sub(r"\A# Chapter \d+: (\w)", lambda m: "# " + m.group(1).upper(),
-                              text, count=1)
-            if new_text != text:
-                page.write_text(new_text)
     toc_path = ASSEMBLED / "_toc.yml"
     toc = yaml.safe_load(toc_path.read_text())
     toc = split_pages(ASSEMBLED, toc)
@@ -734,6 +763,17 @@ def assemble(pdf: bool = False) -> None:
     parse = config.setdefault("parse", {})
     parse.setdefault("myst_enable_extensions", []).append("substitution")
     parse["myst_substitutions"] = substitutions()
+    if pdf:
+        # one chapter label, the thesis's: LaTeX numbers no chapter or section (it counted
+        # the report and the reasons as chapters 1 and 2, so the thesis's chapter 3 was
+        # "Chapter 5"); the titles carry the thesis's numbers ("Chapter 3: ...", "(3.2)")
+        latex = config.setdefault("sphinx", {}).setdefault("config", {}).setdefault(
+            "latex_elements", {})
+        latex["preamble"] = latex.get("preamble", "") + "\\setcounter{secnumdepth}{-1}\n"
+        # and no running figure number ("Fig. 49:"): the caption starts with the thesis's
+        latex["preamble"] += "\\usepackage{caption}\\captionsetup[figure]{labelformat=empty}\n"
+        # a chapter starts on the next page, not the next odd one (no blank pages)
+        latex["extraclassoptions"] = "openany,oneside"
     config_path.write_text(yaml.safe_dump(config, sort_keys=False))
 
 
