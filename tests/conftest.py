@@ -85,6 +85,23 @@ def slow_watchdog(monkeypatch):
     return SHARED_MACHINE_WATCHDOG
 
 
+@pytest.fixture
+def shared_machine(slow_watchdog, monkeypatch):
+    """A functional test of a paced run on a shared machine: the emulated box's
+    watchdog is :data:`SHARED_MACHINE_WATCHDOG`, and a run is valid whatever share of
+    its cycles a busy scheduler made it miss (``EBox.run``'s `max_miss_rate` is 1
+    unless the caller gives one). What the run does is tested; how punctual it was is
+    `make bench`'s."""
+    from tmd.ebox import loop
+
+    paced = loop.EBox.run
+
+    def run(self, *args, max_miss_rate=1.0, **kwargs):
+        return paced(self, *args, max_miss_rate=max_miss_rate, **kwargs)
+
+    monkeypatch.setattr(loop.EBox, "run", run)
+
+
 def run_tmd(*args) -> subprocess.CompletedProcess:
     """`tmd args` in this process (``tmd.cli.main``), as a CompletedProcess with its exit
     status and output. An interpreter per call costs 2-10 s of imports on a busy

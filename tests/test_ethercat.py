@@ -492,11 +492,11 @@ def test_invalid_flag_and_timing_are_recorded(tmp_path):
     assert back.seed is None
 
 
-def test_ebox_check_and_identify_through_the_emulator(tmp_path, slow_watchdog, capsys):
+def test_ebox_check_and_identify_through_the_emulator(tmp_path, shared_machine, capsys):
     """The commands against the emulated box, in this process. A functional test on a
-    shared machine: the box's watchdog is 2 s (`slow_watchdog`, not the real 0.1 s a
-    stalled process loses) and the check accepts any share of missed cycles
-    (--max-miss-rate 1); the watchdog is tested by the deliberate stall below."""
+    shared machine: the box's watchdog is 2 s (`shared_machine`, not the real 0.1 s a
+    stalled process loses) and the runs accept any share of missed cycles (the check's
+    --max-miss-rate 1); the watchdog is tested by the deliberate stall below."""
     import json
 
     from tmd.cli import main

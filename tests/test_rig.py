@@ -523,7 +523,7 @@ def _identify(tmp_path, *extra):
     return Path(json.loads(out.read_text())["run"])
 
 
-def test_a_recorded_run_is_never_overwritten(tmp_path, slow_watchdog):
+def test_a_recorded_run_is_never_overwritten(tmp_path, shared_machine):
     """The same settings twice, then on the emulated E/BOX: three files, each with its
     backend and time of recording; --overwrite replaces the file of that name."""
     from datetime import datetime

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import tmd
+from conftest import run_tmd
 from tmd import runs, tuning, tuning_rig
 from tmd.simulate import Protocol
 from tmd.virtual import Nonidealities, VirtualRig
@@ -145,25 +146,18 @@ def test_tune_virtual_records_the_run_and_never_overwrites(tmp_path):
     assert json.loads(out.read_text())["run"] != s["run"]  # a second run: a new file
 
 
-def test_tune_on_the_emulated_ebox(tmp_path):
-    """The same tuner over the bytes of an emulated E/BOX, paced in real time."""
+def test_tune_on_the_emulated_ebox(tmp_path, shared_machine):
+    """The same tuner over the bytes of an emulated E/BOX, paced in real time (in this
+    process, so that the box has the shared machine's watchdog and miss bound)."""
     out = tmp_path / "t.json"
-    code, _, err = _tmd("tune", "--rig", "ebox", "--emulate", "--freq", "30", "--method",
-                        "thesis", "--iterations", "1", "--window", "0.34", "--settle-max", "0.2",
-                        "--criterion", "extracted", "--runs", str(tmp_path), "--no-rrd",
-                        "--json", str(out))
+    proc = run_tmd("tune", "--rig", "ebox", "--emulate", "--freq", "30", "--method",
+                   "thesis", "--iterations", "1", "--window", "0.34", "--settle-max", "0.2",
+                   "--criterion", "extracted", "--runs", tmp_path, "--no-rrd", "--json", out)
     s = json.loads(out.read_text())
     assert s["backend"] == "ebox-emulated"
     assert runs.load_run(s["run"]).experiment["schedule"]
-    if s["stop_reason"] == "aborted":
-        # the busy machine starved the paced loop past the box's 100-ms watchdog: the run
-        # stops, kept, with the outputs at 0 V, and the exit status says so: 1, an aborted
-        # run (the driver's convention), the tuner's own stop code 9 in the JSON
-        assert code == 1 and s["exit_code"] == 9 and "watchdog" in s["run_reason"], err
-        return
     assert len(s["experiments"]) == 3 and all(np.isfinite(m["J"]) for m in s["experiments"])
-    assert s["stop_reason"] == "iterations" and code == 4, err
-
+    assert s["stop_reason"] == "iterations" and proc.returncode == 4, proc.stderr
 
 
 @pytest.mark.parametrize("freq", [12.0, 30.0, 70.0])
