@@ -28,7 +28,13 @@ disturbance torque ``T = ampl Ke U1`` from the commanded disturbance):
 
 each over the window's mean input power ``T omega1``; and
 ``isolation``       ``|T| / (I1 omega^2 |Theta1|)``, the payload's motion from the
-                    encoder against a free payload's (larger: it moves less).
+                    encoder against a free payload's (larger: it moves less);
+``mean-corrected``, ``extracted-corrected``
+                    ``mean`` and ``extracted`` with the disturbance torque passed through
+                    the identified actuator lead of the payload motor and the angles
+                    through the encoders' decoupling resonance (:func:`rig_dynamics`,
+                    rig.toml): what the measured ones are biased by (the book's
+                    fig-tuning-bias).
 """
 
 from __future__ import annotations
@@ -46,11 +52,18 @@ from .params import RigParams
 from .tuning import Measurement, Point, TuningError, check_frequency, settle_time
 
 __all__ = ["RigExperiment", "SampledModelExperiment", "RIG_CRITERIA", "phasor_criteria",
+           "rig_dynamics",
            "harmonic_disturbance", "disturbance_phase", "stationarity"]
 
 #: Criterion names (as ``tmd tune --criterion``) -> the key of the rig's measurement.
 RIG_CRITERIA = {"d2": "J", "mean": "J_ctrl_mean", "rms": "J_ctrl_rms", "partial": "J_partial",
-                "total": "J_total", "extracted": "J_extracted", "isolation": "J_isolation"}
+                "total": "J_total", "extracted": "J_extracted", "isolation": "J_isolation",
+                "mean-corrected": "J_ctrl_mean_corrected",
+                "extracted-corrected": "J_extracted_corrected"}
+
+#: The pole of the payload motor's identified lead, in multiples of its zero (rig.toml's
+#: actuator_zero: the pole "at 4 wz (assumed)").
+ACTUATOR_POLE_RATIO = 4.0
 
 _STOP = object()
 
@@ -106,8 +119,30 @@ def stationarity(x, phase) -> tuple[float, float]:
     return (float(abs(Xa - Xb) / size), noise / size) if size > 0 else (math.nan, math.nan)
 
 
+def rig_dynamics(params: RigParams, w: float) -> tuple[complex, complex]:
+    """The identified dynamics between the rig's true states and what the E-box sees, at
+    `w` [rad/s]: the payload motor's lead ``(1 + s/wz) / (1 + s/wp)`` (rig.toml's
+    actuator_zero, the pole at :data:`ACTUATOR_POLE_RATIO` wz), by which the real
+    disturbance torque differs from ``ampl Ke U1``, and the encoders' decoupling
+    resonance ``we^2 / (s^2 + 2 ze we s + we^2)`` (encoder_resonance, encoder_damping),
+    by which a measured angle differs from the true one.
+
+    Returns
+    -------
+    actuator, encoder : complex
+        The two frequency responses at ``s = j w``.
+    """
+    r = params.rig
+    s = 1j * w
+    wz = 2 * math.pi * r.actuator_zero
+    actuator = (1 + s / wz) / (1 + s / (ACTUATOR_POLE_RATIO * wz))
+    we, ze = 2 * math.pi * r.encoder_resonance, r.encoder_damping
+    encoder = we**2 / (s * s + 2 * ze * we * s + we**2)
+    return complex(actuator), complex(encoder)
+
+
 def phasor_criteria(params: RigParams, w: float, Th1, Th2, U2, Ush, Exc, *, delay: int,
-                    d2: float) -> dict:
+                    d2: float, dynamics: tuple[complex, complex] | None = None) -> dict:
     """Every criterion from the complex amplitudes at the disturbance of the sampled
     signals: theta1, theta2 [rad], the TMD's PD output U2 and the disturbance Exc on
     DAC 1 [V], the shunt voltage Ush [V]; `w` the disturbance [rad/s].
@@ -117,6 +152,10 @@ def phasor_criteria(params: RigParams, w: float, Th1, Th2, U2, Ush, Exc, *, dela
     torque's fundamental lags the outputs by (delay + 1/2) samples. The shunt
     sampled at k reads the current held over the sample before, whose fundamental
     is half a sample later than that reading.
+
+    `dynamics` (:func:`rig_dynamics`: the actuator's and the encoders' responses) gives
+    the ``*_corrected`` keys: the disturbance torque times the actuator's response, the
+    angles over the encoders'. Without it (a twin that has neither) they are the plain ones.
     """
     a, g, fs = params.actuators, params.gain, float(params.ebox.sample_rate)
     W1, W2 = 1j * w * Th1, 1j * w * Th2
@@ -135,6 +174,14 @@ def phasor_criteria(params: RigParams, w: float, Th1, Th2, U2, Ush, Exc, *, dela
 
     p_in = mean(T, W1)
     d2_power = 0.5 * d2 * abs(E) ** 2
+    if dynamics is None:
+        mean_c, extracted_c = mean(tau_cmd, E) / p_in, -mean(tau_shunt, W2) / p_in
+    else:
+        actuator, encoder = dynamics
+        Tc, W1c, W2c = T * actuator, W1 / encoder, W2 / encoder
+        p_in_c = mean(Tc, W1c)
+        mean_c = mean(tau_cmd, W1c - W2c) / p_in_c
+        extracted_c = -mean(tau_shunt, W2c) / p_in_c
     return {
         "J": d2_power / p_in,
         "J_ctrl_mean": mean(tau_cmd, E) / p_in,
@@ -145,6 +192,8 @@ def phasor_criteria(params: RigParams, w: float, Th1, Th2, U2, Ush, Exc, *, dela
         # the payload's motion from the encoder: the torque over a free payload's response
         "J_isolation": abs(T) / (params.tmd.I1 * w * w * abs(Th1)) if abs(Th1) > 0 else math.inf,
         "p_in": p_in,
+        "J_ctrl_mean_corrected": mean_c,
+        "J_extracted_corrected": extracted_c,
     }
 
 
@@ -493,7 +542,8 @@ class RigExperiment:
         w = float(np.mean(np.gradient(np.unwrap(phase), 1.0 / fs)))  # angular frequency
         crit = phasor_criteria(self.params, w, _phasor(th1, phase), _phasor(th2, phase),
                                _phasor(u2, phase), _phasor(ush, phase), _phasor(exc, phase),
-                               delay=self.delay, d2=self.d2)
+                               delay=self.delay, d2=self.d2,
+                               dynamics=rig_dynamics(self.params, w))
         limit = 0.999 * self.params.drive_limit_V
         at_limit = float(np.mean((np.abs(dac1) >= limit) | (np.abs(u2) >= limit)))
         J = float(crit[self.key]) if crit["p_in"] > 0 else math.nan
