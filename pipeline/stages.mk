@@ -8,7 +8,7 @@
 #   <stage>_READS := <stages whose outputs it reads>
 
 STAGES := diagrams ch2_models conversions energy_passive energy_active ch4_tuning rig_runs rig_frf \
-          rig_tuning \
+          rig_tuning rig_bias \
           rig_torque forensics hypothesis_map
 
 energy_passive_READS := conversions

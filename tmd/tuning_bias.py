@@ -17,11 +17,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from scipy.signal import lfilter
 
 from .tuning_rig import _phasor, disturbance_phase
 from .virtual import VirtualRig
 
-__all__ = ["RecordingRig", "true_criteria", "TRUE_KEYS"]
+__all__ = ["RecordingRig", "true_criteria", "bias_sweep", "peak", "TRUE_KEYS", "MEASURED_KEYS"]
 
 #: The criteria :func:`true_criteria` gives, keyed as :data:`tmd.tuning_rig.RIG_CRITERIA`'s.
 TRUE_KEYS = ("J_ctrl_mean", "J_extracted", "J_isolation")
@@ -86,9 +87,8 @@ def true_criteria(rig: RecordingRig, start: int, n: int, freq: float,
     i_dist = np.zeros(cur.shape[0])
     i_dist[d:] = p.actuators.ampl * np.asarray(disturbance[: cur.shape[0] - d], dtype=float)
     # its torque through the lead's state (state 4 is driven by motor 1's current alone)
-    a = np.zeros(cur.shape[0] + 1)
-    for k in range(cur.shape[0]):
-        a[k + 1] = Ad[4, 4] * a[k] + Bd[4, 0] * i_dist[k]
+    a = np.zeros(start + n + 1)
+    a[1:] = lfilter([Bd[4, 0]], [1.0, -Ad[4, 4]], i_dist[:start + n])
     sl = slice(start, start + n)
     mid = 0.5 * (x[start:start + n] + x[start + 1:start + n + 1])
     lam = A[4, 4]  # the lead's pole (-wp; 0 without the lead): its state's exact mean over
@@ -113,3 +113,65 @@ def true_criteria(rig: RecordingRig, start: int, n: int, freq: float,
     return {"J_ctrl_mean": mean(tau, W1 - W2) / p_in, "J_extracted": -mean(tau, W2) / p_in,
             "J_isolation": abs(Tp) / (I1 * w * w * abs(Th1)),
             "rms_theta1": float(np.sqrt(np.mean(th1 * th1))), "p_in": p_in}
+
+
+#: The measured keys :func:`bias_sweep` keeps beside the true ones.
+MEASURED_KEYS = ("J_ctrl_mean", "J_ctrl_mean_corrected", "J_extracted", "J_extracted_corrected",
+                 "J_isolation")
+
+
+def bias_sweep(params, rig: RecordingRig, freq: float, points, *, disturbance_V: float,
+               max_seconds: float = 120.0) -> dict:
+    """Measure `points` one after the other on `rig` (one run, the controller off first)
+    and compute each window's criteria twice: as :class:`RigExperiment` measures them and
+    from the rig's true states (:func:`true_criteria`).
+
+    Returns
+    -------
+    dict of ndarray
+        ``Kp2``, ``D2``; ``measured.<key>`` for :data:`MEASURED_KEYS` and
+        ``measured.rms_theta1`` (the encoder's); ``true.<key>`` for :data:`TRUE_KEYS`
+        and ``true.rms_theta1``; ``off.measured_rms``, ``off.true_rms`` (floats), the
+        controller off.
+    """
+    from .tuning import Point
+    from .tuning_rig import RigExperiment
+
+    out: dict = {"Kp2": [], "D2": []}
+    for k in MEASURED_KEYS + ("rms_theta1",):
+        out[f"measured.{k}"] = []
+    for k in TRUE_KEYS + ("rms_theta1",):
+        out[f"true.{k}"] = []
+    with RigExperiment(params, rig, freq, "mean", disturbance_V=disturbance_V,
+                       max_seconds=max_seconds) as ex:
+        for n, pt in enumerate([Point(0.0, 0.0)] + list(points)):
+            (m,) = ex.measure([pt])
+            if m.aborted:
+                raise RuntimeError(f"the run ended at {pt}: {m.aborted}")
+            s, w = ex.windows[-1]  # the last window measured for this point
+            tc = true_criteria(rig, s, w, freq, ex.loop.exc1)
+            if n == 0:
+                out["off.measured_rms"], out["off.true_rms"] = m.rms_theta1, tc["rms_theta1"]
+                continue
+            out["Kp2"].append(pt.Kp2)
+            out["D2"].append(pt.D2)
+            for k in MEASURED_KEYS:
+                out[f"measured.{k}"].append(m.criteria[k])
+            out["measured.rms_theta1"].append(m.rms_theta1)
+            for k in TRUE_KEYS + ("rms_theta1",):
+                out[f"true.{k}"].append(tc[k])
+    return {k: (np.asarray(v, dtype=float) if isinstance(v, list) else v)
+            for k, v in out.items()}
+
+
+def peak(x, y) -> tuple[float, int]:
+    """Where `y` over the grid `x` peaks: the vertex of the parabola through the largest
+    sample and its two neighbours (the sample itself on the grid's edge), and that
+    sample's index."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    i = int(np.nanargmax(y))
+    if 0 < i < len(x) - 1:
+        c = np.polyfit(x[i - 1:i + 2], y[i - 1:i + 2], 2)
+        if c[0] < 0:
+            return float(np.clip(-c[1] / (2 * c[0]), x[i - 1], x[i + 1])), i
+    return float(x[i]), i
