@@ -65,11 +65,13 @@ def test_the_actuator_zero_alone_biases_the_measured_criterion_and_the_correctio
         sw[k][0] for k in ("measured.J_ctrl_mean", "measured.J_ctrl_mean_corrected",
                            "true.J_ctrl_mean", "measured.J_extracted",
                            "measured.J_extracted_corrected", "true.J_extracted"))
-    # measured about a tenth low (seen: 0.9008 of the true mean, 0.8954 of the extracted),
-    # corrected within about 1 % (seen: 1.0105, 0.9989)
+    # measured about a tenth low (seen: 0.9008 of the true mean, 0.8954 of the extracted);
+    # corrected, the extracted power within 0.5 % (seen: 0.9989). The booked power's
+    # correction also turns the angles by the encoders' resonance (0.19 degrees at 30 Hz),
+    # which this rig lacks, and its relative velocity is that sensitive (seen: 1.0105)
     assert 0.85 < mean_m / mean_t < 0.95 and 0.85 < ext_m / ext_t < 0.95
-    assert mean_c / mean_t == pytest.approx(1.0, abs=0.012)
-    assert ext_c / ext_t == pytest.approx(1.0, abs=0.012)
+    assert ext_c / ext_t == pytest.approx(1.0, abs=0.005)
+    assert mean_c / mean_t == pytest.approx(1.0, abs=0.02)
 
 
 def test_on_the_nonideal_rig_the_measured_peak_is_soft_and_the_corrected_one_is_not(params):
