@@ -55,7 +55,8 @@ __all__ = ["RigExperiment", "SampledModelExperiment", "RIG_CRITERIA", "phasor_cr
            "rig_dynamics",
            "harmonic_disturbance", "disturbance_phase", "stationarity"]
 
-#: Criterion names (as ``tmd tune --criterion``) -> the key of the rig's measurement.
+#: Criterion names (as ``tmd tune --criterion``; the two ``-corrected`` ones only through
+#: this library, not yet the command) -> the key of the rig's measurement.
 RIG_CRITERIA = {"d2": "J", "mean": "J_ctrl_mean", "rms": "J_ctrl_rms", "partial": "J_partial",
                 "total": "J_total", "extracted": "J_extracted", "isolation": "J_isolation",
                 "mean-corrected": "J_ctrl_mean_corrected",
@@ -665,7 +666,8 @@ class _ESCLoop:
         t = self.k / fs
         if t < 1.0:  # let the lock-in fill and the start settle
             return u
-        crit = phasor_criteria(self.params, self.w, *self.P, delay=self.delay, d2=self.d2)
+        crit = phasor_criteria(self.params, self.w, *self.P, delay=self.delay, d2=self.d2,
+                               dynamics=rig_dynamics(self.params, self.w))
         J = crit[self.key] if crit["p_in"] > 0 else math.nan
         if not math.isfinite(J):
             raise EndRun(f"the criterion is not finite at t = {t:.2f} s")
