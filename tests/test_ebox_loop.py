@@ -79,7 +79,10 @@ def test_ctrl_c_in_the_caller_keeps_a_paced_run(emulated):
     t = _signal_when(lambda: len(calls) >= 200, signal.SIGINT, delay=0.0)
     r = EBox(emulated, PARAMS).run(ctl, 60.0, np.zeros((n, 2)), realtime=True)
     t.join()
-    assert r.aborted and "Ctrl-C" in r.reason and 0 < r.y.shape[0] < n
+    # what a failure needs to be read (it failed once in 3 busy runs of the suite, with
+    # the run not aborted): how far the run got, its reason, the calls at the signal
+    seen = (r.y.shape[0], r.reason, len(calls), r.timing.get("miss_rate"))
+    assert r.aborted and "Ctrl-C" in r.reason and 0 < r.y.shape[0] < n, seen
     assert np.all(r.dac[-1] == 0.0)
     assert not _thread_alive("ebox-loop")()  # the loop ended before run() returned
 
@@ -336,3 +339,17 @@ def test_tune_live_without_a_viewer_keeps_the_tuning(tmp_path, monkeypatch):
     result = json.loads(out.read_text())
     assert code == EXIT_CODES[result["stop_reason"]] and rrd.stat().st_size > 0
     assert result["rrd"] == str(rrd)
+
+
+def test_ebox_simulate_gives_the_process_its_ctrl_c_back():
+    """Old: `tmd ebox simulate` put in SIGINT and SIGTERM handlers that only appended to a
+    list, and never restored them: called in-process (a script calling tmd.cli.main,
+    the test suite), every later Ctrl-C in that process was swallowed. The box serves on
+    loopback for 0.2 s here (as root; without root it fails to open the socket, after
+    the same handlers went in)."""
+    from conftest import run_tmd
+
+    before = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    proc = run_tmd("ebox", "simulate", "--ifname", "lo", "--seconds", "0.2")
+    assert proc.returncode in (0, 2), proc.stderr
+    assert {s: signal.getsignal(s) for s in before} == before

@@ -15,7 +15,7 @@ from .limits import LimitError, check_number, check_record, check_seed
 from .modes import SETUPS, modes, setup_system
 from .params import DEFAULT_DIR, ParamsError, load_params, plausible_range
 from .ebox import EtherCATBackend, EtherCATError
-from .ebox.stop import exit_status, stop_on_signals
+from .ebox.stop import StopRequest, exit_status, stop_on_signals
 from .study import CRITERIA
 
 # argparse takes '-1e1', '-1E-3', '-inf' and '-nan' for options, since its own pattern
@@ -383,7 +383,6 @@ def _cmd_ebox_check(args: argparse.Namespace) -> int:
 
 
 def _cmd_ebox_simulate(args: argparse.Namespace) -> int:
-    import signal
     import time
 
     from .ebox.softbox import Faults, SoftBox
@@ -399,17 +398,18 @@ def _cmd_ebox_simulate(args: argparse.Namespace) -> int:
     box = SoftBox(VirtualRig(params, args.config, seed=args.seed), params, faults,
                   watchdog=args.watchdog)
     box.on_state = lambda text: print(f"software E/BOX on {args.ifname}: {text}", flush=True)
-    stopped = []
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, lambda signum, frame: stopped.append(signum))
     end = time.monotonic() + (args.seconds if args.seconds else float("inf"))
 
     def ready():
         print(f"software E/BOX on {args.ifname}: ready (watchdog {args.watchdog:g} s"
               f"{', faults ' + args.faults if args.faults else ''})", flush=True)
 
+    # Ctrl-C and SIGTERM end the box; the process's own handlers come back after (a
+    # caller of main() in the same process keeps its Ctrl-C).
     try:
-        box.serve(args.ifname, stop=lambda: bool(stopped) or time.monotonic() > end, ready=ready)
+        with stop_on_signals(StopRequest()) as stopped:
+            box.serve(args.ifname, stop=lambda: stopped.is_set() or time.monotonic() > end,
+                      ready=ready)
     except OSError as exc:
         raise OSError(f"cannot serve EtherCAT on {args.ifname!r}: {exc} (root or CAP_NET_RAW "
                       f"needed)") from None
