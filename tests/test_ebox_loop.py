@@ -73,6 +73,11 @@ def test_ctrl_c_in_the_caller_keeps_a_paced_run(emulated):
         calls.append(1)
         return np.array([1.0, -0.5])
 
+    # Python's own Ctrl-C handler, whatever an earlier test in this process left: in two
+    # runs of the whole suite under load (xdist) the Ctrl-C never reached this run,
+    # after other files in the same worker; alone it always did. Which test leaves its
+    # handler behind is not found yet (not `rr.save`; `ebox simulate`'s leak is fixed).
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     # The Ctrl-C comes after 200 cycles, however long a busy machine takes to run
     # them, into a run long enough that it is still going then.
     n = int(60 * FS)
