@@ -115,3 +115,48 @@ def run_tmd(*args) -> subprocess.CompletedProcess:
         except SystemExit as exc:  # argparse: --help, usage errors
             code = exc.code
     return subprocess.CompletedProcess(["tmd", *args], code, out.getvalue(), err.getvalue())
+
+
+def _signal_handlers() -> dict:
+    """SIGINT's and SIGTERM's handlers, as Python sees them and as the kernel does (a
+    native library can install its own with sigaction, which Python never sees)."""
+    import ctypes
+    import signal
+
+    libc = ctypes.CDLL(None, use_errno=True)
+    state = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        old = ctypes.create_string_buffer(256)  # struct sigaction; its handler comes first
+        libc.sigaction(int(sig), None, old)
+        state[sig.name] = (signal.getsignal(sig), ctypes.c_void_p.from_buffer(old).value)
+    return state
+
+
+#: The handlers the test process started with (see _signals_put_back).
+_SIGNALS_AT_START = _signal_handlers()
+
+
+def _put_back(state: dict) -> None:
+    import signal
+
+    for name, (handler, _) in state.items():
+        signal.signal(getattr(signal, name), handler)
+
+
+@pytest.fixture(autouse=True)
+def _signals_put_back(request):
+    """A test that leaves a SIGINT or SIGTERM handler behind fails, and so does the
+    first test to find one left by a fixture of a wider scope: the next test in the
+    same process (one xdist worker runs many files) would lose its Ctrl-C. Both the
+    handler Python knows and the one the kernel has are compared."""
+    found = _signal_handlers()
+    if found != _SIGNALS_AT_START:
+        _put_back(_SIGNALS_AT_START)
+        pytest.fail(f"{request.node.nodeid} started with the signal handlers changed (by a "
+                    f"fixture or an earlier file): {found} instead of {_SIGNALS_AT_START}")
+    yield
+    after = _signal_handlers()
+    if after != found:
+        _put_back(found)
+        changed = {k: (found[k], after[k]) for k in found if found[k] != after[k]}
+        pytest.fail(f"{request.node.nodeid} left signal handlers changed: {changed}")

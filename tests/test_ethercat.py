@@ -13,6 +13,7 @@ import pytest
 import tmd
 from conftest import SHARED_MACHINE_WATCHDOG
 from tmd import ethercat as ec
+from tmd.ebox.driver import ENUMERATION_ATTEMPTS
 from tmd.ebox import EBox, pd_controller, white_noise
 from tmd.virtual import Nonidealities, VirtualRig
 
@@ -149,7 +150,8 @@ class FakeMaster:
     def __init__(self, **box):
         self.box = dict(name="E/BOX", assign=(0x1600, 0x1A00), refuse_sdo=False,
                         ignore_assign=False, never_op=False, no_wkc=False, transition=0.01,
-                        watchdog=0.1, op_needs_pd=True, settings=(1, 1, 0), refuse_map=False)
+                        watchdog=0.1, op_needs_pd=True, settings=(1, 1, 0), refuse_map=False,
+                        missed_enumerations=0)
         self.box.update(box)
         self.state = 0
         self.slaves = None
@@ -213,6 +215,10 @@ class FakeMaster:
 
     def config_init(self, usetable=False):
         self._check_open()
+        self.slaves = []
+        if self.box["missed_enumerations"] > 0:  # the answer came after SOEM's 20 ms
+            self.box["missed_enumerations"] -= 1
+            return -1  # ecx_BRD's EC_NOFRAME, which pysoem returns as it is
         self.slaves = [FakeSlave(self)]
         self._request(ec.PREOP)
         return len(self.slaves)
@@ -342,6 +348,22 @@ def test_encoder_unwrap_across_the_32_bit_wrap():
 
 
 # ------------------------------------------------------------ runs on the emulator
+
+
+def test_an_enumeration_a_busy_host_missed_is_tried_again(monkeypatch):
+    # under load 8 the real SOEM master once found no slave on the software box
+    # (config_init: one broadcast read with a 20 ms timeout)
+    b, m = _fake_backend(monkeypatch, missed_enumerations=ENUMERATION_ATTEMPTS - 1)
+    assert b.slaves_info[0]["name"] == "E/BOX" and m.read_state() == ec.OP
+
+
+def test_a_bus_that_never_answers_is_one_clear_line(monkeypatch):
+    b, m = _fake_backend(monkeypatch, connect=False, missed_enumerations=99)
+    expected = (rf"no EtherCAT slaves answered .* in {ENUMERATION_ATTEMPTS} enumerations "
+                r"\(config_init returned -1")
+    with pytest.raises(ec.EtherCATError, match=expected):
+        b.connect()
+    assert not m.is_open  # the master is closed on the way out
 
 
 def test_connects_and_reads_versions():

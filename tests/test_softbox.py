@@ -26,6 +26,7 @@ import pytest
 import tmd
 from conftest import SHARED_MACHINE_WATCHDOG
 from tmd import runs
+from tmd.ebox.driver import ENUMERATION_ATTEMPTS
 
 pytestmark = pytest.mark.long
 
@@ -338,7 +339,10 @@ def _observe(m, sdo_error, watchdog):
     from tmd import ethercat as ec
 
     seen = {}
-    seen["slaves"] = m.config_init()
+    for _ in range(ENUMERATION_ATTEMPTS):  # as the backend enumerates: SOEM waits 20 ms for
+        seen["slaves"] = m.config_init()  # the answer, which a busy host can miss
+        if seen["slaves"] > 0:
+            break
     s = m.slaves[0]
     seen["name"] = s.name
     seen["preop"] = m.state_check(ec.PREOP, 2_000_000)

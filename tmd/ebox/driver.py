@@ -171,6 +171,11 @@ class _KeepAlive(threading.Thread):
             self.join()
 
 
+#: Enumerations tried before the bus counts as empty, and the pause between two [s].
+ENUMERATION_ATTEMPTS = 3
+ENUMERATION_PAUSE = 0.1
+
+
 class EtherCATBackend:
     """The E-box backend over an EtherCAT master (pysoem's, or the emulator).
 
@@ -259,12 +264,24 @@ class EtherCATBackend:
             raise
         return self.slaves_info
 
+    def _enumerate(self) -> int:
+        """SOEM's enumeration (config_init) with :data:`ENUMERATION_ATTEMPTS` tries: its
+        one broadcast read waits 20 ms (EC_TIMEOUTSAFE) for the answer, and a master
+        descheduled past that on a busy host reads no slaves (-1, SOEM's EC_NOFRAME)."""
+        n = None
+        for attempt in range(ENUMERATION_ATTEMPTS):
+            if attempt:
+                time.sleep(ENUMERATION_PAUSE)
+            n = self.master.config_init()
+            if n is not None and n > 0:
+                return n
+        raise EtherCATError(f"no EtherCAT slaves answered on the interface in "
+                            f"{ENUMERATION_ATTEMPTS} enumerations (config_init returned {n}; "
+                            f"is the E/BOX powered and cabled to it?)")
+
     def _bring_up(self) -> list[dict]:
         m = self.master
-        n = m.config_init()
-        if n is None or n <= 0:
-            raise EtherCATError("no EtherCAT slaves answered on the interface (is the E/BOX "
-                                "powered and cabled to it?)")
+        self._enumerate()
         found = [s for s in m.slaves if s.name == SLAVE_NAME]
         if not found:
             names = ", ".join(s.name for s in m.slaves)
