@@ -497,7 +497,7 @@ class EBox:
                 if gap and skip is not None:  # y follows a gap: the controller steps over it
                     skip(gap, y_prev, y, fs)
                 u = np.asarray(controller(y, fs), dtype=float) + exc[k]
-                if u.shape != (2,) or not np.all(np.isfinite(u)):
+                if u.shape != (2,) or not (math.isfinite(u[0]) and math.isfinite(u[1])):
                     raise FloatingPointError(f"the controller returned {u!r}")
             except EndRun as end:  # the controller is done: a normal end
                 self._ramp_down(u_last, realtime)
