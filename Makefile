@@ -85,8 +85,9 @@ pdf: build/numbers.json $(STAGE_JSONS) $(STAGE_OUTPUTS) | $(VENV_STAMP)
 # The suite runs in one process per core (pytest-xdist), a test file per process at a
 # time, so a file's shared fixtures (a built tree, a network namespace) are made once.
 # Each process keeps its linear algebra to one thread, so they do not oversubscribe.
+# The 15 slowest tests are listed at the end, to keep an eye on the suite's time.
 PYTEST := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
-	$(PY) -m pytest -n auto --dist loadfile
+	$(PY) -m pytest -n auto --dist loadfile --durations=15
 
 test: all
 	$(PYTEST)
