@@ -723,6 +723,12 @@ def _rt_options(p: argparse.ArgumentParser, which: str = "") -> None:
                    help="with --rt, pin the cycle thread to CPU N (one kept free: isolcpus=)")
 
 
+def _add_params(p: argparse.ArgumentParser, help: str | None = None) -> None:
+    """The ``--params DIR`` every command that reads the rig's parameters takes."""
+    p.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
+                   help=help or f"parameter directory (default: {DEFAULT_DIR})")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="tmd",
@@ -740,8 +746,7 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="setups: " + "; ".join(f"{k}: {v}" for k, v in SETUPS.items()),
     )
     p.add_argument("--setup", required=True, choices=list(SETUPS), help="which configuration")
-    p.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
-                   help=f"parameter directory (default: {DEFAULT_DIR})")
+    _add_params(p)
     p.add_argument("--json", action="store_true",
                    help="print a JSON object with poles_hz, zeros_hz, damping, resonance_hz, "
                    "antiresonance_hz (damping is null for poles at the origin)")
@@ -762,8 +767,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("kind", choices=["passive", "active"])
     p.add_argument("--freq", type=float, required=True, metavar="F",
                    help="disturbance frequency [Hz], 0 < F < Nyquist")
-    p.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
-                   help=f"parameter directory (default: {DEFAULT_DIR})")
+    _add_params(p)
     p.add_argument("--protocol", default="rest-5s", metavar="NAME",
                    help="simulation protocol (default: rest-5s)")
     p.add_argument("--amplitude", type=float, default=1.0, metavar="T0",
@@ -797,8 +801,7 @@ def build_parser() -> argparse.ArgumentParser:
                              help="--rig ebox: when the box leaves OP, acknowledge and bring it back "
                              "(default: stop the run with 0 V on the outputs)")
     _rt_options(rig_options, "--rig ebox: ")
-    rig_options.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
-                             help=f"parameter directory (default: {DEFAULT_DIR})")
+    _add_params(rig_options)
     rig_options.add_argument("--seed", type=int, default=0,
                              help="seed of the excitation and the noise")
     rig_options.add_argument("--ideal", action="store_true",
@@ -970,8 +973,7 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("--seconds", type=float, default=1.0, help="how long to read (1 s)")
     q.add_argument("--max-miss-rate", type=float, default=1e-3,
                    help="share of missed cycles beyond which the loop is not valid (0.001)")
-    q.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
-                   help=f"parameter directory (default: {DEFAULT_DIR})")
+    _add_params(q)
     q.add_argument("--seed", type=int, default=0, help="seed of the emulated rig's noise")
     q.add_argument("--json", metavar="OUT", help="also write the report as JSON")
     q.set_defaults(func=_cmd_ebox_check)
@@ -985,8 +987,7 @@ def build_parser() -> argparse.ArgumentParser:
         "link drives it unchanged. Use a veth pair, or a spare NIC cabled to the master's. "
         "Needs root or CAP_NET_RAW. Runs until Ctrl-C or SIGTERM (or --seconds).")
     q.add_argument("--ifname", required=True, metavar="IF", help="network interface to answer on")
-    q.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
-                   help=f"parameter directory (default: {DEFAULT_DIR})")
+    _add_params(q)
     q.add_argument("--config", choices=["tmd", "pato", "payload"], default="tmd",
                    help="the rig behind the box (default tmd)")
     q.add_argument("--seed", type=int, default=0, help="seed of the rig's noise")
@@ -1009,8 +1010,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serve the web viewer on 127.0.0.1 instead of opening a window")
     p.add_argument("--print", dest="print_only", action="store_true",
                    help="print the viewer command instead of running it")
-    p.add_argument("--params", default=DEFAULT_DIR, metavar="DIR",
-                   help="parameter directory, for the units of a missing .rrd")
+    _add_params(p, help="parameter directory, for the units of a missing .rrd")
     p.set_defaults(func=_cmd_view)
     return parser
 
