@@ -77,7 +77,7 @@ def map_setup(p, kind: str, proto: Protocol, steady: Protocol) -> dict:
                 K, D = np.meshgrid(k, d, indexing="ij")
             else:
                 kp = models.kp_for_stiffness(k, p.tmd.k_rod, g)
-                st = study.active_study(p, f, pr, kp, models.d_for_damping(d, g))
+                st = study.active_study(p, f, pr, kp, models.d_for_damping(d, g), rms_power=False)
                 K, D = st.maps["k_eff"], st.maps["d_eff"]
             runs[name] = (st, K, D)
         st, K, D = runs["protocol"]
@@ -173,7 +173,7 @@ def example_45hz(ctx, p) -> None:
     ctx.number("example_45hz.I2_w2", float(k0))
     ctx.number("example_45hz.d2", float(p.tmd.d2))
     for tag, d2 in (("rod", p.tmd.d2), ("no_d2", 0.0)):
-        st = study.active_study(p, f, Protocol.parse("rest-5s"), kp, D2, d2=d2)
+        st = study.active_study(p, f, Protocol.parse("rest-5s"), kp, D2, d2=d2, rms_power=False)
         ctx.number(f"example_45hz.{tag}.booked_k_eff", st.optimum("J_ctrl_mean")["k_eff"])
         ctx.number(f"example_45hz.{tag}.extracted_k_eff", st.optimum("J_extracted")["k_eff"])
         ctx.number(f"example_45hz.{tag}.least_k_eff", st.min_rms()["k_eff"])

@@ -182,6 +182,18 @@ def test_bad_ranges_and_sizes():
         Protocol.parse("steady", amplitude=-1.0)
 
 
+def test_an_active_study_without_the_rms_form_keeps_every_other_map():
+    # off-thesis set-up: a heavier TMD and 41 Hz, from rest for 2 s
+    p = tmd.load_params().replace("tmd", I2=1.3 * tmd.load_params().tmd.I2)
+    kp, D2 = study.default_active_axes(p, 41.0, 7)
+    pr = Protocol.parse("rest-2s")
+    full = study.active_study(p, 41.0, pr, kp, D2)
+    lean = study.active_study(p, 41.0, pr, kp, D2, rms_power=False)
+    assert np.isnan(lean.maps["J_ctrl_rms"]).all() and np.isfinite(full.maps["J_ctrl_rms"]).any()
+    for key in ("J", "J_ctrl_mean", "J_extracted", "J_total", "rms_theta1", "p_in"):
+        assert_allclose(lean.maps[key], full.maps[key], rtol=1e-12, err_msg=key)
+
+
 def test_default_axes_follow_any_frequency():
     for f in (3.0, 12.0, 150.0):
         k, d = study.default_passive_axes(PARAMS, f, 21)

@@ -379,11 +379,14 @@ def passive_study(params: RigParams, freq: float, protocol: Protocol, k_rod, d2,
 
 
 def active_study(params: RigParams, freq: float, protocol: Protocol, Kp2, D2, *, k_rod=None,
-                 d2=None, I2=None, criterion: str = "J_ctrl_mean") -> Study:
+                 d2=None, I2=None, criterion: str = "J_ctrl_mean",
+                 rms_power: bool = True) -> Study:
     """Controller criteria and rms theta1 over the grid Kp2 x D2 on a fixed rod.
 
     The maps also hold ``k_eff`` and ``d_eff``, the effective stiffness
     k_rod + Kp2 ampl Ke and added damping D2 ampl Ke of each point.
+    ``rms_power=False`` leaves ``J_ctrl_rms`` NaN, for a study that does not read
+    it: from rest, its sampled product makes the grid about 2.4 times slower.
     """
     Kp2, D2 = np.asarray(Kp2, dtype=float), np.asarray(D2, dtype=float)
     t, g = params.tmd, params.gain
@@ -392,7 +395,7 @@ def active_study(params: RigParams, freq: float, protocol: Protocol, Kp2, D2, *,
     check_grid((Kp2.size, D2.size))
     KP, DD = np.meshgrid(Kp2, D2, indexing="ij")
     maps = evaluate(params, freq, protocol, k_rod=k_rod, d2=d2, k_act=KP * g, d_act=DD * g, I2=I2,
-                    rms_power=True)
+                    rms_power=rms_power)
     maps["k_eff"] = models.effective_stiffness(k_rod, KP, g)
     maps["d_eff"] = models.active_damping(DD, g)
     p = params if I2 is None else params.replace("tmd", I2=I2)
