@@ -9,10 +9,10 @@ import time
 
 import numpy as np
 
-from .image import DAC_FULL_SCALE, ADC_FULL_SCALE, Inputs, pack_inputs, unpack_outputs
 from .protocol import (AL_SM_WATCHDOG, INIT, NOFRAME, OP, PDO_BYTES, PREOP, RX_PDO, SAFEOP,
                        SLAVE_NAME, SM2_ASSIGN, SM3_ASSIGN, STATE_ACK, STATE_ERROR, TX_PDO,
                        WATCHDOG, EtherCATError)
+from .slave import BoxRig, object_dictionary
 
 __all__ = ["EmulatedMaster", "EmulatedSdoError"]
 
@@ -75,14 +75,17 @@ class _EmulatedSlave:
         self.state = 0  # what read_state() last found, or a state to request
         self.al_status = 0  # refreshed by read_state()
         self.counter = 0
-        self.sdo = {(0x1009, 0): b"1.0", (0x100A, 0): b"2.1",
-                    **{(0x8001, sub): bytes([v]) for sub, v in zip((1, 2, 3), bus.settings)}}
 
     def sdo_read(self, index, subindex=0, size=0, ca=False):
-        self._bus._check_open()
+        bus = self._bus
+        bus._check_open()
+        od = object_dictionary(bus.assign, bus.settings)  # the software box's, too
         try:
-            return self.sdo[(index, subindex)]
+            return od[(index, subindex)]
         except KeyError:
+            if any(k[0] == index for k in od):
+                raise EmulatedSdoError(index, subindex, 0x06090011,
+                                       "the subindex does not exist") from None
             raise EmulatedSdoError(index, subindex, 0x06020000,
                                    "the object does not exist in the object directory") from None
 
@@ -165,13 +168,12 @@ class EmulatedMaster:
         self.opened = "emulated"  # open, as what open_master() returns; None once closed
         self.frames = 0  # frames sent
         self.assign = {SM2_ASSIGN: assign[0], SM3_ASSIGN: assign[1]}
-        self._enc_offset = enc_offset
         self._al, self._pending, self._since, self._al_status = INIT, None, 0.0, 0
         self._last_good = self._last_pd = -np.inf
         self._obytes = self._ibytes = 0
         self._wkc = (0, 0)
         self._iomap = bytearray(4096)  # pysoem's IO map is 4096 bytes
-        self._rig_k = None
+        self._box_rig = BoxRig(rig, params, self.RIG_SAMPLES, self.settings, enc_offset)
         self.arm(drop=drop, bad_wkc=bad_wkc, counter_skip=counter_skip)
 
     def arm(self, *, drop=(), bad_wkc=(), counter_skip=()) -> None:
@@ -276,34 +278,15 @@ class EmulatedMaster:
         if state not in (SAFEOP, OP) or self._ibytes != 23:
             return 0
         slave = self.slaves[0]
-        if state == OP:
-            _, _, counts = unpack_outputs(slave.output)
-            dac = np.array(counts, dtype=float) / DAC_FULL_SCALE * self.params.ebox.dac_range
-        else:
-            dac = np.zeros(2)  # SAFE-OP: the box keeps its outputs at 0 V
-        y = self._sample(dac)
-        cpr = self.params.rig.encoder_counts
-        enc = [int((int(np.round(y[j] / (2 * np.pi) * cpr)) + self._enc_offset[j] + 2**31)
-                   % 2**32 - 2**31) for j in range(2)]
-        adc_range = self.params.ebox.adc_range
-        ain = [int(np.round(y[2 + j] / adc_range * ADC_FULL_SCALE)) * max(1, self.settings[j])
-               for j in range(2)]
         slave.counter = (slave.counter + (2 if k in self.counter_skip else 1)) & 0xFF
-        self._iomap[self._obytes: self._obytes + 23] = pack_inputs(
-            Inputs(0, slave.counter, 0, tuple(ain), self.frames & 0xFFFFFFFF, tuple(enc)))
+        self._iomap[self._obytes: self._obytes + 23] = self._box_rig.cycle(
+            slave.output if state == OP else None, slave.counter, self.frames)
         now = time.monotonic()
         self._last_pd = now
         if state == SAFEOP:
             return self._wkc[1]
         self._last_good = now
         return self.expected_wkc - 1 if k in self.bad_wkc else self.expected_wkc
-
-    def _sample(self, dac):
-        if self._rig_k is None or self._rig_k >= self.RIG_SAMPLES - 1:
-            self._rig_k = 0
-            return self.rig.start(self.RIG_SAMPLES)
-        self._rig_k += 1
-        return self.rig.exchange(dac)[2]
 
     def close(self):
         self.opened = None

@@ -57,9 +57,9 @@ import time
 
 import numpy as np
 
-from .image import ADC_FULL_SCALE, DAC_FULL_SCALE, Inputs, pack_inputs, unpack_outputs
 from .protocol import (AL_SM_WATCHDOG, INIT, OP, PREOP, SAFEOP, SLAVE_NAME, STATE_ACK,
                        STATE_ERROR, WATCHDOG, state_text)
+from .slave import PRODUCT, REVISION, SERIAL, VENDOR, BoxRig, object_dictionary, pdo_bytes
 
 __all__ = ["SoftBox", "Faults", "ETHERTYPE"]
 
@@ -76,7 +76,6 @@ MBX_OUT, MBX_IN, MBX_LEN = 0x1000, 0x1080, 128  # SM0 master->slave, SM1 slave->
 SM2_START, SM3_START = 0x1100, 0x1180
 OUT_BYTES, IN_BYTES = 10, 23
 
-VENDOR, PRODUCT, REVISION, SERIAL = 0x00000000, 0x00000001, 0x00010000, 0x00000001
 
 
 def _eeprom() -> bytes:
@@ -146,11 +145,6 @@ class SdoAbort(Exception):
 
 
 # PDO entries (index << 16 | subindex << 8 | bits), in the order of ebox.c's structs
-_RX_ENTRIES = [0x70000108, 0x70000208, 0x70000310, 0x70000410, 0x70000510, 0x70000610]
-_TX_ENTRIES = [0x60000108, 0x60000208, 0x60000308, 0x60000420, 0x60000520, 0x60000620,
-               0x60000720, 0x60000820]
-_STREAM_RX = [0x70100108]
-_STREAM_TX = [0x60100108] + [0x60100210] * 100
 
 
 class SoftBox:
@@ -181,13 +175,12 @@ class SoftBox:
         self.al, self.al_code = INIT, 0
         self.assign = {0x1C12: 0x1600, 0x1C13: 0x1A00}
         self.settings = list(settings)
-        self._enc_offset = enc_offset
+        self.box_rig = BoxRig(rig, params, self.RIG_SAMPLES, self.settings, enc_offset)
         self._last_out = -np.inf  # last write of the outputs (the watchdog's time)
         self._pd_in_safeop = False
         self._mbx_full = False
         self._pd_frames = 0  # process-data frames since OP was reached
         self._counter = 0
-        self._rig_k = None
         self.stats = {"frames": 0, "pd_frames": 0, "lost": 0, "trips": 0}
         self.on_state = None  # called with the state's text on every change of AL status
         self._told = (self.al, self.al_code)
@@ -197,35 +190,17 @@ class SoftBox:
         struct.pack_into("<H", m, REG_DLSTAT, 0x0210)  # port 0: link, communication
         struct.pack_into("<H", m, 0x0140, 0x0005)  # PDI: MII... (not a "no PDI" box)
         struct.pack_into("<H", m, REG_EEPCTL, 0x0040)  # 8-byte reads, not busy
-        self._sample(np.zeros(2), restart=True)
+        self.box_rig.cycle(None, 0, 0)  # the rig at rest
 
     # -- the rig ---------------------------------------------------------------------
-    def _sample(self, dac, restart=False):
-        if restart or self._rig_k is None or self._rig_k >= self.RIG_SAMPLES - 1:
-            self._rig_k = 0
-            return self.rig.start(self.RIG_SAMPLES)
-        self._rig_k += 1
-        return self.rig.exchange(dac)[2]
-
     def _exchange(self):
         """The box's cycle at a process-data frame: the outputs just written act on the
         rig, the inputs are its next measurement."""
         m = self.mem
-        if self.al == OP:
-            _, _, counts = unpack_outputs(bytes(m[SM2_START:SM2_START + OUT_BYTES]))
-            dac = np.array(counts, dtype=float) / DAC_FULL_SCALE * self.params.ebox.dac_range
-        else:
-            dac = np.zeros(2)  # SAFE-OP: the outputs stay at 0 V
-        y = self._sample(dac)
-        cpr, adc_range = self.params.rig.encoder_counts, self.params.ebox.adc_range
-        enc = [int((int(np.round(y[j] / (2 * np.pi) * cpr)) + self._enc_offset[j] + 2**31)
-                   % 2**32 - 2**31) for j in range(2)]
-        ain = [int(np.round(y[2 + j] / adc_range * ADC_FULL_SCALE)) * max(1, self.settings[j])
-               for j in range(2)]
+        out = bytes(m[SM2_START:SM2_START + OUT_BYTES]) if self.al == OP else None
         self._counter = (self._counter + 1) & 0xFF
-        tsain = int(time.monotonic() * 1e6) & 0xFFFFFFFF
-        m[SM3_START:SM3_START + IN_BYTES] = pack_inputs(
-            Inputs(0, self._counter, 0, tuple(ain), tsain, tuple(enc)))
+        m[SM3_START:SM3_START + IN_BYTES] = self.box_rig.cycle(
+            out, self._counter, int(time.monotonic() * 1e6))
 
     # -- the AL state machine ----------------------------------------------------------
     def _error(self, code):
@@ -259,7 +234,7 @@ class SoftBox:
         elif req == SAFEOP and cur in (PREOP, OP):
             if cur == PREOP:
                 sm2, sm3 = self._sm(2), self._sm(3)
-                want = (self._pdo_bytes(self.assign[0x1C12]), self._pdo_bytes(self.assign[0x1C13]))
+                want = (pdo_bytes(self.assign[0x1C12]), pdo_bytes(self.assign[0x1C13]))
                 if not (sm2[3] and sm2[1] == want[0] == OUT_BYTES):
                     return self._error(0x001D)  # invalid output configuration
                 if not (sm3[3] and sm3[1] == want[1] == IN_BYTES):
@@ -272,30 +247,11 @@ class SoftBox:
         else:
             self._error(0x0011)  # invalid requested state change
 
-    @staticmethod
-    def _pdo_bytes(pdo):
-        entries = {0x1600: _RX_ENTRIES, 0x1A00: _TX_ENTRIES, 0x1601: _STREAM_RX,
-                   0x1A01: _STREAM_TX}[pdo]
-        return sum(e & 0xFF for e in entries) // 8
-
     # -- the object dictionary -----------------------------------------------------
     def _od_read(self, index, sub) -> bytes:
-        f = self.faults
-        u8, u16, u32 = (lambda v: struct.pack("<B", v)), (lambda v: struct.pack("<H", v)), \
-            (lambda v: struct.pack("<I", v))
-        if f.refuse_map and index in (0x1C12, 0x1C13):
+        if self.faults.refuse_map and index in (0x1C12, 0x1C13):
             raise SdoAbort(0x06020000)
-        od = {(0x1000, 0): u32(0), (0x1008, 0): SLAVE_NAME.encode(), (0x1009, 0): b"1.0",
-              (0x100A, 0): b"2.1", (0x1018, 0): u8(4), (0x1018, 1): u32(VENDOR),
-              (0x1018, 2): u32(PRODUCT), (0x1018, 3): u32(REVISION), (0x1018, 4): u32(SERIAL),
-              (0x1C00, 0): u8(4), **{(0x1C00, i): u8(i) for i in (1, 2, 3, 4)},
-              (0x1C12, 0): u8(1), (0x1C12, 1): u16(self.assign[0x1C12]),
-              (0x1C13, 0): u8(1), (0x1C13, 1): u16(self.assign[0x1C13]),
-              **{(0x8001, i + 1): u8(v) for i, v in enumerate(self.settings)}, (0x8001, 0): u8(3)}
-        for pdo, entries in ((0x1600, _RX_ENTRIES), (0x1A00, _TX_ENTRIES),
-                             (0x1601, _STREAM_RX), (0x1A01, _STREAM_TX)):
-            od[(pdo, 0)] = u8(len(entries))
-            od.update({(pdo, i + 1): u32(e) for i, e in enumerate(entries)})
+        od = object_dictionary(self.assign, self.settings)
         try:
             return od[(index, sub)]
         except KeyError:
