@@ -67,8 +67,8 @@ class BoxRig:
 #: The box's identity (0x1018:01-04, and the SII words).
 VENDOR, PRODUCT, REVISION, SERIAL = 0x00000000, 0x00000001, 0x00010000, 0x00000001
 
-#: The PDOs' entries (index, subindex, bits): the control PDOs 0x1600/0x1A00 and the
-#: streaming ones 0x1601/0x1A01 a box also offers.
+#: The PDOs' entries (index << 16 | subindex << 8 | bits, in the order of ebox.c's
+#: structs): the control PDOs 0x1600/0x1A00 and the streaming ones 0x1601/0x1A01.
 PDO_ENTRIES = {
     0x1600: [0x70000108, 0x70000208, 0x70000310, 0x70000410, 0x70000510, 0x70000610],
     0x1A00: [0x60000108, 0x60000208, 0x60000308, 0x60000420, 0x60000520, 0x60000620,

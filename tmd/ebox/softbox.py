@@ -77,7 +77,6 @@ SM2_START, SM3_START = 0x1100, 0x1180
 OUT_BYTES, IN_BYTES = 10, 23
 
 
-
 def _eeprom() -> bytes:
     """The SII image: the fixed words, then the categories (word addresses)."""
     w = [0] * 0x40
@@ -142,9 +141,6 @@ class Faults:
 class SdoAbort(Exception):
     def __init__(self, code: int):
         self.code = code
-
-
-# PDO entries (index << 16 | subindex << 8 | bits), in the order of ebox.c's structs
 
 
 class SoftBox:
