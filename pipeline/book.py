@@ -39,7 +39,9 @@ TABLES = {
 
 def fmt(x) -> str:
     """A stage's number in the prose: three significant digits (a whole number below 1e5
-    whole), by :func:`num`."""
+    whole), by :func:`num`; a yes-or-no as "yes" or "no", not Python's True/False."""
+    if isinstance(x, bool):
+        return "yes" if x else "no"
     if isinstance(x, float) and x.is_integer() and abs(x) < 1e5:
         return str(int(x))
     return num(x, 3, trim=True)
@@ -62,8 +64,6 @@ def _number_text(key: str) -> str:
     if name not in numbers:
         raise KeyError(f"a ledger sentence writes {{{key}}}, which stage {stage} did not record")
     value = numbers[name]
-    if isinstance(value, bool):
-        return "yes" if value else "no"
     if isinstance(value, list):
         return " and ".join(fmt(v) for v in value)
     return fmt(value)
@@ -340,22 +340,32 @@ def deviations_list(records: list[dict], reasons: Reasons | None = None) -> str:
 
 
 def all_rows_table(records: list[dict]) -> str:
-    """Every ledger row, one line each, with its numbers: where it is, the thesis's value
-    and ours, its status and the scenario that explains it."""
+    """Every ledger row, one line each, with its numbers: the quantity and where it is, the
+    thesis's value and ours, its status (one word where both tolerance tiers agree), the
+    scenario that explains it, and its id in a small source column. Six columns, so that
+    the table fits the page's column and no number breaks over lines."""
     if PDF_LAYOUT:
         return _pdf_all_rows(records)
-    lines = ["| id | quantity (where) | thesis | here | as printed | within engineering "
-             "tolerance | best scenario |", "|---|---|--:|--:|---|---|---|"]
+    lines = ["| quantity (where) | thesis | here | status | best scenario | source |",
+             "|---|--:|--:|---|---|---|"]
     for r in records:
         digits = sig_digits(r["published"])
         here = (with_unit(r["reproduced"], r["unit"], digits) if r["reproduced"] is not None
                 else "")
         best = scenario_name(r["best_scenario"]) if r.get("best_scenario") else ""
-        lines.append(f"| `{r['id']}` | {plain(r['quantity'].replace('|', '/'))} "
-                     f"({r['section']}, {r['where']}) | "
-                     f"{with_unit(r['published'], r['unit'], digits)} | {here} | {r['status_printed']} | "
-                     f"{r['status_engineering']} | {best} |")
+        lines.append(f"| {plain(r['quantity'].replace('|', '/'))} ({r['section']}, {r['where']}) | "
+                     f"{with_unit(r['published'], r['unit'], digits)} | {here} | "
+                     f"{status_tiers(r)} | {best} | `{r['id']}` |")
     return "\n".join(lines) + "\n"
+
+
+def status_tiers(r) -> str:
+    """A row's status in both tolerance tiers: one word where they agree ("input"), else
+    the printed tier's, then the engineering tier's ("deviates; reproduced within
+    engineering tolerance")."""
+    if r["status_printed"] == r["status_engineering"]:
+        return r["status_printed"]
+    return f"{r['status_printed']}; {r['status_engineering']} within engineering tolerance"
 
 
 def _pdf_all_rows(records: list[dict]) -> str:

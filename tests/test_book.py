@@ -71,7 +71,7 @@ async function run() {
   const results = {};
   for (const p of pages) {
     const f = document.createElement('iframe');
-    f.style.width = '1200px'; f.style.height = '900px';
+    f.style.width = '1280px'; f.style.height = '900px';  // pipeline/screens.py's desktop
     document.body.appendChild(f);
     await new Promise(r => { f.onload = r; f.src = p; });
     await new Promise(r => setTimeout(r, 3000));
@@ -83,6 +83,19 @@ async function run() {
       mjx: d.querySelectorAll('mjx-container').length,
       merror: d.querySelectorAll('mjx-merror').length,
       resources: f.contentWindow.performance.getEntriesByType('resource').map(e => e.name),
+      // a table wider than its box would scroll: [its width, the box's]
+      wide: [...d.querySelectorAll('.pst-scrollable-table-container')]
+        .filter(c => c.scrollWidth > c.clientWidth + 1).map(c => [c.scrollWidth, c.clientWidth]),
+      // a number cell whose text runs over more than one line
+      broken: [...d.querySelectorAll('td.text-right')].filter(td => {
+        const w = d.createTreeWalker(td, NodeFilter.SHOW_TEXT), lines = new Set();
+        for (let n = w.nextNode(); n; n = w.nextNode()) {
+          if (!n.textContent.trim()) continue;
+          const r = d.createRange(); r.selectNodeContents(n);
+          for (const x of r.getClientRects()) lines.add(Math.round(x.bottom));
+        }
+        return lines.size > 1;
+      }).map(td => td.textContent.trim()),
     };
     f.remove();
   }
@@ -97,6 +110,7 @@ run();
 def test_every_page_in_a_real_browser(html, tmp_path):
     """Every page of the built book, in headless Chromium: every image loaded, every
     internal link and anchor resolves, the math was typeset without a MathJax error,
+    every table fits the column at a 1280 px window with no number broken over lines,
     and nothing was fetched from outside the book's folder. A screenshot of each
     page's first screen goes to build/book-screens/first-screen for a reviewer."""
     pages = sorted(p for p in html.glob("*.html") if p.name not in ("genindex.html",
@@ -126,6 +140,8 @@ def test_every_page_in_a_real_browser(html, tmp_path):
             if frag and name in anchors:
                 assert frag in anchors[name], (page.name, href)
         assert r["merror"] == 0, page.name
+        assert not r["wide"], (page.name, "a table wider than the column", r["wide"])
+        assert not r["broken"], (page.name, "numbers broken over lines", r["broken"][:5])
         if "math notranslate" in page.read_text():
             assert r["mjx"] > 0, f"{page.name}: the math was not typeset"
         for res in r["resources"]:
@@ -200,7 +216,9 @@ def test_the_report_accounts_for_every_row_and_claim(html):
         listed = f"**`{r['id']}`**" in deviations
         assert listed == (r["status"] in ("deviates", "not-reproducible")), r["id"]
     all_rows = (book.ASSEMBLED / "tables" / "report-all.md").read_text()
-    assert all_rows.count("\n| `") == len(data["entries"])
+    rows = [line for line in all_rows.splitlines()[2:] if line.startswith("| ")]
+    assert len(rows) == len(data["entries"])
+    assert [line.rsplit("| `", 1)[1][:-3] for line in rows] == [r["id"] for r in data["entries"]]
     assert len(data["claims"]) >= 8
     for c in data["claims"]:
         assert f"({c['id']})" in page and f"Verdict: {c['verdict']}." in page
