@@ -16,7 +16,7 @@ import tmd
 from tmd import models
 from tmd.modes import modes
 
-from .plots import bode_axes, bode_curve, mark_frequencies
+from .plots import MIN_FONT_PT, bode_axes, bode_curve, mark_frequencies
 from .stage import PARAMS_DIR, Context, run_stage
 
 # Readings the thesis takes off its measured FRFs and then computes with.
@@ -89,7 +89,7 @@ def payload(ctx: Context, params: tmd.RigParams) -> None:
                label=f"lead-lag: zero {fz:.1f} Hz, pole {p.leadlag_pole:g} Hz", color="C1")
     mark_frequencies((ax_m, ax_p), {"f0": p.f0, "PD breakpoint": p.K1 / p.D1 / (2 * np.pi)})
     ax_m.set_ylabel("magnitude [dB] (V/rad)")
-    ax_m.legend(loc="upper left")
+    ax_m.legend(loc="upper left", fontsize=MIN_FONT_PT)
     ctx.savefig(fig, "fig-2-13")
 
 

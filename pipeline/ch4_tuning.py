@@ -248,6 +248,7 @@ def section52(ctx, params, proto):
         ax.plot(ms, x[show, 0] / ref, lw=1.2, label=r"payload $\theta_1$")
         ax.plot(ms, x[show, 1] / ref, lw=1.2, label=r"TMD $\theta_2$")
         rel = rms / rms_none
+        ctx.number(f"rms_ratio_{crit}", rel)  # the prose's rms, relative (the amplitude is free)
         ax.set_title(f"tuned on {CRITERION_WORDS[crit]}: rms $\\theta_1$ over the run {rel:.3g} "
                      "of that without TMD", fontsize=MIN_FONT_PT + 1)
         ax.set_ylabel(r"angle / $\theta_1$ without TMD [-]", fontsize=MIN_FONT_PT)

@@ -20,7 +20,8 @@ from tmd import models, study
 from tmd.simulate import Protocol
 
 from .ch3_setup import AMPLITUDE, FREQS, published, simulation_params
-from .plots import PAGE_WIDTH_IN, RELATIVE_LABEL, map_panel, mark_point, relative_db
+from .plots import (PAGE_WIDTH_IN, RELATIVE_LABEL, map_panel, mark_point, plain_log_ticks,
+                    relative_db)
 from .stage import Context, run_stage
 
 # Grid ranges (3.3.1): stated for 5 Hz; for 30 and 70 Hz the thesis says only that
@@ -77,17 +78,23 @@ def search_protocol(ctx, params):
     for i, (key, label) in enumerate((("k_rod", "optimal $K_{rod}$ / published"),
                                       ("d2", "optimal $d_2$ / published"),
                                       ("J", "$J_{max}$ / published"))):
+        ratios = []
         for f, color in zip(FREQS, ("C0", "C1", "C2")):
             ref = targets[f][i]
+            ratios += [r[2][f][key] / ref for r in rows]
             axs[i].plot([r[0] for r in rows], [r[2][f][key] / ref for r in rows], "o-",
                         color=color, label=f"{f:g} Hz", ms=3)
         axs[i].axhline(1.0, color="k", lw=0.8)
         axs[i].axvline(best[0], color="0.4", ls="--", lw=0.8)
         axs[i].set_ylabel(label)
-        axs[i].set_yscale("log")
+        # plain tick labels (0.2, 0.5, 1): a log axis only where the ratios span a factor 3
+        if max(ratios) / min(ratios) > 3:
+            axs[i].set_yscale("log")
+            plain_log_ticks(axs[i].yaxis)
     axs[0].set_title("Grid optima against the run length (from rest, means over the run)")
     axs[0].legend()
     axs[-1].set_xscale("log")
+    plain_log_ticks(axs[-1].xaxis)
     axs[-1].set_xlabel("run length [s]")
     ctx.savefig(fig, "fig-3-protocol")
     return Protocol.parse(ctx.numbers["protocol"], amplitude=AMPLITUDE)

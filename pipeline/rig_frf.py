@@ -15,7 +15,7 @@ import control as ct
 import tmd
 from tmd import identify, models, runs
 
-from .plots import bode_axes, bode_curve, mark_frequencies
+from .plots import MIN_FONT_PT, bode_axes, bode_curve, mark_frequencies
 from .rig_runs import RUNS
 from .stage import PARAMS_DIR, Context, run_stage
 
@@ -90,7 +90,7 @@ def payload(ctx, params, frfs):
     bode_curve(ax_m, ax_p, f[band], H, label="recorded (virtual rig)", color="C1", lw=0.8)
     bode_curve(ax_m, ax_p, f[band], H_model, label="model (2.23)", color="C0")
     mark_frequencies((ax_m, ax_p), {"10 Hz": 10.0})
-    ax_m.legend(loc="lower left")
+    ax_m.legend(loc="lower left", fontsize=MIN_FONT_PT)
     ctx.savefig(fig, "fig-2-12", runs=["frf-payload-pd"])
 
     p = params.payload
@@ -105,7 +105,7 @@ def payload(ctx, params, frfs):
         bode_curve(ax_m, ax_p, f[band], rec["theta1_over_U"].H[band], color=color[0], lw=0.8,
                    label=f"recorded, {name}")
         bode_curve(ax_m, ax_p, f[band], model, color=color[1], label=f"model (2.32), {name}")
-    ax_m.legend(loc="lower left", fontsize=7)
+    ax_m.legend(loc="lower left", fontsize=MIN_FONT_PT)
     ctx.savefig(fig, "fig-2-14", runs=["frf-payload-pd", "frf-payload-leadlag"])
 
 
@@ -153,7 +153,7 @@ def main(ctx: Context) -> None:
         bode_curve(ax_m, ax_p, f[band], _model(params, setup, row, f[band], controllers[run]),
                    label="parametric model", color="C0")
         mark_frequencies((ax_m, ax_p), {"SNR limit of the thesis": 150.0})
-        ax_m.legend(loc="lower left")
+        ax_m.legend(loc="lower left", fontsize=MIN_FONT_PT)
         ctx.savefig(fig, stem, runs=[run])
 
 

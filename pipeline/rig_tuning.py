@@ -168,9 +168,25 @@ def noise_study(ctx, params):
     ctx.number("tuned_stiffness_30hz", params.tmd.I2 * (2 * np.pi * f) ** 2)
     fig, axs = plt.subplots(2, 1, figsize=(PAGE_WIDTH_IN, 1.05 * PAGE_WIDTH_IN),
                             gridspec_kw=dict(height_ratios=(1.6, 1)))
-    axs[0].plot(a[:, 0], a[:, 1], "o", ms=4, mfc="none", label=f"virtual rig, {SEEDS} seeds")
-    for name, r, m in (("sampled twin", twin, "X"), ("continuous model", cont, "*")):
-        axs[0].plot([r.k_eff], [r.d_eff], m, ms=10, label=name)
+    # the prior tuner lands many seeds on the same set: one marker per distinct set (to 3
+    # significant digits), its area and its label giving how many seeds landed there
+    sets = {}
+    for k_eff, d_eff in a[:, :2]:
+        key = (float(f"{k_eff:.3g}"), float(f"{d_eff:.3g}"))
+        sets.setdefault(key, []).append((k_eff, d_eff))
+    for i, (key, pts) in enumerate(sorted(sets.items(), key=lambda kv: -len(kv[1]))):
+        k_eff, d_eff = np.mean(pts, axis=0)
+        axs[0].plot([k_eff], [d_eff], "o", ms=4 + 2 * np.sqrt(len(pts)), mfc="none", color="C0",
+                    label=f"virtual rig, {SEEDS} seeds" if i == 0 else None)
+        if i == 0:
+            ctx.number("noise_sets", len(sets))  # distinct tuned sets, to 3 digits
+            ctx.number("noise_seeds_at_commonest_set", len(pts))
+        axs[0].annotate(f"{len(pts)} seed{'s' if len(pts) > 1 else ''}", (k_eff, d_eff),
+                        xytext=(0, 12), textcoords="offset points", ha="center",
+                        fontsize=MIN_FONT_PT, color="C0")
+    for name, r, m, c in (("sampled twin", twin, "X", "C1"),
+                          ("continuous model", cont, "*", "C2")):
+        axs[0].plot([r.k_eff], [r.d_eff], m, ms=10, color=c, label=name)
     axs[0].axvline(params.tmd.I2 * (2 * np.pi * f) ** 2, color="0.5", ls=":",
                    label=r"$I_2\omega^2$")
     axs[0].set_xlabel(r"$k_{eff}$ [N m/rad]")
@@ -181,6 +197,8 @@ def noise_study(ctx, params):
     # the payload's rms per seed over its own controller-off rms: the bins span the values
     # with a margin (one value, or all alike, gets a +-1 % range, not matplotlib's +-0.5)
     ratio = a[:, 3] / a[:, 4]
+    ctx.number("noise_rms_ratio_mean", float(ratio.mean()))
+    ctx.number("noise_rms_ratio_std", float(ratio.std(ddof=1)))
     lo, hi = min(ratio.min(), 1.0), max(ratio.max(), 1.0)
     pad = max(0.1 * (hi - lo), 0.01)
     axs[1].hist(ratio, bins=np.linspace(lo - pad, hi + pad, 25), color="C0", alpha=0.8,
@@ -276,7 +294,7 @@ def comparison(ctx, params):
     J_opt = max(m.J for m in laws["newton"].experiments if np.isfinite(m.J))
     ctx.number("compare_J_opt", J_opt)
     ctx.number("compare_J_start", laws["newton"].experiments[0].J)
-    fig, ax = plt.subplots(figsize=(PAGE_WIDTH_IN, 0.6 * PAGE_WIDTH_IN))
+    fig, ax = plt.subplots(figsize=(PAGE_WIDTH_IN, 0.75 * PAGE_WIDTH_IN))
     for method, r in laws.items():
         n, secs = r.to_within(J_opt)
         ctx.number(f"compare_{method}_experiments_to_1pct", n)
@@ -296,7 +314,8 @@ def comparison(ctx, params):
     ax.set_xlabel("rig-seconds")
     ax.set_ylabel("total dissipation over the input [-]")
     ax.set_title(f"{len(laws) + 1} tuners from one start on the virtual rig, {f:g} Hz")
-    ax.legend(fontsize=MIN_FONT_PT)
+    # below the axes: inside, the legend hid the model-prior tuner's climb
+    ax.legend(fontsize=MIN_FONT_PT, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
     fig.tight_layout()
     ctx.savefig(fig, "fig-tuning-esc", runs=[])
 
@@ -361,6 +380,12 @@ def main(ctx: Context) -> None:
     drift(ctx, params)
     comparison(ctx, params)
     isolation(ctx, params)
+    # the sweeps' rms for the prose, relative to the controller-off rms at their frequency
+    # (the isolation study's: the same virtual rig, seed and disturbance)
+    off = ctx.numbers[f"iso_rms_off_{F_55:g}hz"]
+    for key in ("sweep_d2_rms_at_E_max", "sweep_d2_rms_min", "sweep_kp_rms_at_E_max",
+                "sweep_kp_rms_min"):
+        ctx.number(key.replace("_rms", "_rms_ratio", 1), ctx.numbers[key] / off)
 
 
 
