@@ -66,17 +66,22 @@ def _full_page(page, height: int, target: Path) -> None:
     atomic_write(target, buf.getvalue())
 
 
-def shoot(book: Path = BOOK, out: Path = SCREENS) -> dict:
-    """Screenshot every page; return the layout measured (column width, page heights)."""
+def shoot(book: Path = BOOK, out: Path = SCREENS, only: set[str] | None = None) -> dict:
+    """Screenshot every page (or the pages named in `only`, keeping the others' layout);
+    return the layout measured (column width, page heights)."""
     from playwright.sync_api import sync_playwright
 
     out.mkdir(parents=True, exist_ok=True)
     layout = {"viewport": VIEWPORT, "pages": {}}
+    if only and (out / "layout.json").exists():
+        layout["pages"] = json.loads((out / "layout.json").read_text())["pages"]
     with sync_playwright() as pw:
         browser = pw.chromium.launch(executable_path=chromium(), args=CHROMIUM_ARGS)
         page = browser.new_page(viewport=VIEWPORT)
         for html in pages(book):
             rel = html.relative_to(book).with_suffix("")
+            if only and rel.as_posix() not in only:
+                continue
             page.goto(html.as_uri())
             page.wait_for_load_state("load")
             info = page.evaluate("""() => {
@@ -95,8 +100,24 @@ def shoot(book: Path = BOOK, out: Path = SCREENS) -> dict:
 
 
 def main(argv=None) -> int:
-    layout = shoot()
+    import argparse
+
+    parser = argparse.ArgumentParser(prog="python -m pipeline.screens", description=(
+        "Full-page screenshots of the built book (build/book) in headless chromium, at a "
+        f"{VIEWPORT['width']} px window, stitched from {SEGMENT_PX} px clips, under "
+        "build/book-screens/<page>.png; the column width and each page's height and "
+        "figures go to build/book-screens/layout.json."))
+    parser.add_argument("pages", nargs="*", metavar="PAGE",
+                        help="only these pages (e.g. chapter-4-6 report-8); default: all")
+    args = parser.parse_args(argv)
+    known = {p.relative_to(BOOK).with_suffix("").as_posix() for p in pages(BOOK)}
+    unknown = sorted(set(args.pages) - known)
+    if unknown:
+        parser.exit(2, f"tmd: error: no such page in {BOOK}: {', '.join(unknown)}\n")
+    layout = shoot(only=set(args.pages) or None)
     for name, info in layout["pages"].items():
+        if args.pages and name not in args.pages:
+            continue
         print(f"{name}: column {info['column']:.0f} px, height {info['height']} px, "
               f"{len(info['images'])} figures")
     print(f"screens: {SCREENS}")
