@@ -77,11 +77,31 @@ def plain(text: str) -> str:
     keys = re.compile(r"\b(?:%s)\.[A-Za-z][\w.]*\w" % "|".join(_stage_names()))
     parts = keys.split(text)
     found = keys.findall(text)
-    text = "".join(p.replace("\\", "\\\\").replace("_", "\\_").replace("*", "\\*")
+    text = "".join(readable(p).replace("\\", "\\\\").replace("_", "\\_").replace("*", "\\*")
                    + (f"`{found[i]}`" if i < len(found) else "") for i, p in enumerate(parts))
     text = re.sub(r"\(book, Findings(?::[^()]*(?:\([^()]*\)[^()]*)*)?\)",
                   "(see {doc}`the Findings <findings>`)", text)
     text = re.sub(r"\(book, report(?::[^()]*)?\)", "(see {doc}`the report <report>`)", text)
+    return text
+
+
+#: ASCII notation in the ledger's text, as a reader expects it printed: (pattern, text).
+_NOTATION = [
+    (r"(?<![\w.])(\d+(?:\.\d+)?)e([-+]?)0*(\d+)\b",  # 1.048e-3 -> 1.048×10⁻³
+     lambda m: f"{m.group(1)}×10" + (("-" if m.group(2) == "-" else "") + m.group(3))
+     .translate(_SUPERSCRIPT_SIGNS)),
+    (r"\btheta(?=\d|\b)", "θ"), (r"\bomega(?=\d|_|\b)", "ω"), (r"\bzeta\b", "ζ"),
+    (r"\bsqrt\(", "√("), (r"\b2 ?pi\b", "2π"),
+    (r"\^(-?\d+)\b", lambda m: m.group(1).translate(_SUPERSCRIPT_SIGNS)),  # r^2 -> r²
+]
+_SUPERSCRIPT_SIGNS = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def readable(text: str) -> str:
+    """The ledger's ASCII notation as printed: "sqrt(K_rod/I2)/2pi" -> "√(K_rod/I2)/2π",
+    "m r^2/2" -> "m r²/2", "theta1/U" -> "θ1/U", "1.048e-3" -> "1.048×10⁻³"."""
+    for pattern, repl in _NOTATION:
+        text = re.sub(pattern, repl, text)
     return text
 
 
@@ -462,8 +482,8 @@ def scenarios_section(records: list[dict]) -> str:
         eng = [(r, sc) for r, sc in held if sc["within_engineering"] and not sc["within_printed"]]
         bad = [(r, sc) for r, sc in held if not sc["within_engineering"]]
         kind = scenario_files.kind(s)
-        out += [f"### {s['name']}\n", f"*Hypothesis:* {s['hypothesis']}\n",
-                f"*Source in the thesis:* {s['source']}\n"]
+        out += [f"### {s['name']}\n", f"*Hypothesis:* {readable(s['hypothesis'])}\n",
+                f"*Source in the thesis:* {readable(s['source'])}\n"]
         if fitted:
             what = (f"`{s['fit']['param']}` fitted by least squares" if "fit" in s
                     else "choices made")

@@ -72,6 +72,14 @@ def text_px(width_pt: float, font_pt: float, shown_percent: float | None) -> flo
     return font_pt * shown / width_pt
 
 
+def test_text_pt_at_page_width():
+    # the FRF legends: 7 pt in a 7 in figure over the whole column stay 7 pt, too small
+    assert 7 * page_width_pt(504, 100) / 504 == pytest.approx(7.0)
+    assert 7 * page_width_pt(504, 100) / 504 < MIN_TEXT_PT
+    # 9 pt in a 10 in figure at 85 %: 9 * 0.85 * 7/10 = 5.4 pt
+    assert 9 * page_width_pt(720, 85) / 720 == pytest.approx(5.355)
+
+
 def test_text_px_from_size_and_dpi():
     # 9 pt in a 7 in figure over the whole column: 9/504 * 752 = 13.4 px
     assert text_px(504, 9, 100) == pytest.approx(13.43, abs=0.01)
@@ -96,9 +104,27 @@ def _small_text(html) -> tuple[dict, set]:
         measured.add(stem)
         w, font = _svg_text(svg)
         px = text_px(w, font, pct)
-        if px < MIN_TEXT_PX:
-            small[stem] = f"{font:g} pt in {w / 72:.1f} in at {pct or 'natural'} %: {px:.1f} px"
+        pt = font * page_width_pt(w, pct) / w  # the text's size as printed at page width
+        # a plot's text is also at least MIN_TEXT_PT as printed; the drawn diagrams
+        # (dia-*), shown narrower than the column, only keep the px floor
+        if px < MIN_TEXT_PX or (pt < MIN_TEXT_PT and not stem.startswith("dia-")):
+            small[stem] = (f"{font:g} pt in {w / 72:.1f} in at {pct or 'natural'} %: "
+                           f"{px:.1f} px, {pt:.1f} pt at page width")
     return small, measured
+
+
+#: The smallest text in a figure as printed at page width [pt] (the FRF legends were 7).
+MIN_TEXT_PT = 8.0
+#: The page's text column as printed [pt]: the 7 in the figures are drawn for.
+PAGE_PT = 7.0 * 72
+
+
+def page_width_pt(width_pt: float, shown_percent: float | None) -> float:
+    """How wide a figure is printed [pt]: its share of the page's column, or its own
+    size (150 dpi, in CSS px) capped at the column."""
+    if shown_percent:
+        return PAGE_PT * shown_percent / 100
+    return PAGE_PT * min(width_pt / 72 * 150, COLUMN_PX) / COLUMN_PX
 
 
 def test_figure_text_is_legible_at_page_width(html):
@@ -130,13 +156,57 @@ def stage_key_pattern(stages=STAGES) -> re.Pattern:
     return re.compile(r"\b(?:%s)\.(?!py\b)[A-Za-z]\w*" % "|".join(map(re.escape, stages)))
 
 
+#: A file of the project named in the prose: a path under one of its folders
+#: (``data/params/rig.toml``, ``pipeline/``) or a file name by its suffix (``rig.toml``).
+FILE_NAME = re.compile(r"(?<![\w/.-])(?:(?:tmd|pipeline|data|tests|book|build)/[\w./-]*"
+                       r"|[\w-]+\.(?:py|toml|h5|rrd|json|md|yml|csv))(?![\w/])")
+#: Pages whose subject is the commands and files an experimenter types.
+COMMAND_PAGES = {"guide"}
+
+
+def _running_prose(article):
+    """:func:`_prose` without the figures' provenance lines ("Made by pipeline/x.py from
+    the run data/runs/y.h5", "Drawn by ..."), which are source lines."""
+    for p in article.select("figcaption p, figure .legend p"):
+        if re.match(r"\s*(Made|Drawn) by\b", p.get_text()):
+            p.decompose()
+    return _prose(article)
+
+
+def test_the_prose_names_no_files(html):
+    """File names belong in source lines, source columns, provenance lines and code
+    blocks, not in the sentences a supervisor reads (the bias section said `rig.toml`,
+    `tmd/tuning_bias.py`)."""
+    found = {}
+    for name, article in _pages(html).items():
+        if name not in COMMAND_PAGES:
+            hits = FILE_NAME.findall(_running_prose(article))
+            if hits:
+                found[name] = hits[:5]
+    assert not found, found
+
+
+def test_the_file_check_sees_a_file_name():
+    soup = BeautifulSoup("<article><p>the actuator zero of <code>rig.toml</code> and "
+                         "<code>tmd/tuning_bias.py</code>, version 1.5, e.g. the run</p>"
+                         "<figure><figcaption><p>A map.</p><div class='legend'><p>Made by "
+                         "<code>pipeline/forensics.py</code>.</p></div></figcaption></figure>"
+                         "<div class='source'><p>Source: <code>data/params/rig.toml</code>"
+                         "</p></div></article>", "html.parser")
+    assert FILE_NAME.findall(_running_prose(soup.article)) == ["rig.toml", "tmd/tuning_bias.py"]
+
+
 def test_generated_prose_has_no_stage_keys_or_unrendered_markup(html):
     key = stage_key_pattern()
     for name, article in _pages(html).items():
+        for hidden in article.select(".caption-number"):  # display: none (tables.css)
+            hidden.decompose()
         for p in article.select("p, li, td, figcaption"):
             text = p.get_text()
             assert not re.search(r"(^|\n)\s*: \S", text), (name, text[:120])  # a deflist
             assert "{{" not in text and "{ref}" not in text and "{doc}" not in text, (name, text[:120])
+            # Sphinx's running figure number ("Fig. 69") contradicts the thesis's (Fig. 5.4)
+            assert not re.search(r"\bFig\. \d+\b(?!\.\d)", text), (name, text[:120])
         prose = _prose(article)
         found = key.findall(prose)
         assert not found, (name, found[:5])
@@ -188,3 +258,12 @@ def test_a_check_reads_as_a_sentence():
     assert book.check_sentence({**k, "bound": ">= 0.99 and <= 1.01"}) == \
         "tuned k_eff over the grid's optimum, 5 Hz: 1.509, needs 0.99 to 1.01; fails"
     assert book.check_sentence({**k, "bound": "<= 1.05"}).endswith("needs at most 1.05; fails")
+
+
+def test_the_ledgers_ascii_notation_reads_as_printed():
+    assert book.readable("anti-resonance sqrt(K_rod/I2)/2pi") == "anti-resonance √(K_rod/I2)/2π"
+    assert book.readable("inertia m r^2/2, I2 omega^2") == "inertia m r²/2, I2 ω²"
+    assert book.readable("read off the measured theta1/U") == "read off the measured θ1/U"
+    assert book.readable("at D2 = 1.048e-3 and 2e5, rest-7s") == "at D2 = 1.048×10⁻³ and 2×10⁵, rest-7s"
+    # a stage key keeps its own spelling: plain() sets it as code, untouched
+    assert "`forensics.theta1_rms`" in book.plain("see forensics.theta1_rms")
