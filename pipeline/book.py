@@ -391,16 +391,15 @@ def status_tiers(r) -> str:
 def _pdf_all_rows(records: list[dict]) -> str:
     """The every-row table for the PDF: five columns that fit the page, the id under the
     quantity."""
-    lines = ["```{list-table}", ":header-rows: 1", ":widths: 34 19 19 12 16", "",
-             "* - quantity (where)", "  - thesis", "  - here", "  - status (printed / engineering)",
-             "  - best scenario"]
+    lines = ["```{list-table}", ":header-rows: 1", ":widths: 36 17 17 17 13", "",
+             "* - quantity (where)", "  - thesis", "  - here", "  - status", "  - best scenario"]
     for r in records:
         digits = sig_digits(r["published"])
         here = (with_unit(r["reproduced"], r["unit"], digits) if r["reproduced"] is not None
                 else "")
         lines += [f"* - {plain(r['quantity'].replace('|', '/'))} ({r['section']}, {r['where']})",
                   "", f"    `{r['id']}`", f"  - {with_unit(r['published'], r['unit'], digits)}",
-                  f"  - {here}", f"  - {r['status_printed']} / {r['status_engineering']}",
+                  f"  - {here}", f"  - {status_tiers(r)}",
                   f"  - {scenario_name(r['best_scenario']) if r.get('best_scenario') else ''}"]
     return "\n".join(lines) + "\n```\n"
 
