@@ -39,7 +39,9 @@ TABLES = {
 
 def fmt(x) -> str:
     """A stage's number in the prose: three significant digits (a whole number below 1e5
-    whole), by :func:`num`."""
+    whole), by :func:`num`; a yes-or-no as "yes" or "no", not Python's True/False."""
+    if isinstance(x, bool):
+        return "yes" if x else "no"
     if isinstance(x, float) and x.is_integer() and abs(x) < 1e5:
         return str(int(x))
     return num(x, 3, trim=True)
@@ -62,8 +64,6 @@ def _number_text(key: str) -> str:
     if name not in numbers:
         raise KeyError(f"a ledger sentence writes {{{key}}}, which stage {stage} did not record")
     value = numbers[name]
-    if isinstance(value, bool):
-        return "yes" if value else "no"
     if isinstance(value, list):
         return " and ".join(fmt(v) for v in value)
     return fmt(value)
@@ -77,11 +77,31 @@ def plain(text: str) -> str:
     keys = re.compile(r"\b(?:%s)\.[A-Za-z][\w.]*\w" % "|".join(_stage_names()))
     parts = keys.split(text)
     found = keys.findall(text)
-    text = "".join(p.replace("\\", "\\\\").replace("_", "\\_").replace("*", "\\*")
+    text = "".join(readable(p).replace("\\", "\\\\").replace("_", "\\_").replace("*", "\\*")
                    + (f"`{found[i]}`" if i < len(found) else "") for i, p in enumerate(parts))
     text = re.sub(r"\(book, Findings(?::[^()]*(?:\([^()]*\)[^()]*)*)?\)",
                   "(see {doc}`the Findings <findings>`)", text)
     text = re.sub(r"\(book, report(?::[^()]*)?\)", "(see {doc}`the report <report>`)", text)
+    return text
+
+
+#: ASCII notation in the ledger's text, as a reader expects it printed: (pattern, text).
+_NOTATION = [
+    (r"(?<![\w.])(\d+(?:\.\d+)?)e([-+]?)0*(\d+)\b",  # 1.048e-3 -> 1.048×10⁻³
+     lambda m: f"{m.group(1)}×10" + (("-" if m.group(2) == "-" else "") + m.group(3))
+     .translate(_SUPERSCRIPT_SIGNS)),
+    (r"\btheta(?=\d|\b)", "θ"), (r"\bomega(?=\d|_|\b)", "ω"), (r"\bzeta\b", "ζ"),
+    (r"\bsqrt\(", "√("), (r"\b2 ?pi\b", "2π"),
+    (r"\^(-?\d+)\b", lambda m: m.group(1).translate(_SUPERSCRIPT_SIGNS)),  # r^2 -> r²
+]
+_SUPERSCRIPT_SIGNS = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+
+def readable(text: str) -> str:
+    """The ledger's ASCII notation as printed: "sqrt(K_rod/I2)/2pi" -> "√(K_rod/I2)/2π",
+    "m r^2/2" -> "m r²/2", "theta1/U" -> "θ1/U", "1.048e-3" -> "1.048×10⁻³"."""
+    for pattern, repl in _NOTATION:
+        text = re.sub(pattern, repl, text)
     return text
 
 
@@ -340,37 +360,46 @@ def deviations_list(records: list[dict], reasons: Reasons | None = None) -> str:
 
 
 def all_rows_table(records: list[dict]) -> str:
-    """Every ledger row, one line each, with its numbers: where it is, the thesis's value
-    and ours, its status and the scenario that explains it."""
+    """Every ledger row, one line each, with its numbers: the quantity and where it is, the
+    thesis's value and ours, its status (one word where both tolerance tiers agree), the
+    scenario that explains it, and its id in a small source column. Six columns, so that
+    the table fits the page's column and no number breaks over lines."""
     if PDF_LAYOUT:
         return _pdf_all_rows(records)
-    lines = ["| id | quantity (where) | thesis | here | as printed | within engineering "
-             "tolerance | best scenario |", "|---|---|--:|--:|---|---|---|"]
+    lines = ["| quantity (where) | thesis | here | status | best scenario | source |",
+             "|---|--:|--:|---|---|---|"]
     for r in records:
         digits = sig_digits(r["published"])
         here = (with_unit(r["reproduced"], r["unit"], digits) if r["reproduced"] is not None
                 else "")
         best = scenario_name(r["best_scenario"]) if r.get("best_scenario") else ""
-        lines.append(f"| `{r['id']}` | {plain(r['quantity'].replace('|', '/'))} "
-                     f"({r['section']}, {r['where']}) | "
-                     f"{with_unit(r['published'], r['unit'], digits)} | {here} | {r['status_printed']} | "
-                     f"{r['status_engineering']} | {best} |")
+        lines.append(f"| {plain(r['quantity'].replace('|', '/'))} ({r['section']}, {r['where']}) | "
+                     f"{with_unit(r['published'], r['unit'], digits)} | {here} | "
+                     f"{status_tiers(r)} | {best} | `{r['id']}` |")
     return "\n".join(lines) + "\n"
+
+
+def status_tiers(r) -> str:
+    """A row's status in both tolerance tiers: one word where they agree ("input"), else
+    the printed tier's, then the engineering tier's ("deviates; reproduced within
+    engineering tolerance")."""
+    if r["status_printed"] == r["status_engineering"]:
+        return r["status_printed"]
+    return f"{r['status_printed']}; {r['status_engineering']} within engineering tolerance"
 
 
 def _pdf_all_rows(records: list[dict]) -> str:
     """The every-row table for the PDF: five columns that fit the page, the id under the
     quantity."""
-    lines = ["```{list-table}", ":header-rows: 1", ":widths: 34 19 19 12 16", "",
-             "* - quantity (where)", "  - thesis", "  - here", "  - status (printed / engineering)",
-             "  - best scenario"]
+    lines = ["```{list-table}", ":header-rows: 1", ":widths: 36 17 17 17 13", "",
+             "* - quantity (where)", "  - thesis", "  - here", "  - status", "  - best scenario"]
     for r in records:
         digits = sig_digits(r["published"])
         here = (with_unit(r["reproduced"], r["unit"], digits) if r["reproduced"] is not None
                 else "")
         lines += [f"* - {plain(r['quantity'].replace('|', '/'))} ({r['section']}, {r['where']})",
                   "", f"    `{r['id']}`", f"  - {with_unit(r['published'], r['unit'], digits)}",
-                  f"  - {here}", f"  - {r['status_printed']} / {r['status_engineering']}",
+                  f"  - {here}", f"  - {status_tiers(r)}",
                   f"  - {scenario_name(r['best_scenario']) if r.get('best_scenario') else ''}"]
     return "\n".join(lines) + "\n```\n"
 
@@ -452,8 +481,8 @@ def scenarios_section(records: list[dict]) -> str:
         eng = [(r, sc) for r, sc in held if sc["within_engineering"] and not sc["within_printed"]]
         bad = [(r, sc) for r, sc in held if not sc["within_engineering"]]
         kind = scenario_files.kind(s)
-        out += [f"### {s['name']}\n", f"*Hypothesis:* {s['hypothesis']}\n",
-                f"*Source in the thesis:* {s['source']}\n"]
+        out += [f"### {s['name']}\n", f"*Hypothesis:* {readable(s['hypothesis'])}\n",
+                f"*Source in the thesis:* {readable(s['source'])}\n"]
         if fitted:
             what = (f"`{s['fit']['param']}` fitted by least squares" if "fit" in s
                     else "choices made")
