@@ -217,6 +217,11 @@ def _cmd_tune(args: argparse.Namespace) -> int:
     _check_rig_options(args, runs=args.rig != "model")
     plan = tuning.plan_tuning(_tune_request(args), params)
     req = plan.request
+    if req.rig != "model" and args.ideal:  # before the rig opens (an emulated box hides it)
+        from .tuning_rig import rig_criterion_key
+        from .virtual import Nonidealities
+
+        rig_criterion_key(req.criterion, Nonidealities.none())
     tag = f"tune-{req.method}-{req.criterion}-{req.freq:g}hz"
     log = None
     if req.method != "esc" and (args.rrd is not None or args.live):

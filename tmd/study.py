@@ -70,6 +70,16 @@ CRITERIA = {
               "power"),
     "extracted": ("J_extracted", "the power the grounded motor really takes out, -tau omega2, "
                   "over the input power"),
+    # the corrected criteria: on a rig, the measured signals corrected by the identified
+    # actuator lead and encoder resonance (tmd.tuning_rig.phasor_criteria), an estimate of
+    # the criterion of the rig's true states. The model has neither dynamics: its states
+    # are the true ones, so here each is the criterion it corrects, its target
+    "mean-corrected": ("J_ctrl_mean", "on a rig, 'mean' from the measured signals corrected "
+                       "by the identified actuator lead and encoder resonance (rig.toml), an "
+                       "estimate of the booked power of the rig's true states; in the model, "
+                       "whose states are the true ones, it is 'mean', the correction's target"),
+    "extracted-corrected": ("J_extracted", "on a rig, 'extracted' so corrected; in the model "
+                            "it is 'extracted', the correction's target"),
 }
 
 

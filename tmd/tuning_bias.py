@@ -22,7 +22,8 @@ from scipy.signal import lfilter
 from .tuning_rig import _phasor, disturbance_phase
 from .virtual import VirtualRig
 
-__all__ = ["RecordingRig", "true_criteria", "bias_sweep", "peak", "TRUE_KEYS", "MEASURED_KEYS"]
+__all__ = ["RecordingRig", "true_criteria", "true_steady_state", "true_optimum", "bias_sweep", "peak",
+           "TRUE_KEYS", "MEASURED_KEYS"]
 
 #: The criteria :func:`true_criteria` gives, keyed as :data:`tmd.tuning_rig.RIG_CRITERIA`'s.
 TRUE_KEYS = ("J_ctrl_mean", "J_extracted", "J_isolation")
@@ -113,6 +114,187 @@ def true_criteria(rig: RecordingRig, start: int, n: int, freq: float,
     return {"J_ctrl_mean": mean(tau, W1 - W2) / p_in, "J_extracted": -mean(tau, W2) / p_in,
             "J_isolation": abs(Tp) / (I1 * w * w * abs(Th1)),
             "rms_theta1": float(np.sqrt(np.mean(th1 * th1))), "p_in": p_in}
+
+
+def true_steady_state(params, freq: float, points, *, disturbance_V: float,
+                      nonideal=None) -> dict:
+    """The true criteria of the virtual rig's linear part in its steady state: what
+    :func:`true_criteria` measures over a settled window, without the noise, the
+    quantization and the current limit, for many sets at no simulation's cost.
+
+    The rig's exact discretization (every state of :class:`tmd.virtual.VirtualRig`: the
+    payload motor's lead, the encoders' resonance, the force sensor), the E-box's PD
+    controllers (:func:`tmd.ebox.pd_controller`, the payload's from payload.toml), the
+    computation delay and the held currents, solved for the complex amplitudes at the
+    disturbance; then the torques and velocities as :func:`true_criteria` takes them
+    (the mean over each sample; the lead's state averaged exactly).
+
+    Parameters
+    ----------
+    points : sequence of Point
+        The TMD controller's gains.
+    disturbance_V : float
+        The disturbance's amplitude on DAC 1 [V] (the criteria do not depend on it; the
+        rms does, linearly).
+    nonideal : Nonidealities, optional
+        The virtual rig's (default all on).
+
+    Returns
+    -------
+    dict of ndarray
+        ``J_ctrl_mean``, ``J_extracted``, ``J_isolation``, ``rms_theta1`` [rad] and
+        ``p_in`` [W] per point, as :func:`true_criteria`; NaN where the sampled closed
+        loop is unstable (``stable`` False).
+    """
+    from .ebox import pd_controller
+
+    rig = VirtualRig(params, "tmd", nonideal=nonideal)
+    fs, d = rig.sample_rate, rig.delay_samples
+    A, B, Ad, Bd, C, D = rig.A, rig.B, rig.Ad, rig.Bd, rig.C, rig.D
+    # the states a switched-off non-ideality leaves idle (no dynamics, no input): constant
+    # zeros, whose eigenvalue 1 is no instability; left out of the stability check
+    idle = np.flatnonzero((A == 0).all(axis=1) & (A == 0).all(axis=0) & (B == 0).all(axis=1))
+    ampl, I1, I2 = params.actuators.ampl, params.tmd.I1, params.tmd.I2
+    n = Ad.shape[0]
+    w = 2 * math.pi * freq
+    z = np.exp(1j * w / fs)
+    exc = -1j * float(disturbance_V)  # V sin(w t) = Re(-j V exp(j w t))
+    lam = A[4, 4]
+    i_dist = ampl * exc * z ** (-d)  # the disturbance's share of motor 1's current
+    a_dist = Bd[4, 0] * i_dist / (z - Ad[4, 4])  # the lead's state from it alone
+    if lam != 0.0:
+        a_ss = -B[4, 0] / lam * i_dist
+        a_mean = a_ss + (a_dist - a_ss) * math.expm1(lam / fs) / (lam / fs)
+    else:
+        a_mean = a_dist
+    T = I1 * (B[2, 0] * i_dist + A[2, 4] * a_mean)
+    pay = params.payload
+    keys = ("J_ctrl_mean", "J_extracted", "J_isolation", "rms_theta1", "p_in")
+    out = {k: np.full(len(points), np.nan) for k in keys}
+    out["stable"] = np.zeros(len(points), bool)
+
+    def mean(P, Q):
+        return 0.5 * float(np.real(P * np.conj(Q)))
+
+    for i, pt in enumerate(points):
+        Ac, Bc, Cc, Dc = pd_controller(K1=pay.K1, D1=pay.D1, Kp2=pt.Kp2, D2=pt.D2).matrices(fs)
+        m = Ac.shape[0]
+        # the closed loop over one sample: [x, controller state, the currents' pipeline]
+        # checked for stability on its own matrix; the steady state by one complex solve
+        Acl = _sampled_loop(Ad, Bd, C, D, Ac, Bc, Cc, Dc, ampl, d)
+        keep = np.setdiff1d(np.arange(Acl.shape[0]), idle)
+        if not np.all(np.abs(np.linalg.eigvals(Acl[np.ix_(keep, keep)])) < 1.0):
+            continue
+        K = Cc @ np.linalg.solve(z * np.eye(m) - Ac, Bc) + Dc if m else Dc
+        # (z - Ad) X = Bd I, I = ampl z^-d U; U = K (C X + D I / z) + [exc, 0]
+        M = np.zeros((n + 2, n + 2), dtype=complex)
+        M[:n, :n] = z * np.eye(n) - Ad
+        M[:n, n:] = -Bd * ampl * z ** (-d)
+        M[n:, :n] = -K @ C
+        M[n:, n:] = np.eye(2) - K @ D * ampl * z ** (-d - 1)
+        rhs = np.zeros(n + 2, dtype=complex)
+        rhs[n] = exc
+        sol = np.linalg.solve(M, rhs)
+        X, cur = sol[:n], ampl * z ** (-d) * sol[n:]
+        mid = X * (1 + z) / 2
+        tau2 = I2 * (B[3, 1] * cur[1] + A[3, 5] * mid[5])
+        W1, W2 = mid[2], mid[3]
+        p_in = mean(T, W1)
+        out["J_ctrl_mean"][i] = mean(tau2, W1 - W2) / p_in
+        out["J_extracted"][i] = -mean(tau2, W2) / p_in
+        out["J_isolation"][i] = abs(T) / (I1 * w * w * abs(mid[0]))
+        out["rms_theta1"][i] = abs(X[0]) / math.sqrt(2)
+        out["p_in"][i] = p_in
+        out["stable"][i] = True
+    return out
+
+
+def true_optimum(params, freq: float, *, disturbance_V: float, key: str = "J_ctrl_mean",
+                 safety=None, nonideal=None, stiffness=(0.6, 1.5), d2=(1e-3, 0.1),
+                 n: int = 31) -> dict:
+    """The virtual rig's true optimum over Kp2 and D2 (:func:`true_steady_state`): the
+    best of an n x n grid over the effective stiffness's share of the tuned one
+    (`stiffness`, linear) and D2 (`d2` [V s/rad], log), the sets `safety` refuses left
+    out, refined by a Nelder-Mead search from it (held to the grid's box and the safe
+    sets).
+
+    Returns
+    -------
+    dict
+        ``Kp2``, ``D2``, ``stiffness`` (k_eff over I2 omega^2), `key` and the other
+        criteria at the optimum, ``on_edge`` (the grid's best on the grid's border: the
+        box is too small).
+    """
+    from scipy.optimize import minimize
+
+    from . import models
+    from .tuning import Point
+
+    t, g = params.tmd, params.gain
+    k_tuned = t.I2 * (2 * math.pi * freq) ** 2
+    kp0 = float(models.kp_for_stiffness(k_tuned, t.k_rod, g))
+
+    def point(share, log_d2):
+        return Point(kp0 + (share - 1.0) * k_tuned / g, 10.0 ** log_d2)
+
+    sh = np.linspace(*stiffness, n)
+    ld = np.linspace(math.log10(d2[0]), math.log10(d2[1]), n)
+    pts = [point(a, b) for a in sh for b in ld]
+    J = true_steady_state(params, freq, pts, disturbance_V=disturbance_V,
+                          nonideal=nonideal)[key]
+    if safety is not None:
+        J = np.where(safety.safe(np.array([p.Kp2 for p in pts]), np.array([p.D2 for p in pts])),
+                     J, np.nan)
+    if not np.isfinite(J).any():
+        raise ValueError("no set of the grid is stable and safe")
+    i, j = np.unravel_index(int(np.nanargmax(J)), (n, n))
+    box = ((sh[0], sh[-1]), (ld[0], ld[-1]))
+
+    def cost(v):
+        if not all(lo <= x <= hi for x, (lo, hi) in zip(v, box)):
+            return math.inf
+        p = point(*v)
+        if safety is not None and safety.check(p):
+            return math.inf
+        val = true_steady_state(params, freq, [p], disturbance_V=disturbance_V,
+                                nonideal=nonideal)[key][0]
+        return -val if math.isfinite(val) else math.inf
+
+    step = (sh[1] - sh[0], ld[1] - ld[0])
+    x0 = np.array([sh[i], ld[j]])
+    res = minimize(cost, x0, method="Nelder-Mead",
+                   options=dict(initial_simplex=[x0, x0 + (step[0], 0), x0 + (0, step[1])],
+                                xatol=1e-4, fatol=1e-7))
+    best = point(*res.x)
+    at = true_steady_state(params, freq, [best], disturbance_V=disturbance_V, nonideal=nonideal)
+    return {"Kp2": float(best.Kp2), "D2": float(best.D2), "stiffness": float(res.x[0]),
+            **{k: float(v[0]) for k, v in at.items() if k != "stable"},
+            "on_edge": bool(i in (0, n - 1) or j in (0, n - 1))}
+
+
+def _sampled_loop(Ad, Bd, C, D, Ac, Bc, Cc, Dc, ampl, d):
+    """The virtual rig's closed loop over one sample, as :meth:`VirtualRig.exchange` runs it
+    with a linear controller: the state [x, the controller's, the current held over the
+    last sample, and with a delay the output waiting to act]."""
+    n, m = Ad.shape[0], Ac.shape[0]
+    # y_k = C x_k + D i_prev; u_k = Cc xc_k + Dc y_k; i_k = ampl (u_{k-d})
+    size = n + m + 2 + 2 * d
+    M = np.zeros((size, size))
+    ix, ic, ii, ip = slice(0, n), slice(n, n + m), slice(n + m, n + m + 2), slice(n + m + 2, size)
+    # u_k as a row map of the state
+    U = np.zeros((2, size))
+    U[:, ix] = Dc @ C
+    U[:, ic] = Cc
+    U[:, ii] = Dc @ D
+    cur = ampl * (U if d == 0 else np.eye(size)[ip])  # the current over sample k
+    M[ix] = Ad @ np.eye(size)[ix] + Bd @ cur
+    Y = np.zeros((4, size))
+    Y[:, ix], Y[:, ii] = C, D
+    M[ic] = Ac @ np.eye(size)[ic] + Bc @ Y
+    M[ii] = cur
+    if d:
+        M[ip] = U
+    return M
 
 
 #: The measured keys :func:`bias_sweep` keeps beside the true ones.

@@ -52,15 +52,47 @@ from .params import RigParams
 from .tuning import Measurement, Point, TuningError, check_frequency, settle_time
 
 __all__ = ["RigExperiment", "SampledModelExperiment", "RIG_CRITERIA", "phasor_criteria",
-           "rig_dynamics",
+           "rig_dynamics", "rig_criterion_key", "CORRECTED_DYNAMICS",
            "harmonic_disturbance", "disturbance_phase", "stationarity"]
 
-#: Criterion names (as ``tmd tune --criterion``; the two ``-corrected`` ones only through
-#: this library, not yet the command) -> the key of the rig's measurement.
+#: Criterion names (as ``tmd tune --criterion``) -> the key of the rig's measurement.
 RIG_CRITERIA = {"d2": "J", "mean": "J_ctrl_mean", "rms": "J_ctrl_rms", "partial": "J_partial",
                 "total": "J_total", "extracted": "J_extracted", "isolation": "J_isolation",
                 "mean-corrected": "J_ctrl_mean_corrected",
                 "extracted-corrected": "J_extracted_corrected"}
+
+#: The non-idealities (:class:`tmd.virtual.Nonidealities`) that the ``-corrected``
+#: criteria undo, by what they undo.
+CORRECTED_DYNAMICS = {"actuator_zero": "the payload motor's lead (rig.toml's actuator_zero)",
+                      "encoder_resonance": "the encoders' resonance (rig.toml's "
+                                           "encoder_resonance)"}
+
+
+def rig_criterion_key(criterion: str, nonideal=None) -> str:
+    """The key of the rig's measurement for `criterion` (a name of :data:`RIG_CRITERIA`).
+
+    A ``-corrected`` criterion undoes the identified actuator lead and encoder resonance;
+    on a rig whose `nonideal` (:class:`tmd.virtual.Nonidealities`, a virtual rig's) switches
+    either off, as ``--ideal`` does, it would correct for dynamics that are not there (by
+    a fifth or more at 30 Hz, the book's bias section), so it is refused there.
+
+    Raises
+    ------
+    TuningError
+        An unknown criterion, or a corrected one on a rig without the dynamics.
+    """
+    if criterion not in RIG_CRITERIA:
+        raise TuningError(f"--criterion: unknown criterion {criterion!r}; choose from "
+                          f"{', '.join(RIG_CRITERIA)}")
+    if criterion.endswith("-corrected") and nonideal is not None:
+        missing = [what for name, what in CORRECTED_DYNAMICS.items()
+                   if not getattr(nonideal, name, True)]
+        if missing:
+            raise TuningError(f"--criterion {criterion}: it corrects for {' and '.join(missing)}, "
+                              f"which this rig does not have (--ideal?); use "
+                              f"--criterion {criterion.removesuffix('-corrected')}")
+    return RIG_CRITERIA[criterion]
+
 
 #: The pole of the payload motor's identified lead, in multiples of its zero (rig.toml's
 #: actuator_zero: the pole "at 4 wz (assumed)").
@@ -215,11 +247,8 @@ class SampledModelExperiment:
                  settle_max: float = 3.0):
         fs = float(params.ebox.sample_rate)
         check_frequency(freq, fs)
-        if criterion not in RIG_CRITERIA:
-            raise TuningError(f"--criterion: unknown criterion {criterion!r}; choose from "
-                              f"{', '.join(RIG_CRITERIA)}")
         self.params, self.freq, self.criterion = params, float(freq), criterion
-        self.key = RIG_CRITERIA[criterion]
+        self.key = rig_criterion_key(criterion)
         self.disturbance_V, self.delay = float(disturbance_V), int(delay)
         self.d2 = params.tmd.d2 if d2 is None else float(d2)
         self.window, self.settle_max = max(window, 10.0 / freq), settle_max
@@ -407,15 +436,13 @@ class RigExperiment:
         self.nominal_freq = float(nominal_freq if nominal_freq is not None else
                                   (freq if not callable(freq) else math.nan))
         check_frequency(self.nominal_freq, fs)
-        if criterion not in RIG_CRITERIA:
-            raise TuningError(f"--criterion: unknown criterion {criterion!r}; choose from "
-                              f"{', '.join(RIG_CRITERIA)}")
+        key = rig_criterion_key(criterion, getattr(backend, "nonideal", None))
         for name, v in (("window", window), ("settle_max", settle_max),
                         ("max_seconds", max_seconds), ("disturbance_V", disturbance_V)):
             if not (math.isfinite(v) and v > 0):
                 raise TuningError(f"{name} must be positive, got {v!r}")
         self.params, self.backend, self.freq = params, backend, freq
-        self.criterion, self.key = criterion, RIG_CRITERIA[criterion]
+        self.criterion, self.key = criterion, key
         self.protocol = None
         self.disturbance_V = float(disturbance_V)
         self.window = max(window, 10.0 / self.nominal_freq)
@@ -713,9 +740,7 @@ def esc_tune(params: RigParams, backend, freq: float, criterion: str, safety, *,
     the estimate and of the criterion's lock-in estimate, and the run.
     """
     check_frequency(freq, float(params.ebox.sample_rate))
-    if criterion not in RIG_CRITERIA:
-        raise TuningError(f"--criterion: unknown criterion {criterion!r}; choose from "
-                          f"{', '.join(RIG_CRITERIA)}")
+    key = rig_criterion_key(criterion, getattr(backend, "nonideal", None))
     why = safety.check(start)
     if why:
         raise TuningError(f"the start point is not safe: {why}")
@@ -727,7 +752,7 @@ def esc_tune(params: RigParams, backend, freq: float, criterion: str, safety, *,
     box = EBox(backend, params)
     box.check(settings.seconds, exc)
     d2 = params.tmd.d2 if d2 is None else float(d2)
-    loop = _ESCLoop(params, safety, freq, RIG_CRITERIA[criterion], settings, start, phase,
+    loop = _ESCLoop(params, safety, freq, key, settings, start, phase,
                     exc[:, 0], d2, int(getattr(backend, "delay_samples", 1)))
     run = box.run(loop, settings.seconds, exc, per_sample=True, realtime=realtime)
     est = loop.to_point(loop.z)

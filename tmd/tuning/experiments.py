@@ -61,10 +61,8 @@ class ModelExperiment(_ModelBase):
         # for the steady state, settling from the last set plus one period
         self._seconds = protocol.duration if protocol.start == "rest" else None
 
-    def measure(self, points: list[Point]) -> list[Measurement]:
-        """Measure every point (one batched simulation)."""
-        if not points:
-            return []
+    def _evaluate(self, points):
+        """Every criterion at the points (one batched simulation)."""
         k_act, d_act = self._motor(points)
         r = study.evaluate(self.params, self.freq, self.protocol, k_rod=self.k_rod, d2=self.d2,
                            k_act=k_act, d_act=d_act, I2=self.I2,
@@ -73,6 +71,21 @@ class ModelExperiment(_ModelBase):
             w = 2 * math.pi * self.freq
             r[ISOLATION_KEY] = self.protocol.amplitude / (
                 self.params.tmd.I1 * w * w * math.sqrt(2) * np.asarray(r["rms_theta1"]))
+        return r
+
+    def values(self, points: list[Point]) -> np.ndarray:
+        """The criterion at each point, without the rest of a measurement (the rig-time
+        estimate's settle time, an eigenvalue problem a point): what the model-prior
+        tuner asks of the model, at its many candidates."""
+        if not points:
+            return np.zeros(0)
+        return np.asarray(self._evaluate(points)[self.key], dtype=float)
+
+    def measure(self, points: list[Point]) -> list[Measurement]:
+        """Measure every point (one batched simulation)."""
+        if not points:
+            return []
+        r = self._evaluate(points)
         out = []
         for i, p in enumerate(points):
             seconds = self._seconds

@@ -192,7 +192,7 @@ class Tuning:
     def as_dict(self) -> dict:
         p, r = self.plan, self.plan.request
         out = {"freq_hz": r.freq, "params": str(p.params.directory), "rig": r.rig,
-               "method": r.method, "criterion": self.key,
+               "method": r.method, "criterion": self.key, "criterion_name": r.criterion,
                "criterion_description": CRITERIA[r.criterion][1],
                "protocol": p.protocol.as_dict(), "disturbance_V": p.disturbance,
                "safety": p.safety.describe()}
@@ -307,7 +307,7 @@ def _run_rig(plan: TunePlan, backend, progress, observer) -> Tuning:
 
 def _run_esc(plan: TunePlan, backend) -> Tuning:
     from .._io import plain
-    from ..tuning_rig import RIG_CRITERIA, ESCSettings, esc_tune
+    from ..tuning_rig import ESCSettings, esc_tune, rig_criterion_key
 
     r, params, safety = plan.request, plan.params, plan.safety
     start = plan.start or default_start(params, r.freq, k_rod=plan.k_rod, safety=safety)
@@ -316,7 +316,7 @@ def _run_esc(plan: TunePlan, backend) -> Tuning:
                    disturbance_V=plan.disturbance, start=start, settings=settings, d2=plan.d2,
                    realtime=r.realtime)
     res.start = start
-    key = RIG_CRITERIA[r.criterion]
+    key = rig_criterion_key(r.criterion)
     record = plain({"kind": "tune", "method": "esc", "freq_hz": r.freq, "criterion": key,
                     "settings": dataclasses.asdict(settings), "trajectory": res.trajectory,
                     "stop_reason": res.stop_reason})
