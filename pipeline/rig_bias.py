@@ -17,7 +17,7 @@ import numpy as np
 
 import tmd
 from tmd import models, tuning, tuning_rig
-from tmd.tuning_bias import RecordingRig, bias_sweep, peak
+from tmd.tuning_bias import RecordingRig, bias_sweep, peak, true_optimum, true_steady_state
 from tmd.virtual import Nonidealities
 
 from .plots import MIN_FONT_PT, PAGE_WIDTH_IN
@@ -85,8 +85,20 @@ def main(ctx: Context) -> None:
             ctx.number(f"{name}_experiments_{tag}", len(r.experiments))
         at = bias_sweep(params, _rig(params), f, [r.point for r in landed.values()],
                         disturbance_V=V)
+        # the true optimum over Kp2 and D2 (the rig's linear part in steady state), and how
+        # close each tuner's true criterion comes to it
+        best = true_optimum(params, f, disturbance_V=V, safety=safety)
+        ctx.number(f"true_opt_J_{tag}", best["J_ctrl_mean"])
+        ctx.number(f"true_opt_stiffness_{tag}", best["stiffness"])
+        ctx.number(f"true_opt_D2_{tag}", best["D2"])
+        off = true_steady_state(params, f, [tuning.Point(0.0, 0.0)], disturbance_V=V)
+        ctx.number(f"true_opt_rms_ratio_{tag}",
+                   best["rms_theta1"] / float(off["rms_theta1"][0]))
+        steady = true_steady_state(params, f, [r.point for r in landed.values()],
+                                   disturbance_V=V)["J_ctrl_mean"]
         for n_, name in enumerate(("tuned_measured", "tuned_corrected")):
             ctx.number(f"{name}_true_J_{tag}", float(at["true.J_ctrl_mean"][n_]))
+            ctx.number(f"{name}_over_true_opt_{tag}", float(steady[n_]) / best["J_ctrl_mean"])
             ctx.number(f"{name}_rms_ratio_{tag}",
                        float(at["true.rms_theta1"][n_] / at["off.true_rms"]))
         ax, bx = axs[0, col], axs[1, col]

@@ -117,7 +117,7 @@ def true_criteria(rig: RecordingRig, start: int, n: int, freq: float,
 
 
 def true_steady_state(params, freq: float, points, *, disturbance_V: float,
-                      nonideal=None) -> dict:
+                      nonideal=None, rig: VirtualRig | None = None) -> dict:
     """The true criteria of the virtual rig's linear part in its steady state: what
     :func:`true_criteria` measures over a settled window, without the noise, the
     quantization and the current limit, for many sets at no simulation's cost.
@@ -138,6 +138,8 @@ def true_steady_state(params, freq: float, points, *, disturbance_V: float,
         rms does, linearly).
     nonideal : Nonidealities, optional
         The virtual rig's (default all on).
+    rig : VirtualRig, optional
+        The rig itself, built once for many calls (then `nonideal` is its own).
 
     Returns
     -------
@@ -148,7 +150,8 @@ def true_steady_state(params, freq: float, points, *, disturbance_V: float,
     """
     from .ebox import pd_controller
 
-    rig = VirtualRig(params, "tmd", nonideal=nonideal)
+    if rig is None:
+        rig = VirtualRig(params, "tmd", nonideal=nonideal)
     fs, d = rig.sample_rate, rig.delay_samples
     A, B, Ad, Bd, C, D = rig.A, rig.B, rig.Ad, rig.Bd, rig.C, rig.D
     # the states a switched-off non-ideality leaves idle (no dynamics, no input): constant
@@ -237,11 +240,12 @@ def true_optimum(params, freq: float, *, disturbance_V: float, key: str = "J_ctr
     def point(share, log_d2):
         return Point(kp0 + (share - 1.0) * k_tuned / g, 10.0 ** log_d2)
 
+    rig = VirtualRig(params, "tmd", nonideal=nonideal)
     sh = np.linspace(*stiffness, n)
     ld = np.linspace(math.log10(d2[0]), math.log10(d2[1]), n)
     pts = [point(a, b) for a in sh for b in ld]
     J = true_steady_state(params, freq, pts, disturbance_V=disturbance_V,
-                          nonideal=nonideal)[key]
+                          rig=rig)[key]
     if safety is not None:
         J = np.where(safety.safe(np.array([p.Kp2 for p in pts]), np.array([p.D2 for p in pts])),
                      J, np.nan)
@@ -257,7 +261,7 @@ def true_optimum(params, freq: float, *, disturbance_V: float, key: str = "J_ctr
         if safety is not None and safety.check(p):
             return math.inf
         val = true_steady_state(params, freq, [p], disturbance_V=disturbance_V,
-                                nonideal=nonideal)[key][0]
+                                rig=rig)[key][0]
         return -val if math.isfinite(val) else math.inf
 
     step = (sh[1] - sh[0], ld[1] - ld[0])
@@ -266,7 +270,7 @@ def true_optimum(params, freq: float, *, disturbance_V: float, key: str = "J_ctr
                    options=dict(initial_simplex=[x0, x0 + (step[0], 0), x0 + (0, step[1])],
                                 xatol=1e-4, fatol=1e-7))
     best = point(*res.x)
-    at = true_steady_state(params, freq, [best], disturbance_V=disturbance_V, nonideal=nonideal)
+    at = true_steady_state(params, freq, [best], disturbance_V=disturbance_V, rig=rig)
     return {"Kp2": float(best.Kp2), "D2": float(best.D2), "stiffness": float(res.x[0]),
             **{k: float(v[0]) for k, v in at.items() if k != "stable"},
             "on_edge": bool(i in (0, n - 1) or j in (0, n - 1))}
