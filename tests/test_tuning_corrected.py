@@ -127,3 +127,21 @@ def test_mean_corrected_on_the_virtual_rig_lands_on_the_true_optimum(tmp_path, p
     # the corrected criterion the rig measured there reads the true one within 1.5 %
     # (the booked power's residual, the book's bias section: +0.6 to +0.9 %)
     assert out["J"] == pytest.approx(landed, rel=0.015)
+
+
+def test_without_noise_the_corrected_criteria_are_the_true_ones(params):
+    """The corrected criteria's residual (0.6-0.9 % of the booked power over the true one,
+    the book's bias section before) was the reference's: the product of each sample's
+    mean torque and mean velocity is not the mean of their product. On the rig with its
+    actuator zero, encoder resonance and delay but no noise or quantization, the
+    corrected criteria equal the exact time averages within 1e-4 (seen: 0.99999-1.00009);
+    the per-sample products read 0.9 % (booked) and 0.2 % (extracted) below them."""
+    ni = Nonidealities(adc=False, encoder_quantization=False, dac_quantization=False)
+    pts = _points(params)[:3]
+    ss = true_steady_state(params, F, pts, disturbance_V=V, nonideal=ni)
+    sw = bias_sweep(params, RecordingRig(params, "tmd", nonideal=ni, seed=1), F, pts,
+                    disturbance_V=V, max_seconds=60.0)
+    for key in ("J_ctrl_mean", "J_extracted"):
+        np.testing.assert_allclose(sw[f"measured.{key}_corrected"], ss[key], rtol=3e-4)
+        np.testing.assert_allclose(sw[f"true.{key}"], ss[key], rtol=3e-4)
+    assert np.all(ss["J_ctrl_mean_per_sample"] / ss["J_ctrl_mean"] < 0.995)

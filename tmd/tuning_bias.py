@@ -74,8 +74,11 @@ def true_criteria(rig: RecordingRig, start: int, n: int, freq: float,
         input power of the disturbance torque (the disturbance's current through the
         payload motor's lead, as the rig applies it), ``J_isolation`` (as the rig's,
         from the true theta1), ``rms_theta1`` (true, over the window) and ``p_in``.
-        Torques and velocities at the middle of each sample (held currents, the
-        lead's fast state averaged exactly over the sample, the mechanics' as the mean of its ends), each one's harmonic by a lock-in.
+        The powers are the exact time averages of torque times velocity within each
+        sample (the state between samples from the recorded state and the held
+        current, at Gauss-Legendre nodes), each factor's harmonic by a lock-in;
+        ``J_isolation`` from the torque's mean over each sample and theta1's mean of
+        its ends.
     """
     p = rig.params
     fs = rig.sample_rate
@@ -101,19 +104,42 @@ def true_criteria(rig: RecordingRig, start: int, n: int, freq: float,
     T = I1 * (B[2, 0] * i_dist[sl] + A[2, 4] * a_mean)
     tau2 = I2 * (B[3, 1] * cur[sl, 1] + A[3, 5] * mid[:, 5])
     phase = disturbance_phase(start + n, fs, freq)[start:] + math.pi * freq / fs  # mid-sample
-    W1, W2 = _phasor(mid[:, 2], phase), _phasor(mid[:, 3], phase)
-    Tp, tau = _phasor(T, phase), _phasor(tau2, phase)
+    Tp = _phasor(T, phase)
     Th1 = _phasor(mid[:, 0], phase)
 
     def mean(P, Q):
         return 0.5 * float(np.real(P * np.conj(Q)))
 
     w = 2 * math.pi * freq
-    p_in = mean(Tp, W1)
+    # the powers: the exact time averages of torque times velocity within each sample
+    # (Gauss-Legendre nodes; the state there from x_k and the held current), not the
+    # product of the sample means, which the lead's torque and the velocities' curvature
+    # within a sample set apart by about 1 % of the booked power
+    ctrl = ext = p_in = 0.0
+    at_k = phase - math.pi * freq / fs
+    for tau, wt, (E, G) in zip(*_nodes(A, B, fs)):
+        xj = x[sl] @ E.T + cur[sl] @ G.T
+        aj = np.exp(lam * tau) * a[sl] + (math.expm1(lam * tau) / lam if lam else tau) \
+            * B[4, 0] * i_dist[sl]
+        ph = at_k + w * tau
+        Tj = _phasor(I1 * (B[2, 0] * i_dist[sl] + A[2, 4] * aj), ph)
+        tj = _phasor(I2 * (B[3, 1] * cur[sl, 1] + A[3, 5] * xj[:, 5]), ph)
+        W1, W2 = _phasor(xj[:, 2], ph), _phasor(xj[:, 3], ph)
+        ctrl += wt * mean(tj, W1 - W2)
+        ext -= wt * mean(tj, W2)
+        p_in += wt * mean(Tj, W1)
     th1 = x[start:start + n, 0]
-    return {"J_ctrl_mean": mean(tau, W1 - W2) / p_in, "J_extracted": -mean(tau, W2) / p_in,
+    return {"J_ctrl_mean": ctrl / p_in, "J_extracted": ext / p_in,
             "J_isolation": abs(Tp) / (I1 * w * w * abs(Th1)),
             "rms_theta1": float(np.sqrt(np.mean(th1 * th1))), "p_in": p_in}
+
+
+def _nodes(A, B, fs):
+    """Gauss-Legendre nodes within a sample: their times tau [s], weights (summing to
+    1) and propagators (:func:`_propagator`)."""
+    nodes, weights = np.polynomial.legendre.leggauss(_NODES)
+    taus = (nodes + 1) / (2 * fs)
+    return taus, weights / 2, [_propagator(A, B, tau) for tau in taus]
 
 
 def true_steady_state(params, freq: float, points, *, disturbance_V: float,
@@ -126,8 +152,8 @@ def true_steady_state(params, freq: float, points, *, disturbance_V: float,
     payload motor's lead, the encoders' resonance, the force sensor), the E-box's PD
     controllers (:func:`tmd.ebox.pd_controller`, the payload's from payload.toml), the
     computation delay and the held currents, solved for the complex amplitudes at the
-    disturbance; then the torques and velocities as :func:`true_criteria` takes them
-    (the mean over each sample; the lead's state averaged exactly).
+    disturbance; then the powers as :func:`true_criteria` takes them: the exact time
+    averages of torque times velocity within each sample.
 
     Parameters
     ----------
@@ -145,8 +171,11 @@ def true_steady_state(params, freq: float, points, *, disturbance_V: float,
     -------
     dict of ndarray
         ``J_ctrl_mean``, ``J_extracted``, ``J_isolation``, ``rms_theta1`` [rad] and
-        ``p_in`` [W] per point, as :func:`true_criteria`; NaN where the sampled closed
-        loop is unstable (``stable`` False).
+        ``p_in`` [W] per point, as :func:`true_criteria`; ``J_ctrl_mean_per_sample``,
+        ``J_extracted_per_sample``, the same powers as the products of each sample's mean
+        torque and mean velocity (the ends' mean), which read about 1 % (booked) and
+        0.2 % (extracted) lower at 30 Hz. NaN where the sampled closed loop is unstable
+        (``stable`` False).
     """
     from .ebox import pd_controller
 
@@ -171,8 +200,15 @@ def true_steady_state(params, freq: float, points, *, disturbance_V: float,
     else:
         a_mean = a_dist
     T = I1 * (B[2, 0] * i_dist + A[2, 4] * a_mean)
+    # within a sample (Gauss-Legendre nodes): the state from x_k and the held current, and
+    # the lead's disturbance share, for the powers' exact time averages
+    taus, weights, EG = _nodes(A, B, fs)
+    T_in = [I1 * (B[2, 0] * i_dist + A[2, 4] * (
+        math.exp(lam * tau) * a_dist + (math.expm1(lam * tau) / lam if lam else tau)
+        * B[4, 0] * i_dist)) for tau in taus]
     pay = params.payload
-    keys = ("J_ctrl_mean", "J_extracted", "J_isolation", "rms_theta1", "p_in")
+    keys = ("J_ctrl_mean", "J_extracted", "J_isolation", "rms_theta1", "p_in",
+            "J_ctrl_mean_per_sample", "J_extracted_per_sample")
     out = {k: np.full(len(points), np.nan) for k in keys}
     out["stable"] = np.zeros(len(points), bool)
 
@@ -203,13 +239,40 @@ def true_steady_state(params, freq: float, points, *, disturbance_V: float,
         tau2 = I2 * (B[3, 1] * cur[1] + A[3, 5] * mid[5])
         W1, W2 = mid[2], mid[3]
         p_in = mean(T, W1)
-        out["J_ctrl_mean"][i] = mean(tau2, W1 - W2) / p_in
-        out["J_extracted"][i] = -mean(tau2, W2) / p_in
+        out["J_ctrl_mean_per_sample"][i] = mean(tau2, W1 - W2) / p_in
+        out["J_extracted_per_sample"][i] = -mean(tau2, W2) / p_in
         out["J_isolation"][i] = abs(T) / (I1 * w * w * abs(mid[0]))
         out["rms_theta1"][i] = abs(X[0]) / math.sqrt(2)
-        out["p_in"][i] = p_in
+        # the exact time averages of the instantaneous powers over the sample
+        ctrl = ext = inp = 0.0
+        for wt, (E, G), Tj in zip(weights, EG, T_in):
+            xj = E @ X + G @ cur
+            tj = I2 * (B[3, 1] * cur[1] + A[3, 5] * xj[5])
+            ctrl += wt * mean(tj, xj[2] - xj[3])
+            ext -= wt * mean(tj, xj[3])
+            inp += wt * mean(Tj, xj[2])
+        out["J_ctrl_mean"][i] = ctrl / inp
+        out["J_extracted"][i] = ext / inp
+        out["p_in"][i] = inp
         out["stable"][i] = True
     return out
+
+
+#: Gauss-Legendre nodes a sample for the exact time averages of :func:`true_steady_state`
+#: (the lead's pole, 4 x 250 Hz, decays by e^-3 over a sample at 2048 Hz: 8 nodes resolve it).
+_NODES = 8
+
+
+def _propagator(A, B, tau):
+    """E = exp(A tau) and G = the integral of exp(A s) B over [0, tau]: the state tau into
+    a sample from its start and the held input."""
+    from scipy.linalg import expm
+
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A * tau, B * tau
+    F = expm(M)
+    return F[:n, :n], F[:n, n:]
 
 
 def true_optimum(params, freq: float, *, disturbance_V: float, key: str = "J_ctrl_mean",
