@@ -665,8 +665,11 @@ class _ESCLoop:
         self.d2, self.delay = d2, delay
         self.fs = float(params.ebox.sample_rate)
         self.alpha = 1 - math.exp(-2 * math.pi * settings.lowpass / self.fs)
-        self.P = np.zeros(5, dtype=complex)  # theta1, theta2, u2, u_shunt, exc
-        self.P1 = np.zeros(5, dtype=complex)  # the first of the lock-in's two poles
+        self.P = [0j] * 5  # theta1, theta2, u2, u_shunt, exc
+        self.P1 = [0j] * 5  # the first of the lock-in's two poles
+        # 2 exp(-j phase) of every sample, once: the lock-in's per-sample work in Python
+        # scalars (a run calls it fs times a rig-second; small numpy arrays cost ~5x more)
+        self.rotor = (2.0 * np.exp(-1j * np.asarray(phase))).tolist()
         self.w = 2 * math.pi * freq
         self.checked = None  # the estimate around which every dithered set was found safe
         self.k = 0
@@ -683,10 +686,12 @@ class _ESCLoop:
     def __call__(self, y, fs):
         u = self.pd(y, fs)
         k = min(self.k, self.exc1.size - 1)
-        phi = self.phase_ref[k]
-        x = np.array([y[0], y[1], u[1], y[2], self.exc1[k]])
-        self.P1 += self.alpha * (2.0 * x * np.exp(-1j * phi) - self.P1)
-        self.P += self.alpha * (self.P1 - self.P)
+        rot, a_ = self.rotor[k], self.alpha
+        P, P1 = self.P, self.P1
+        for i, v in enumerate((float(y[0]), float(y[1]), float(u[1]), float(y[2]),
+                               float(self.exc1[k]))):
+            P1[i] += a_ * (v * rot - P1[i])
+            P[i] += a_ * (P1[i] - P[i])
         self.k += 1
         if self.k % self.s.update:
             return u
