@@ -9,9 +9,12 @@ measured by a lock-in on the disturbance (`tmd.tuning_rig`).
   anti-resonance on the disturbance, then Kp2 swept at the D2 of maximal
   dissipation; the dissipation of all dissipative elements (the controller's,
   from the shunt, and the rod's d2) and rms theta1. The runs are recorded.
-- The noise study: the prior tuner (tmd tune's default) on the virtual rig with 20
-  seeds at 30 Hz, the spread of its results beside the optimum of the sampled twin (the E-box's
-  loop, modelled) and of the continuous model of chapter 4.
+- The noise study: the prior tuner (tmd tune's default) on the virtual rig over seeds
+  at 30 Hz, the spread of its results beside the optimum of the sampled twin (the E-box's
+  loop, modelled) and of the continuous model of chapter 4; on the extracted power, the
+  booked power (4.1) and the corrected booked power, each judged on the rig's true
+  criterion against its true optimum (tmd.tuning_bias). Each seed's tuning runs once
+  (the isolation table's 30 Hz rows on the booked and extracted power are seed 1's).
 - A drifting disturbance, 30 to 36 Hz over a minute: the tuner, restarted from
   where it ended each time it converges, follows it.
 - The printed law, the Newton tuner, the prior tuner and classic extremum seeking
@@ -29,6 +32,7 @@ import tqdm
 import tmd
 from tmd import models, runs, tuning, tuning_rig
 from tmd.simulate import Protocol
+from tmd.tuning_bias import true_optimum, true_steady_state
 from tmd.virtual import Nonidealities, VirtualRig
 
 from .plots import MIN_FONT_PT, PAGE_WIDTH_IN
@@ -43,7 +47,10 @@ D2_SWEEP = np.geomspace(1e-5, 3e-2, 25)  # V s/rad
 # peaks inside (on the sampled twin near 0.55, the least rms near 1.2; over +-25 % the
 # maximum lay on the sweep's edge), and above the stiffness margin and the loop's decay
 KP_SWEEP = (0.4, 1.5, 23)
-F_NOISE, CRITERION_NOISE, SEEDS = 30.0, "extracted", 20
+F_NOISE, CRITERION_NOISE, SEEDS = 30.0, "extracted", 10
+# the same seed study on the thesis's booked power, plain and corrected: the prior tuner's
+# spread over seeds is tight (extracted, 20 seeds: 4.2 +- 0.6 experiments), so 8 seeds each
+SEED_CRITERIA = {"mean": 8, "mean-corrected": 8}
 DRIFT = (30.0, 36.0, 60.0)  # from, to [Hz], over [s]
 TRACK_WINDOW, TRACK_SETTLE = 0.5, 0.5  # s: shorter experiments to follow the drift
 ESC_SECONDS = 300.0  # of extremum seeking in the comparison
@@ -147,13 +154,10 @@ def noise_study(ctx, params):
     cont = tuning.tune(tuning.ModelExperiment(params, f, steady, CRITERION_NOISE), safety)
     res = []
     for seed in tqdm.trange(SEEDS, desc="noise study", unit="seed"):
-        with tuning_rig.RigExperiment(params, _rig(params, seed), f, CRITERION_NOISE,
-                                      disturbance_V=V) as ex:
-            off = ex.controller_off()
-            r = tuning.tune(ex, safety, method="prior", prior=twin_ex,
-                            newton=tuning.NewtonSettings.for_prior())
+        r, off = _seed_run(params, f, CRITERION_NOISE, seed, safety)
         res.append((r.k_eff, r.d_eff, r.J, r.rms_theta1, off.rms_theta1, len(r.experiments),
                     r.rig_seconds, r.stop_reason == "converged"))
+    _true_over_seeds(ctx, params, f, safety)
     a = np.array(res, dtype=float)
     names = ("k_eff", "d_eff", "J", "rms_theta1", "rms_off", "experiments", "rig_seconds",
              "converged")
@@ -193,6 +197,60 @@ def noise_study(ctx, params):
     axs[1].set_title("Payload motion over the seeds")
     fig.tight_layout()
     ctx.savefig(fig, "fig-tuning-noise", runs=[])
+
+
+_SEED_RUNS: dict = {}  # (freq, criterion, seed) -> (result, controller off): run once
+
+
+def _seed_run(params, f, crit, seed, safety):
+    """The prior tuner on the virtual rig with `seed` (the controller off measured first),
+    its sampled twin the prior; each (f, crit, seed) simulated once in the stage."""
+    key = (f, crit, seed)
+    if key not in _SEED_RUNS:
+        with tuning_rig.RigExperiment(params, _rig(params, seed), f, crit,
+                                      disturbance_V=V) as ex:
+            off = ex.controller_off()
+            twin = tuning_rig.SampledModelExperiment(params, f, crit, disturbance_V=V, delay=1)
+            r = tuning.tune(ex, safety, method="prior", prior=twin,
+                            newton=tuning.NewtonSettings.for_prior())
+        _SEED_RUNS[key] = (r, off)
+    return _SEED_RUNS[key]
+
+
+def _true_over_seeds(ctx, params, f, safety):
+    """Each criterion's seed study judged on the rig's true criterion (its linear part in
+    steady state, tmd.tuning_bias): the true value at every commanded set over the true
+    optimum, the experiments and rig-seconds until a set came within 1 % of it."""
+    rig = VirtualRig(params, "tmd", nonideal=Nonidealities())
+    for crit, n in {CRITERION_NOISE: SEEDS, **SEED_CRITERIA}.items():
+        key = "J_extracted" if crit.startswith("extracted") else "J_ctrl_mean"
+        best = true_optimum(params, f, disturbance_V=V, key=key, safety=safety, n=21)
+        rows = []
+        for seed in tqdm.trange(n, desc=f"seeds, {crit}", unit="seed"):
+            r, _ = _seed_run(params, f, crit, seed, safety)
+            J = true_steady_state(params, f, [m.point for m in r.experiments],
+                                  disturbance_V=V, rig=rig)[key] / best[key]
+            secs = np.cumsum([m.seconds for m in r.experiments])
+            hit = np.flatnonzero(J >= 0.99)
+            final = true_steady_state(params, f, [r.point], disturbance_V=V, rig=rig)[key][0]
+            rows.append((len(r.experiments), r.rig_seconds, r.k_eff, final / best[key],
+                         hit[0] + 1 if hit.size else np.nan,
+                         secs[hit[0]] if hit.size else np.nan, r.stop_reason == "converged"))
+        a = np.array(rows, dtype=float)
+        tag = crit.replace("-", "_")
+        ctx.number(f"seeds_{tag}_n", n)
+        ctx.number(f"seeds_{tag}_true_opt", best[key])
+        for col, name in enumerate(("experiments", "rig_seconds", "k_eff", "true_over_opt")):
+            ctx.number(f"seeds_{tag}_{name}_mean", float(a[:, col].mean()))
+            ctx.number(f"seeds_{tag}_{name}_std", float(a[:, col].std(ddof=1)))
+        reached = np.isfinite(a[:, 4])
+        ctx.number(f"seeds_{tag}_within_1pct", int(reached.sum()))
+        ctx.number(f"seeds_{tag}_converged", int(a[:, 6].sum()))
+        for col, name in ((4, "experiments_to_1pct"), (5, "seconds_to_1pct")):
+            ctx.number(f"seeds_{tag}_{name}_mean",
+                       float(a[reached, col].mean()) if reached.any() else "none")
+            ctx.number(f"seeds_{tag}_{name}_max",
+                       float(a[reached, col].max()) if reached.any() else "none")
 
 
 def drift(ctx, params):
@@ -315,13 +373,8 @@ def isolation(ctx, params):
     for f in ISOLATION_FREQS:
         tag = f"{f:g}hz"
         safety = tuning.Safety(params, f, V, delay=1)
-        for crit in ISOLATION_CRITERIA:
-            with tuning_rig.RigExperiment(params, _rig(params, SEED), f, crit,
-                                          disturbance_V=V) as ex:
-                off = ex.controller_off()
-                twin = tuning_rig.SampledModelExperiment(params, f, crit, disturbance_V=V)
-                r = tuning.tune(ex, safety, method="prior", prior=twin,
-                                newton=tuning.NewtonSettings.for_prior())
+        for crit in ISOLATION_CRITERIA:  # at 30 Hz, mean and extracted: the seed study's
+            r, off = _seed_run(params, f, crit, SEED, safety)
             rows[f, crit] = r.rms_theta1 / off.rms_theta1
             if crit == ISOLATION_CRITERIA[0]:  # the same reference in every run (one seed)
                 ctx.number(f"iso_rms_off_{tag}", off.rms_theta1)
@@ -356,6 +409,7 @@ def isolation(ctx, params):
 
 def main(ctx: Context) -> None:
     params = tmd.load_params(PARAMS_DIR)
+    _SEED_RUNS.clear()
     section55(ctx, params)
     noise_study(ctx, params)
     drift(ctx, params)

@@ -22,8 +22,8 @@ from scipy.signal import lfilter
 from .tuning_rig import _phasor, disturbance_phase
 from .virtual import VirtualRig
 
-__all__ = ["RecordingRig", "true_criteria", "true_steady_state", "true_optimum", "bias_sweep", "peak",
-           "TRUE_KEYS", "MEASURED_KEYS"]
+__all__ = ["RecordingRig", "true_criteria", "true_steady_state", "true_optimum", "bias_sweep",
+           "peak", "TRUE_KEYS", "MEASURED_KEYS"]
 
 #: The criteria :func:`true_criteria` gives, keyed as :data:`tmd.tuning_rig.RIG_CRITERIA`'s.
 TRUE_KEYS = ("J_ctrl_mean", "J_extracted", "J_isolation")
@@ -102,7 +102,6 @@ def true_criteria(rig: RecordingRig, start: int, n: int, freq: float,
     else:
         a_mean = a[sl]
     T = I1 * (B[2, 0] * i_dist[sl] + A[2, 4] * a_mean)
-    tau2 = I2 * (B[3, 1] * cur[sl, 1] + A[3, 5] * mid[:, 5])
     phase = disturbance_phase(start + n, fs, freq)[start:] + math.pi * freq / fs  # mid-sample
     Tp = _phasor(T, phase)
     Th1 = _phasor(mid[:, 0], phase)
