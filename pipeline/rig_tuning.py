@@ -48,9 +48,11 @@ D2_SWEEP = np.geomspace(1e-5, 3e-2, 25)  # V s/rad
 # maximum lay on the sweep's edge), and above the stiffness margin and the loop's decay
 KP_SWEEP = (0.4, 1.5, 23)
 F_NOISE, CRITERION_NOISE, SEEDS = 30.0, "extracted", 10
-# the same seed study on the thesis's booked power, plain and corrected: the prior tuner's
-# spread over seeds is tight (extracted, 20 seeds: 4.2 +- 0.6 experiments), so 8 seeds each
-SEED_CRITERIA = {"mean": 8, "mean-corrected": 8}
+# the same seed study on the thesis's booked power, plain and corrected. The prior tuner's
+# spread over seeds is tight: on the extracted power 10 seeds gave the 20 seeds' means
+# (k_eff to 7 digits, J to 2e-5, 4.2 +- 0.6 experiments); on the booked power 8 seeds
+# commanded the very same sets (spread 0), so 3 seeds each
+SEED_CRITERIA = {"mean": 3, "mean-corrected": 3}
 DRIFT = (30.0, 36.0, 60.0)  # from, to [Hz], over [s]
 TRACK_WINDOW, TRACK_SETTLE = 0.5, 0.5  # s: shorter experiments to follow the drift
 ESC_SECONDS = 300.0  # of extremum seeking in the comparison
