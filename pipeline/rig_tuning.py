@@ -243,8 +243,10 @@ def _true_over_seeds(ctx, params, f, safety):
         ctx.number(f"seeds_{tag}_n", n)
         ctx.number(f"seeds_{tag}_true_opt", best[key])
         for col, name in enumerate(("experiments", "rig_seconds", "k_eff", "true_over_opt")):
-            ctx.number(f"seeds_{tag}_{name}_mean", float(a[:, col].mean()))
-            ctx.number(f"seeds_{tag}_{name}_std", float(a[:, col].std(ddof=1)))
+            mean, std = float(a[:, col].mean()), float(a[:, col].std(ddof=1))
+            ctx.number(f"seeds_{tag}_{name}_mean", mean)
+            # the same sets on every seed: a spread of rounding (1e-17) is none
+            ctx.number(f"seeds_{tag}_{name}_std", std if std > 1e-12 * abs(mean) else 0.0)
         reached = np.isfinite(a[:, 4])
         ctx.number(f"seeds_{tag}_within_1pct", int(reached.sum()))
         ctx.number(f"seeds_{tag}_converged", int(a[:, 6].sum()))
