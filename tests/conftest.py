@@ -148,7 +148,8 @@ def _signals_put_back(request):
     """A test that leaves a SIGINT or SIGTERM handler behind fails, and so does the
     first test to find one left by a fixture of a wider scope: the next test in the
     same process (one xdist worker runs many files) would lose its Ctrl-C. Both the
-    handler Python knows and the one the kernel has are compared."""
+    handler Python knows and the one the kernel has are compared. So does a test that
+    leaves the process's stop request (tmd.ebox.STOP) set."""
     found = _signal_handlers()
     if found != _SIGNALS_AT_START:
         _put_back(_SIGNALS_AT_START)
@@ -160,3 +161,9 @@ def _signals_put_back(request):
         _put_back(found)
         changed = {k: (found[k], after[k]) for k in found if found[k] != after[k]}
         pytest.fail(f"{request.node.nodeid} left signal handlers changed: {changed}")
+    from tmd.ebox.stop import STOP
+
+    if STOP.is_set():  # every later run in this process would abort at its first sample
+        reason = STOP.reason
+        STOP.clear()
+        pytest.fail(f"{request.node.nodeid} left the process's stop request set ({reason})")

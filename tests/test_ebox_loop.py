@@ -14,7 +14,8 @@ import pytest
 import tmd
 from tmd import cli, runs
 from tmd.ebox import (RAMP_SECONDS, STOP, EBox, EmulatedMaster, EtherCATBackend, RigLimitError,
-                      StopRequest, leadlag_controller, pd_controller, stop_on_signals)
+                      StopRequest, exit_status, leadlag_controller, pd_controller,
+                      stop_on_signals)
 from tmd.ebox.controllers import LinearController
 from tmd.virtual import Nonidealities, VirtualRig
 
@@ -103,6 +104,20 @@ def test_sigterm_is_a_stop_request_not_the_end_of_the_process(emulated):
     assert r.aborted and "SIGTERM" in r.reason and r.y.shape[0] < n
     assert STOP.signum == signal.SIGTERM
     assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # restored on leaving
+
+
+def test_a_signal_stops_the_runs_inside_the_block_not_a_later_one():
+    """Old: the process's stop request stayed set after the block, so every later run
+    of the same process outside one (a notebook's, or the next test's in an xdist
+    worker: test_tuning_corrected failed so) aborted at sample 0."""
+    with stop_on_signals():
+        os.kill(os.getpid(), signal.SIGTERM)
+        assert STOP.is_set()
+    assert exit_status() == 128 + signal.SIGTERM  # what the command returns
+    n = 512
+    r = EBox(VirtualRig(PARAMS), PARAMS).run(pd_controller(), n / FS, np.zeros((n, 2)),
+                                             per_sample=True)
+    assert not r.aborted and r.y.shape[0] == n, r.reason
 
 
 def test_a_stop_ramps_to_zero_paced_at_the_cycle_rate(emulated):

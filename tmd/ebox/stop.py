@@ -47,6 +47,12 @@ class StopRequest:
             self._event.clear()
             self.reason, self.signum = "", None
 
+    def disarm(self) -> None:
+        """No loop stops on this request any more, but its reason and signal stay, for
+        :func:`exit_status` (what :func:`stop_on_signals` does on leaving)."""
+        with self._lock:
+            self._event.clear()
+
 
 #: The process's stop request: signals are the process's, so is this. Every loop
 #: (:meth:`tmd.ebox.EBox.run`) obeys it; :func:`stop_on_signals` sets it.
@@ -56,8 +62,11 @@ STOP = StopRequest()
 @contextlib.contextmanager
 def stop_on_signals(stop: StopRequest = STOP):
     """While inside, SIGINT and SIGTERM set `stop` instead of raising or ending the
-    process; the previous handlers come back on leaving. Outside the main thread
-    (where handlers cannot be installed) it does nothing but yield `stop`."""
+    process; the previous handlers come back on leaving, and `stop` is disarmed
+    (:meth:`StopRequest.disarm`): a signal stops the runs inside, not a later run of
+    the same process (a notebook's, a test's), while :func:`exit_status` still
+    reads which signal came. Outside the main thread (where handlers cannot be
+    installed) it does nothing but yield `stop`."""
     if threading.current_thread() is not threading.main_thread():
         yield stop
         return
@@ -77,6 +86,7 @@ def stop_on_signals(stop: StopRequest = STOP):
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        stop.disarm()
 
 
 def exit_status(stop: StopRequest = STOP, failed: bool = False) -> int:
