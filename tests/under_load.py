@@ -5,7 +5,7 @@ every core busy, as on a user's laptop that is doing something else.
     .venv/bin/python tests/under_load.py --runs 1 --target test-fast
 
 It prints, for each run, its wall time, the load average at its end, its exit status
-and pytest's summary line, and exits non-zero if any run failed. The busy jobs are
+and pytest's summary line (each run's whole output goes to build/under-load-N.log), and exits non-zero if any run failed. The busy jobs are
 plain loops in other processes, one per core, stopped at the end (also on Ctrl-C).
 """
 
@@ -48,6 +48,9 @@ def main(argv: list[str] | None = None) -> int:
             proc = subprocess.run(["make", args.target], cwd=ROOT, capture_output=True,
                                   text=True)
             wall = time.monotonic() - t0
+            log = ROOT / "build" / f"under-load-{i}.log"  # the whole output, to read a failure
+            log.parent.mkdir(exist_ok=True)
+            log.write_text(proc.stdout + proc.stderr)
             summary = [ln for ln in proc.stdout.splitlines()
                        if re.search(r"\d+ (passed|failed)", ln)]
             print(f"run {i}: {wall / 60:.1f} min, exit {proc.returncode}, "
@@ -56,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
             if proc.returncode:
                 failed += 1
                 sys.stdout.write(proc.stdout[-3000:] + proc.stderr[-2000:])
+                print(f"(the whole output: {log.relative_to(ROOT)})", flush=True)
     finally:
         for p in loops:
             p.terminate()

@@ -429,6 +429,11 @@ class EBox:
             while True:
                 try:
                     if done.wait(0.05):
+                        # the thread has set `done` and has only its return left: wait
+                        # for it (is_alive, not join: CPython 90882), so that no loop
+                        # thread outlives run(); a busy machine made that visible
+                        while thread.is_alive():
+                            time.sleep(0.0005)
                         break
                 except KeyboardInterrupt:
                     own.request("interrupted (Ctrl-C, KeyboardInterrupt)")
