@@ -74,17 +74,19 @@ def test_ctrl_c_in_the_caller_keeps_a_paced_run(emulated):
         calls.append(1)
         return np.array([1.0, -0.5])
 
-    # Python's own Ctrl-C handler, whatever an earlier test in this process left: in two
-    # runs of the whole suite under load (xdist) the Ctrl-C never reached this run,
-    # after other files in the same worker; alone it always did. Which test leaves its
-    # handler behind is not found yet (not `rr.save`; `ebox simulate`'s leak is fixed).
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    # Python's own Ctrl-C handler, put back afterwards: a suite started in the
+    # background by a non-interactive shell (nohup ... &) inherits SIGINT ignored, and
+    # the Ctrl-C then never reached this run (two loaded runs of the suite failed so)
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
     # The Ctrl-C comes after 200 cycles, however long a busy machine takes to run
     # them, into a run long enough that it is still going then.
     n = int(60 * FS)
-    t = _signal_when(lambda: len(calls) >= 200, signal.SIGINT, delay=0.0)
-    r = EBox(emulated, PARAMS).run(ctl, 60.0, np.zeros((n, 2)), realtime=True)
-    t.join()
+    try:
+        t = _signal_when(lambda: len(calls) >= 200, signal.SIGINT, delay=0.0)
+        r = EBox(emulated, PARAMS).run(ctl, 60.0, np.zeros((n, 2)), realtime=True)
+        t.join()
+    finally:
+        signal.signal(signal.SIGINT, old)
     # what a failure needs to be read (it failed once in 3 busy runs of the suite, with
     # the run not aborted): how far the run got, its reason, the calls at the signal
     seen = (r.y.shape[0], r.reason, len(calls), r.timing.get("miss_rate"))
