@@ -661,7 +661,7 @@ class _ESCLoop:
         self.pd = pd_controller(K1=p.K1, D1=p.D1, Kp2=start.Kp2, D2=start.D2)
         self.to_z, self.to_point = _scales(freq, safety.I2, safety.k_rod, params.gain)
         self.z = self.to_z(start)
-        self.phase_ref, self.exc1 = phase, exc1
+        self.exc1 = exc1
         self.d2, self.delay = d2, delay
         self.fs = float(params.ebox.sample_rate)
         self.alpha = 1 - math.exp(-2 * math.pi * settings.lowpass / self.fs)
@@ -671,6 +671,7 @@ class _ESCLoop:
         # scalars (a run calls it fs times a rig-second; small numpy arrays cost ~5x more)
         self.rotor = (2.0 * np.exp(-1j * np.asarray(phase))).tolist()
         self.w = 2 * math.pi * freq
+        self.dynamics = rig_dynamics(params, self.w)  # what the -corrected criteria undo
         self.checked = None  # the estimate around which every dithered set was found safe
         self.k = 0
         self.J_lp = None
@@ -699,7 +700,7 @@ class _ESCLoop:
         if t < 1.0:  # let the lock-in fill and the start settle
             return u
         crit = phasor_criteria(self.params, self.w, *self.P, delay=self.delay, d2=self.d2,
-                               dynamics=rig_dynamics(self.params, self.w))
+                               dynamics=self.dynamics)
         J = crit[self.key] if crit["p_in"] > 0 else math.nan
         if not math.isfinite(J):
             raise EndRun(f"the criterion is not finite at t = {t:.2f} s")
