@@ -19,6 +19,7 @@ import math
 import numpy as np
 from scipy.signal import lfilter
 
+from .simulate import discretize
 from .tuning_rig import _phasor, disturbance_phase
 from .virtual import VirtualRig
 
@@ -135,10 +136,11 @@ def true_criteria(rig: RecordingRig, start: int, n: int, freq: float,
 
 def _nodes(A, B, fs):
     """Gauss-Legendre nodes within a sample: their times tau [s], weights (summing to
-    1) and propagators (:func:`_propagator`)."""
+    1) and propagators (:func:`tmd.simulate.discretize` over tau: the state tau into a
+    sample from its start, and the held input's share)."""
     nodes, weights = np.polynomial.legendre.leggauss(_NODES)
     taus = (nodes + 1) / (2 * fs)
-    return taus, weights / 2, [_propagator(A, B, tau) for tau in taus]
+    return taus, weights / 2, [discretize(A, B, tau) for tau in taus]
 
 
 def true_steady_state(params, freq: float, points, *, disturbance_V: float,
@@ -260,18 +262,6 @@ def true_steady_state(params, freq: float, points, *, disturbance_V: float,
 #: Gauss-Legendre nodes a sample for the exact time averages of :func:`true_steady_state`
 #: (the lead's pole, 4 x 250 Hz, decays by e^-3 over a sample at 2048 Hz: 8 nodes resolve it).
 _NODES = 8
-
-
-def _propagator(A, B, tau):
-    """E = exp(A tau) and G = the integral of exp(A s) B over [0, tau]: the state tau into
-    a sample from its start and the held input."""
-    from scipy.linalg import expm
-
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A * tau, B * tau
-    F = expm(M)
-    return F[:n, :n], F[:n, n:]
 
 
 def true_optimum(params, freq: float, *, disturbance_V: float, key: str = "J_ctrl_mean",
