@@ -252,3 +252,90 @@ def test_a_signal_stops_extremum_seeking_as_it_stops_newton(tmp_path, signum, co
     assert rec.run.aborted and signum in rec.run.reason
     assert rec.run.dac[-1].tolist() == [0.0, 0.0]
     assert 0 < rec.run.y.shape[0] < 60 * PARAMS.ebox.sample_rate
+
+
+class _SampleBySample(VirtualRig):
+    """The virtual rig without its compiled stretches: every sample through exchange()."""
+
+    run_span = None
+
+
+def _the_same_run(a, b):
+    for name in ("y", "dac", "current", "excitation"):
+        np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+    assert (a.aborted, a.reason) == (b.aborted, b.reason)
+
+
+def test_a_tuning_on_compiled_stretches_is_the_tuning_sample_by_sample():
+    """The loop runs the settling and the windows of a held PD compiled: the same run,
+    to the bit, and the same experiments as the loop's per-sample path (which a real
+    E/BOX always takes)."""
+    f = 30.0
+    safety = tuning.Safety(PARAMS, f, V, delay=1)
+    start = tuning.absorber_point(PARAMS, f, stiffness=0.6, zeta=0.1)
+    out = []
+    for rig in (_rig(seed=3), _SampleBySample(PARAMS, "tmd", seed=3)):
+        with tuning_rig.RigExperiment(PARAMS, rig, f, "total", disturbance_V=V) as ex:
+            r = tuning.tune(ex, safety, start=start, iterations=4,
+                            newton=tuning.NewtonSettings.for_rig())
+        out.append((r, ex))
+    (fast, ex_fast), (slow, ex_slow) = out
+    assert len(fast.experiments) == len(slow.experiments) >= 5
+    assert [m.J for m in fast.experiments] == [m.J for m in slow.experiments]
+    assert ex_fast.windows == ex_slow.windows
+    _the_same_run(ex_fast.run, ex_slow.run)
+
+
+def test_extremum_seeking_on_compiled_stretches_is_extremum_seeking_sample_by_sample():
+    """Between two updates the seeker's lock-in takes a stretch in closed form: its
+    estimate differs from the per-sample recursion's only by rounding."""
+    f = 30.0
+    safety = tuning.Safety(PARAMS, f, V, delay=1)
+    start = tuning.absorber_point(PARAMS, f, stiffness=0.6, zeta=0.1)
+    settings = tuning_rig.ESCSettings(seconds=6.0)
+    fast, slow = (tuning_rig.esc_tune(PARAMS, rig, f, "total", safety, disturbance_V=V,
+                                      start=start, settings=settings)
+                  for rig in (_rig(seed=4), _SampleBySample(PARAMS, "tmd", seed=4)))
+    assert len(fast.trajectory["t"]) == len(slow.trajectory["t"]) > 300
+    for key in ("Kp2", "D2", "J"):
+        np.testing.assert_allclose(fast.trajectory[key], slow.trajectory[key], rtol=1e-12,
+                                   err_msg=key)
+    np.testing.assert_allclose(fast.run.y, slow.run.y, rtol=0, atol=1e-12)
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")  # the point of it
+def test_a_stretch_that_diverges_is_run_again_sample_by_sample():
+    """A held controller that destabilizes the rig: the compiled stretch is undone and the
+    per-sample loop stops the run where the output first is not finite, as without
+    compiled stretches."""
+    from tmd.ebox import EBox, pd_controller
+
+    class Held:
+        def __init__(self):
+            self.pd = pd_controller(K1=-1e308)  # its output overflows once |theta1| > 1.8 rad
+            self.calls = 0
+
+        def reset(self, fs):
+            self.pd.reset(fs)
+
+        def span(self, limit):
+            return self.pd, limit
+
+        def absorb(self, y, u):
+            pass
+
+        def __call__(self, y, fs):
+            self.calls += 1
+            return self.pd(y, fs)
+
+    exc = np.zeros((4096, 2))
+    exc[:10, 0] = 0.1
+    runs_ = []
+    for rig in (_rig(nonideal=Nonidealities.none()),
+                _SampleBySample(PARAMS, "tmd", nonideal=Nonidealities.none())):
+        held = Held()
+        runs_.append((EBox(rig, PARAMS).run(held, 2.0, exc, per_sample=True), held))
+    (fast, held_fast), (slow, _) = runs_
+    assert slow.aborted and "controller FloatingPointError" in slow.reason
+    assert held_fast.calls > 0  # the stretch was undone, the samples called one by one
+    _the_same_run(fast, slow)

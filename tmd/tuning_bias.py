@@ -38,6 +38,8 @@ class RecordingRig(VirtualRig):
     (n, 2) the currents held from k to k + 1.
     """
 
+    run_span = None  # its record is made sample by sample
+
     def start(self, n_max: int) -> np.ndarray:
         y = super().start(n_max)
         self.x = np.zeros((n_max + 1, self.A.shape[0]))

@@ -344,6 +344,33 @@ class _TuningLoop:
     def skip(self, missed, y_before, y_after, fs):
         self.pd.skip(missed, y_before, y_after, fs)
 
+    def span(self, limit: int):
+        """(the PD, m): the next m calls would only run the PD and count the settling
+        down, or fill the window, which :meth:`absorb` does from their samples; the
+        calls that start or end a phase are the loop's own."""
+        if self.phase == "settle":
+            m = self.count - 1
+        elif self.phase == "measure":
+            m = self.req.window - self.count - 1
+        else:
+            m = 0
+        return self.pd, max(0, min(m, limit))
+
+    def absorb(self, y: np.ndarray, u: np.ndarray) -> None:
+        """What the calls of :meth:`span`'s stretch would have done, from its
+        measurements `y` (m, 4) and the PD's outputs `u` (m, 2)."""
+        m = y.shape[0]
+        if self.phase == "measure":
+            k = np.minimum(np.arange(self.k, self.k + m), self.exc1.size - 1)
+            rows = self.buf[self.count:self.count + m]
+            rows[:, :3] = y[:, :3]
+            rows[:, 3] = u[:, 1]
+            rows[:, 4] = u[:, 0] + self.exc1[k]
+            rows[:, 5] = self.exc1[k]
+            rows[:, 6] = self.phase_ref[k]
+        self.count += m if self.phase == "measure" else -m
+        self.k += m
+
     def __call__(self, y, fs):
         u = self.pd(y, fs)
         exp = self.exp
@@ -669,7 +696,9 @@ class _ESCLoop:
         self.P1 = [0j] * 5  # the first of the lock-in's two poles
         # 2 exp(-j phase) of every sample, once: the lock-in's per-sample work in Python
         # scalars (a run calls it fs times a rig-second; small numpy arrays cost ~5x more)
-        self.rotor = (2.0 * np.exp(-1j * np.asarray(phase))).tolist()
+        self.rotor_array = 2.0 * np.exp(-1j * np.asarray(phase))
+        self.rotor = self.rotor_array.tolist()
+        self._weights = {}  # stretch length -> the lock-in's closed-form weights (absorb)
         self.w = 2 * math.pi * freq
         self.dynamics = rig_dynamics(params, self.w)  # what the -corrected criteria undo
         self.checked = None  # the estimate around which every dithered set was found safe
@@ -684,8 +713,9 @@ class _ESCLoop:
     def reset(self, fs):
         self.pd.reset(fs)
 
-    def __call__(self, y, fs):
-        u = self.pd(y, fs)
+    def _lock_in(self, y, u) -> None:
+        """One sample of the criterion's lock-in (Python scalars: a run calls it fs times
+        a rig-second, where small numpy arrays cost ~5x more)."""
         k = min(self.k, self.exc1.size - 1)
         rot, a_ = self.rotor[k], self.alpha
         P, P1 = self.P, self.P1
@@ -694,6 +724,35 @@ class _ESCLoop:
             P1[i] += a_ * (v * rot - P1[i])
             P[i] += a_ * (P1[i] - P[i])
         self.k += 1
+
+    def span(self, limit: int):
+        """(the PD, m): the calls up to the next update only run the PD and the lock-in."""
+        return self.pd, min(-(self.k + 1) % self.s.update, limit)
+
+    def absorb(self, y: np.ndarray, u: np.ndarray) -> None:
+        """The lock-in over :meth:`span`'s stretch, from its measurements and the PD's
+        outputs: its state at the stretch's end in closed form (two equal poles b = 1 -
+        alpha over m samples: P1 -> b^m P1 + sum_j alpha b^(m-1-j) x_j, P -> b^m P + m
+        alpha b^m P1 + sum_j alpha^2 (m - j) b^(m-1-j) x_j), which is all an update reads."""
+        m = y.shape[0]
+        k = np.minimum(np.arange(self.k, self.k + m), self.exc1.size - 1)
+        x = np.empty((m, 5))
+        x[:, 0], x[:, 1], x[:, 2], x[:, 3], x[:, 4] = y[:, 0], y[:, 1], u[:, 1], y[:, 2], \
+            self.exc1[k]
+        x = x * self.rotor_array[k, None]
+        if m not in self._weights:
+            a, j = self.alpha, np.arange(m)
+            bj = (1 - a) ** (m - 1 - j)
+            self._weights[m] = ((1 - a) ** m, a * bj, a * a * (m - j) * bj)
+        bm, w1, w2 = self._weights[m]
+        P1, P = np.array(self.P1), np.array(self.P)
+        self.P = (bm * P + m * self.alpha * bm * P1 + w2 @ x).tolist()
+        self.P1 = (bm * P1 + w1 @ x).tolist()
+        self.k += m
+
+    def __call__(self, y, fs):
+        u = self.pd(y, fs)
+        self._lock_in(y, u)
         if self.k % self.s.update:
             return u
         t = self.k / fs

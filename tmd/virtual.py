@@ -253,7 +253,8 @@ class VirtualRig:
             m = min(n, k + CHUNK)
             state = _run(self.Ad, self.Bd, self.C, self.D, Ac, Bc, Cc, Dc, exc, noise,
                          s["ampl"], s["i_max"], s["dac_range"], s["dac_fs"], s["enc_cpr"],
-                         s["adc_fs"], s["adc_range"], s["delay"], k, m, *state, Y, U, I)
+                         s["adc_fs"], s["adc_range"], s["delay"], k, m, *state, Y, U, I,
+                         _NO_COMMANDS)
             k = m
         if k < n:
             Y, U, I = Y[:k], U[:k], I[:k]
@@ -296,6 +297,35 @@ class VirtualRig:
         self._x = self.Ad @ self._x + self.Bd @ self._i
         self._k += 1
         return dac, self._i.copy(), self._measure()
+
+    def snapshot(self) -> tuple:
+        """The state of a run between samples, for :meth:`restore`."""
+        return self._x.copy(), self._i.copy(), self._pending.copy(), self._k
+
+    def restore(self, state: tuple) -> None:
+        x, i, pending, k = state
+        self._x, self._i, self._pending, self._k = x.copy(), i.copy(), pending.copy(), k
+
+    def run_span(self, controller, excitation: np.ndarray, k1: int, Y, U, I, commands):
+        """The samples from the present one to `k1` - 1 with `controller` held, compiled:
+        what as many calls of ``exchange(controller(y) + excitation[k])`` give.
+
+        For the loop's stretches in which a controller is its linear part alone
+        (:meth:`tmd.ebox.EBox.run`); between :meth:`start` and the run's end, the
+        rig's sample count equal to the loop's. Fills rows k..k1-1 of the
+        measurements `Y`, the DAC outputs `U`, the currents `I` and the
+        controller's own outputs `commands` (before the excitation); advances
+        the controller's state; returns the measurement of sample `k1`.
+        """
+        k0, s = self._k, self._s
+        Ac, Bc, Cc, Dc = controller.matrices(self.sample_rate)
+        self._x, controller.state, self._i, self._pending = _run(
+            self.Ad, self.Bd, self.C, self.D, Ac, Bc, Cc, Dc, excitation, self._noise,
+            s["ampl"], s["i_max"], s["dac_range"], s["dac_fs"], s["enc_cpr"], s["adc_fs"],
+            s["adc_range"], s["delay"], k0, k1, self._x, controller.state, self._i,
+            self._pending, Y, U, I, commands)
+        self._k = k1
+        return self._measure()
 
     def safe_stop(self) -> None:
         """Both DACs to 0 V (and no pending output)."""
@@ -351,14 +381,23 @@ def _current(dac, ampl, i_max):
 CHUNK = 4096
 
 
+#: No room for the controller's own outputs (:func:`_run` then keeps none).
+_NO_COMMANDS = np.empty((0, 2))
+
+
 @numba.njit(cache=True)
 def _run(Ad, Bd, C, D, Ac, Bc, Cc, Dc, exc, noise, ampl, i_max, dac_range, dac_fs, enc_cpr,
-         adc_fs, adc_range, delay, k0, k1, x, xc, i, pending, Y, U, I):
-    """Samples k0 to k1 - 1 into Y, U, I, from the state (x, xc, i, pending); returns
-    the state after them."""
+         adc_fs, adc_range, delay, k0, k1, x, xc, i, pending, Y, U, I, commands):
+    """Samples k0 to k1 - 1 into Y, U, I (and the controller's outputs before the
+    excitation into `commands`, unless it has no rows), from the state (x, xc, i,
+    pending); returns the state after them."""
+    keep = commands.shape[0] > 0
     for k in range(k0, k1):
         y = _measure(x, i, C, D, noise[k], enc_cpr, adc_fs, adc_range)
-        u = Cc @ xc + Dc @ y + exc[k]
+        uc = Cc @ xc + Dc @ y
+        if keep:
+            commands[k] = uc
+        u = uc + exc[k]
         xc = Ac @ xc + Bc @ y
         dac = _dac(u, dac_range, dac_fs)
         applied = pending if delay else dac

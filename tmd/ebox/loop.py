@@ -57,6 +57,10 @@ def white_noise(n: int, rms: float, seed: int, clip: float | None = None, *,
     return x if clip is None else np.clip(x, -clip, clip)
 
 
+#: Samples the unpaced loop runs at most in one compiled stretch of a held controller
+#: (:meth:`EBox.run`): it polls its stop requests between stretches (2 s at 2048 Hz).
+SPAN_SAMPLES = 4096
+
 #: Default share of a run's samples at the amplifiers' current limit beyond which
 #: the run is invalid (:meth:`EBox.run`). The Kp2 = -5 V/rad FRF run, "the most the
 #: amplifier allows" (5.4), is at the limit in about 1 % of its samples.
@@ -225,7 +229,9 @@ class EBox:
     backend : object
         ``sample_rate``, ``start(n) -> y0``, ``exchange(u) -> (dac, current, y)``
         and ``safe_stop()``; a backend with ``run_linear`` runs linear
-        controllers compiled, faster than real time.
+        controllers compiled, faster than real time, and one with ``run_span``
+        (with ``snapshot`` and ``restore``) the stretches of an unpaced run in
+        which a controller holds its linear part (:meth:`run`).
     params : RigParams
         For the limits (DAC range, current limit, Nyquist).
     stop : StopRequest, optional
@@ -248,7 +254,8 @@ class EBox:
         """Take the outputs linearly from `u` to 0 V over RAMP_SECONDS (one step a
         cycle, paced to the sample rate when the loop is), then stop."""
         steps = max(1, int(RAMP_SECONDS * self.sample_rate))
-        u = np.nan_to_num(np.asarray(u, dtype=float))
+        r = self.params.ebox.dac_range  # what the DAC writes of u at most
+        u = np.clip(np.nan_to_num(np.asarray(u, dtype=float)), -r, r)
         t0 = time.perf_counter()
         try:
             for j in range(steps, 0, -1):
@@ -348,6 +355,14 @@ class EBox:
         and measures every cycle (period, compute time, missed deadlines); a
         run whose share of missed deadlines or bad frames exceeds `max_miss_rate`
         is marked invalid. A real E/BOX always runs paced.
+
+        A controller that is, for stretches, its linear part alone says so: its
+        ``span(limit) -> (linear, m)`` promises that its next m calls (m <= limit)
+        would return ``linear(y, fs)`` and change nothing else but what its
+        ``absorb(y, u)`` then does with those samples' measurements and the linear
+        part's outputs. An unpaced run on a backend with ``run_span`` runs such
+        stretches compiled, with the same result as the calls one by one (to the
+        bit on the virtual rig); a paced run calls the controller every sample.
 
         After a stall the paced loop does not catch up with bursts of cycles: it
         skips the slots it missed, books them (``timing["skipped_cycles"]``, and
@@ -461,6 +476,23 @@ class EBox:
                 f"exceed the bound {max_miss_rate:.2%}")
         return run
 
+    def _run_span(self, controller, held, k0, k1, exc, Y, U, I, commands):
+        """Samples k0..k1-1 on the backend's compiled path with `held` (the
+        controller's linear part), and the controller told of them
+        (``controller.absorb(y, commands)``); returns the next measurement and
+        the last output, or None for a stretch that is not finite to its end: it
+        is undone, for the per-sample loop, whose checks stop the run where it fails."""
+        state = self.backend.snapshot()
+        xc = held.state.copy()
+        y_next = self.backend.run_span(held, exc, k1, Y, U, I, commands)
+        if not (np.all(np.isfinite(commands[k0:k1])) and np.all(np.isfinite(y_next))):
+            self.backend.restore(state)
+            held.state = xc
+            Y[k0:k1], U[k0:k1], I[k0:k1] = np.nan, 0.0, np.nan  # as the run found them
+            return None
+        controller.absorb(Y[k0:k1], commands[k0:k1])
+        return y_next, commands[k1 - 1] + exc[k1 - 1]
+
     def _run_per_sample(self, controller, n, exc, realtime, stops) -> Run:
         fs = self.sample_rate
         T = 1.0 / fs
@@ -484,8 +516,13 @@ class EBox:
         slot = 0
         t0 = time.perf_counter()
         u_last = np.zeros(2)
+        # an unpaced loop on a backend that can run a held controller compiled runs the
+        # stretches in which the controller says it is its linear part alone that way
+        spans = (None if realtime or getattr(self.backend, "run_span", None) is None
+                 else getattr(controller, "span", None))
+        commands = np.zeros((n, 2)) if spans is not None else None
         k = 0
-        for k in range(n):
+        while k < n:
             if realtime:
                 late = time.perf_counter() - (t0 + slot * T)
                 if late > LATE * T:  # a stall: skip the slots it took, no catch-up burst
@@ -497,6 +534,15 @@ class EBox:
                 self._ramp_down(u_last, realtime)
                 aborted, reason = True, f"sample {k}: {stops.reason}; outputs ramped to 0 V"
                 break
+            if spans is not None:
+                held, m = spans(min(n - k, SPAN_SAMPLES))
+                if m > 0:
+                    got = self._run_span(controller, held, k, k + m, exc, Y, U, I, commands)
+                    if got is not None:
+                        y, u_last = got
+                        k += m
+                        continue
+                    spans = None  # not finite: sample by sample, whose checks stop the run
             Y[k] = y
             try:
                 if gap and skip is not None:  # y follows a gap: the controller steps over it
@@ -542,6 +588,7 @@ class EBox:
             u_last = u
             slot += 1
             gap, gap_after = gap_after, 0
+            k += 1
         else:
             self.backend.safe_stop()
         if aborted or ended:
