@@ -20,6 +20,14 @@ SHELL := /bin/bash
 .DEFAULT_GOAL := all
 .DELETE_ON_ERROR:
 
+# Linear algebra on one thread in every process make starts: the stages and the tests
+# work on stacks of small matrices, which a second BLAS thread only slows, and much so
+# when the other core is busy (3280 exponentials of 10x10 matrices in the forensics
+# stage: 17 s with OpenBLAS's two threads beside a busy process, 0.16 s on one).
+export OPENBLAS_NUM_THREADS := 1
+export OMP_NUM_THREADS := 1
+export MKL_NUM_THREADS := 1
+
 PYTHON ?= python3
 VENV ?= .venv
 PY := $(VENV)/bin/python
@@ -84,10 +92,9 @@ pdf: build/numbers.json $(STAGE_JSONS) $(STAGE_OUTPUTS) | $(VENV_STAMP)
 
 # The suite runs in one process per core (pytest-xdist), a test file per process at a
 # time, so a file's shared fixtures (a built tree, a network namespace) are made once.
-# Each process keeps its linear algebra to one thread, so they do not oversubscribe.
+# Each process keeps its linear algebra to one thread (above), so they do not oversubscribe.
 # The 15 slowest tests are listed at the end, to keep an eye on the suite's time.
-PYTEST := OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
-	$(PY) -m pytest -n auto --dist loadfile --durations=15
+PYTEST := $(PY) -m pytest -n auto --dist loadfile --durations=15
 
 test: all
 	$(PYTEST)

@@ -103,3 +103,25 @@ def test_peak_is_the_vertex_inside_and_the_sample_on_the_edge():
     x = np.linspace(0, 1, 6)
     assert peak(x, -(x - 0.47) ** 2)[0] == pytest.approx(0.47, abs=1e-12)
     assert peak(x, x) == (1.0, 5)
+
+
+def test_the_recording_rig_records_the_same_in_compiled_stretches(params):
+    """The true states and currents of a tuning's run are the same, to the bit, whether
+    the loop ran its held stretches compiled or every sample through exchange()."""
+
+    class SampleBySample(RecordingRig):
+        run_span = None
+
+    out = []
+    for cls in (RecordingRig, SampleBySample):
+        rig = cls(params, "tmd", seed=2)
+        with tuning_rig.RigExperiment(params, rig, F, "mean", disturbance_V=V,
+                                      max_seconds=20.0) as ex:
+            ex.measure([tuning.Point(_kp(params, s), D2) for s in (0.9, 1.1)])
+        n = ex.run.y.shape[0]
+        out.append((rig.x[: n + 1], rig.current[:n], ex.windows))
+    (x_fast, i_fast, w_fast), (x_slow, i_slow, w_slow) = out
+    assert w_fast == w_slow and len(w_fast) >= 2
+    np.testing.assert_array_equal(x_fast, x_slow)
+    np.testing.assert_array_equal(i_fast, i_slow)
+    assert np.any(x_fast[-1] != 0)

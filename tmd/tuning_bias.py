@@ -32,13 +32,11 @@ TRUE_KEYS = ("J_ctrl_mean", "J_extracted", "J_isolation")
 
 class RecordingRig(VirtualRig):
     """A virtual rig that records its true state before each sample and the motor
-    currents applied over it (the per-sample path that :class:`RigExperiment` drives).
+    currents applied over it, on the per-sample path and in compiled stretches alike.
 
     After a run: ``x`` (n + 1, states) with ``x[k]`` the state at sample k, ``current``
     (n, 2) the currents held from k to k + 1.
     """
-
-    run_span = None  # its record is made sample by sample
 
     def start(self, n_max: int) -> np.ndarray:
         y = super().start(n_max)
@@ -52,6 +50,12 @@ class RecordingRig(VirtualRig):
         self.current[k] = self._i
         self.x[k + 1] = self._x
         return out
+
+    def run_span(self, controller, excitation, k1, Y, U, I, commands, states=None):
+        k0 = self._k
+        y = super().run_span(controller, excitation, k1, Y, U, I, commands, states=self.x)
+        self.current[k0:k1] = I[k0:k1]
+        return y
 
 
 def true_criteria(rig: RecordingRig, start: int, n: int, freq: float,

@@ -254,7 +254,7 @@ class VirtualRig:
             state = _run(self.Ad, self.Bd, self.C, self.D, Ac, Bc, Cc, Dc, exc, noise,
                          s["ampl"], s["i_max"], s["dac_range"], s["dac_fs"], s["enc_cpr"],
                          s["adc_fs"], s["adc_range"], s["delay"], k, m, *state, Y, U, I,
-                         _NO_COMMANDS)
+                         _NO_ROWS, _NO_ROWS)
             k = m
         if k < n:
             Y, U, I = Y[:k], U[:k], I[:k]
@@ -306,7 +306,8 @@ class VirtualRig:
         x, i, pending, k = state
         self._x, self._i, self._pending, self._k = x.copy(), i.copy(), pending.copy(), k
 
-    def run_span(self, controller, excitation: np.ndarray, k1: int, Y, U, I, commands):
+    def run_span(self, controller, excitation: np.ndarray, k1: int, Y, U, I, commands,
+                 states=None):
         """The samples from the present one to `k1` - 1 with `controller` held, compiled:
         what as many calls of ``exchange(controller(y) + excitation[k])`` give.
 
@@ -314,8 +315,9 @@ class VirtualRig:
         (:meth:`tmd.ebox.EBox.run`); between :meth:`start` and the run's end, the
         rig's sample count equal to the loop's. Fills rows k..k1-1 of the
         measurements `Y`, the DAC outputs `U`, the currents `I` and the
-        controller's own outputs `commands` (before the excitation); advances
-        the controller's state; returns the measurement of sample `k1`.
+        controller's own outputs `commands` (before the excitation), and, given
+        `states`, its rows k0+1..k1 with the mechanical state after each sample;
+        advances the controller's state; returns the measurement of sample `k1`.
         """
         k0, s = self._k, self._s
         Ac, Bc, Cc, Dc = controller.matrices(self.sample_rate)
@@ -323,7 +325,7 @@ class VirtualRig:
             self.Ad, self.Bd, self.C, self.D, Ac, Bc, Cc, Dc, excitation, self._noise,
             s["ampl"], s["i_max"], s["dac_range"], s["dac_fs"], s["enc_cpr"], s["adc_fs"],
             s["adc_range"], s["delay"], k0, k1, self._x, controller.state, self._i,
-            self._pending, Y, U, I, commands)
+            self._pending, Y, U, I, commands, _NO_ROWS if states is None else states)
         self._k = k1
         return self._measure()
 
@@ -381,17 +383,19 @@ def _current(dac, ampl, i_max):
 CHUNK = 4096
 
 
-#: No room for the controller's own outputs (:func:`_run` then keeps none).
-_NO_COMMANDS = np.empty((0, 2))
+#: No rows: :func:`_run` keeps no controller outputs, or no states.
+_NO_ROWS = np.empty((0, 2))
 
 
 @numba.njit(cache=True)
 def _run(Ad, Bd, C, D, Ac, Bc, Cc, Dc, exc, noise, ampl, i_max, dac_range, dac_fs, enc_cpr,
-         adc_fs, adc_range, delay, k0, k1, x, xc, i, pending, Y, U, I, commands):
-    """Samples k0 to k1 - 1 into Y, U, I (and the controller's outputs before the
-    excitation into `commands`, unless it has no rows), from the state (x, xc, i,
-    pending); returns the state after them."""
+         adc_fs, adc_range, delay, k0, k1, x, xc, i, pending, Y, U, I, commands, states):
+    """Samples k0 to k1 - 1 into Y, U, I (and, unless they have no rows, the
+    controller's outputs before the excitation into `commands`, the state after
+    sample k into states[k + 1]), from the state (x, xc, i, pending); returns the
+    state after them."""
     keep = commands.shape[0] > 0
+    record = states.shape[0] > 0
     for k in range(k0, k1):
         y = _measure(x, i, C, D, noise[k], enc_cpr, adc_fs, adc_range)
         uc = Cc @ xc + Dc @ y
@@ -404,6 +408,8 @@ def _run(Ad, Bd, C, D, Ac, Bc, Cc, Dc, exc, noise, ampl, i_max, dac_range, dac_f
         pending = dac
         i = _current(applied, ampl, i_max)
         x = Ad @ x + Bd @ i
+        if record:
+            states[k + 1] = x
         Y[k] = y
         U[k] = dac
         I[k] = i
