@@ -113,6 +113,30 @@ def test_moments_of_a_free_payload_match_stepping(k1, d1):
     assert_allclose(m.second[2, 2], np.mean(x[:, 2] ** 2), rtol=2e-3)
 
 
+@pytest.mark.parametrize("d1", [1.8e-4, 1e-2, 1.0])
+def test_the_direct_path_agrees_with_the_modal_closed_form(d1):
+    """The two ways of the window's moments on one system: stepping the state with Van
+    Loan's exponential for the interval integral, and the modal closed form. At a payload
+    damping of 1 N m s/rad (forensics' largest) the window sums are ~1e3 and the unscaled
+    exponential gave mean squares wrong by a factor of 2e8 (negative ones among them)."""
+    t = PARAMS.tmd
+    A, B = simulate.tmd_matrices(t.I1, t.I2, t.k1, d1, t.k_rod, t.d2)
+    A, B = A[None], B[None]
+    w, h, n = 2 * np.pi * 30.0, 1 / FS, int(2 * FS)
+    s, V = np.linalg.eig(A)
+    S, x0, x1, _, _ = simulate._moments_closed_form(B, s, V, w, h, 1.0, n, n // 2, None, None)
+    modal = simulate._interval_integral_modal(A, B, s, V, S, h)
+    Ad, Bd = simulate.discretize(A, B, h)
+    u = np.sin(w * (np.arange(n) + 0.5) * h)
+    S2, x0_2, x1_2, _, _ = simulate._moments_direct(Ad, Bd, u, n // 2, None, None)
+    direct = simulate._interval_integral_expm(A, B, S2, h)
+    assert_allclose(S2, S, rtol=1e-9, atol=1e-12 * np.max(np.abs(S)))
+    assert_allclose(x1_2, x1, rtol=1e-9, atol=1e-12 * np.max(np.abs(x1)))
+    diag = np.diagonal(direct, 0, 1, 2)
+    assert np.all(diag > 0)
+    assert_allclose(diag, np.diagonal(modal, 0, 1, 2), rtol=1e-5)
+
+
 def test_is_stable_follows_the_effective_stiffness():
     """The active TMD loses stability where k_rod + k_act turns negative; the free
     payload's rigid-body mode counts as stable."""

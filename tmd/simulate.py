@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import re
 
+import numba
 import numpy as np
 import scipy.linalg
 
@@ -341,28 +342,6 @@ def harmonic_moments(A, B, omega: float, protocol: Protocol, product=None) -> Mo
     return Moments(integral / window, x_start, x, pm, prms, window)
 
 
-def _chunk_len(points: int) -> int:
-    """Samples per buffer: about 32 MB of complex buffer, between 16 and 512."""
-    return int(max(16, min(512, 2**21 // max(1, points))))
-
-
-class _Accumulator:
-    """Adds z z^T and the sampled product (c1 z)(c2 z) of buffered samples."""
-
-    def __init__(self, points, c1, c2):
-        self.S = np.zeros((points, 5, 5))
-        self.psum = np.zeros(points)
-        self.psq = np.zeros(points)
-        self.c1, self.c2 = c1, c2
-
-    def add(self, z):  # z: (points, 5, K)
-        self.S += z @ np.swapaxes(z, -1, -2)
-        if self.c1 is not None:
-            pv = np.einsum("pi,pik->pk", self.c1, z) * np.einsum("pi,pik->pk", self.c2, z)
-            self.psum += pv.sum(axis=-1)
-            self.psq += (pv * pv).sum(axis=-1)
-
-
 def _closed_form_ok(s, V, omega):
     """Where the modal closed form is safe: distinct, well-conditioned modes, none
     (nearly) undamped at the disturbance frequency, and no mode at 0 (a free payload
@@ -438,47 +417,81 @@ def _moments_closed_form(B, s, V, omega, h, a, n, k0, c1, c2):
 
 
 def _moments_direct(Ad, Bd, u_all, k0, c1, c2):
-    """Step the state itself (for systems whose eigenvectors are ill conditioned)."""
+    """Step the state itself (for systems whose eigenvectors are ill conditioned):
+    the window sums of z z^T, z = [x, u], the states at the window's start and at
+    the end, and the sums of the sampled product (c1 z)(c2 z) and of its square."""
+    P = Ad.shape[0]
+    product = c1 is not None
+    c1 = np.zeros((P, 5)) if c1 is None else np.ascontiguousarray(c1, dtype=float)
+    c2 = np.zeros((P, 5)) if c2 is None else np.ascontiguousarray(c2, dtype=float)
+    return _step_moments(np.ascontiguousarray(Ad, dtype=float),
+                         np.ascontiguousarray(Bd[..., 0], dtype=float),
+                         np.ascontiguousarray(u_all, dtype=float), int(k0), c1, c2, product)
+
+
+@numba.njit(cache=True)
+def _step_moments(Ad, bd, u_all, k0, c1, c2, product):
+    """:func:`_moments_direct` compiled: each point's state stepped sample by sample."""
     P, n = Ad.shape[0], u_all.size
-    ad = [[Ad[:, i, j].copy() for j in range(4)] for i in range(4)]
-    bd = [Bd[:, i, 0].copy() for i in range(4)]
-    x = [np.zeros(P) for _ in range(4)]
-    K = _chunk_len(P)
-    buf = np.empty((P, 5, K))
-    acc = _Accumulator(P, c1, c2)
+    S = np.zeros((P, 5, 5))
     x_start = np.zeros((P, 4))
-    filled = 0
-    for k in range(n):
-        u = u_all[k]
-        if k == k0:
-            x_start = np.stack(x, axis=-1)
-        if k >= k0:
+    x_end = np.zeros((P, 4))
+    psum = np.zeros(P)
+    psq = np.zeros(P)
+    z = np.zeros(5)
+    xn = np.zeros(4)
+    for p in range(P):
+        acc = np.zeros((5, 5))
+        z[:] = 0.0
+        for k in range(n):
+            u = u_all[k]
+            z[4] = u
+            if k == k0:
+                x_start[p] = z[:4]
+            if k >= k0:
+                for i in range(5):
+                    for j in range(i, 5):
+                        acc[i, j] += z[i] * z[j]
+                if product:
+                    a = 0.0
+                    b = 0.0
+                    for i in range(5):
+                        a += c1[p, i] * z[i]
+                        b += c2[p, i] * z[i]
+                    psum[p] += a * b
+                    psq[p] += (a * b) * (a * b)
             for i in range(4):
-                buf[:, i, filled] = x[i]
-            buf[:, 4, filled] = u
-            filled += 1
-            if filled == K:
-                acc.add(buf)
-                filled = 0
-        x = [ad[i][0] * x[0] + ad[i][1] * x[1] + ad[i][2] * x[2] + ad[i][3] * x[3] + bd[i] * u
-             for i in range(4)]
-    if filled:
-        acc.add(buf[..., :filled])
-    return acc.S, x_start, np.stack(x, axis=-1), acc.psum, acc.psq
+                xn[i] = (Ad[p, i, 0] * z[0] + Ad[p, i, 1] * z[1] + Ad[p, i, 2] * z[2]
+                         + Ad[p, i, 3] * z[3] + bd[p, i] * u)
+            z[:4] = xn
+        x_end[p] = z[:4]
+        for i in range(5):
+            for j in range(i, 5):
+                S[p, i, j] = acc[i, j]
+                S[p, j, i] = acc[i, j]
+    return S, x_start, x_end, psum, psq
 
 
 def _interval_integral_expm(A, B, S, h):
     """sum_k int_0^h e^{F t} z_k z_k^T e^{F^T t} dt from S = sum_k z_k z_k^T, with
-    F = [[A, B], [0, 0]] (the state and the held input), by Van Loan's exponential."""
+    F = [[A, B], [0, 0]] (the state and the held input), by Van Loan's exponential.
+
+    The exponential's off-diagonal block is linear in S, so S goes in scaled to a
+    largest entry of 1 and the block is scaled back: S's size (a window's sum, up
+    to ~1e8) would otherwise set the exponential's norm, and its squarings lose
+    the small entries (the mean squares came out negative at a payload damping of
+    1 N m s/rad; scaled, they agree with a 16-node quadrature within 1e-7)."""
     F = np.zeros(A.shape[:-2] + (5, 5))
     F[..., :4, :4] = A
     F[..., :4, 4:] = B
+    scale = np.max(np.abs(S), axis=(-2, -1), keepdims=True)
+    scale = np.where(scale > 0, scale, 1.0)
     M = np.zeros(A.shape[:-2] + (10, 10))
     M[..., :5, :5] = -F * h
-    M[..., :5, 5:] = S
+    M[..., :5, 5:] = S / scale
     M[..., 5:, 5:] = np.swapaxes(F, -1, -2) * h
     E = scipy.linalg.expm(M)
-    return np.swapaxes(E[..., 5:, 5:], -1, -2) @ E[..., :5, 5:] * h
+    return np.swapaxes(E[..., 5:, 5:], -1, -2) @ E[..., :5, 5:] * (h * scale)
 
 
 def _interval_integral_modal(A, B, s, V, S, h):
