@@ -194,12 +194,18 @@ def frfs_from_run(run: Run, nperseg: int) -> dict:
     r = run.excitation[:, 0]
     th1, th2, u = run.y[:, 0], run.y[:, 1], run.dac[:, 0]
     a, b, c = frf_h1(r, th1, fs, nperseg), frf_h1(r, th2, fs, nperseg), frf_h1(r, u, fs, nperseg)
+
+    def ratio(num, den):  # NaN at a bin where the denominator's channel did not move
+        with np.errstate(divide="ignore", invalid="ignore"):
+            H = np.where(den.H != 0, num.H / den.H, np.nan)
+        return FRF(a.f_hz, H, np.minimum(num.coherence, den.coherence))
+
     return {
         "theta1_over_U": a,
         "theta2_over_U": b,
-        "theta2_over_theta1": FRF(a.f_hz, b.H / a.H, np.minimum(a.coherence, b.coherence)),
-        "theta1_over_u": FRF(a.f_hz, a.H / c.H, np.minimum(a.coherence, c.coherence)),
-        "theta2_over_u": FRF(a.f_hz, b.H / c.H, np.minimum(b.coherence, c.coherence)),
+        "theta2_over_theta1": ratio(b, a),
+        "theta1_over_u": ratio(a, c),
+        "theta2_over_u": ratio(b, c),
     }
 
 

@@ -112,7 +112,9 @@ def _log_frfs(rec, recorded, band_hz=None) -> list[str]:
         f, H = frf.f_hz[keep], frf.H[keep]
         mhz = np.round(f * 1000).astype(np.int64)
         phase = np.degrees(np.angle(H))
-        for kind, values in (("magnitude", 20 * np.log10(np.abs(H))), ("phase", phase),
+        with np.errstate(divide="ignore", invalid="ignore"):  # no magnitude where H is 0
+            db = np.where(np.abs(H) > 0, 20 * np.log10(np.abs(H)), np.nan)
+        for kind, values in (("magnitude", db), ("phase", phase),
                              ("coherence", frf.coherence[keep])):
             entity = f"frf/{kind}/{name}"
             rec.log(entity, rr.SeriesLines(colors=[color], names=[name]), static=True)
