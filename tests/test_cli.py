@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import run_tmd
+from tmd import cli
 from tmd.cli import main
 
 
@@ -213,3 +214,26 @@ def test_tune_bad_input(tmp_path, args, message):
     code, _, err = run("tune", *args, "--json", str(out))
     assert code == 2 and message in err, err
     assert not out.exists()
+
+
+def test_a_command_runs_with_blas_on_one_thread(monkeypatch, tmp_path):
+    """Even where the caller's BLAS has two threads: the studies' stacks of small matrices
+    only slow down with a second one (an active forensics scenario beside a busy core:
+    67 s on two threads, 6.8 s on one)."""
+    import threadpoolctl
+
+    seen = {}
+
+    def fake(args):
+        seen["threads"] = [i["num_threads"] for i in threadpoolctl.threadpool_info()
+                           if i["user_api"] == "blas"]
+        return 0
+
+    monkeypatch.setattr(cli, "_cmd_study", fake)
+    with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
+        outside = [i["num_threads"] for i in threadpoolctl.threadpool_info()
+                   if i["user_api"] == "blas"]
+        assert cli.main(["study", "passive", "--freq", "30",
+                         "--json", str(tmp_path / "s.json")]) == 0
+    assert max(outside) == 2
+    assert seen["threads"] and set(seen["threads"]) == {1}

@@ -1028,8 +1028,13 @@ def main(argv: list[str] | None = None) -> int:
     from .study import StudyError
     from .tuning import TuningError
 
+    from threadpoolctl import threadpool_limits
+
     try:
-        return args.func(args)
+        # the studies and the tuner work on stacks of small matrices: a second BLAS
+        # thread only slows them, and much so on a machine whose other core is busy
+        with threadpool_limits(limits=1, user_api="blas"):
+            return args.func(args)
     except (ParamsError, StudyError, TuningError, RigLimitError, RunFileError, OSError,
             EtherCATError, LimitError) as exc:
         print(f"tmd: error: {exc}", file=sys.stderr)
