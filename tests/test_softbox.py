@@ -26,7 +26,7 @@ import pytest
 import tmd
 from conftest import SHARED_MACHINE_WATCHDOG
 from tmd import runs
-from tmd.ebox.driver import ENUMERATION_ATTEMPTS
+from tmd.ebox.driver import ENUMERATION_PAUSE
 
 pytestmark = pytest.mark.long
 
@@ -339,10 +339,17 @@ def _observe(m, sdo_error, watchdog):
     from tmd import ethercat as ec
 
     seen = {}
-    for _ in range(ENUMERATION_ATTEMPTS):  # as the backend enumerates: SOEM waits 20 ms for
-        seen["slaves"] = m.config_init()  # the answer, which a busy host can miss
-        if seen["slaves"] > 0:
+    # SOEM waits 20 ms for the enumeration's answer, which a busy host can miss: the
+    # backend tries ENUMERATION_ATTEMPTS times, ENUMERATION_PAUSE apart; what is observed
+    # here is what comes after, so this tries for up to 10 s (at load 16, with the box in
+    # a Python process of its own, three tries 0.1 s apart missed them all)
+    deadline = time.monotonic() + 10.0
+    while True:
+        seen["slaves"] = m.config_init()
+        if seen["slaves"] > 0 or time.monotonic() > deadline:
             break
+        time.sleep(ENUMERATION_PAUSE)
+    assert seen["slaves"] > 0, f"no slave enumerated in 10 s (config_init: {seen['slaves']})"
     s = m.slaves[0]
     seen["name"] = s.name
     seen["preop"] = m.state_check(ec.PREOP, 2_000_000)

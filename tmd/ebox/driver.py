@@ -171,9 +171,11 @@ class _KeepAlive(threading.Thread):
             self.join()
 
 
-#: Enumerations tried before the bus counts as empty, and the pause between two [s].
-ENUMERATION_ATTEMPTS = 3
-ENUMERATION_PAUSE = 0.1
+#: Enumerations tried before the bus counts as empty, and the pause between two [s]:
+#: about 2 s of tries, for a busy host (at load 16 the suite's three tries in a row all
+#: missed the software box's answer); an empty bus says so after them.
+ENUMERATION_ATTEMPTS = 10
+ENUMERATION_PAUSE = 0.2
 
 
 class EtherCATBackend:
