@@ -22,6 +22,8 @@ import schemdraw.flow as flow
 from matplotlib.patches import Polygon, Rectangle
 
 LW = 1.3
+#: The smallest text in a diagram [pt] as drawn; the book shows each diagram at a width
+#: that keeps it at 8 pt or more on the page (test_figure_text_is_legible_at_page_width).
 FONT = 10
 
 
@@ -126,7 +128,7 @@ def load(ax, x: float, y: float, label: str, length: float = 0.7, color: str = "
 def bracket(ax, x0: float, x1: float, y: float, label: str) -> None:
     """A dashed frame label under a span (a group of elements)."""
     ax.plot([x0, x0, x1, x1], [y + 0.12, y, y, y + 0.12], color="0.4", lw=0.9, ls="--")
-    ax.text((x0 + x1) / 2, y - 0.08, label, ha="center", va="top", fontsize=FONT - 1,
+    ax.text((x0 + x1) / 2, y - 0.08, label, ha="center", va="top", fontsize=FONT,
             color="0.3")
 
 
@@ -184,7 +186,7 @@ class Blocks:
         self.ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--", lw=0.9,
                                     edgecolor="0.45"))
         y, va = (y1 - 0.08, "top") if where == "top" else (y0 + 0.08, "bottom")
-        self.ax.text(x0 + 0.08, y, label, ha="left", va=va, fontsize=FONT - 1, color="0.3")
+        self.ax.text(x0 + 0.08, y, label, ha="left", va=va, fontsize=FONT, color="0.3")
 
     def step(self, xy, text: str, w: float = 3.6, h: float = 0.8, kind: str = "box"):
         """A flowchart step centred at `xy` (kind 'box', 'start' or 'decision')."""

@@ -90,7 +90,8 @@ def test_text_px_from_size_and_dpi():
 def _small_text(html) -> tuple[dict, set]:
     shown = {}
     with exclusive("book"):  # the PDF's build assembles build/book-src again
-        pages = {page: page.read_text() for page in book.ASSEMBLED.glob("*.md")}
+        # the pages and the generated tables they include (the report's scenario figures)
+        pages = {page: page.read_text() for page in book.ASSEMBLED.rglob("*.md")}
     for page, text in pages.items():
         for m in re.finditer(r"```\{figure\} figures/(\S+)\.png\n((?::\w+:.*\n)*)", text):
             width = re.search(r":width: (\d+)%", m.group(2))
@@ -105,9 +106,9 @@ def _small_text(html) -> tuple[dict, set]:
         w, font = _svg_text(svg)
         px = text_px(w, font, pct)
         pt = font * page_width_pt(w, pct) / w  # the text's size as printed at page width
-        # a plot's text is also at least MIN_TEXT_PT as printed; the drawn diagrams
-        # (dia-*), shown narrower than the column, only keep the px floor
-        if px < MIN_TEXT_PX or (pt < MIN_TEXT_PT and not stem.startswith("dia-")):
+        # every figure's text, the drawn diagrams' (dia-*) too, is also at least
+        # MIN_TEXT_PT as printed (the diagrams were 6.2-7.5 pt at their shown widths)
+        if px < MIN_TEXT_PX or pt < MIN_TEXT_PT:
             small[stem] = (f"{font:g} pt in {w / 72:.1f} in at {pct or 'natural'} %: "
                            f"{px:.1f} px, {pt:.1f} pt at page width")
     return small, measured
@@ -132,6 +133,9 @@ def test_figure_text_is_legible_at_page_width(html):
     assert not small, small
     # the tuning figures are measured too (they were 10-12 in wide at 7 pt: 6-7 px)
     assert {"fig-5-2", "fig-5-3", "fig-tuning-noise", "fig-4-8", "fig-tuning-esc"} <= measured
+    # and so are the drawn diagrams and the report's scenario figures (in its tables)
+    assert {"dia-2-11", "dia-3-13", "dia-4-2", "fig-forensics-loose-solver",
+            "fig-forensics-fit-unnormalized-power"} <= measured
 
 
 def _prose(article):
