@@ -35,6 +35,9 @@ the integral of T theta1).
 
 from __future__ import annotations
 
+import re
+import textwrap
+
 import matplotlib.pyplot as plt
 import numpy as np
 from scipy.integrate import solve_ivp
@@ -458,13 +461,19 @@ def fit_scenario(ctx, s) -> dict:
     ctx.number(f"{name}.fit.rms_residual", float(np.sqrt(res["ssr_min"] / len(rows))))
     ctx.number(f"{name}.fit.worst_row_error", float(np.max(np.abs(np.expm1(res["at_fit"])))))
 
-    fig, (ax, ax2) = plt.subplots(2, 1, sharex=True, figsize=(PAGE_WIDTH_IN, PAGE_WIDTH_IN))
-    for r, row in zip(rows, res["residuals"]):
+    # drawn at the 75 % of the page it is shown at, so that its 9 pt stay 9 pt there; the
+    # rows' legend, one row a line, below both axes
+    width = 0.75 * PAGE_WIDTH_IN
+    legend_in = 0.2 + 0.17 * len(rows)
+    fig, (ax, ax2) = plt.subplots(2, 1, sharex=True, figsize=(width, width + legend_in))
+    for r, row in zip(row_labels(rows, width=60), res["residuals"]):
         ax.plot(res["xs"], 100 * np.expm1(row), "o-", ms=3, lw=1, label=r)
     ax.axhline(0.0, color="k", lw=0.8)
     ax.set_ylabel("scenario / published - 1 [%]")
     ax.set_ylim(-60, 60)
-    ax.set_title(f"{name}: the rows of the fit against {param}", fontsize=MIN_FONT_PT + 1)
+    words = param_words(param)
+    ax.set_title(f"The rows of the fit against {words}",
+                 fontsize=MIN_FONT_PT + 1)
     ax2.plot(res["xs"], res["ssr"], "ko-", ms=3)
     for a in (ax, ax2):
         if res["x_lo"] is not None:
@@ -472,15 +481,20 @@ def fit_scenario(ctx, s) -> dict:
         a.axvline(res["x"], color="C2")
     ax2.set_xscale("log")
     ax2.set_yscale("log")
-    ax2.set_xlabel(f"{param}")
+    ax2.set_xlabel(param_label(param))
     ax2.set_ylabel("sum of squared log residuals")
-    interval = (f" ({res['x_lo']:.3g} .. {res['x_hi']:.3g}, one sigma)"
+    def g(x):  # 3 digits, as printed: 2.4×10⁻⁶, not 2.4e-06
+        m, _, e = f"{x:.3g}".partition("e")
+        return f"{m}×10" + str(int(e)).translate(SUPERSCRIPT) if e else m
+
+    interval = (f" ({g(res['x_lo'])} .. {g(res['x_hi'])}, one sigma)"
                 if res["x_lo"] is not None else " (one row: solved exactly, no interval)")
-    ax2.set_title(f"fit: {param} = {res['x']:.3g}{interval}", fontsize=MIN_FONT_PT + 1)
+    ax2.set_title(f"fit: {words.split()[-1]} = {g(res['x'])}{interval}",
+                  fontsize=MIN_FONT_PT + 1)
     # the rows' legend below both axes (inside, at 6 pt, it was unreadable and covered lines)
     handles, labels = ax.get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=3, fontsize=MIN_FONT_PT, frameon=False)
-    fig.tight_layout(rect=(0, 0.035 * (1 + (len(labels) + 2) // 3), 1, 1))
+    fig.legend(handles, labels, loc="lower center", ncol=1, fontsize=MIN_FONT_PT, frameon=False)
+    fig.tight_layout(rect=(0, legend_in / (width + legend_in), 1, 1))
     ctx.savefig(fig, f"fig-forensics-fit-{name}", runs=[])
     return {**s, "params": {**s.get("params", {}), param: res["x"]}}
 
@@ -530,6 +544,55 @@ def evidence(ctx):
 
 # ---- the figure of each scenario ----------------------------------------------------------
 
+NBSP = "\u00a0"
+SUPERSCRIPT = {ord(c): s for c, s in zip("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")}
+#: A fitted parameter in words, for the fit's figure: the name in the parameter files ->
+#: what it is (the unit is the parameter file's).
+PARAM_WORDS = {"tmd.d1": "payload damping d1", "tmd.I2": "TMD inertia I2",
+               "tmd.k1": "payload stiffness k1", "tmd.I1": "payload inertia I1"}
+
+
+def param_words(name: str) -> str:
+    """A fitted parameter in words ("payload damping d1"), not its key ("tmd.d1")."""
+    return PARAM_WORDS.get(name, name.rsplit(".", 1)[-1])
+
+
+def param_label(name: str) -> str:
+    """A parameter's axis label: "payload damping d1 [N m s/rad]"."""
+    group, key = name.split(".", 1)
+    unit = tmd.params.SCHEMA.get(group, {}).get(key, ("",))[0].replace("^2", "²")
+    return f"{param_words(name)} [{unit}]" if unit else param_words(name)
+
+
+def row_labels(ids: list[str], width: int = 44) -> list[str]:
+    """Ledger rows in a reader's words, for a figure: the quantity and its place in the
+    thesis ("Fig. 3.10: rms θ1 without TMD at 5 Hz"), the ledger's asides in parentheses
+    dropped, wrapped at `width` characters; rows that would read alike get their printed
+    value ("(printed 0.0123 N m/rad)")."""
+    entries = {e.id: e for e in load_ledger()}
+
+    def words(e):
+        where = e.where[0].upper() + e.where[1:] if e.where != "text" else f"Sec. {e.section}"
+        q = re.sub(r"\s*\([^()]*\)", "", e.quantity)
+        q = re.sub(r"\bthat\b", "the", q)  # "that" points at the ledger's row before
+        freq = re.search(r"_(\d+)hz$", e.id)
+        if freq and "Hz" not in q:
+            q += f" at {freq.group(1)} Hz"
+        q = re.sub(r"\btheta(?=\d)", "θ", q)
+        q = re.sub(r"\b1e(-?\d+)\b", lambda m: "10" + m.group(1).translate(SUPERSCRIPT), q)
+        return f"{where}: {q}".replace(" Hz", NBSP + "Hz")
+
+    plain = [words(entries[i]) for i in ids]
+    twice = {w for w in plain if plain.count(w) > 1}
+    out = []
+    for i, w in zip(ids, plain):
+        if w in twice:
+            e = entries[i]
+            w += f" (printed {e.value:g}{NBSP + e.unit if e.unit != '1' else ''})"
+        out.append("\n".join(textwrap.wrap(w, width)))
+    return out
+
+
 def _scenario_figure(ctx, s, got, as_printed, tol):
     """Each row of scenario `s`: published against the main reproduction and against the
     scenario; a prediction within the engineering tier green, outside red, a fitted row
@@ -538,8 +601,11 @@ def _scenario_figure(ctx, s, got, as_printed, tol):
     roles = scenario_files.roles(s)
     explanation = scenario_files.kind(s) == "explanation"
     pub = np.array(published(*ids))
-    y = np.arange(len(ids))
-    fig, ax = plt.subplots(figsize=(6.8, 1.6 + 0.28 * len(ids)))
+    rows = row_labels(ids)
+    lines = [lab.count("\n") + 1 for lab in rows]
+    # the rows in words (the quantity and its thesis place, 9 pt), spaced by their lines
+    y = np.cumsum([0.0] + [0.5 * (a + b) for a, b in zip(lines, lines[1:])])
+    fig, ax = plt.subplots(figsize=(PAGE_WIDTH_IN, 1.6 + 0.22 * (y[-1] + 1.2)))
     scen = np.array([got[i] for i in ids]) / pub
     ref = np.array([as_printed.get(i, np.nan) for i in ids]) / pub
     within = np.array([abs(got[i] / v - 1) <= tol[i] for i, v in zip(ids, pub)])
@@ -549,7 +615,8 @@ def _scenario_figure(ctx, s, got, as_printed, tol):
     floor = 1e-3  # a ratio below is drawn at the floor, as a left-pointing triangle
     low = scen < floor
     colors = np.where(fitted, "0.55", np.where(within & explanation, "C2", "C3"))
-    for mask, label in ((~fitted, f"scenario {s['name']}, predicted (green: within the "
+    name = s["name"].replace("-", " ")
+    for mask, label in ((~fitted, f"scenario {name}, predicted (green: within the "
                                   "engineering tier)"),
                         (fitted, "fitted row (training: no evidence)")):
         sel = mask & ~low
@@ -563,20 +630,23 @@ def _scenario_figure(ctx, s, got, as_printed, tol):
                              ref[np.isfinite(ref) & (ref > 0)]])
     if finite.max() / finite.min() > 3:
         ax.set_xscale("log")
-    ax.set_yticks(y, ids, fontsize=MIN_FONT_PT - 1)
-    ax.invert_yaxis()
+    ax.set_yticks(y, rows, fontsize=MIN_FONT_PT)
+    ax.set_ylim(y[-1] + 0.6 * lines[-1], -0.6 * lines[0])  # the first row on top
     ax.set_xlabel("reproduced / published")
     held = int((~fitted).sum())
     good = int((within & ~fitted).sum()) if explanation else 0
     what = "" if explanation else " (a description: too few rows held out)"
-    # two lines: on one, the title ran past the figure's right edge (cut off in the page)
-    ax.set_title(f"{s['name']}: {good} of {held} held-out rows predicted within the\n"
-                 f"engineering tier; {int(fitted.sum())} fitted{what}", fontsize=MIN_FONT_PT)
     handles, labels = ax.get_legend_handles_labels()
     fig.set_figheight(fig.get_figheight() + 0.18 * len(labels))
+    height = fig.get_figheight()
+    # over the whole figure, in two lines (over the axes alone, beside the rows' labels, it
+    # ran past the figure's right edge)
+    fig.suptitle(f"Scenario {name}: {good} of {held} held-out rows predicted within the\n"
+                 f"engineering tier; {int(fitted.sum())} fitted{what}", fontsize=MIN_FONT_PT,
+                 y=1 - 0.08 / height, va="top")
     fig.legend(handles, labels, fontsize=MIN_FONT_PT, loc="lower center", ncol=1,
                frameon=False)
-    fig.tight_layout(rect=(0, (0.1 + 0.18 * len(labels)) / fig.get_figheight(), 1, 1))
+    fig.tight_layout(rect=(0, (0.1 + 0.18 * len(labels)) / height, 1, 1))  # and the title
     ctx.savefig(fig, f"fig-forensics-{s['name']}", runs=[])
 
 
