@@ -20,7 +20,7 @@ from pathlib import Path
 
 import yaml
 
-from .forensics import TRAJECTORY_START_WORDS
+from .forensics import TRAJECTORY_START_WORDS, param_words, row_labels
 from .stage import BUILD, FIGURES, ROOT, atomic_write, stage_record
 
 SOURCE = ROOT / "book"
@@ -484,8 +484,8 @@ def scenarios_section(records: list[dict]) -> str:
         out += [f"### {s['name']}\n", f"*Hypothesis:* {readable(s['hypothesis'])}\n",
                 f"*Source in the thesis:* {readable(s['source'])}\n"]
         if fitted:
-            what = (f"`{s['fit']['param']}` fitted by least squares" if "fit" in s
-                    else "choices made")
+            what = (f"the {param_words(s['fit']['param'])} fitted by least squares"
+                    if "fit" in s else "choices made")
             out.append(f"*Fitted to* ({what}; these rows are no evidence): "
                        f"{_signed_list(fitted)}.\n")
         verdict = ("tested as an **explanation**" if kind == "explanation" else
@@ -505,19 +505,19 @@ def scenarios_section(records: list[dict]) -> str:
             if group:
                 out.append(f"{title}: {_signed_list(group)}.\n")
         out.append(f"```{{figure}} figures/fig-forensics-{s['name']}.png\n"
-                   f":name: fig-forensics-{s['name']}\n:width: 85%\n\n"
+                   f":name: fig-forensics-{s['name']}\n\n"
                    f"The rows of scenario {s['name']}: each published number against the main "
                    "reproduction (the thesis as printed, under the fitted protocol) and against "
                    "the scenario: held-out rows green within their engineering tolerance, red "
                    "outside; fitted rows grey.\n\nMade by `pipeline/forensics.py`.\n```\n")
         if "fit" in s:
+            fit_rows = "; ".join(r.replace("_", "\\_") for r in row_labels(s["fit"]["rows"], 999))
             out.append(f"```{{figure}} figures/fig-forensics-fit-{s['name']}.png\n"
                        f":name: fig-forensics-fit-{s['name']}\n:width: 75%\n\n"
-                       f"The least-squares fit of `{s['fit']['param']}` over the rows "
-                       f"{', '.join(f'`{r}`' for r in s['fit']['rows'])}: each row's "
-                       "residual and their sum of squares against the parameter, the fit "
-                       "and its one-sigma interval shaded (none with one row, solved "
-                       "exactly).\n\nMade by `pipeline/forensics.py`.\n```\n")
+                       f"The least-squares fit of the {param_words(s['fit']['param'])} to "
+                       f"{fit_rows}: each row's residual and their sum of squares against "
+                       "the parameter, the fit and its one-sigma interval shaded (none with "
+                       "one row, solved exactly).\n\nMade by `pipeline/forensics.py`.\n```\n")
     return "\n".join(out) + "\n"
 
 
@@ -806,6 +806,20 @@ def assemble(pdf: bool = False) -> None:
     config_path.write_text(yaml.safe_dump(config, sort_keys=False))
 
 
+#: An inline code literal as Sphinx writes it: a key (``ch3.torque_500hz``) has one span.
+_LITERAL_SPAN = re.compile(r'(<code class="docutils literal notranslate"><span class="pre">)'
+                           r'([^<\s]+)(</span>)')
+
+
+def key_breaks(html: str) -> str:
+    """A key set as code may break over lines only after its dots and underscores: a
+    ``<wbr>`` there (the stylesheet keeps it from breaking anywhere else), so that a
+    narrow source column shows ``ch3.torque_`` / ``500hz``, never ``ch3.torq`` / ``ue``."""
+    return _LITERAL_SPAN.sub(
+        lambda m: m.group(1) + re.sub(r"([._/])(?=[^._/])", r"\1<wbr>", m.group(2)) + m.group(3),
+        html)
+
+
 def build() -> None:
     work = BUILD / ".book-build"
     if work.exists():
@@ -814,6 +828,8 @@ def build() -> None:
            "--path-output", str(work), "--builder", "html", "-W", "-n", "--keep-going"]
     subprocess.run(cmd, check=True)
     html = work / "_build" / "html"
+    for page in html.glob("*.html"):
+        page.write_text(key_breaks(page.read_text()))
     if OUTPUT.exists():
         shutil.rmtree(OUTPUT)
     html.rename(OUTPUT)

@@ -96,6 +96,17 @@ async function run() {
         }
         return lines.size > 1;
       }).map(td => td.textContent.trim()),
+      // a key set as code in a table broken inside a word: each run between the <wbr>s
+      // the build puts after dots and underscores is one text node, kept on one line
+      midword: [...d.querySelectorAll('table code')].filter(c => {
+        const w = d.createTreeWalker(c, NodeFilter.SHOW_TEXT);
+        for (let n = w.nextNode(); n; n = w.nextNode()) {
+          if (/\s/.test(n.textContent)) continue;
+          const r = d.createRange(); r.selectNodeContents(n);
+          if (new Set([...r.getClientRects()].map(x => Math.round(x.top))).size > 1) return true;
+        }
+        return false;
+      }).map(c => c.textContent),
     };
     f.remove();
   }
@@ -110,7 +121,8 @@ run();
 def test_every_page_in_a_real_browser(html, tmp_path):
     """Every page of the built book, in headless Chromium: every image loaded, every
     internal link and anchor resolves, the math was typeset without a MathJax error,
-    every table fits the column at a 1280 px window with no number broken over lines,
+    every table fits the column at a 1280 px window with no number broken over lines and
+    no key broken inside a word,
     and nothing was fetched from outside the book's folder. A screenshot of each
     page's first screen goes to build/book-screens/first-screen for a reviewer."""
     pages = sorted(p for p in html.glob("*.html") if p.name not in ("genindex.html",
@@ -142,6 +154,7 @@ def test_every_page_in_a_real_browser(html, tmp_path):
         assert r["merror"] == 0, page.name
         assert not r["wide"], (page.name, "a table wider than the column", r["wide"])
         assert not r["broken"], (page.name, "numbers broken over lines", r["broken"][:5])
+        assert not r["midword"], (page.name, "keys broken mid-word", r["midword"][:5])
         if "math notranslate" in page.read_text():
             assert r["mjx"] > 0, f"{page.name}: the math was not typeset"
         for res in r["resources"]:

@@ -271,3 +271,13 @@ def test_the_ledgers_ascii_notation_reads_as_printed():
     assert book.readable("at D2 = 1.048e-3 and 2e5, rest-7s") == "at D2 = 1.048×10⁻³ and 2×10⁵, rest-7s"
     # a stage key keeps its own spelling: plain() sets it as code, untouched
     assert "`forensics.theta1_rms`" in book.plain("see forensics.theta1_rms")
+
+
+def test_keys_break_only_after_dots_and_underscores():
+    code = '<code class="docutils literal notranslate"><span class="pre">%s</span></code>'
+    html = f"<td>{code % 'ch3.torque_500hz'}</td><p>{code % 'make'} {code % 'a&amp;b'}</p>"
+    assert book.key_breaks(html) == (f"<td>{code % 'ch3.<wbr>torque_<wbr>500hz'}</td>"
+                                     f"<p>{code % 'make'} {code % 'a&amp;b'}</p>")
+    # a code block's highlighted spans are left alone
+    block = '<pre><span class="n">data</span><span class="o">.</span></pre>'
+    assert book.key_breaks(block) == block
