@@ -8,7 +8,8 @@ measured by a lock-in on the disturbance (`tmd.tuning_rig`).
 - Figs 5.7, 5.8 (5.5): at 33 Hz, D2 swept at the Kp2 that puts the TMD's
   anti-resonance on the disturbance, then Kp2 swept at the D2 of maximal
   dissipation; the dissipation of all dissipative elements (the controller's,
-  from the shunt, and the rod's d2) and rms theta1. The runs are recorded.
+  from the shunt, and the rod's d2) and rms theta1, each over its value with the
+  controller off, measured first in the same run. The runs are recorded.
 - The noise study: the prior tuner (tmd tune's default) on the virtual rig over seeds
   at 30 Hz, the spread of its results beside the optimum of the sampled twin (the E-box's
   loop, modelled) and of the continuous model of chapter 4; on the extracted power, the
@@ -76,20 +77,26 @@ def _record(ctx, params, name, ex, **extra):
     return path
 
 
-def _sweep_figure(ctx, stem, title, x, ms, xlabel, log, run):
-    """Total dissipation [W] and rms theta1 over a sweep; returns the indices of the
-    largest dissipation and of the least motion, and both series."""
+def _sweep_figure(ctx, stem, title, x, ms, off, xlabel, log, run):
+    """Total dissipation [W] and rms theta1 over a sweep, drawn relative to the
+    experiment with the controller off in the same run (`off`): the power over its input
+    power, the rms over its rms (the disturbance's amplitude is the experimenter's
+    choice, so only such ratios carry over). Returns the indices of the largest
+    dissipation and of the least motion, and both series (in W and rad)."""
     fig, ax = plt.subplots(figsize=(PAGE_WIDTH_IN, 0.6 * PAGE_WIDTH_IN))
     E = [m.criteria["J_total"] * m.criteria["p_in"] for m in ms]
     rms = [m.rms_theta1 for m in ms]
-    ax.plot(x, E, "o-", ms=3, color="C0", label="total dissipation (5.2)")
-    ax.set_ylabel("mean dissipated power [W]", color="C0")
+    ax.plot(x, np.array(E) / off.criteria["p_in"], "o-", ms=3, color="C0",
+            label="total dissipation (5.2)")
+    ax.set_ylabel("dissipated power /\ninput power, controller off [-]", color="C0")
     ax.set_xlabel(xlabel)
     if log:
         ax.set_xscale("log")
     ax2 = ax.twinx()
-    ax2.plot(x, rms, "s--", ms=3, color="C3", label=r"rms $\theta_1$")
-    ax2.set_ylabel(r"rms $\theta_1$ [rad]", color="C3")
+    ax2.plot(x, np.array(rms) / off.rms_theta1, "s--", ms=3, color="C3",
+             label=r"rms $\theta_1$")
+    ax2.axhline(1.0, color="C3", lw=0.6, alpha=0.5)  # the controller off
+    ax2.set_ylabel(r"rms $\theta_1$ / controller off [-]", color="C3")
     i, j = int(np.argmax(E)), int(np.argmin(rms))
     ax.axvline(x[i], color="C0", lw=0.8, ls=":")
     ax2.axvline(x[j], color="C3", lw=0.8, ls=":")
@@ -116,11 +123,14 @@ def section55(ctx, params):
     pts = [p for p in pts if not safety.check(p)]
     with tuning_rig.RigExperiment(params, _rig(params, SEED), F_55, "total",
                                   disturbance_V=V) as ex:
+        off = ex.controller_off()  # the sweeps' reference, first in the same run
         ms = ex.measure(pts)
         D = np.array([p.D2 for p in pts])
         i, j, E, rms = _sweep_figure(
             ctx, "fig-5-7", f"{F_55:g} Hz, Kp2 = {kp0:.3g} V/rad: D2 swept on the virtual rig",
-            D, ms, r"$D_2$ [V s/rad]", log=True, run="sweeps-33hz")
+            D, ms, off, r"$D_2$ [V s/rad]", log=True, run="sweeps-33hz")
+        ctx.number("sweep_rms_off", off.rms_theta1)
+        ctx.number("sweep_p_in_off", off.criteria["p_in"])
         d_best = pts[i].D2
         ctx.number("sweep_d2_E_max", E[i])
         ctx.number("sweep_d2_rms_at_E_max", rms[i])
@@ -128,21 +138,27 @@ def section55(ctx, params):
         ctx.number("sweep_d2_d_eff_at_E_max", d_best * g)
         ctx.number("sweep_d2_D2_at_rms_min", pts[j].D2)
         ctx.number("sweep_d2_rms_min", rms[j])
+        ctx.number("sweep_d2_E_ratio_max", E[i] / off.criteria["p_in"])
+        ctx.number("sweep_d2_rms_ratio_at_E_max", rms[i] / off.rms_theta1)
+        ctx.number("sweep_d2_rms_ratio_min", rms[j] / off.rms_theta1)
         lo, hi, n = KP_SWEEP
         kps = kp0 + (np.linspace(lo, hi, n) - 1.0) * k_tuned / g
         pts2 = [p for p in (tuning.Point(k, d_best) for k in kps) if not safety.check(p)]
         ms2 = ex.measure(pts2)
-    _record(ctx, params, "sweeps-33hz", ex, figures="5.7, 5.8", points_d2=len(pts),
-            points_kp2=len(pts2))
+    _record(ctx, params, "sweeps-33hz", ex, figures="5.7, 5.8", points_off=1,
+            points_d2=len(pts), points_kp2=len(pts2))
     K = np.array([p.Kp2 for p in pts2])
     i, j, E, rms = _sweep_figure(
         ctx, "fig-5-8", f"{F_55:g} Hz, D2 = {d_best:.3g} V s/rad: Kp2 swept on the virtual rig",
-        K, ms2, r"$K_{p2}$ [V/rad]", log=False, run="sweeps-33hz")
+        K, ms2, off, r"$K_{p2}$ [V/rad]", log=False, run="sweeps-33hz")
     ctx.number("sweep_kp_E_max", E[i])
     ctx.number("sweep_kp_rms_at_E_max", rms[i])
     ctx.number("sweep_kp_Kp2_at_E_max", pts2[i].Kp2)
     ctx.number("sweep_kp_Kp2_at_rms_min", pts2[j].Kp2)
     ctx.number("sweep_kp_rms_min", rms[j])
+    ctx.number("sweep_kp_E_ratio_max", E[i] / off.criteria["p_in"])
+    ctx.number("sweep_kp_rms_ratio_at_E_max", rms[i] / off.rms_theta1)
+    ctx.number("sweep_kp_rms_ratio_min", rms[j] / off.rms_theta1)
 
 
 def noise_study(ctx, params):
@@ -438,12 +454,6 @@ def main(ctx: Context) -> None:
     drift(ctx, params)
     comparison(ctx, params)
     isolation(ctx, params)
-    # the sweeps' rms for the prose, relative to the controller-off rms at their frequency
-    # (the isolation study's: the same virtual rig, seed and disturbance)
-    off = ctx.numbers[f"iso_rms_off_{F_55:g}hz"]
-    for key in ("sweep_d2_rms_at_E_max", "sweep_d2_rms_min", "sweep_kp_rms_at_E_max",
-                "sweep_kp_rms_min"):
-        ctx.number(key.replace("_rms", "_rms_ratio", 1), ctx.numbers[key] / off)
 
 
 
