@@ -189,7 +189,8 @@ THESIS_FIGURES = (["2-5", "2-6", "2-7", "2-8", "2-12", "2-13", "2-14", "2-17", "
 
 def test_every_thesis_figure_has_its_label_provenance_and_ledger_rows(html):
     records = json.loads((book.BUILD / "numbers.json").read_text())["entries"]
-    pages = {p.name: p.read_text() for p in html.glob("*.html")}
+    # the keys' break opportunities (<wbr>, pipeline/book.py key_breaks) left out
+    pages = {p.name: p.read_text().replace("<wbr>", "") for p in html.glob("*.html")}
     for number in THESIS_FIGURES:
         label = f"fig-{number}".lower()  # Sphinx lower-cases the ids
         page = [t for t in pages.values() if f'id="{label}"' in t]

@@ -30,8 +30,8 @@ def _pages(html: Path) -> dict[str, BeautifulSoup]:
     skip = {"search.html", "genindex.html", "index.html"}
     out = {}
     for p in sorted(html.glob("*.html")):
-        if p.name not in skip:
-            soup = BeautifulSoup(p.read_text(), "html.parser")
+        if p.name not in skip:  # a key's break opportunities (<wbr>) would split its text
+            soup = BeautifulSoup(p.read_text().replace("<wbr>", ""), "html.parser")
             out[p.stem] = soup.select_one("article.bd-article") or soup
     return out
 
@@ -164,16 +164,21 @@ def stage_key_pattern(stages=STAGES) -> re.Pattern:
 #: (``data/params/rig.toml``, ``pipeline/``) or a file name by its suffix (``rig.toml``).
 FILE_NAME = re.compile(r"(?<![\w/.-])(?:(?:tmd|pipeline|data|tests|book|build)/[\w./-]*"
                        r"|[\w-]+\.(?:py|toml|h5|rrd|json|md|yml|csv))(?![\w/])")
-#: Pages whose subject is the commands and files an experimenter types.
+#: Pages whose subject is the commands and files an experimenter types: there a file
+#: name set as code (a literal or a block) is the subject, one in plain prose is not.
 COMMAND_PAGES = {"guide"}
 
 
-def _running_prose(article):
+def _running_prose(article, code: bool = True):
     """:func:`_prose` without the figures' provenance lines ("Made by pipeline/x.py from
-    the run data/runs/y.h5", "Drawn by ..."), which are source lines."""
+    the run data/runs/y.h5", "Drawn by ..."), which are source lines; without its inline
+    code too where `code` is false (a command page's literals are its subject)."""
     for p in article.select("figcaption p, figure .legend p"):
         if re.match(r"\s*(Made|Drawn) by\b", p.get_text()):
             p.decompose()
+    if not code:
+        for c in article.select("code"):
+            c.decompose()
     return _prose(article)
 
 
@@ -181,12 +186,13 @@ def test_the_prose_names_no_files(html):
     """File names belong in source lines, source columns, provenance lines and code
     blocks, not in the sentences a supervisor reads (the bias section said `rig.toml`,
     `tmd/tuning_bias.py`)."""
+    pages = _pages(html)
+    assert COMMAND_PAGES <= set(pages)
     found = {}
-    for name, article in _pages(html).items():
-        if name not in COMMAND_PAGES:
-            hits = FILE_NAME.findall(_running_prose(article))
-            if hits:
-                found[name] = hits[:5]
+    for name, article in pages.items():
+        hits = FILE_NAME.findall(_running_prose(article, code=name not in COMMAND_PAGES))
+        if hits:
+            found[name] = hits[:5]
     assert not found, found
 
 
@@ -198,6 +204,13 @@ def test_the_file_check_sees_a_file_name():
                          "<div class='source'><p>Source: <code>data/params/rig.toml</code>"
                          "</p></div></article>", "html.parser")
     assert FILE_NAME.findall(_running_prose(soup.article)) == ["rig.toml", "tmd/tuning_bias.py"]
+    # on a command page (the guide) a file name set as code is its subject, one in plain
+    # prose is not
+    guide = BeautifulSoup("<article><p>Each run goes to <code>data/runs/</code>; edit "
+                          "data/params/rig.toml for your rig.</p><pre>tmd frf --out a.h5</pre>"
+                          "</article>", "html.parser")
+    assert FILE_NAME.findall(_running_prose(guide.article, code=False)) == \
+        ["data/params/rig.toml"]
 
 
 def test_generated_prose_has_no_stage_keys_or_unrendered_markup(html):
