@@ -24,7 +24,8 @@ def html(book_html):
 
 def test_chapter2_has_figures_table_and_local_math(html):
     # chapter 2 is one page per thesis section: chapter-2.html, chapter-2-1.html, ...
-    page = "".join(p.read_text() for p in sorted(html.glob("chapter-2*.html")))
+    page = "".join(p.read_text().replace("<wbr>", "")  # the keys' break opportunities
+                   for p in sorted(html.glob("chapter-2*.html")))
     for stem in FIGURES:
         assert re.search(rf'src="_images/{stem}\.png"', page), stem
         assert (html / "_images" / f"{stem}.png").is_file()
@@ -101,7 +102,7 @@ async function run() {
       midword: [...d.querySelectorAll('table code')].filter(c => {
         const w = d.createTreeWalker(c, NodeFilter.SHOW_TEXT);
         for (let n = w.nextNode(); n; n = w.nextNode()) {
-          if (/\s/.test(n.textContent)) continue;
+          if (/\\s/.test(n.textContent)) continue;
           const r = d.createRange(); r.selectNodeContents(n);
           if (new Set([...r.getClientRects()].map(x => Math.round(x.top))).size > 1) return true;
         }
