@@ -284,7 +284,12 @@ PDF_LAYOUT = False
 
 
 def _pdf_table(records: list[dict], reasons: Reasons | None) -> str:
-    lines = ["```{list-table}", ":header-rows: 1", ":widths: 32 19 19 9 21", "",
+    # the numbers' columns hold "1.72×10⁻⁶ N m s/rad" and "13201 %" unbroken (at 19 % and
+    # 9 % they ran 11 and 7 pt over)
+    # a longtable, so that it breaks over pages (a short table is set unbreakable: the
+    # chapter-3 rows ran 153 pt past the page's foot)
+    lines = ["```{list-table}", ":header-rows: 1", ":class: longtable",
+             ":widths: 27 22 22 11 18", "",
              "* - quantity (section, where)", "  - thesis", "  - here", "  - error",
              "  - status"]
     for r in records:
@@ -391,8 +396,9 @@ def status_tiers(r) -> str:
 def _pdf_all_rows(records: list[dict]) -> str:
     """The every-row table for the PDF: five columns that fit the page, the id under the
     quantity."""
-    lines = ["```{list-table}", ":header-rows: 1", ":widths: 36 17 17 17 13", "",
-             "* - quantity (where)", "  - thesis", "  - here", "  - status", "  - best scenario"]
+    lines = ["```{list-table}", ":header-rows: 1", ":class: longtable",
+             ":widths: 30 22 22 14 12", "",
+             "* - quantity (where)", "  - thesis", "  - here", "  - status", "  - scenario"]
     for r in records:
         digits = sig_digits(r["published"])
         here = (with_unit(r["reproduced"], r["unit"], digits) if r["reproduced"] is not None
@@ -460,8 +466,15 @@ def claims_list(claims: list[dict]) -> str:
 
 
 def _signed_list(group) -> str:
-    return ", ".join(f"`{r['id']}` ({100 * (sc['value'] / r['published'] - 1):+.2g} %)"
-                     for r, sc in group)
+    """Rows in words with the scenario's error, signed: "Fig. 3.10: rms θ1 without TMD at
+    5 Hz (−100 %); ..." (their ids are in the every-row table)."""
+    def signed(r, sc):  # as percent(), with a plus sign above zero
+        rel = sc["value"] / r["published"] - 1
+        text = percent(rel)
+        return "+" + text if rel > 0 and not text.startswith("0" + NBSP) else text
+
+    labels = [lab.replace("_", "\\_") for lab in row_labels([r["id"] for r, _ in group], 10**4)]
+    return "; ".join(f"{label} ({signed(r, sc)})" for label, (r, sc) in zip(labels, group))
 
 
 def scenarios_section(records: list[dict]) -> str:
@@ -559,11 +572,12 @@ def chapter3_verdict(records: list[dict]) -> str:
 def trajectory_table(numbers: dict) -> str:
     """The printed law's iterates against the thesis's tuned Kp2 and D2 (4.3), per start and
     frequency: the errors after 10 iterations and at the iteration closest in D2."""
-    lines = ["| frequency | start | start (Kp2, D2) | stop | Kp2 after 10 | D2 after 10 | "
+    lines = ["| at | start | start (Kp2, D2) | stop | Kp2 after 10 | D2 after 10 | "
              "closest in D2: iteration, Kp2, D2 |", "|---|---|---|---|--:|--:|---|"]
 
-    def pct(x):
-        return "" if x is None else f"{100 * x:+.3g} %"
+    def pct(x):  # signed, 3 digits as printed: +67300 %, not +6.73e+04 %
+        return "" if x is None else (("+" if x > 0 else "")
+                                     + f"{num(float(f'{100 * x:.3g}'), 3)}{NBSP}%")
 
     for tag in ("5hz", "30hz", "70hz"):
         for start in TRAJECTORY_START_WORDS:
@@ -574,9 +588,10 @@ def trajectory_table(numbers: dict) -> str:
             stop = plain(str(numbers[f"{key}.stop"]))
             words = TRAJECTORY_START_WORDS[start]
             if f"{key}.Kp2" not in numbers:
-                lines.append(f"| {tag[:-2]} Hz | {words} | {kp:.5g}, {fmt(d2)} | {stop} | | | |")
+                lines.append(f"| {tag[:-2]} Hz | {words} | {num(kp, 5, trim=True)}, {fmt(d2)} | {stop} "
+                             "| | | |")
                 continue
-            lines.append(f"| {tag[:-2]} Hz | {words} | {kp:.5g}, {fmt(d2)} | {stop} | "
+            lines.append(f"| {tag[:-2]} Hz | {words} | {num(kp, 5, trim=True)}, {fmt(d2)} | {stop} | "
                          f"{pct(numbers[f'{key}.kp_error_at_10'])} | "
                          f"{pct(numbers[f'{key}.d2_error_at_10'])} | "
                          f"{numbers[f'{key}.closest_iteration']}, "
@@ -801,6 +816,27 @@ def assemble(pdf: bool = False) -> None:
         latex["preamble"] = latex.get("preamble", "") + "\\setcounter{secnumdepth}{-1}\n"
         # and no running figure number ("Fig. 49:"): the caption starts with the thesis's
         latex["preamble"] += "\\usepackage{caption}\\captionsetup[figure]{labelformat=empty}\n"
+        # a line with a long key set as code stretches rather than runs into the margin;
+        # a source line (its keys) is set ragged right (the reasons page's "Source: ...,
+        # forensics.unnormalized_k_sweep_maxima_30hz." ran 26 pt into the margin)
+        latex["preamble"] += ("\\setlength{\\emergencystretch}{3em}\n"
+                              "\\newenvironment{sphinxclasssource}{\\raggedright}{\\par}\n")
+        # and a key set as code may break after its underscores too, as in the HTML (Sphinx
+        # breaks inline literals after . , ; ? ! / only: "f_antires_transmissibility" ran
+        # 35 pt into the next column)
+        latex["preamble"] += (
+            "\\protected\\def\\sphinxbreakunderscore{\\discretionary{\\char`\\_}{}{\\char`\\_}}\n"
+            "\\let\\sphinxupquoteplain\\sphinxupquote\n"
+            "\\protected\\def\\sphinxupquote#1{\\sphinxupquoteplain"
+            "{\\let\\_\\sphinxbreakunderscore#1}}\n")
+        # a tall figure leaves room on its page for its caption and provenance line (at the
+        # text height, fig-hypothesis-active's caption ran into the page's footer)
+        latex["preamble"] += ("\\makeatletter\\AtBeginDocument{\\spx@image@maxheight="
+                              "0.75\\textheight}\\makeatother\n")
+        # the introduction (the root page, after the contents) is footed as itself, not
+        # as "CONTENTS", the mark the table of contents leaves
+        latex["tableofcontents"] = ("\\sphinxtableofcontents\n"
+                                    "\\markboth{Introduction}{Introduction}\n")
         # a chapter starts on the next page, not the next odd one (no blank pages)
         latex["extraclassoptions"] = "openany,oneside"
     config_path.write_text(yaml.safe_dump(config, sort_keys=False))
