@@ -587,11 +587,11 @@ def trajectory_table(numbers: dict) -> str:
             kp, d2 = numbers[f"{key}.start"]
             stop = plain(str(numbers[f"{key}.stop"]))
             words = TRAJECTORY_START_WORDS[start]
+            head = f"| {tag[:-2]} Hz | {words} | {num(kp, 5, trim=True)}, {fmt(d2)} | {stop} |"
             if f"{key}.Kp2" not in numbers:
-                lines.append(f"| {tag[:-2]} Hz | {words} | {num(kp, 5, trim=True)}, {fmt(d2)} | {stop} "
-                             "| | | |")
+                lines.append(f"{head} | | |")
                 continue
-            lines.append(f"| {tag[:-2]} Hz | {words} | {num(kp, 5, trim=True)}, {fmt(d2)} | {stop} | "
+            lines.append(f"{head} "
                          f"{pct(numbers[f'{key}.kp_error_at_10'])} | "
                          f"{pct(numbers[f'{key}.d2_error_at_10'])} | "
                          f"{numbers[f'{key}.closest_iteration']}, "
