@@ -837,6 +837,9 @@ def assemble(pdf: bool = False) -> None:
         # as "CONTENTS", the mark the table of contents leaves
         latex["tableofcontents"] = ("\\sphinxtableofcontents\n"
                                     "\\markboth{Introduction}{Introduction}\n")
+        # a figure stays where the text shows it (as floats, chapter 5's drifted up to seven
+        # pages past their section: Fig. 5.7's section on page 113, the figure on 120)
+        latex["figure_align"] = "H"
         # a chapter starts on the next page, not the next odd one (no blank pages)
         latex["extraclassoptions"] = "openany,oneside"
     config_path.write_text(yaml.safe_dump(config, sort_keys=False))
