@@ -20,7 +20,8 @@ from pathlib import Path
 
 import yaml
 
-from .forensics import TRAJECTORY_START_WORDS, param_words, row_labels
+from .forensics import (TRAJECTORY_START_WORDS, param_words, row_labels,
+                        scenario_figure_stems)
 from .stage import BUILD, FIGURES, ROOT, atomic_write, stage_record
 
 SOURCE = ROOT / "book"
@@ -517,12 +518,18 @@ def scenarios_section(records: list[dict]) -> str:
                              ("Contradicted (held out)", bad)):
             if group:
                 out.append(f"{title}: {_signed_list(group)}.\n")
-        out.append(f"```{{figure}} figures/fig-forensics-{s['name']}.png\n"
-                   f":name: fig-forensics-{s['name']}\n\n"
+        stems = scenario_figure_stems(s["name"], len(s["claims"]))
+        out.append(f"```{{figure}} figures/{stems[0]}.png\n:name: {stems[0]}\n\n"
                    f"The rows of scenario {s['name']}: each published number against the main "
                    "reproduction (the thesis as printed, under the fitted protocol) and against "
                    "the scenario: held-out rows green within their engineering tolerance, red "
-                   "outside; fitted rows grey.\n\nMade by `pipeline/forensics.py`.\n```\n")
+                   "outside; fitted rows grey"
+                   + (f" (in {len(stems)} parts)" if len(stems) > 1 else "")
+                   + ".\n\nMade by `pipeline/forensics.py`.\n```\n")
+        for k, stem in enumerate(stems[1:], 2):  # a long scenario's further rows
+            out.append(f"```{{figure}} figures/{stem}.png\n:name: {stem}\n\n"
+                       f"The rows of scenario {s['name']}, part {k} of {len(stems)}.\n\n"
+                       "Made by `pipeline/forensics.py`.\n```\n")
         if "fit" in s:
             fit_rows = "; ".join(r.replace("_", "\\_") for r in row_labels(s["fit"]["rows"], 999))
             out.append(f"```{{figure}} figures/fig-forensics-fit-{s['name']}.png\n"

@@ -593,61 +593,86 @@ def row_labels(ids: list[str], width: int = 44) -> list[str]:
     return out
 
 
+#: The most rows one scenario figure draws: a longer scenario is drawn in parts of equal
+#: size (unnormalized-power's 56 rows made a 7 x 17.7 in figure, in the PDF shrunk to its
+#: page at 0.38: 3.4 pt text).
+ROWS_PER_FIGURE = 16
+
+
+def scenario_figure_stems(name: str, n_rows: int) -> list[str]:
+    """The figures of a scenario of `n_rows` rows: fig-forensics-<name>, then -part2, ..."""
+    parts = -(-n_rows // ROWS_PER_FIGURE)
+    return [f"fig-forensics-{name}"] + [f"fig-forensics-{name}-part{k}"
+                                         for k in range(2, parts + 1)]
+
+
 def _scenario_figure(ctx, s, got, as_printed, tol):
     """Each row of scenario `s`: published against the main reproduction and against the
     scenario; a prediction within the engineering tier green, outside red, a fitted row
-    (training) grey."""
+    (training) grey. In parts of at most :data:`ROWS_PER_FIGURE` rows, on one x axis."""
     ids = list(s["claims"])
     roles = scenario_files.roles(s)
     explanation = scenario_files.kind(s) == "explanation"
     pub = np.array(published(*ids))
-    rows = row_labels(ids)
-    lines = [lab.count("\n") + 1 for lab in rows]
-    # the rows in words (the quantity and its thesis place, 9 pt), spaced by their lines
-    y = np.cumsum([0.0] + [0.5 * (a + b) for a, b in zip(lines, lines[1:])])
-    fig, ax = plt.subplots(figsize=(PAGE_WIDTH_IN, 1.6 + 0.22 * (y[-1] + 1.2)))
     scen = np.array([got[i] for i in ids]) / pub
     ref = np.array([as_printed.get(i, np.nan) for i in ids]) / pub
     within = np.array([abs(got[i] / v - 1) <= tol[i] for i, v in zip(ids, pub)])
     fitted = np.array([roles[i] == "fitted" for i in ids])
-    ax.scatter(ref, y, marker="o", facecolors="none", edgecolors="0.4",
-               label="as printed (main reproduction)")
     floor = 1e-3  # a ratio below is drawn at the floor, as a left-pointing triangle
-    low = scen < floor
     colors = np.where(fitted, "0.55", np.where(within & explanation, "C2", "C3"))
-    name = s["name"].replace("-", " ")
-    for mask, label in ((~fitted, f"scenario {name}, predicted (green: within the "
-                                  "engineering tier)"),
-                        (fitted, "fitted row (training: no evidence)")):
-        sel = mask & ~low
-        if sel.any():
-            ax.scatter(scen[sel], y[sel], marker="D", color=colors[sel], label=label, zorder=3)
-    if low.any():
-        ax.scatter(np.full(low.sum(), floor), y[low], marker="<", color=colors[low], zorder=3,
-                   label=f"scenario below {floor:g} of published, or negative")
-    ax.axvline(1.0, color="k", lw=0.8)
     finite = np.concatenate([np.maximum(scen[np.isfinite(scen)], floor),
                              ref[np.isfinite(ref) & (ref > 0)]])
-    if finite.max() / finite.min() > 3:
-        ax.set_xscale("log")
-    ax.set_yticks(y, rows, fontsize=MIN_FONT_PT)
-    ax.set_ylim(y[-1] + 0.6 * lines[-1], -0.6 * lines[0])  # the first row on top
-    ax.set_xlabel("reproduced / published")
+    log = finite.max() / finite.min() > 3
+    lim = (min(finite.min(), floor) * (0.6 if log else 1) - (0 if log else 0.02),
+           finite.max() * (1.6 if log else 1) + (0 if log else 0.02))
+    name = s["name"].replace("-", " ")
     held = int((~fitted).sum())
     good = int((within & ~fitted).sum()) if explanation else 0
     what = "" if explanation else " (a description: too few rows held out)"
-    handles, labels = ax.get_legend_handles_labels()
-    fig.set_figheight(fig.get_figheight() + 0.18 * len(labels))
-    height = fig.get_figheight()
-    # over the whole figure, in two lines (over the axes alone, beside the rows' labels, it
-    # ran past the figure's right edge)
-    fig.suptitle(f"Scenario {name}: {good} of {held} held-out rows predicted within the\n"
-                 f"engineering tier; {int(fitted.sum())} fitted{what}", fontsize=MIN_FONT_PT,
-                 y=1 - 0.08 / height, va="top")
-    fig.legend(handles, labels, fontsize=MIN_FONT_PT, loc="lower center", ncol=1,
-               frameon=False)
-    fig.tight_layout(rect=(0, (0.1 + 0.18 * len(labels)) / height, 1, 1))  # and the title
-    ctx.savefig(fig, f"fig-forensics-{s['name']}", runs=[])
+    stems = scenario_figure_stems(s["name"], len(ids))
+    size = -(-len(ids) // len(stems))
+    for k, stem in enumerate(stems):
+        part = slice(k * size, (k + 1) * size)
+        rows = row_labels(ids[part])
+        lines = [lab.count("\n") + 1 for lab in rows]
+        # the rows in words (the quantity and its thesis place, 9 pt), spaced by their lines
+        y = np.cumsum([0.0] + [0.5 * (a + b) for a, b in zip(lines, lines[1:])])
+        fig, ax = plt.subplots(figsize=(PAGE_WIDTH_IN, 1.6 + 0.22 * (y[-1] + 1.2)))
+        sc, rf, col, fit = scen[part], ref[part], colors[part], fitted[part]
+        low = sc < floor
+        ax.scatter(rf, y, marker="o", facecolors="none", edgecolors="0.4",
+                   label="as printed (main reproduction)")
+        for mask, label in ((~fit, f"scenario {name}, predicted (green: within the "
+                                   "engineering tier)"),
+                            (fit, "fitted row (training: no evidence)")):
+            sel = mask & ~low
+            if sel.any():
+                ax.scatter(sc[sel], y[sel], marker="D", color=col[sel], label=label, zorder=3)
+        if low.any():
+            ax.scatter(np.full(low.sum(), floor), y[low], marker="<", color=col[low],
+                       zorder=3, label=f"scenario below {floor:g} of published, or negative")
+        ax.axvline(1.0, color="k", lw=0.8)
+        if log:
+            ax.set_xscale("log")
+        if len(stems) > 1:  # the parts share one x axis
+            ax.set_xlim(*lim)
+        ax.set_yticks(y, rows, fontsize=MIN_FONT_PT)
+        ax.set_ylim(y[-1] + 0.6 * lines[-1], -0.6 * lines[0])  # the first row on top
+        ax.set_xlabel("reproduced / published")
+        handles, labels = ax.get_legend_handles_labels()
+        fig.set_figheight(fig.get_figheight() + 0.18 * len(labels))
+        height = fig.get_figheight()
+        rows_of = (f" (rows {k * size + 1}–{min((k + 1) * size, len(ids))} of {len(ids)})"
+                   if len(stems) > 1 else "")
+        # over the whole figure, in two lines (over the axes alone, beside the rows' labels,
+        # it ran past the figure's right edge)
+        fig.suptitle(f"Scenario {name}{rows_of}: {good} of {held} held-out rows predicted\n"
+                     f"within the engineering tier; {int(fitted.sum())} fitted{what}",
+                     fontsize=MIN_FONT_PT, y=1 - 0.08 / height, va="top")
+        fig.legend(handles, labels, fontsize=MIN_FONT_PT, loc="lower center", ncol=1,
+                   frameon=False)
+        fig.tight_layout(rect=(0, (0.1 + 0.18 * len(labels)) / height, 1, 1))  # and the title
+        ctx.savefig(fig, stem, runs=[])
 
 
 def one_setting(ctx, fitted: dict) -> None:
