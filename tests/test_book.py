@@ -24,7 +24,8 @@ def html(book_html):
 
 def test_chapter2_has_figures_table_and_local_math(html):
     # chapter 2 is one page per thesis section: chapter-2.html, chapter-2-1.html, ...
-    page = "".join(p.read_text() for p in sorted(html.glob("chapter-2*.html")))
+    page = "".join(p.read_text().replace("<wbr>", "")  # the keys' break opportunities
+                   for p in sorted(html.glob("chapter-2*.html")))
     for stem in FIGURES:
         assert re.search(rf'src="_images/{stem}\.png"', page), stem
         assert (html / "_images" / f"{stem}.png").is_file()
@@ -96,6 +97,17 @@ async function run() {
         }
         return lines.size > 1;
       }).map(td => td.textContent.trim()),
+      // a key set as code in a table broken inside a word: each run between the <wbr>s
+      // the build puts after dots and underscores is one text node, kept on one line
+      midword: [...d.querySelectorAll('table code')].filter(c => {
+        const w = d.createTreeWalker(c, NodeFilter.SHOW_TEXT);
+        for (let n = w.nextNode(); n; n = w.nextNode()) {
+          if (/\\s/.test(n.textContent)) continue;
+          const r = d.createRange(); r.selectNodeContents(n);
+          if (new Set([...r.getClientRects()].map(x => Math.round(x.top))).size > 1) return true;
+        }
+        return false;
+      }).map(c => c.textContent),
     };
     f.remove();
   }
@@ -110,7 +122,8 @@ run();
 def test_every_page_in_a_real_browser(html, tmp_path):
     """Every page of the built book, in headless Chromium: every image loaded, every
     internal link and anchor resolves, the math was typeset without a MathJax error,
-    every table fits the column at a 1280 px window with no number broken over lines,
+    every table fits the column at a 1280 px window with no number broken over lines and
+    no key broken inside a word,
     and nothing was fetched from outside the book's folder. A screenshot of each
     page's first screen goes to build/book-screens/first-screen for a reviewer."""
     pages = sorted(p for p in html.glob("*.html") if p.name not in ("genindex.html",
@@ -142,6 +155,7 @@ def test_every_page_in_a_real_browser(html, tmp_path):
         assert r["merror"] == 0, page.name
         assert not r["wide"], (page.name, "a table wider than the column", r["wide"])
         assert not r["broken"], (page.name, "numbers broken over lines", r["broken"][:5])
+        assert not r["midword"], (page.name, "keys broken mid-word", r["midword"][:5])
         if "math notranslate" in page.read_text():
             assert r["mjx"] > 0, f"{page.name}: the math was not typeset"
         for res in r["resources"]:
@@ -176,7 +190,8 @@ THESIS_FIGURES = (["2-5", "2-6", "2-7", "2-8", "2-12", "2-13", "2-14", "2-17", "
 
 def test_every_thesis_figure_has_its_label_provenance_and_ledger_rows(html):
     records = json.loads((book.BUILD / "numbers.json").read_text())["entries"]
-    pages = {p.name: p.read_text() for p in html.glob("*.html")}
+    # the keys' break opportunities (<wbr>, pipeline/book.py key_breaks) left out
+    pages = {p.name: p.read_text().replace("<wbr>", "") for p in html.glob("*.html")}
     for number in THESIS_FIGURES:
         label = f"fig-{number}".lower()  # Sphinx lower-cases the ids
         page = [t for t in pages.values() if f'id="{label}"' in t]

@@ -30,8 +30,8 @@ def _pages(html: Path) -> dict[str, BeautifulSoup]:
     skip = {"search.html", "genindex.html", "index.html"}
     out = {}
     for p in sorted(html.glob("*.html")):
-        if p.name not in skip:
-            soup = BeautifulSoup(p.read_text(), "html.parser")
+        if p.name not in skip:  # a key's break opportunities (<wbr>) would split its text
+            soup = BeautifulSoup(p.read_text().replace("<wbr>", ""), "html.parser")
             out[p.stem] = soup.select_one("article.bd-article") or soup
     return out
 
@@ -90,7 +90,8 @@ def test_text_px_from_size_and_dpi():
 def _small_text(html) -> tuple[dict, set]:
     shown = {}
     with exclusive("book"):  # the PDF's build assembles build/book-src again
-        pages = {page: page.read_text() for page in book.ASSEMBLED.glob("*.md")}
+        # the pages and the generated tables they include (the report's scenario figures)
+        pages = {page: page.read_text() for page in book.ASSEMBLED.rglob("*.md")}
     for page, text in pages.items():
         for m in re.finditer(r"```\{figure\} figures/(\S+)\.png\n((?::\w+:.*\n)*)", text):
             width = re.search(r":width: (\d+)%", m.group(2))
@@ -105,9 +106,9 @@ def _small_text(html) -> tuple[dict, set]:
         w, font = _svg_text(svg)
         px = text_px(w, font, pct)
         pt = font * page_width_pt(w, pct) / w  # the text's size as printed at page width
-        # a plot's text is also at least MIN_TEXT_PT as printed; the drawn diagrams
-        # (dia-*), shown narrower than the column, only keep the px floor
-        if px < MIN_TEXT_PX or (pt < MIN_TEXT_PT and not stem.startswith("dia-")):
+        # every figure's text, the drawn diagrams' (dia-*) too, is also at least
+        # MIN_TEXT_PT as printed (the diagrams were 6.2-7.5 pt at their shown widths)
+        if px < MIN_TEXT_PX or pt < MIN_TEXT_PT:
             small[stem] = (f"{font:g} pt in {w / 72:.1f} in at {pct or 'natural'} %: "
                            f"{px:.1f} px, {pt:.1f} pt at page width")
     return small, measured
@@ -132,6 +133,9 @@ def test_figure_text_is_legible_at_page_width(html):
     assert not small, small
     # the tuning figures are measured too (they were 10-12 in wide at 7 pt: 6-7 px)
     assert {"fig-5-2", "fig-5-3", "fig-tuning-noise", "fig-4-8", "fig-tuning-esc"} <= measured
+    # and so are the drawn diagrams and the report's scenario figures (in its tables)
+    assert {"dia-2-11", "dia-3-13", "dia-4-2", "fig-forensics-loose-solver",
+            "fig-forensics-fit-unnormalized-power"} <= measured
 
 
 def _prose(article):
@@ -160,16 +164,21 @@ def stage_key_pattern(stages=STAGES) -> re.Pattern:
 #: (``data/params/rig.toml``, ``pipeline/``) or a file name by its suffix (``rig.toml``).
 FILE_NAME = re.compile(r"(?<![\w/.-])(?:(?:tmd|pipeline|data|tests|book|build)/[\w./-]*"
                        r"|[\w-]+\.(?:py|toml|h5|rrd|json|md|yml|csv))(?![\w/])")
-#: Pages whose subject is the commands and files an experimenter types.
+#: Pages whose subject is the commands and files an experimenter types: there a file
+#: name set as code (a literal or a block) is the subject, one in plain prose is not.
 COMMAND_PAGES = {"guide"}
 
 
-def _running_prose(article):
+def _running_prose(article, code: bool = True):
     """:func:`_prose` without the figures' provenance lines ("Made by pipeline/x.py from
-    the run data/runs/y.h5", "Drawn by ..."), which are source lines."""
+    the run data/runs/y.h5", "Drawn by ..."), which are source lines; without its inline
+    code too where `code` is false (a command page's literals are its subject)."""
     for p in article.select("figcaption p, figure .legend p"):
         if re.match(r"\s*(Made|Drawn) by\b", p.get_text()):
             p.decompose()
+    if not code:
+        for c in article.select("code"):
+            c.decompose()
     return _prose(article)
 
 
@@ -177,12 +186,13 @@ def test_the_prose_names_no_files(html):
     """File names belong in source lines, source columns, provenance lines and code
     blocks, not in the sentences a supervisor reads (the bias section said `rig.toml`,
     `tmd/tuning_bias.py`)."""
+    pages = _pages(html)
+    assert COMMAND_PAGES <= set(pages)
     found = {}
-    for name, article in _pages(html).items():
-        if name not in COMMAND_PAGES:
-            hits = FILE_NAME.findall(_running_prose(article))
-            if hits:
-                found[name] = hits[:5]
+    for name, article in pages.items():
+        hits = FILE_NAME.findall(_running_prose(article, code=name not in COMMAND_PAGES))
+        if hits:
+            found[name] = hits[:5]
     assert not found, found
 
 
@@ -194,6 +204,13 @@ def test_the_file_check_sees_a_file_name():
                          "<div class='source'><p>Source: <code>data/params/rig.toml</code>"
                          "</p></div></article>", "html.parser")
     assert FILE_NAME.findall(_running_prose(soup.article)) == ["rig.toml", "tmd/tuning_bias.py"]
+    # on a command page (the guide) a file name set as code is its subject, one in plain
+    # prose is not
+    guide = BeautifulSoup("<article><p>Each run goes to <code>data/runs/</code>; edit "
+                          "data/params/rig.toml for your rig.</p><pre>tmd frf --out a.h5</pre>"
+                          "</article>", "html.parser")
+    assert FILE_NAME.findall(_running_prose(guide.article, code=False)) == \
+        ["data/params/rig.toml"]
 
 
 def test_generated_prose_has_no_stage_keys_or_unrendered_markup(html):
@@ -267,3 +284,13 @@ def test_the_ledgers_ascii_notation_reads_as_printed():
     assert book.readable("at D2 = 1.048e-3 and 2e5, rest-7s") == "at D2 = 1.048×10⁻³ and 2×10⁵, rest-7s"
     # a stage key keeps its own spelling: plain() sets it as code, untouched
     assert "`forensics.theta1_rms`" in book.plain("see forensics.theta1_rms")
+
+
+def test_keys_break_only_after_dots_and_underscores():
+    code = '<code class="docutils literal notranslate"><span class="pre">%s</span></code>'
+    html = f"<td>{code % 'ch3.torque_500hz'}</td><p>{code % 'make'} {code % 'a&amp;b'}</p>"
+    assert book.key_breaks(html) == (f"<td>{code % 'ch3.<wbr>torque_<wbr>500hz'}</td>"
+                                     f"<p>{code % 'make'} {code % 'a&amp;b'}</p>")
+    # a code block's highlighted spans are left alone
+    block = '<pre><span class="n">data</span><span class="o">.</span></pre>'
+    assert book.key_breaks(block) == block
