@@ -553,8 +553,9 @@ def chapter_verdict(records: list[dict], chapters: tuple, name: str) -> str:
     fitted_only = [r for r in rest if r.get("scenarios") and r not in held]
     untried = [r for r in rest if not r.get("scenarios")]
 
-    def ids(group):
-        return ", ".join(f"`{r['id']}`" for r in group) or "none"
+    def ids(group):  # in words (their ids are in the every-row table)
+        labels = row_labels([r["id"] for r in group], 10**4)
+        return "; ".join(lab.replace("_", "\\_") for lab in labels) or "none"
 
     by = {}
     for r in explained:
@@ -565,7 +566,8 @@ def chapter_verdict(records: list[dict], chapters: tuple, name: str) -> str:
            f"scenario fitted to them, {len(held)} contradict every scenario that predicts "
            f"them, and {len(untried)} no scenario computes (each has its own reason "
            "below).\n"]
-    out += [f"- Predicted by *{n}*: {ids(group)}." for n, group in sorted(by.items())]
+    out += [f"- Predicted by the {scenario_name(n)} scenario: {ids(group)}."
+            for n, group in sorted(by.items())]
     out += [f"- Only described (fitted): {ids(fitted_only)}.",
             f"- Contradicting every scenario that predicts them: {ids(held)}.",
             f"- Computed by no scenario: {ids(untried)}."]
