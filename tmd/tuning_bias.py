@@ -51,7 +51,7 @@ class RecordingRig(VirtualRig):
         self.x[k + 1] = self._x
         return out
 
-    def run_span(self, controller, excitation, k1, Y, U, I, commands, states=None):
+    def run_span(self, controller, excitation, k1, Y, U, I, commands):
         k0 = self._k
         y = super().run_span(controller, excitation, k1, Y, U, I, commands, states=self.x)
         self.current[k0:k1] = I[k0:k1]

@@ -251,10 +251,7 @@ class VirtualRig:
             if stop is not None and stop():
                 break
             m = min(n, k + CHUNK)
-            state = _run(self.Ad, self.Bd, self.C, self.D, Ac, Bc, Cc, Dc, exc, noise,
-                         s["ampl"], s["i_max"], s["dac_range"], s["dac_fs"], s["enc_cpr"],
-                         s["adc_fs"], s["adc_range"], s["delay"], k, m, *state, Y, U, I,
-                         _NO_ROWS, _NO_ROWS)
+            state = self._kernel(s, (Ac, Bc, Cc, Dc), exc, noise, k, m, state, Y, U, I)
             k = m
         if k < n:
             Y, U, I = Y[:k], U[:k], I[:k]
@@ -319,15 +316,23 @@ class VirtualRig:
         `states`, its rows k0+1..k1 with the mechanical state after each sample;
         advances the controller's state; returns the measurement of sample `k1`.
         """
-        k0, s = self._k, self._s
-        Ac, Bc, Cc, Dc = controller.matrices(self.sample_rate)
-        self._x, controller.state, self._i, self._pending = _run(
-            self.Ad, self.Bd, self.C, self.D, Ac, Bc, Cc, Dc, excitation, self._noise,
-            s["ampl"], s["i_max"], s["dac_range"], s["dac_fs"], s["enc_cpr"], s["adc_fs"],
-            s["adc_range"], s["delay"], k0, k1, self._x, controller.state, self._i,
-            self._pending, Y, U, I, commands, _NO_ROWS if states is None else states)
+        state = (self._x, controller.state, self._i, self._pending)
+        self._x, controller.state, self._i, self._pending = self._kernel(
+            self._s, controller.matrices(self.sample_rate), excitation, self._noise, self._k,
+            k1, state, Y, U, I, commands, states)
         self._k = k1
         return self._measure()
+
+    def _kernel(self, s, matrices, exc, noise, k0, k1, state, Y, U, I, commands=None,
+                states=None):
+        """:func:`_run` with this rig's mechanics and static settings `s`
+        (:meth:`_static`), the controller's `matrices` and the run's `state`
+        (x, xc, i, pending); returns the state after sample k1 - 1."""
+        return _run(self.Ad, self.Bd, self.C, self.D, *matrices, exc, noise, s["ampl"],
+                    s["i_max"], s["dac_range"], s["dac_fs"], s["enc_cpr"], s["adc_fs"],
+                    s["adc_range"], s["delay"], k0, k1, *state, Y, U, I,
+                    _NO_ROWS if commands is None else commands,
+                    _NO_ROWS if states is None else states)
 
     def safe_stop(self) -> None:
         """Both DACs to 0 V (and no pending output)."""
