@@ -260,6 +260,16 @@ class Safety:
             return float(abs(u1)), float(abs(u2))
         return np.abs(u1), np.abs(u2)
 
+    def _held(self, fI, fk, fg):
+        """The held mechanics at a corner's factors, made once: only the gains change
+        between checks."""
+        mech = self._mechanics.get((fI, fk, fg))
+        if mech is None:
+            g = self.params.gain
+            mech = self._mechanics[fI, fk, fg] = _held_mechanics(
+                self.params, k_rod=self.k_rod * fk, d2=self.d2, I2=self.I2 * fI, gain=g * fg)
+        return mech
+
     def _evaluate(self, Kp2, D2):
         """Each constraint's margin (>= 0 admitted; arrays broadcast) and the details:
         the worst k_eff, decay rate and its corner, the DAC peaks."""
@@ -272,14 +282,22 @@ class Safety:
         worst = np.zeros(kp.shape, dtype=int)
         corners = self.uncertainty.corners()
         pl = self.params.payload
+        rates = [None] * len(corners)
+        for dl in sorted({c[3] for c in corners}):
+            # the corners of one delay, their loops stacked: one batched eigenvalue call
+            group = [n for n, c in enumerate(corners) if c[3] == dl]
+            mechs = [self._held(*corners[n][:3]) for n in group]
+            lead = (len(group),) + (1,) * kp.ndim
+            Ad = np.stack([m[0] for m in mechs]).reshape(lead + (4, 4))
+            Bd = np.stack([m[1] for m in mechs]).reshape(lead + (4, 2))
+            M = _close_loop((Ad, Bd), np.broadcast_to(kp, lead[:1] + kp.shape),
+                            np.broadcast_to(d, lead[:1] + d.shape), pl.K1, pl.D1, fs,
+                            self.delay + dl)
+            for n, s in zip(group, decay_rate(M, fs)):
+                rates[n] = s
         for n, (fI, fk, fg, dl) in enumerate(corners):
             k_eff = np.minimum(k_eff, self.k_rod * fk + kp * g * fg)
-            mech = self._mechanics.get((fI, fk, fg))
-            if mech is None:  # held once per corner: only the gains change between checks
-                mech = self._mechanics[fI, fk, fg] = _held_mechanics(
-                    self.params, k_rod=self.k_rod * fk, d2=self.d2, I2=self.I2 * fI, gain=g * fg)
-            M = _close_loop(mech, kp, d, pl.K1, pl.D1, fs, self.delay + dl)
-            s = decay_rate(M, fs)
+            s = rates[n]
             worst = np.where(s < sigma, n, worst)
             sigma = np.minimum(sigma, s)
         u1, u2 = self.dac_peaks(kp, d)
