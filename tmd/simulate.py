@@ -75,7 +75,7 @@ def tmd_matrices(I1, I2, k1, d1, k_rod, d2, k_act=0.0, d_act=0.0):
     return A, B
 
 
-def is_stable(A) -> np.ndarray:
+def is_stable(A, eigenvalues=None) -> np.ndarray:
     """Which of the (batched) systems ``x' = A x`` are stable.
 
     Stable means no eigenvalue with a positive real part beyond
@@ -85,12 +85,14 @@ def is_stable(A) -> np.ndarray:
     Parameters
     ----------
     A : ndarray, shape (..., n, n)
+    eigenvalues : ndarray, shape (..., n), optional
+        A's eigenvalues, where they were already computed (A is then not read).
 
     Returns
     -------
     ndarray of bool, shape (...)
     """
-    s = np.linalg.eigvals(np.asarray(A, dtype=float))
+    s = np.linalg.eigvals(np.asarray(A, dtype=float)) if eigenvalues is None else eigenvalues
     scale = np.max(np.abs(s), axis=-1)
     return np.max(s.real, axis=-1) <= STABILITY_TOL * np.maximum(scale, 1e-300)
 
@@ -249,7 +251,8 @@ class Moments:
         return np.einsum("...ij,...ji->...", np.asarray(Q), self.second)
 
 
-def harmonic_moments(A, B, omega: float, protocol: Protocol, product=None) -> Moments:
+def harmonic_moments(A, B, omega: float, protocol: Protocol, product=None,
+                     modes=None) -> Moments:
     """Window statistics of the response to ``T = amplitude sin(omega t)``.
 
     Parameters
@@ -263,6 +266,9 @@ def harmonic_moments(A, B, omega: float, protocol: Protocol, product=None) -> Mo
         ``(c1, c2)``: also return the mean and rms of (c1 z)(c2 z) over the
         window's samples (for example the controller power, whose rms is not
         a quadratic form).
+    modes : tuple of two arrays, optional
+        ``np.linalg.eig(A)``, where the caller already made it (a steady
+        protocol does not use it).
 
     Notes
     -----
@@ -315,7 +321,10 @@ def harmonic_moments(A, B, omega: float, protocol: Protocol, product=None) -> Mo
     psq = np.zeros(P)
     # Closed form in modal coordinates where the eigenvectors are well conditioned and
     # no mode is in resonance with the input; step the state elsewhere.
-    s_c, V = np.linalg.eig(Af)
+    if modes is None:
+        s_c, V = np.linalg.eig(Af)
+    else:
+        s_c, V = (np.asarray(m).reshape((P,) + np.shape(m)[len(batch):]) for m in modes)
     ok = _closed_form_ok(s_c, V, omega)
     idx = np.flatnonzero(ok)
     if idx.size:
@@ -362,6 +371,18 @@ def _geometric(ell, k0, count):
     return np.exp(ell * k0) * ratio
 
 
+# The closed form's exponents, sums of E = (+j theta, -j theta, s_1 h .. s_4 h): the 21
+# pairs E_m + E_n (m <= n), where (m, n) and (n, m) share one; and the 231 pairs of
+# those, which are only 126 distinct sums of four, each one's pairs consecutive.
+_IU, _JU = np.triu_indices(6)
+_PAIR = np.zeros((6, 6), dtype=int)
+_PAIR[_IU, _JU] = _PAIR[_JU, _IU] = np.arange(_IU.size)
+_IA, _JA = np.triu_indices(_IU.size)
+_QUAD_OF_PAIR = np.sort(np.stack([_IU[_IA], _JU[_IA], _IU[_JA], _JU[_JA]]), axis=0)
+_QUAD_ORDER = np.lexsort(_QUAD_OF_PAIR[::-1])
+_QUADS, _QUAD_START = np.unique(_QUAD_OF_PAIR[:, _QUAD_ORDER], axis=1, return_index=True)
+
+
 def _moments_closed_form(B, s, V, omega, h, a, n, k0, c1, c2):
     """Exact window sums of the sampled response from rest, with no time loop.
 
@@ -391,8 +412,9 @@ def _moments_closed_form(B, s, V, omega, h, a, n, k0, c1, c2):
     Z[:, 4, 0] = ap / 2j
     Z[:, 4, 1] = -np.conj(ap) / 2j
     count = n - k0
-    G2 = _geometric(E[:, :, None] + E[:, None, :], k0, count)  # (P, 6, 6)
-    S = np.real(np.einsum("pam,pbn,pmn->pab", Z, Z, G2))
+    Ey = E[:, _IU] + E[:, _JU]  # (P, 21)
+    Gy = _geometric(Ey, k0, count)
+    S = np.real(np.einsum("pam,pbn,pmn->pab", Z, Z, Gy[:, _PAIR]))
 
     def at(k):
         return np.real(np.einsum("pam,pm->pa", Z[:, :4], np.exp(E * k)))
@@ -403,16 +425,16 @@ def _moments_closed_form(B, s, V, omega, h, a, n, k0, c1, c2):
         y1 = np.einsum("pa,pam->pm", c1, Z)  # (P, 6)
         y2 = np.einsum("pa,pam->pm", c2, Z)
         # The product y1 y2: 21 exponentials E_m + E_n (m <= n) ...
-        iu, ju = np.triu_indices(6)
         yy = y1[:, :, None] * y2[:, None, :]
-        yy = np.where(iu == ju, yy[:, iu, ju], yy[:, iu, ju] + yy[:, ju, iu])
-        Ey = E[:, iu] + E[:, ju]
-        psum = np.real(np.sum(yy * _geometric(Ey, k0, count), axis=1))
-        # ... and its square: pairs of those, each unordered pair once.
-        ia, ja = np.triu_indices(Ey.shape[1])
-        weight = np.where(ia == ja, 1.0, 2.0)
-        psq = np.real(np.sum(weight * yy[:, ia] * yy[:, ja]
-                             * _geometric(Ey[:, ia] + Ey[:, ja], k0, count), axis=1))
+        yy = np.where(_IU == _JU, yy[:, _IU, _JU], yy[:, _IU, _JU] + yy[:, _JU, _IU])
+        psum = np.real(np.sum(yy * Gy, axis=1))
+        # ... and its square: pairs of those, each unordered pair once, their
+        # coefficients gathered on the 126 distinct sums of four exponents.
+        weight = np.where(_IA == _JA, 1.0, 2.0)
+        coef = (weight * yy[:, _IA] * yy[:, _JA])[:, _QUAD_ORDER]
+        E4 = (E[:, _QUADS[0]] + E[:, _QUADS[1]]) + (E[:, _QUADS[2]] + E[:, _QUADS[3]])
+        psq = np.real(np.sum(np.add.reduceat(coef, _QUAD_START, axis=1)
+                             * _geometric(E4, k0, count), axis=1))
     return S, at(k0), at(n), psum, psq
 
 

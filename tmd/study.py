@@ -228,11 +228,14 @@ def evaluate(params: RigParams, freq: float, protocol: Protocol, *, k_rod, d2, k
     check_grid(shape)
     A, B = tmd_matrices(t.I1, I2, t.k1, t.d1, k_rod, d2, k_act, d_act)
     Q, product = _quadratic_forms(shape, t.d1, d2, k_act, d_act)
-    stable = is_stable(A)
+    # one eigen-decomposition for the stability check and the moments' modal closed form
+    modes = None if protocol.start == "steady" else np.linalg.eig(A)
+    stable = is_stable(A, None if modes is None else modes[0])
     # only the stable sets are simulated: an unstable one's response grows without bound
     sel = np.broadcast_to(stable, shape)
     m = harmonic_moments(A[sel], B[sel], 2 * np.pi * freq, protocol,
-                         product=tuple(c[sel] for c in product) if rms_power else None)
+                         product=tuple(c[sel] for c in product) if rms_power else None,
+                         modes=None if modes is None else tuple(x[sel] for x in modes))
     mean = {name: m.mean(q[sel]) for name, q in Q.items()}
     p_in = mean["in"]
     k_rod_s, I2_s = np.broadcast_to(k_rod, shape)[sel], np.broadcast_to(I2, shape)[sel]
