@@ -60,10 +60,22 @@ class Entry:
         return "output" if self.output else "param" if self.param else self.status
 
 
+#: The entries parsed from a ledger's text, by its path and text: a stage that looks
+#: rows up many times (the forensics figures' labels) parses the file once.
+_PARSED: dict = {}
+
+
 def load_ledger(path: Path = LEDGER) -> list[Entry]:
     """Read and validate the ledger; raises LedgerError naming the entry."""
     with open(path, "rb") as f:
-        raw = tomllib.load(f)
+        text = f.read()
+    key = (str(path), text)
+    if key not in _PARSED:
+        _PARSED[key] = tuple(_parse_ledger(path, tomllib.loads(text.decode())))
+    return list(_PARSED[key])
+
+
+def _parse_ledger(path: Path, raw: dict) -> list[Entry]:
     entries, seen = [], set()
     fields = {f.name for f in dataclasses.fields(Entry)}
     for i, item in enumerate(raw.get("entry", [])):
