@@ -1,6 +1,7 @@
 """Assemble and build the Jupyter Book: ``python -m pipeline.book``.
 
-The prose in ``book/`` is copied to ``build/book-src`` together with the
+The prose in ``book/`` is copied to ``build/book-src`` (``build/book-src-pdf`` for
+``--pdf``) together with the
 figures and with tables of ledger rows made from ``build/numbers.json``. The
 stages' numbers are offered to the prose as MyST substitutions:
 ``{{ n.<stage>.<key> }}`` renders the number formatted to three significant
@@ -26,6 +27,9 @@ from .stage import BUILD, FIGURES, ROOT, atomic_write, stage_record
 
 SOURCE = ROOT / "book"
 ASSEMBLED = BUILD / "book-src"
+#: The PDF's sources, apart from the HTML's: its layout differs (tables, LaTeX preamble),
+#: and building one never rewrites what the other's build or a reader of it is using.
+ASSEMBLED_PDF = BUILD / "book-src-pdf"
 OUTPUT = BUILD / "book"
 
 # Which ledger rows each generated table shows: name -> predicate on a record.
@@ -770,19 +774,22 @@ def substitutions() -> dict:
     return {"n": numbers}
 
 
-def assemble(pdf: bool = False) -> None:
+def assemble(pdf: bool = False) -> Path:
+    """The book's sources with their numbers, tables and figures, in :data:`ASSEMBLED`
+    (or :data:`ASSEMBLED_PDF` for the PDF's layout); returns that folder."""
     global PDF_LAYOUT
     PDF_LAYOUT = pdf
-    if ASSEMBLED.exists():
-        shutil.rmtree(ASSEMBLED)
-    shutil.copytree(SOURCE, ASSEMBLED)
-    shutil.copytree(FIGURES, ASSEMBLED / "figures")
+    folder = ASSEMBLED_PDF if pdf else ASSEMBLED
+    if folder.exists():
+        shutil.rmtree(folder)
+    shutil.copytree(SOURCE, folder)
+    shutil.copytree(FIGURES, folder / "figures")
     data = json.loads((BUILD / "numbers.json").read_text())
     records = data["entries"]
     reasons = Reasons(records)
     made_by = provenance()
     shown: dict[str, set] = {}
-    for page in sorted(ASSEMBLED.glob("*.md")):
+    for page in sorted(folder.glob("*.md")):
         text = page.read_text()
         shown[page.stem] = set()
         new_text = annotate_figures(text, records, made_by, reasons, shown[page.stem])
@@ -793,8 +800,8 @@ def assemble(pdf: bool = False) -> None:
     for name, keep in TABLES.items():
         rows = [r for r in records if keep(r) and r["id"] not in seen]
         body = ledger_table(rows, name, reasons) or "Every row of it is shown under its figure above.\n"
-        atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
-    atomic_write(ASSEMBLED / "tables" / "ledger-summary.md", summary_table(records))
+        atomic_write(folder / "tables" / f"{name}.md", body)
+    atomic_write(folder / "tables" / "ledger-summary.md", summary_table(records))
     claims = data.get("claims", [])
     for name, body in (("report-claims", claims_list(claims)),
                        ("report-deviations", deviations_list(records, reasons)),
@@ -805,13 +812,13 @@ def assemble(pdf: bool = False) -> None:
                        ("report-trajectory", trajectory_table(
                            stage_record("forensics")["numbers"])),
                        ("report-all", all_rows_table(records))):
-        atomic_write(ASSEMBLED / "tables" / f"{name}.md", body)
-    atomic_write(ASSEMBLED / "reasons.md", reasons.page())
-    toc_path = ASSEMBLED / "_toc.yml"
+        atomic_write(folder / "tables" / f"{name}.md", body)
+    atomic_write(folder / "reasons.md", reasons.page())
+    toc_path = folder / "_toc.yml"
     toc = yaml.safe_load(toc_path.read_text())
-    toc = split_pages(ASSEMBLED, toc)
+    toc = split_pages(folder, toc)
     toc_path.write_text(yaml.safe_dump(toc, sort_keys=False))
-    config_path = ASSEMBLED / "_config.yml"
+    config_path = folder / "_config.yml"
     config = yaml.safe_load(config_path.read_text())
     parse = config.setdefault("parse", {})
     parse.setdefault("myst_enable_extensions", []).append("substitution")
@@ -852,6 +859,7 @@ def assemble(pdf: bool = False) -> None:
         # a chapter starts on the next page, not the next odd one (no blank pages)
         latex["extraclassoptions"] = "openany,oneside"
     config_path.write_text(yaml.safe_dump(config, sort_keys=False))
+    return folder
 
 
 #: An inline code literal as Sphinx writes it: a key (``ch3.torque_500hz``) has one span.
@@ -868,11 +876,11 @@ def key_breaks(html: str) -> str:
         html)
 
 
-def build() -> None:
+def build(sources: Path = ASSEMBLED) -> None:
     work = BUILD / ".book-build"
     if work.exists():
         shutil.rmtree(work)
-    cmd = [str(Path(sys.executable).parent / "jupyter-book"), "build", str(ASSEMBLED),
+    cmd = [str(Path(sys.executable).parent / "jupyter-book"), "build", str(sources),
            "--path-output", str(work), "--builder", "html", "-W", "-n", "--keep-going"]
     subprocess.run(cmd, check=True)
     html = work / "_build" / "html"
@@ -891,12 +899,12 @@ TEX_HINT = ("a PDF needs a TeX installation with latexmk, for example on Debian:
             "texlive-fonts-extra texlive-xetex fonts-freefont-otf")
 
 
-def build_pdf() -> None:
+def build_pdf(sources: Path = ASSEMBLED_PDF) -> None:
     """The book as a PDF through LaTeX (Jupyter Book's pdflatex builder), to build/book.pdf."""
     work = BUILD / ".book-pdf"
     if work.exists():
         shutil.rmtree(work)
-    cmd = [str(Path(sys.executable).parent / "jupyter-book"), "build", str(ASSEMBLED),
+    cmd = [str(Path(sys.executable).parent / "jupyter-book"), "build", str(sources),
            "--path-output", str(work), "--builder", "pdflatex"]
     subprocess.run(cmd, check=True)
     pdfs = sorted((work / "_build" / "latex").glob("*.pdf"))
@@ -915,9 +923,9 @@ def main(argv=None) -> int:
                                                  or shutil.which("pdflatex"))):
         print(f"book: {TEX_HINT}; nothing was built", file=sys.stderr)
         return 1
-    assemble(pdf=pdf)
+    sources = assemble(pdf=pdf)
     try:
-        build_pdf() if pdf else build()
+        build_pdf(sources) if pdf else build(sources)
     except subprocess.CalledProcessError as exc:
         print(f"book: jupyter-book failed (exit {exc.returncode})", file=sys.stderr)
         return 1

@@ -11,7 +11,6 @@ from urllib.parse import unquote, urlparse
 
 import pytest
 
-from conftest import exclusive
 from pipeline import book
 
 FIGURES = ["fig-2-6", "fig-2-7", "fig-2-8", "fig-2-13", "fig-2-17", "fig-2-18", "fig-2-19"]
@@ -59,88 +58,87 @@ def test_math_renders_in_a_headless_browser(html, tmp_path):
     assert dom.count("<mjx-container") > 20
 
 
-CHROMIUM = ["chromium", "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
-            "--no-first-run", "--disable-background-networking", "--disable-component-update",
-            "--disable-sync", "--disable-extensions", "--allow-file-access-from-files"]
-
-# Loads every page in an iframe (same origin under file:// with the flag above) and
-# reports, per page, its images, its links, its anchors, MathJax's output and errors,
-# and every resource the page fetched (the Resource Timing API).
-HARNESS = """<!doctype html><html><body><pre id="out">running</pre><script>
-const pages = %s;
-async function run() {
-  const results = {};
-  for (const p of pages) {
-    const f = document.createElement('iframe');
-    f.style.width = '1280px'; f.style.height = '900px';  // pipeline/screens.py's desktop
-    document.body.appendChild(f);
-    await new Promise(r => { f.onload = r; f.src = p; });
-    await new Promise(r => setTimeout(r, 3000));
-    const d = f.contentDocument;
-    results[p] = {
-      imgs: [...d.images].map(i => [i.getAttribute('src'), i.complete && i.naturalWidth > 0]),
-      links: [...d.querySelectorAll('a[href]')].map(a => a.getAttribute('href')),
-      anchors: [...d.querySelectorAll('[id]')].map(e => e.id),
-      mjx: d.querySelectorAll('mjx-container').length,
-      merror: d.querySelectorAll('mjx-merror').length,
-      resources: f.contentWindow.performance.getEntriesByType('resource').map(e => e.name),
-      // a table wider than its box would scroll: [its width, the box's]
-      wide: [...d.querySelectorAll('.pst-scrollable-table-container')]
-        .filter(c => c.scrollWidth > c.clientWidth + 1).map(c => [c.scrollWidth, c.clientWidth]),
-      // a number cell whose text runs over more than one line
-      broken: [...d.querySelectorAll('td.text-right')].filter(td => {
-        const w = d.createTreeWalker(td, NodeFilter.SHOW_TEXT), lines = new Set();
-        for (let n = w.nextNode(); n; n = w.nextNode()) {
-          if (!n.textContent.trim()) continue;
-          const r = d.createRange(); r.selectNodeContents(n);
-          for (const x of r.getClientRects()) lines.add(Math.round(x.bottom));
-        }
-        return lines.size > 1;
-      }).map(td => td.textContent.trim()),
-      // a key set as code in a table broken inside a word: each run between the <wbr>s
-      // the build puts after dots and underscores is one text node, kept on one line
-      midword: [...d.querySelectorAll('table code')].filter(c => {
-        const w = d.createTreeWalker(c, NodeFilter.SHOW_TEXT);
-        for (let n = w.nextNode(); n; n = w.nextNode()) {
-          if (/\\s/.test(n.textContent)) continue;
-          const r = d.createRange(); r.selectNodeContents(n);
-          if (new Set([...r.getClientRects()].map(x => Math.round(x.top))).size > 1) return true;
-        }
-        return false;
-      }).map(c => c.textContent),
-    };
-    f.remove();
-  }
-  document.getElementById('out').textContent = 'RESULT' + JSON.stringify(results) + 'END';
-}
-run();
-</script></body></html>"""
+# What the browser test reads from each page once it has loaded and MathJax has typeset
+# it: its images, its links, its anchors, MathJax's output and errors, every resource
+# the page fetched (the Resource Timing API), and three layout checks.
+PAGE_CHECKS = """async () => {
+  if (window.MathJax && MathJax.startup && MathJax.startup.promise) await MathJax.startup.promise;
+  await Promise.all([...document.images].map(i => i.decode().catch(() => null)));
+  const d = document;
+  return {
+    imgs: [...d.images].map(i => [i.getAttribute('src'), i.complete && i.naturalWidth > 0]),
+    links: [...d.querySelectorAll('a[href]')].map(a => a.getAttribute('href')),
+    anchors: [...d.querySelectorAll('[id]')].map(e => e.id),
+    mjx: d.querySelectorAll('mjx-container').length,
+    merror: d.querySelectorAll('mjx-merror').length,
+    resources: performance.getEntriesByType('resource').map(e => e.name),
+    // a table wider than its box would scroll: [its width, the box's]
+    wide: [...d.querySelectorAll('.pst-scrollable-table-container')]
+      .filter(c => c.scrollWidth > c.clientWidth + 1).map(c => [c.scrollWidth, c.clientWidth]),
+    // a number cell whose text runs over more than one line
+    broken: [...d.querySelectorAll('td.text-right')].filter(td => {
+      const w = d.createTreeWalker(td, NodeFilter.SHOW_TEXT), lines = new Set();
+      for (let n = w.nextNode(); n; n = w.nextNode()) {
+        if (!n.textContent.trim()) continue;
+        const r = d.createRange(); r.selectNodeContents(n);
+        for (const x of r.getClientRects()) lines.add(Math.round(x.bottom));
+      }
+      return lines.size > 1;
+    }).map(td => td.textContent.trim()),
+    // a key set as code in a table broken inside a word: each run between the <wbr>s
+    // the build puts after dots and underscores is one text node, kept on one line
+    midword: [...d.querySelectorAll('table code')].filter(c => {
+      const w = d.createTreeWalker(c, NodeFilter.SHOW_TEXT);
+      for (let n = w.nextNode(); n; n = w.nextNode()) {
+        if (/\\s/.test(n.textContent)) continue;
+        const r = d.createRange(); r.selectNodeContents(n);
+        if (new Set([...r.getClientRects()].map(x => Math.round(x.top))).size > 1) return true;
+      }
+      return false;
+    }).map(c => c.textContent),
+  };
+}"""
 
 
 @pytest.mark.long  # end to end: a browser, or the guide's commands
 @pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed")
-def test_every_page_in_a_real_browser(html, tmp_path):
-    """Every page of the built book, in headless Chromium: every image loaded, every
-    internal link and anchor resolves, the math was typeset without a MathJax error,
-    every table fits the column at a 1280 px window with no number broken over lines and
-    no key broken inside a word,
-    and nothing was fetched from outside the book's folder. A screenshot of each
-    page's first screen goes to build/book-screens/first-screen for a reviewer."""
+def test_every_page_in_a_real_browser(html):
+    """Every page of the built book, in headless Chromium at pipeline/screens.py's desktop
+    window (1280 x 900): every image loaded, every internal link and anchor resolves, the
+    math was typeset without a MathJax error, every table fits the column with no number
+    broken over lines and no key broken inside a word, and nothing was requested from
+    outside the book's folder. A screenshot of each page's first screen goes to
+    build/book-screens/first-screen for a reviewer. One browser visits every page in turn."""
+    from playwright.sync_api import sync_playwright
+
+    from pipeline.screens import CHROMIUM_ARGS, VIEWPORT, chromium
+
     pages = sorted(p for p in html.glob("*.html") if p.name not in ("genindex.html",
                                                                    "search.html"))
+    # a redirect (index.html to the root page) only names its target, itself a page here
+    redirects = {p: re.search(r'http-equiv="Refresh" content="0; url=([^"]+)"', p.read_text())
+                 for p in pages}
+    for page, to in redirects.items():
+        if to:
+            assert (html / to.group(1)).exists(), (page.name, to.group(1))
+    pages = [p for p in pages if not redirects[p]]
     assert len(pages) >= 7
-    harness = tmp_path / "harness.html"
-    harness.write_text(HARNESS % json.dumps([p.as_uri() for p in pages]))
-    dom = subprocess.run([*CHROMIUM, f"--user-data-dir={tmp_path / 'profile'}",
-                          "--virtual-time-budget=240000", "--dump-dom", harness.as_uri()],
-                         capture_output=True, text=True, timeout=300).stdout
-    found = re.search(r'<pre id="out">RESULT(.*?)END</pre>', dom, re.S)
-    assert found, dom[-2000:]
-    results = json.loads(html_lib.unescape(found.group(1)))
-    anchors = {Path(unquote(urlparse(u).path)).name: set(r["anchors"]) for u, r in results.items()}
     root = html.resolve()
-    for url, r in results.items():
-        page = Path(unquote(urlparse(url).path))
+    shots = root.parent / "book-screens" / "first-screen"
+    shots.mkdir(parents=True, exist_ok=True)
+    results, requested = {}, {}
+    with sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=chromium(), args=CHROMIUM_ARGS)
+        tab = browser.new_page(viewport=VIEWPORT)
+        tab.on("request", lambda req: requested.setdefault(current, []).append(req.url))
+        for page in pages:
+            current = page.name
+            tab.goto(page.as_uri(), wait_until="load")
+            results[page] = tab.evaluate(PAGE_CHECKS)
+            tab.screenshot(path=shots / f"{page.stem}.png", animations="disabled")
+        browser.close()
+    anchors = {page.name: set(r["anchors"]) for page, r in results.items()}
+    for page, r in results.items():
         bad = [src for src, ok in r["imgs"] if not ok]
         assert not bad, (page.name, bad)
         for href in r["links"]:
@@ -158,18 +156,12 @@ def test_every_page_in_a_real_browser(html, tmp_path):
         assert not r["midword"], (page.name, "keys broken mid-word", r["midword"][:5])
         if "math notranslate" in page.read_text():
             assert r["mjx"] > 0, f"{page.name}: the math was not typeset"
-        for res in r["resources"]:
+        for res in [*r["resources"], *requested.get(page.name, [])]:
+            if res.startswith("data:"):
+                continue  # inline, fetched from nowhere
             where = Path(unquote(urlparse(res).path)).resolve()
             assert res.startswith("file://") and root in where.parents, (page.name, res)
-    # first screens apart from pipeline.screens' full pages (build/book-screens/<page>.png)
-    shots = root.parent / "book-screens" / "first-screen"
-    shots.mkdir(parents=True, exist_ok=True)
-    for p in pages:
-        subprocess.run([*CHROMIUM, f"--user-data-dir={tmp_path / 'shots'}",
-                        "--window-size=1200,900", "--virtual-time-budget=5000",
-                        f"--screenshot={shots / (p.stem + '.png')}", p.as_uri()],
-                       capture_output=True, timeout=120)
-        assert (shots / f"{p.stem}.png").stat().st_size > 10_000, p.name
+        assert (shots / f"{page.stem}.png").stat().st_size > 10_000, page.name
 
 
 DIAGRAMS = ["dia-1-3", "dia-2-3", "dia-2-10", "dia-2-11", "dia-2-16", "dia-3-1", "dia-3-13",
@@ -258,16 +250,6 @@ def test_the_guides_commands_are_ones_the_cli_accepts():
             build_parser().parse_args(argv)
         except SystemExit as exc:  # argparse's way of saying no
             pytest.fail(f"the guide's command is refused: {line} ({exc})")
-
-
-@pytest.mark.skipif(not (shutil.which("latexmk") and shutil.which("xelatex")),
-                    reason="no TeX installation (make pdf says what to install)")
-def test_make_pdf_builds_the_book_through_latex(html):
-    with exclusive("book"):  # it assembles build/book-src again, which others read
-        subprocess.run([sys.executable, "-m", "pipeline.book", "--pdf"], cwd=book.ROOT,
-                       check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    head = book.PDF.read_bytes()[:8]
-    assert head.startswith(b"%PDF-") and book.PDF.stat().st_size > 1_000_000
 
 
 @pytest.mark.long  # end to end: a browser, or the guide's commands

@@ -9,7 +9,6 @@ from pathlib import Path
 import pytest
 from bs4 import BeautifulSoup
 
-from conftest import exclusive
 from pipeline import book
 
 #: The book's text column [CSS px] at a 1280 px window (measured in chromium with
@@ -89,9 +88,8 @@ def test_text_px_from_size_and_dpi():
 
 def _small_text(html) -> tuple[dict, set]:
     shown = {}
-    with exclusive("book"):  # the PDF's build assembles build/book-src again
-        # the pages and the generated tables they include (the report's scenario figures)
-        pages = {page: page.read_text() for page in book.ASSEMBLED.rglob("*.md")}
+    # the pages and the generated tables they include (the report's scenario figures)
+    pages = {page: page.read_text() for page in book.ASSEMBLED.rglob("*.md")}
     for page, text in pages.items():
         for m in re.finditer(r"```\{figure\} figures/(\S+)\.png\n((?::\w+:.*\n)*)", text):
             width = re.search(r":width: (\d+)%", m.group(2))
