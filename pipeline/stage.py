@@ -10,7 +10,8 @@ the two lines::
 :meth:`Context.savefig` and numbers with :meth:`Context.number`. When it
 finishes, :func:`run_stage` writes
 
-- ``build/numbers/<name>.json``: the numbers, written last (the stage's stamp);
+- ``build/numbers/<name>.json``: the numbers, written last (the stage's stamp), with
+  each figure's recorded runs and its width and smallest text;
 - ``build/deps/<name>.d``: a make rule listing the stage's outputs and every
   project module it imported and file it opened (seen through Python's audit
   hook), the way a C compiler's ``-MD`` does. The ``Makefile`` includes it.
@@ -21,6 +22,7 @@ leaves no half-written output.
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import os
@@ -38,10 +40,6 @@ BUILD = ROOT / "build"
 PARAMS_DIR = ROOT / "data" / "params"
 FIGURES = BUILD / "figures"
 NUMBERS = BUILD / "numbers"
-
-#: Fixed salt so that SVG element ids are the same from run to run.
-SVG_HASHSALT = "tmd-repro"
-
 
 def stage_record(stage: str) -> dict:
     """What `stage` wrote to build/numbers/<stage>.json: ``numbers`` and, where it named
@@ -64,6 +62,8 @@ class Context:
         self.inputs: list[Path] = []
         self.numbers: dict[str, float | list | dict] = {}
         self.figure_runs: dict[str, list[str]] = {}
+        #: each figure's width and smallest text as drawn [pt], for the book's legibility test
+        self.figure_text: dict[str, dict] = {}
 
     def add_output(self, path: Path) -> Path:
         """Declare a file the stage wrote (besides figures and numbers)."""
@@ -82,7 +82,8 @@ class Context:
         self.numbers[key] = value.item() if hasattr(value, "item") else value
 
     def savefig(self, fig, stem: str, runs=None) -> None:
-        """Save `fig` as ``build/figures/<stem>.png`` and ``.svg``, byte-reproducibly.
+        """Save `fig` as ``build/figures/<stem>.png`` (150 dpi), byte-reproducibly, and
+        note its width and its smallest text as drawn (:attr:`figure_text`).
 
         `runs`: the recorded runs (paths or names) the figure shows, read or recorded by
         the stage; the book names them under the figure. An empty list says "none"."""
@@ -90,14 +91,36 @@ class Context:
 
         if runs is not None:
             self.figure_runs[stem] = sorted(Path(r).with_suffix(".h5").name for r in runs)
-
-        for ext, metadata in (("png", {"Software": None}), ("svg", {"Date": None, "Creator": None})):
-            buf = io.BytesIO()
-            fig.savefig(buf, format=ext, metadata=metadata, dpi=150)
-            path = FIGURES / f"{stem}.{ext}"
-            atomic_write(path, buf.getvalue())
-            self.outputs.append(path)
+        buf = io.BytesIO()
+        with _text_sizes_drawn() as sizes:
+            fig.savefig(buf, format="png", metadata={"Software": None}, dpi=150)
+        self.figure_text[stem] = {"width_pt": round(fig.get_figwidth() * 72, 3),
+                                  "smallest_text_pt": min(sizes) if sizes else None}
+        path = FIGURES / f"{stem}.png"
+        atomic_write(path, buf.getvalue())
+        self.outputs.append(path)
         plt.close(fig)
+
+
+@contextlib.contextmanager
+def _text_sizes_drawn():
+    """The font sizes [pt] of the texts matplotlib draws within the block (visible and
+    not blank; tick labels outside the view and the texts of hidden axes are not drawn)."""
+    from matplotlib.text import Text
+
+    sizes: list[float] = []
+    draw = Text.draw
+
+    def noting(self, renderer):
+        if self.get_visible() and self.get_text().strip():
+            sizes.append(float(self.get_fontsize()))
+        return draw(self, renderer)
+
+    Text.draw = noting
+    try:
+        yield sizes
+    finally:
+        Text.draw = draw
 
 
 def _configure_matplotlib() -> None:
@@ -108,7 +131,6 @@ def _configure_matplotlib() -> None:
 
     plt.rcParams.update(
         {
-            "svg.hashsalt": SVG_HASHSALT,
             "figure.figsize": (6.4, 4.8),
             "axes.grid": True,
             "grid.alpha": 0.3,
@@ -211,6 +233,8 @@ def run_stage(name: str, main: Callable[[Context], None]) -> None:
     record = {"stage": name, "numbers": ctx.numbers}
     if ctx.figure_runs:
         record["figure_runs"] = ctx.figure_runs
+    if ctx.figure_text:
+        record["figure_text"] = ctx.figure_text
     atomic_write(numbers_path, json.dumps(record, indent=2, sort_keys=True) + "\n")
     print(f"stage {name}: {len(ctx.outputs)} files, {len(ctx.numbers)} numbers "
           f"in {time.perf_counter() - t0:.1f} s")

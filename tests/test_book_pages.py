@@ -3,6 +3,7 @@ prose free of code vocabulary and of unrendered Markdown."""
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import pytest
 from bs4 import BeautifulSoup
 
 from pipeline import book
+from pipeline.stage import NUMBERS
 
 #: The book's text column [CSS px] at a 1280 px window (measured in chromium with
 #: pipeline/screens.py; sphinx-book-theme's article width).
@@ -54,13 +56,15 @@ def test_the_word_count_sees_a_long_page():
     assert words_of(BeautifulSoup(long, "html.parser")) == 4400 > book.WORD_BUDGET
 
 
-def _svg_text(svg: Path) -> tuple[float, float]:
-    """(figure width [pt], smallest text [pt]) of a matplotlib SVG: its text is drawn as
-    paths scaled by font size / 100."""
-    text = svg.read_text()
-    width = float(re.search(r'<svg[^>]*\swidth="([\d.]+)pt"', text).group(1))
-    sizes = [100 * float(s) for s in re.findall(r"scale\(([\d.]+) -[\d.]+\)", text)]
-    return width, min(sizes) if sizes else float("inf")
+def figure_text() -> dict[str, tuple[float, float]]:
+    """Each figure's (width [pt], smallest text [pt]) as the stage drew it, from the
+    stages' records (pipeline/stage.py notes them when it saves a figure)."""
+    out = {}
+    for path in sorted(NUMBERS.glob("*.json")):
+        for stem, t in json.loads(path.read_text()).get("figure_text", {}).items():
+            small = t["smallest_text_pt"]
+            out[stem] = (t["width_pt"], float("inf") if small is None else small)
+    return out
 
 
 def text_px(width_pt: float, font_pt: float, shown_percent: float | None) -> float:
@@ -96,12 +100,12 @@ def _small_text(html) -> tuple[dict, set]:
             shown[m.group(1)] = float(width.group(1)) if width else None
     assert len(shown) >= 50
     small, measured = {}, set()
+    drawn = figure_text()
     for stem, pct in shown.items():
-        svg = book.FIGURES / f"{stem}.svg"
-        if not svg.exists():
+        if stem not in drawn:
             continue
         measured.add(stem)
-        w, font = _svg_text(svg)
+        w, font = drawn[stem]
         px = text_px(w, font, pct)
         pt = font * page_width_pt(w, pct) / w  # the text's size as printed at page width
         # every figure's text, the drawn diagrams' (dia-*) too, is also at least

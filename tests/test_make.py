@@ -94,10 +94,10 @@ def test_touching_a_library_module_rebuilds_its_importers(tree):
 
 @pytest.mark.long  # make on a fresh copy of the tree
 def test_a_deleted_figure_is_remade(tree):
-    (tree / "build" / "figures" / "fig-2-13.svg").unlink()
+    (tree / "build" / "figures" / "fig-2-13.png").unlink()
     assert _make(tree, "-q", "stages").returncode != 0
     assert _make(tree, "stages").returncode == 0
-    assert (tree / "build" / "figures" / "fig-2-13.svg").exists()
+    assert (tree / "build" / "figures" / "fig-2-13.png").exists()
 
 
 @pytest.mark.long  # make on a fresh copy of the tree
