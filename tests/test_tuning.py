@@ -123,6 +123,22 @@ def test_safety_refuses_what_it_must():
     assert "saturate" in big.check(tuning.Point(-7.98, 1.7e-3))
 
 
+def test_a_repeated_safety_query_is_the_same_and_a_changed_setting_is_asked_again():
+    """Safety.safe remembers its latest queries (the prior tuner asks for the same grid once
+    per tuning): a repeat gives the same answer, a caller's change to the answer does not
+    stick, and a setting changed after construction is checked anew."""
+    safety = tuning.Safety(PARAMS, 30.0, DISTURBANCE_V, delay=1)
+    kp = np.linspace(-12.0, 4.0, 41)
+    d = np.full_like(kp, 2e-3)
+    first = safety.safe(kp, d)
+    assert first.any() and not first.all()  # the grid crosses the safe set's edge
+    first[:] = False
+    again = safety.safe(kp, d)
+    assert np.array_equal(again, [safety.check(tuning.Point(a, b)) == "" for a, b in zip(kp, d)])
+    safety.current_margin = 1e-6  # now every set that moves the amplifiers is refused
+    assert not safety.safe(kp, d).any()
+
+
 class _Fake:
     """An experiment that returns what it is told to."""
 

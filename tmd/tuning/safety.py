@@ -162,6 +162,9 @@ class Uncertainty:
         return dataclasses.asdict(self)
 
 
+#: How many of its latest :meth:`Safety.safe` queries a safety remembers.
+SAFE_MEMO = 32
+
 #: The constraints :class:`Safety` checks, in the order it reports them.
 CONSTRAINTS = ("stiffness", "sampled-loop", "current")
 
@@ -230,6 +233,7 @@ class Safety:
         self.k_tuned = self.I2 * (2 * math.pi * freq) ** 2
         self.k_min = stiffness_margin * self.k_tuned
         self._mechanics: dict = {}
+        self._safe_memo: dict = {}
 
     @property
     def min_decay_rate(self) -> float:
@@ -319,9 +323,27 @@ class Safety:
         return {k: float(v) for k, v in m.items()}
 
     def safe(self, Kp2, D2) -> np.ndarray:
-        """Which sets (arrays broadcast) pass :meth:`check`, all at once."""
-        m, _ = self._evaluate(Kp2, D2)
-        return (m["stiffness"] >= 0) & (m["sampled-loop"] >= 0) & (m["current"] >= 0)
+        """Which sets (arrays broadcast) pass :meth:`check`, all at once.
+
+        A query repeated on the same safety (the prior tuner's grid of candidates, once
+        per tuning) is answered from a memo of the last :data:`SAFE_MEMO` queries."""
+        Kp2, D2 = np.broadcast_arrays(np.asarray(Kp2, dtype=float), np.asarray(D2, dtype=float))
+        key = (self._settings(), Kp2.shape, Kp2.tobytes(), D2.tobytes())
+        hit = self._safe_memo.pop(key, None)
+        if hit is None:
+            m, _ = self._evaluate(Kp2, D2)
+            hit = (m["stiffness"] >= 0) & (m["sampled-loop"] >= 0) & (m["current"] >= 0)
+            if len(self._safe_memo) >= SAFE_MEMO:
+                self._safe_memo.pop(next(iter(self._safe_memo)))
+        self._safe_memo[key] = hit  # the most recent last
+        return hit.copy()
+
+    def _settings(self) -> tuple:
+        """What the checks depend on besides the gains (so that a setting changed after
+        construction is not answered from the memo)."""
+        return (id(self.params), self.freq, self.k_rod, self.d2, self.I2, self.disturbance_V,
+                self.stiffness_margin, self.current_margin, self.decay_time, self.decay,
+                self.delay, self.uncertainty, self.dac_limit, self.k_tuned, self.k_min)
 
     def violated(self, point: "Point") -> str:
         """The name of the first constraint `point` violates, or ''."""
