@@ -5,7 +5,6 @@ import json
 import re
 import shutil
 import subprocess
-import sys
 from pathlib import Path
 from urllib.parse import unquote, urlparse
 
@@ -253,9 +252,13 @@ def test_the_guides_commands_are_ones_the_cli_accepts():
 
 
 @pytest.mark.long  # end to end: a browser, or the guide's commands
-def test_the_guides_virtual_rig_transcripts_are_what_the_commands_print(tmp_path):
+def test_the_guides_virtual_rig_transcripts_are_what_the_commands_print(tmp_path,
+                                                                         monkeypatch):
     """Each `$ tmd ...` of a transcript in the guide, run again on the virtual rig (its run
     files into a temporary folder), prints what the guide shows, paths aside."""
+    from conftest import run_tmd
+
+    monkeypatch.chdir(book.ROOT)  # where the guide's commands are typed
     import shlex
 
     text = (book.SOURCE / "guide.md").read_text()
@@ -274,8 +277,7 @@ def test_the_guides_virtual_rig_transcripts_are_what_the_commands_print(tmp_path
     for cmd, expected in cases:
         argv = shlex.split(cmd)[1:]
         argv[argv.index("--json") + 1] = str(tmp_path / "out.json")
-        proc = subprocess.run([sys.executable, "-m", "tmd", *argv, "--runs", str(tmp_path)],
-                              cwd=book.ROOT, capture_output=True, text=True, timeout=300)
+        proc = run_tmd(*argv, "--runs", tmp_path)
         assert proc.returncode == 0, (cmd, proc.stderr[-500:])
         printed = [ln for ln in proc.stdout.splitlines() if ln.strip()]
         assert unpath(printed) == unpath(expected), cmd

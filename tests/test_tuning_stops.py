@@ -3,13 +3,12 @@ codes of ``tmd tune``, the checks of its options, and the safety's box of model 
 
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 import tmd
+from conftest import run_tmd
 from tmd import study, tuning
 from tmd.simulate import Protocol
 
@@ -170,8 +169,8 @@ def test_settle_time_is_the_sampled_loops():
 
 
 def _tmd(*args):
-    proc = subprocess.run([sys.executable, "-m", "tmd", "tune", *args], capture_output=True,
-                          text=True)
+    """`tmd tune args` in this process (an interpreter per case cost 3 s of imports)."""
+    proc = run_tmd("tune", *args)
     return proc.returncode, proc.stdout, proc.stderr
 
 
