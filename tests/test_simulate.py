@@ -137,6 +137,29 @@ def test_the_direct_path_agrees_with_the_modal_closed_form(d1):
     assert_allclose(diag, np.diagonal(modal, 0, 1, 2), rtol=1e-5)
 
 
+@pytest.mark.parametrize("freq, k_act, d_act", [(30.0, -0.05, 2e-4), (70.0, 0.4, 5e-5)])
+def test_the_sampled_products_mean_and_rms_agree_with_stepping(freq, k_act, d_act):
+    """The closed form's window mean and rms of a sampled product (the controller power
+    tau (w1 - w2), whose square gathers 231 pairs of exponentials on 126 distinct sums)
+    against stepping the sampled state sample by sample, on an active TMD."""
+    t = PARAMS.tmd
+    A, B = simulate.tmd_matrices(t.I1, t.I2, t.k1, t.d1, t.k_rod, t.d2, k_act, d_act)
+    c1 = np.array([k_act, -k_act, d_act, -d_act, 0.0])  # tau
+    c2 = np.array([0.0, 0.0, 1.0, -1.0, 0.0])  # w1 - w2
+    w, a = 2 * np.pi * freq, 1e-3
+    proto = simulate.Protocol.parse("rest-2s-last-1s", amplitude=a, sample_rate=FS)
+    s, V = np.linalg.eig(A[None])
+    assert simulate._closed_form_ok(s, V, w).all()  # the closed form is what is tested
+    m = simulate.harmonic_moments(A[None], B[None], w, proto, product=(c1[None], c2[None]))
+    n, n_w = int(2 * FS), int(FS)
+    Ad, Bd = simulate.discretize(A[None], B[None], 1 / FS)
+    u = a * np.sin(w * (np.arange(n) + 0.5) / FS)
+    _, _, _, psum, psq = simulate._moments_direct(Ad, Bd, u, n - n_w, c1[None], c2[None])
+    assert_allclose(m.product_mean, psum / n_w, rtol=1e-8)
+    assert_allclose(m.product_rms, np.sqrt(psq / n_w), rtol=1e-8)
+    assert m.product_rms[0] > abs(m.product_mean[0]) > 0
+
+
 def test_is_stable_follows_the_effective_stiffness():
     """The active TMD loses stability where k_rod + k_act turns negative; the free
     payload's rigid-body mode counts as stable."""
