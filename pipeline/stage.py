@@ -41,9 +41,10 @@ PARAMS_DIR = ROOT / "data" / "params"
 FIGURES = BUILD / "figures"
 NUMBERS = BUILD / "numbers"
 
+
 def stage_record(stage: str) -> dict:
-    """What `stage` wrote to build/numbers/<stage>.json: ``numbers`` and, where it named
-    them, ``figure_runs``. FileNotFoundError if it has not run."""
+    """What `stage` wrote to build/numbers/<stage>.json: ``numbers`` and, where it made
+    figures, ``figure_runs`` and ``figure_text``. FileNotFoundError if it has not run."""
     return json.loads((NUMBERS / f"{stage}.json").read_text())
 
 
