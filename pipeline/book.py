@@ -470,6 +470,12 @@ def claims_list(claims: list[dict]) -> str:
     return "\n".join(out) + "\n"
 
 
+def rows_in_words(ids: list[str]) -> list[str]:
+    """Ledger rows in a reader's words (:func:`row_labels`), each on one line and set for
+    Markdown (its underscores escaped), for a list in running prose."""
+    return [label.replace("_", "\\_") for label in row_labels(ids, width=10**4)]
+
+
 def _signed_list(group) -> str:
     """Rows in words with the scenario's error, signed: "Fig. 3.10: rms θ1 without TMD at
     5 Hz (−100 %); ..." (their ids are in the every-row table)."""
@@ -478,7 +484,7 @@ def _signed_list(group) -> str:
         text = percent(rel)
         return "+" + text if rel > 0 and not text.startswith("0" + NBSP) else text
 
-    labels = [lab.replace("_", "\\_") for lab in row_labels([r["id"] for r, _ in group], 10**4)]
+    labels = rows_in_words([r["id"] for r, _ in group])
     return "; ".join(f"{label} ({signed(r, sc)})" for label, (r, sc) in zip(labels, group))
 
 
@@ -535,7 +541,7 @@ def scenarios_section(records: list[dict]) -> str:
                        f"The rows of scenario {s['name']}, part {k} of {len(stems)}.\n\n"
                        "Made by `pipeline/forensics.py`.\n```\n")
         if "fit" in s:
-            fit_rows = "; ".join(r.replace("_", "\\_") for r in row_labels(s["fit"]["rows"], 999))
+            fit_rows = "; ".join(rows_in_words(s["fit"]["rows"]))
             out.append(f"```{{figure}} figures/fig-forensics-fit-{s['name']}.png\n"
                        f":name: fig-forensics-fit-{s['name']}\n:width: 75%\n\n"
                        f"The least-squares fit of the {param_words(s['fit']['param'])} to "
@@ -558,8 +564,7 @@ def chapter_verdict(records: list[dict], chapters: tuple, name: str) -> str:
     untried = [r for r in rest if not r.get("scenarios")]
 
     def ids(group):  # in words (their ids are in the every-row table)
-        labels = row_labels([r["id"] for r in group], 10**4)
-        return "; ".join(lab.replace("_", "\\_") for lab in labels) or "none"
+        return "; ".join(rows_in_words([r["id"] for r in group])) or "none"
 
     by = {}
     for r in explained:
