@@ -222,17 +222,19 @@ def test_a_command_runs_with_blas_on_one_thread(monkeypatch, tmp_path):
     67 s on two threads, 6.8 s on one)."""
     import threadpoolctl
 
+    def blas_threads():
+        return [i["num_threads"] for i in threadpoolctl.threadpool_info()
+                if i["user_api"] == "blas"]
+
     seen = {}
 
     def fake(args):
-        seen["threads"] = [i["num_threads"] for i in threadpoolctl.threadpool_info()
-                           if i["user_api"] == "blas"]
+        seen["threads"] = blas_threads()
         return 0
 
     monkeypatch.setattr(cli, "_cmd_study", fake)
     with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
-        outside = [i["num_threads"] for i in threadpoolctl.threadpool_info()
-                   if i["user_api"] == "blas"]
+        outside = blas_threads()
         assert cli.main(["study", "passive", "--freq", "30",
                          "--json", str(tmp_path / "s.json")]) == 0
     assert max(outside) == 2

@@ -714,8 +714,7 @@ class _ESCLoop:
         self.pd.reset(fs)
 
     def _lock_in(self, y, u) -> None:
-        """One sample of the criterion's lock-in (Python scalars: a run calls it fs times
-        a rig-second, where small numpy arrays cost ~5x more)."""
+        """One sample of the criterion's lock-in, in Python scalars (see `rotor`)."""
         k = min(self.k, self.exc1.size - 1)
         rot, a_ = self.rotor[k], self.alpha
         P, P1 = self.P, self.P1
