@@ -31,7 +31,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from tmd._io import atomic_write as _atomic_write
+from tmd.files import atomic_write as _atomic_write  # noqa: F401 (public)
 
 ROOT = Path(__file__).resolve().parent.parent
 BUILD = ROOT / "build"

@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from . import __version__
-from ._io import atomic_write, plain
+from .files import check_output as _check_output, write_json
 from .limits import LimitError, check_number, check_record, check_seed
 from .modes import SETUPS, modes, setup_system
 from .params import DEFAULT_DIR, ParamsError, load_params, plausible_range
@@ -35,17 +35,6 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message):
         self.print_usage(sys.stderr)
         self.exit(2, f"tmd: error: {message} (see '{self.prog} --help')\n")
-
-
-def _check_output(path, option: str = "--json") -> None:
-    """Refuse an output file that cannot be written, before any work is done."""
-    if path is None or str(path) == "-":
-        return
-    path = Path(path)
-    if path.is_dir():
-        raise LimitError(f"{option} {path}: is a folder; give the name of a file")
-    if not path.parent.is_dir():
-        raise LimitError(f"{option} {path}: folder {path.parent} does not exist")
 
 
 def _check_plausible(option: str, value, unit: str, lo_open: bool = False):
@@ -84,19 +73,6 @@ def _cmd_modes(args: argparse.Namespace) -> int:
     print("resonance [Hz]:   " + (", ".join(_fmt(f) for f in m.resonance_hz) or "none"))
     print("anti-resonance [Hz]: " + (", ".join(_fmt(f) for f in m.antiresonance_hz) or "none"))
     return 0
-
-
-def write_json(path: str | Path, obj) -> None:
-    """Write `obj` as strict JSON to `path` atomically ('-' for standard output); values
-    that are not finite are written as null."""
-    text = json.dumps(plain(obj), indent=1, allow_nan=False) + "\n"
-    if str(path) == "-":
-        sys.stdout.write(text)
-        return
-    path = Path(path)
-    if not path.parent.is_dir():
-        raise OSError(f"cannot write {path}: folder {path.parent} does not exist")
-    atomic_write(path, text)
 
 
 def _cmd_study(args: argparse.Namespace) -> int:

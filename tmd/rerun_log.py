@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._io import atomic_path
+from .files import atomic_path
 from .runs import RunFileError
 
 __all__ = ["write_rrd", "check_rrd", "read_rrd_scalars", "viewer_command", "envelope", "MAX_POINTS", "TuningLog"]

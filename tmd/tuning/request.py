@@ -306,7 +306,7 @@ def _run_rig(plan: TunePlan, backend, progress, observer) -> Tuning:
 
 
 def _run_esc(plan: TunePlan, backend) -> Tuning:
-    from .._io import plain
+    from ..files import plain
     from ..tuning_rig import ESCSettings, esc_tune, rig_criterion_key
 
     r, params, safety = plan.request, plan.params, plan.safety
