@@ -63,6 +63,22 @@ def book_html(pipeline_built, request):
     return book.OUTPUT
 
 
+@pytest.fixture
+def small_disk(tmp_path):
+    """A folder on a file system of 64 KiB (a tmpfs this test mounts, as root), to fill:
+    what a full disk does to a command is tested on a real one."""
+    folder = tmp_path / "small"
+    folder.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(folder)],
+                          capture_output=True, text=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {made.stderr.strip()}")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", "-l", str(folder)], check=False)
+
+
 #: The emulated E/BOX's sync-manager watchdog in functional tests [s]. The real box's is
 #: about 0.1 s of wall-clock time; on a shared 2-core machine at load 5 a test process
 #: was stalled longer than that (a paced run lost the box at sample 40). Tests of what

@@ -14,6 +14,7 @@ by :data:`FILES` [NAME].
 
 from __future__ import annotations
 
+import os
 import re
 import shutil
 from pathlib import Path
@@ -149,7 +150,7 @@ CASES: list[tuple[str, int, str]] = [
     (STUDY_P + " --params {dir}/nowhere", 2, "does not exist"),
     # -- identify frf: every numeric option
     *_numeric(FRF, "--duration", BAD, "--duration"),
-    (FRF.replace("--duration 8", "--duration 1e7"), 2, "GiB"),
+    (FRF.replace("--duration 8", "--duration 1e7"), 2, "a run file holds"),
     (FRF.replace("--duration 8", "--duration 1.5"), 2, "too short for a resolution"),
     (FRF.replace("--duration 8", "--duration 1e-6"), 2, "less than one sample"),
     *_numeric(FRF, "--rms", BAD, "--rms"),
@@ -215,7 +216,7 @@ CASES: list[tuple[str, int, str]] = [
     ("view --print {file:notes.txt}", 2, "expected a run file"),
     ("view --print {file:text.rrd}", 2, "not a Rerun recording"),
     ("view --print {file:text-beside.h5}", 2, "not a Rerun recording"),
-    ("view --print {file:folder.h5}", 2, "no such run file"),
+    ("view --print {file:folder.h5}", 2, "not a regular file"),
     ("view --print {file:empty.h5}", 2, "not a readable HDF5 file"),
     ("view --print {file:truncated.h5}", 2, "not a readable HDF5 file"),
     ("view --print {file:garbage.h5}", 2, "not a readable HDF5 file"),
@@ -240,6 +241,38 @@ CASES: list[tuple[str, int, str]] = [
     ("view --print {file:bad-valid.h5}", 2, "'valid'"),
     ("view --print {file:flipped-bytes.h5}", 2, "corrupt"),
     ("view --print {file:good.h5} --params {dir}/nowhere", 0, ""),  # the .rrd exists
+    # -- hostile run files: data, never paths to other files (the second campaign)
+    ("view --print {file:external-storage.h5}", 2, "keeps its data in external files"),
+    ("view --print {file:external-urandom.h5}", 2, "keeps its data in external files"),
+    ("view --print {file:external-link.h5}", 2, "is a ExternalLink"),
+    ("view --print {file:soft-link.h5}", 2, "is a SoftLink"),
+    ("view --print {file:virtual.h5}", 2, "virtual dataset"),
+    ("view --print {file:lzf.h5}", 2, "stored with filter 32000"),
+    ("view --print {file:big-chunk.h5}", 2, "declares chunks of"),
+    ("view --print {file:gzip-zeros.h5}", 2, "a run file may hold"),
+    ("view --print {file:fifo.h5}", 2, "not a regular file"),
+    ("view --print {file:array-schema.h5}", 2, "is an array of shape"),
+    ("view --print {file:array-reason.h5}", 2, "is an array of shape"),
+    ("view --print {file:number-backend.h5}", 2, "'backend' is not text"),
+    ("view --print {file:deep-experiment.h5}", 2, "nested too deeply"),
+    ("view --print {file:deep-but-parsed.h5}", 2, "nests more than 32 deep"),
+    ("view --print {file:huge-int-experiment.h5}", 2, "not valid JSON"),
+    ("view --print {file:string-experiment.h5}", 2, "'experiment' is not an object"),
+    ("view --print {file:list-timing.h5}", 2, "'timing' is not an object"),
+    ("view --print {file:null-controller.h5}", 2, "'controller' is not an object"),
+    ("view --print {file:number-saturation.h5}", 2, "'saturation' is not an object"),
+    ("view --print {file:list-nonidealities.h5}", 2, "'nonidealities' is not an object"),
+    ("view --print {file:nan-timing.h5}", 2, "not valid JSON"),
+    ("view --print {file:inf-experiment.h5}", 2, "not valid JSON"),
+    ("view --print {file:nperseg-abc.h5}", 2, "nperseg 'abc'"),
+    ("view --print {file:nperseg-negative.h5}", 2, "nperseg -5"),
+    ("view --print {file:nperseg-zero.h5}", 2, "nperseg 0"),
+    ("view --print {file:nperseg-null.h5}", 2, "nperseg None"),
+    ("view --print {file:bandwidth-x.h5}", 2, "bandwidth_hz 'x'"),
+    ("view --print {file:negative-scale.h5}", 2, "bad scale"),
+    ("view --print {file:inf-scale.h5}", 2, "bad scale"),
+    ("view --print {file:zero-samples.h5}", 2, "holds no samples"),
+    ("view --print {file:hash-number.h5}", 2, "params_sha256"),
 ]
 
 # -- parameter files: each spoiled one way, read by `tmd modes` and by a recording
@@ -351,6 +384,82 @@ def _set_attr(key, value):
     return how
 
 
+def _hostile(root: Path, n: int) -> dict:
+    """Run files that point elsewhere or declare what no writer makes: the spoils of
+    the second campaign. A secret file beside them must never be read."""
+    secret = root / "secret.txt"
+    secret.write_bytes(b"root:x:0:0:secret\n" * (n // 2))
+    with h5py.File(root / "elsewhere.h5", "w") as g:
+        g["x"] = np.zeros(n)
+    layout = h5py.VirtualLayout(shape=(n,), dtype="f8")
+    layout[:] = h5py.VirtualSource(str(root / "elsewhere.h5"), "x", shape=(n,))
+
+    def every_channel_empty(f):
+        for name in ("theta1", "theta2", "u_shunt", "force", "dac1", "dac2", "exc1", "exc2",
+                     "current1", "current2"):
+            _replace(name, data=np.zeros(0))(f)
+
+    def zeros_of_2_25(f):  # 10 channels of 2**25 samples in a file of about 650 KB
+        for name in ("theta1", "theta2", "u_shunt", "force", "dac1", "dac2", "exc1", "exc2",
+                     "current1", "current2"):
+            _replace(name, shape=(2**25,), dtype="i1", chunks=(2**20,), compression="gzip",
+                     fillvalue=0)(f)
+            f[name][:2**20] = 0  # one chunk stored; the others are the fill value
+
+    def experiment(text):
+        return _set_attr("experiment", text)
+
+    return {
+        "external-storage.h5": _replace("theta1", shape=(n,), dtype="f8",
+                                        external=[(str(secret), 0, n * 8)]),
+        "external-urandom.h5": _replace("theta1", shape=(n,), dtype="f8",
+                                        external=[("/dev/urandom", 0, n * 8)]),
+        "external-link.h5": lambda f: (f.__delitem__("theta1"), f.__setitem__(
+            "theta1", h5py.ExternalLink(str(root / "elsewhere.h5"), "x"))),
+        "soft-link.h5": lambda f: (f.__delitem__("theta1"), f.__setitem__(
+            "theta1", h5py.SoftLink("/theta2"))),
+        "virtual.h5": lambda f: (f.__delitem__("theta1"),
+                                 f.create_virtual_dataset("theta1", layout)),
+        "lzf.h5": _replace("theta1", data=np.zeros(n), compression="lzf"),
+        "big-chunk.h5": _replace("theta1", data=np.zeros(n), chunks=(2**22,), maxshape=(None,)),
+        "gzip-zeros.h5": zeros_of_2_25,
+        "array-schema.h5": _set_attr("schema", np.array([b"tmd-run", b"tmd-run"])),
+        "array-reason.h5": _set_attr("reason", np.array([1.0, 2.0])),
+        "number-backend.h5": _set_attr("backend", 3),
+        "deep-experiment.h5": experiment("[" * 100_000 + "]" * 100_000),
+        "deep-but-parsed.h5": experiment('{"a": ' + "[" * 40 + "]" * 40 + "}"),
+        "huge-int-experiment.h5": experiment('{"x": ' + "9" * 5000 + "}"),
+        "string-experiment.h5": experiment('"nperseg"'),
+        "list-timing.h5": _set_attr("timing", "[]"),
+        "null-controller.h5": _set_attr("controller", "null"),
+        "number-saturation.h5": _set_attr("saturation", "3"),
+        "list-nonidealities.h5": _set_attr("nonidealities", "[1, 2]"),
+        "nan-timing.h5": _set_attr("timing", '{"period_p50": NaN}'),
+        "inf-experiment.h5": experiment('{"rms": Infinity}'),
+        "nperseg-abc.h5": experiment('{"nperseg": "abc"}'),
+        "nperseg-negative.h5": experiment('{"nperseg": -5}'),
+        "nperseg-zero.h5": experiment('{"nperseg": 0}'),
+        "nperseg-null.h5": experiment('{"nperseg": null}'),
+        "bandwidth-x.h5": experiment('{"nperseg": 256, "bandwidth_hz": "x"}'),
+        "negative-scale.h5": lambda f: f["theta2"].attrs.__setitem__(
+            "scale", np.array([6.28, -2000.0])),
+        "inf-scale.h5": lambda f: f["theta2"].attrs.__setitem__("scale", np.array([np.inf, 1.0])),
+        "zero-samples.h5": every_channel_empty,
+        "hash-number.h5": _set_attr("params_sha256", '{"tmd.toml": 3}'),
+    }
+
+
+def test_a_hostile_run_file_reads_no_other_file(world, tmp_path):
+    """The external-storage run names a secret file; refusing it leaves no viewing copy
+    (the first campaign found the secret's bytes in the .rrd beside the run, as θ1)."""
+    for name in ("external-storage.h5", "external-urandom.h5", "external-link.h5",
+                 "virtual.h5"):
+        path = world["files"][name]
+        code, _, err = _run(["view", "--print", str(path)])
+        assert code == 2 and "a run file holds its own data" in err, err
+        assert not path.with_suffix(".rrd").exists()
+
+
 def _make_files(root: Path, good: Path) -> dict:
     """Every file a case names, made from the good run `good`."""
     files = {"good.h5": good}
@@ -385,7 +494,7 @@ def _make_files(root: Path, good: Path) -> dict:
         "huge-rate.h5": _set_attr("sample_rate", 1e300),
         # 1e9 samples of float64 (7.45 GiB) declared in a file of a few KB
         "crafted.h5": _replace("theta1", shape=(10**9,), dtype="f8", chunks=(2**16,)),
-        "crafted-below-limit.h5": _replace("theta1", shape=(2**26,), dtype="f8",
+        "crafted-below-limit.h5": _replace("theta1", shape=(2**24,), dtype="f8",
                                            chunks=(2**16,)),
         "too-long.h5": _replace("theta1", shape=(2**27,), dtype="i1", chunks=(2**16,),
                                 fillvalue=0),
@@ -398,8 +507,11 @@ def _make_files(root: Path, good: Path) -> dict:
         "bad-seed.h5": _set_attr("seed", "zero"),
         "bad-valid.h5": _set_attr("valid", "yes"),
     }
+    spoils.update(_hostile(root, n))
     for name, how in spoils.items():
         files[name] = _spoil(good, root / name, how)
+    os.mkfifo(root / "fifo.h5")  # reading it would wait for a writer for ever
+    files["fifo.h5"] = root / "fifo.h5"
     # a flipped byte in a channel's data: Fletcher-32 catches it
     flipped = bytearray(data)
     with h5py.File(good) as f:

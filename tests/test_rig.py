@@ -158,22 +158,16 @@ def test_unwritable_folder_leaves_nothing(tmp_path):
         ro.chmod(0o700)
 
 
-def test_full_disk_leaves_nothing(tmp_path, monkeypatch):
-    import errno
-
+def test_full_disk_leaves_nothing(tmp_path, small_disk):
+    """On a real full disk (a 64 KiB tmpfs) saving is one error naming the run, and
+    leaves no partial or temporary file (h5py writing the file itself crashed the
+    process with a segmentation fault there)."""
     run, _ = _saved(tmp_path, "first.h5")
-    real_file = h5py.File
-
-    def full(name, mode="r", **kw):
-        f = real_file(name, mode, **kw)
-        f.close()
-        raise OSError(errno.ENOSPC, "No space left on device")
-
-    monkeypatch.setattr(runs.h5py, "File", full)
-    with pytest.raises(runs.RunFileError, match="No space left"):
-        runs.save_run(tmp_path / "second.h5", run, experiment={}, controller={},
+    assert (tmp_path / "first.h5").stat().st_size > 64 * 1024
+    with pytest.raises(runs.RunFileError, match=r"cannot write .*second.h5: No space left"):
+        runs.save_run(small_disk / "second.h5", run, experiment={}, controller={},
                       backend="virtual", seed=1, params=PARAMS)
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["first.h5"]
+    assert list(small_disk.iterdir()) == []
 
 
 def test_controller_fault_stops_safely():

@@ -12,12 +12,16 @@ import math
 import os
 
 __all__ = ["LimitError", "check_number", "check_seed", "check_memory", "check_record",
-           "memory_available", "MAX_SEED", "MAX_BYTES", "BYTES_PER_SAMPLE"]
+           "memory_available", "MAX_SEED", "MAX_BYTES", "BYTES_PER_SAMPLE",
+           "MAX_RUN_SAMPLES"]
 
 #: Seeds are stored in run files as int64: 0 <= seed <= MAX_SEED.
 MAX_SEED = 2**63 - 1
 #: The most memory any one record or array may take [bytes], whatever the machine has.
 MAX_BYTES = 16 * 2**30
+#: The longest record a command makes, and a run file may hold [samples]: 2**24, 2.3 hours
+#: at 2048 Hz (its ten channels decode to 1.3 GB when the run is read back).
+MAX_RUN_SAMPLES = 2**24
 #: Memory a recorded sample takes from the excitation to the saved file and its FRFs
 #: [bytes]: `tmd identify frf --no-rrd` on the virtual rig peaked at 595 MB for 1200 s
 #: and 1213 MB for 3600 s, 126 bytes a sample; 192 (24 float64) leaves room for the
@@ -99,12 +103,16 @@ def check_memory(nbytes: float, what: str) -> None:
 
 def check_record(duration: float, fs: float, what: str = "the record") -> int:
     """The samples of a record of `duration` seconds at `fs` [Hz], refused before
-    anything is allocated if it is not positive, holds no sample or will not fit in
-    memory (:data:`BYTES_PER_SAMPLE` a sample, :func:`check_memory`); `what` names it
+    anything is allocated if it is not positive, holds no sample, is longer than a
+    run file holds (:data:`MAX_RUN_SAMPLES`) or will not fit in memory (:data:`BYTES_PER_SAMPLE` a sample, :func:`check_memory`); `what` names it
     in the message."""
     if not duration > 0:
         raise LimitError(f"the record length must be positive, got {duration!r} s")
     samples = duration * fs
+    if samples > MAX_RUN_SAMPLES:
+        raise LimitError(f"{what} of {duration:g} s is {samples:.4g} samples at {fs:g} Hz, more "
+                         f"than the {MAX_RUN_SAMPLES} a run file holds "
+                         f"({MAX_RUN_SAMPLES / fs:.0f} s)")
     check_memory(samples * BYTES_PER_SAMPLE,
                  f"{what} of {duration:g} s ({samples:.4g} samples at {fs:g} Hz)")
     n = int(round(samples))

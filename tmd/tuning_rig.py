@@ -618,7 +618,7 @@ class RigExperiment:
         """What a run file of this tuning holds as its experiment: the settings, the
         schedule of gain changes (first sample, gains, settle and window samples), the
         measuring windows and `extra` (the result, the stop reason...)."""
-        from ._io import plain
+        from .files import plain
 
         return plain({"kind": "tune", "freq_hz": self.nominal_freq, **self.describe(),
                       "schedule": self.loop.schedule if self.loop else [],
