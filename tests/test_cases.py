@@ -17,6 +17,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import stat
 from pathlib import Path
 
 import h5py
@@ -312,6 +313,18 @@ PARAM_EDITS = {
     "array-value": ("tmd.toml", "k1", "[1, 2]"),
     "missing-file": ("ebox.toml", None, None),
     "folder-file": ("ebox.toml", None, "folder"),
+    # values in another unit: a mode out of band, and the units that bring it in
+    "I2-in-g-cm2": ("tmd.toml", "I2", "25.1"),
+    "k-rod-in-N-mm": ("pato.toml", "k_rod", "260.0"),
+    "rate-ten": ("ebox.toml", "sample_rate", "10.0"),
+    "adc-range-tiny": ("ebox.toml", "adc_range", "1e-300"),
+    "int-401-digits": ("tmd.toml", "k1", "1" + "0" * 400),
+    "array-3000-deep": ("tmd.toml", "k1", "[" * 3000 + "]" * 3000),
+    "unknown-key": ("tmd.toml", None, ("append", '[furlong]\nvalue = 1.0\nunit = "m"\n'
+                                                 'section = "x"\n')),
+    "fifo-file": ("ebox.toml", None, "fifo"),
+    "device-file": ("ebox.toml", None, "device"),
+    "file-300k": ("ebox.toml", None, ("append", "#" * 300_000 + "\n")),
 }
 PARAM_MESSAGES = {
     "non-utf8": "not UTF-8", "latin1-note": "not UTF-8", "syntax": "not valid TOML",
@@ -320,6 +333,12 @@ PARAM_MESSAGES = {
     "folder-file": "is a folder", "rate-nan": "must be finite", "Ke-inf": "must be finite",
     "rate-string": "must be a number", "bool-value": "must be a number",
     "array-value": "must be a number", "counts-float": "must be an integer",
+    "I2-in-g-cm2": "looks like kg mm^2 (2.51e-05 kg m^2 puts it at 16.2 Hz) or g cm^2",
+    "k-rod-in-N-mm": "looks like N mm/rad (0.26 N m/rad puts it at 42.5 Hz)",
+    "rate-ten": "above the Nyquist frequency 5 Hz", "int-401-digits": "(401 digits)",
+    "array-3000-deep": "nested too deeply", "unknown-key": "unknown key 'furlong'",
+    "fifo-file": "not a regular file", "device-file": "not a regular file",
+    "file-300k": "more than the 262144",
 }
 for _name in PARAM_EDITS:
     _msg = PARAM_MESSAGES.get(_name, "outside the plausible range")
@@ -350,6 +369,14 @@ def _edit_params(dst: Path, name: str) -> Path:
         elif new == "folder":
             path.unlink()
             path.mkdir()
+        elif new == "fifo":  # nobody writes it: a blocking read would wait for ever
+            path.unlink()
+            os.mkfifo(path)
+        elif new == "device":  # a node of /dev/zero made here, never the machine's own
+            path.unlink()
+            os.mknod(path, 0o644 | stat.S_IFCHR, os.makedev(1, 5))
+        elif isinstance(new, tuple):
+            path.write_text(path.read_text() + new[1])
         else:
             path.write_bytes(new)
         return dst

@@ -21,11 +21,18 @@ Values are SI. Loading checks every file against :data:`SCHEMA`: a missing key,
 a wrong type, a wrong unit, NaN or inf, or a non-positive inertia, stiffness or
 rate raises :class:`ParamsError` naming the file, the key and the value. Every
 value whose unit :data:`PLAUSIBLE` lists must lie in that unit's plausible range
-(a bench-top rig's to a large machine's, :data:`PLAUSIBLE_KEYS` for the sample
-rate): an inertia of 1e-300 or 1e300 kg m^2 is a typing error, and the message
-names the range. Keys beyond the schema are allowed (masses, radii, alternative
-values) and are checked for form, finiteness and the range of their unit. A file
-that is not UTF-8 is refused like one that is not TOML.
+(a bench-top rig's to a large machine's, :data:`PLAUSIBLE_KEYS` for single keys):
+an inertia of 1e-300 or 1e300 kg m^2 is a typing error, and the message names the
+range. Besides the schema's keys a file may hold only those of :data:`OPTIONAL`
+(masses, radii, the parts of an inertia); any other key is refused, naming the
+keys the file may hold. A file must be a regular UTF-8 TOML file of at most
+:data:`MAX_FILE_BYTES`.
+
+The values must also make a rig this toolkit can serve: each mechanical mode
+(:func:`check_modes`, the anti-resonance sqrt(k_rod / I2) and the resonances) lies
+between :data:`MODE_BAND` [0] and the E-box's Nyquist frequency. A value in another
+unit is caught there, and the message names the units it may have been typed in: I2 =
+25.1 puts the TMD's anti-resonance at 0.0162 Hz; read as g cm^2 (2.51e-6 kg m^2) at 51.2 Hz.
 """
 
 from __future__ import annotations
@@ -36,8 +43,9 @@ import tomllib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
-__all__ = ["ParamsError", "Quantity", "ParamSet", "RigParams", "SCHEMA", "PLAUSIBLE",
-           "PLAUSIBLE_KEYS", "plausible_range", "load_params"]
+__all__ = ["ParamsError", "Quantity", "ParamSet", "RigParams", "SCHEMA", "OPTIONAL",
+           "PLAUSIBLE", "PLAUSIBLE_KEYS", "MODE_BAND", "MAX_FILE_BYTES", "plausible_range",
+           "check_modes", "load_params"]
 
 def _packaged_params() -> Path:
     """The PATO rig's parameter files shipped with the package (``tmd.pato_params``, the
@@ -105,6 +113,26 @@ SCHEMA: dict[str, dict[str, tuple[str, str, type]]] = {
     },
 }
 
+_MASS = ("kg", "positive", float)
+_RADIUS = ("m", "positive", float)
+#: Keys a file may hold beside :data:`SCHEMA`'s: what a value was derived from.
+OPTIONAL: dict[str, dict[str, tuple[str, str, type]]] = {
+    "pato": {"m": _MASS, "r": _RADIUS},
+    "payload": {"I1_geometric": _INERTIA, "I1_effective": _INERTIA, "m1": _MASS,
+                "r1": _RADIUS},
+    "tmd": {"m2": _MASS, "r2": _RADIUS},
+    "actuators": {"I_motor": _INERTIA, "I_encoder": _INERTIA},
+    "ebox": {},
+    "rig": {},
+}
+
+#: The largest parameter file read [bytes]; the PATO rig's are about 2 kB.
+MAX_FILE_BYTES = 2**18
+#: The band the rig's mechanical modes must lie in [Hz], up to the E-box's Nyquist
+#: frequency: below 0.1 Hz no record of this toolkit resolves a mode, and the
+#: thesis's method needs its modes sampled.
+MODE_BAND = (0.1, None)
+
 # Units whose values must be positive wherever they appear (optional keys too).
 _POSITIVE_UNITS = {"kg m^2", "N m/rad", "kg", "m", "Hz"}
 
@@ -133,6 +161,16 @@ PLAUSIBLE: dict[str, tuple[float, float]] = {
 #: Narrower ranges for single keys, (file, key) -> [lo, hi].
 PLAUSIBLE_KEYS: dict[tuple[str, str], tuple[float, float]] = {
     ("ebox", "sample_rate"): (10.0, 1e5),  # a control loop's rate [Hz]
+    ("ebox", "adc_range"): (1e-3, 1e3),  # a converter's full scale [V] (not a noise level)
+    ("ebox", "dac_range"): (1e-3, 1e3),
+}
+
+#: Other units a value may have been typed in, by the SI unit: (name, factor to SI).
+#: A mode out of band that one of them brings into band names it.
+_OTHER_UNITS = {
+    "kg m^2": (("g cm^2", 1e-7), ("kg cm^2", 1e-4), ("g mm^2", 1e-9), ("kg mm^2", 1e-6)),
+    "N m/rad": (("N mm/rad", 1e-3), ("N cm/rad", 1e-2), ("N m/deg", 180 / math.pi)),
+    "Hz": (("rad/s", 1 / (2 * math.pi)), ("kHz", 1e3)),
 }
 
 
@@ -184,7 +222,8 @@ class ParamSet(Mapping[str, Quantity]):
             if key not in quantities:
                 raise ParamsError(f"{self.path}: no parameter {key!r} to replace")
             quantities[key] = dataclasses.replace(quantities[key], value=value)
-            _check_value(self.path, key, quantities[key], SCHEMA[self.name].get(key), self.name)
+            rule = {**SCHEMA[self.name], **OPTIONAL[self.name]}.get(key)
+            _check_value(self.path, key, quantities[key], rule, self.name)
         return ParamSet(self.name, self.path, quantities)
 
     def __repr__(self) -> str:
@@ -246,32 +285,156 @@ def load_params(directory: str | Path = DEFAULT_DIR) -> RigParams:
     if not directory.is_dir():
         raise ParamsError(f"parameter directory {directory} does not exist")
     sets = {name: _load_file(directory / f"{name}.toml", name) for name in SCHEMA}
-    return RigParams(directory=directory, **sets)
+    params = RigParams(directory=directory, **sets)
+    check_modes(params)
+    return params
 
 
-def _load_file(path: Path, name: str) -> ParamSet:
+def _modes(params: RigParams) -> list[tuple[str, str, float, tuple]]:
+    """The rig's mechanical modes: (what, formula, frequency [Hz], the (file, key) it is
+    made of)."""
+    def hz(x):
+        return math.sqrt(x) / (2 * math.pi)
+
+    p, t = params.pato, params.tmd
+    return [
+        ("the PATO setup's anti-resonance", "sqrt(k_rod / I2)", hz(p.k_rod / p.I2),
+         (("pato", "k_rod"), ("pato", "I2"))),
+        ("the PATO setup's resonance", "sqrt(k_rod (I1 + I2) / (I1 I2))",
+         hz(p.k_rod * (p.I1 + p.I2) / (p.I1 * p.I2)),
+         (("pato", "k_rod"), ("pato", "I1"), ("pato", "I2"))),
+        ("the payload's resonance", "f0", params.payload.f0, (("payload", "f0"),)),
+        ("the TMD's anti-resonance", "sqrt(k_rod / I2)", hz(t.k_rod / t.I2),
+         (("tmd", "k_rod"), ("tmd", "I2"))),
+        ("the payload's resonance on its spring", "sqrt(k1 / I1)", hz(t.k1 / t.I1),
+         (("tmd", "k1"), ("tmd", "I1"))),
+    ]
+
+
+def _out_of_band(params: RigParams):
+    """The first mode of `params` outside [:data:`MODE_BAND` [0], Nyquist], or None."""
+    lo, hi = MODE_BAND[0], params.ebox.sample_rate / 2
+    return next((mode for mode in _modes(params) if not lo <= mode[2] <= hi), None)
+
+
+def check_modes(params: RigParams) -> None:
+    """Refuse a rig whose mechanical modes do not all lie between :data:`MODE_BAND` [0]
+    and the E-box's Nyquist frequency; the message names the mode, the values it is made
+    of and, where a value in another unit would bring it into band, that unit.
+
+    Raises
+    ------
+    ParamsError
+    """
+    mode = _out_of_band(params)
+    if mode is None:
+        return
+    what, formula, f, keys = mode
+    fs = params.ebox.sample_rate
+    lo, hi = MODE_BAND[0], fs / 2
+    made_of = ", ".join(f"{key} = {getattr(params, name)[key].value:g} "
+                        f"{getattr(params, name)[key].unit} ({name}.toml)" for name, key in keys)
+    side = (f"below {lo:g} Hz, the lowest mode this toolkit resolves" if f < lo else
+            f"above the Nyquist frequency {hi:g} Hz of ebox.toml's sample_rate {fs:g} Hz")
+    raise ParamsError(f"{params.directory}: {what} {formula} / (2 pi) = {f:.3g} Hz lies "
+                      f"{side}; from {made_of}{_unit_hint(params, keys)}")
+
+
+def _unit_hint(params: RigParams, keys) -> str:
+    """'; I2 = 25.1 looks like kg mm^2 (2.51e-05 kg m^2 puts it at 16.2 Hz) or g cm^2
+    (2.51e-06 kg m^2 puts it at 51.2 Hz)', or ''.
+
+    Of the values in another unit (:data:`_OTHER_UNITS`) that bring all the rig's modes
+    into band, the two that put this mode nearest the band's logarithmic middle are
+    named: which unit was meant the values alone cannot tell."""
+    middle = math.log(math.sqrt(MODE_BAND[0] * params.ebox.sample_rate / 2))
+    found = []
+    for name, key in keys:
+        q = getattr(params, name)[key]
+        for unit, factor in _OTHER_UNITS.get(q.unit, ()):
+            value = q.value * factor
+            try:
+                trial = params.replace(name, **{key: value})
+            except ParamsError:
+                continue
+            if _out_of_band(trial) is None:
+                f = next(m[2] for m in _modes(trial) if m[3] == keys)
+                found.append((abs(math.log(f) - middle), key, q, unit, value, f))
+    found = sorted(found, key=lambda c: c[0])[:2]
+    hints = []
+    for i, (_, key, q, unit, value, f) in enumerate(found):
+        lead = f"{key} = {q.value:g} looks like " if i == 0 or key != found[i - 1][1] else ""
+        hints.append(f"{lead}{unit} ({value:.4g} {q.unit} puts it at {f:.3g} Hz)")
+    return "; " + " or ".join(hints) if hints else ""
+
+
+def _read(path: Path) -> bytes:
+    """The bytes of a regular file of at most :data:`MAX_FILE_BYTES` (a FIFO, a device
+    or a link to /dev/zero is refused without waiting or reading on)."""
+    import os
+    import stat
+
     try:
-        with open(path, "rb") as f:
-            raw = tomllib.load(f)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
     except FileNotFoundError:
         raise ParamsError(f"{path}: parameter file is missing") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ParamsError(f"{path}: not valid TOML: {exc}") from None
-    except UnicodeDecodeError as exc:
-        raise ParamsError(f"{path}: not valid TOML: not UTF-8 text ({exc.reason} at byte "
-                          f"{exc.start})") from None
     except IsADirectoryError:
         raise ParamsError(f"{path}: is a folder, not a parameter file") from None
     except OSError as exc:
         raise ParamsError(f"{path}: cannot read the parameter file: {exc.strerror}") from None
+    try:
+        st = os.fstat(fd)
+        if stat.S_ISDIR(st.st_mode):
+            raise ParamsError(f"{path}: is a folder, not a parameter file")
+        if not stat.S_ISREG(st.st_mode):
+            raise ParamsError(f"{path}: not a regular file (a FIFO or a device is not a "
+                              f"parameter file)")
+        if st.st_size > MAX_FILE_BYTES:
+            raise ParamsError(f"{path}: {st.st_size} bytes, more than the {MAX_FILE_BYTES} a "
+                              f"parameter file may hold")
+        os.set_blocking(fd, True)
+        chunks, size = [], 0
+        while size <= MAX_FILE_BYTES:
+            chunk = os.read(fd, MAX_FILE_BYTES + 1 - size)
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as exc:
+        raise ParamsError(f"{path}: cannot read the parameter file: {exc.strerror}") from None
+    finally:
+        os.close(fd)
+    if size > MAX_FILE_BYTES:
+        raise ParamsError(f"{path}: more than the {MAX_FILE_BYTES} bytes a parameter file may "
+                          f"hold")
+    return b"".join(chunks)
+
+
+def _load_file(path: Path, name: str) -> ParamSet:
+    data = _read(path)
+    try:
+        raw = tomllib.loads(data.decode())
+    except UnicodeDecodeError as exc:
+        raise ParamsError(f"{path}: not valid TOML: not UTF-8 text ({exc.reason} at byte "
+                          f"{exc.start})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ParamsError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ParamsError(f"{path}: not valid TOML for a parameter file: nested too deeply")\
+            from None
     schema = SCHEMA[name]
     for key in schema:
         if key not in raw:
             raise ParamsError(f"{path}: required key {key!r} is missing")
+    known = {**schema, **OPTIONAL[name]}
     quantities = {}
     for key, entry in raw.items():
+        if key not in known:
+            optional = f" (and may hold {', '.join(OPTIONAL[name])})" if OPTIONAL[name] else ""
+            raise ParamsError(f"{path}: unknown key {key!r}; {path.name} holds "
+                              f"{', '.join(schema)}{optional}")
         quantities[key] = _parse_entry(path, key, entry)
-        _check_value(path, key, quantities[key], schema.get(key), name)
+        _check_value(path, key, quantities[key], known[key], name)
     return ParamSet(name, path, quantities)
 
 
@@ -292,6 +455,13 @@ def _parse_entry(path: Path, key: str, entry: object) -> Quantity:
     return Quantity(entry["value"], entry["unit"], entry["section"], entry.get("note", ""))
 
 
+def _short(value) -> str:
+    """A value as a message shows it: at most 40 characters (a 401-digit integer too)."""
+    text = repr(value) if not isinstance(value, int) or abs(value) < 10**30 else \
+        f"{str(value)[:12]}... ({len(str(abs(value)))} digits)"
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def plausible_range(unit: str, name: str | None = None, key: str | None = None):
     """The plausible [lo, hi] of a value of `unit` (of `key` in file `name`), or None."""
     return PLAUSIBLE_KEYS.get((name, key), PLAUSIBLE.get(unit))
@@ -301,7 +471,10 @@ def _check_value(path: Path, key: str, q: Quantity, rule: tuple[str, str, type] 
                  name: str | None = None) -> None:
     value = q.value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ParamsError(f"{path}: key {key!r}: value must be a number, got {value!r}")
+        raise ParamsError(f"{path}: key {key!r}: value must be a number, got {_short(value)}")
+    if isinstance(value, int) and not -2**63 <= value < 2**63:
+        raise ParamsError(f"{path}: key {key!r}: value {_short(value)} is far outside any "
+                          f"plausible range")
     if not math.isfinite(value):
         raise ParamsError(f"{path}: key {key!r}: value must be finite, got {value!r}")
     if rule is None:
