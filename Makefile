@@ -104,6 +104,7 @@ test-fast: all
 	$(PYTEST) -m "not long"
 
 bench: | $(VENV_STAMP)
+	$(PY) tests/bench_cli.py
 	$(PY) tests/bench_energy.py
 	$(PY) tests/bench_rig.py
 	$(PY) tests/bench_ebox.py

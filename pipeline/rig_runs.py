@@ -15,7 +15,7 @@ from __future__ import annotations
 import tqdm
 
 import tmd
-from tmd import identify, runs
+from tmd import identify, recording, runs
 from tmd.virtual import Nonidealities, VirtualRig
 
 from .stage import PARAMS_DIR, ROOT, Context, run_stage
@@ -57,7 +57,7 @@ def main(ctx: Context) -> None:
             kwargs["seed"] = SEED
         run, experiment, controller = experiment_fn(params, rig, **kwargs)
         experiment.update(rig=rig_kw, figures=figs)
-        path = runs.save_run(RUNS / f"{name}.h5", run, experiment=experiment,
+        path = recording.save(RUNS / f"{name}.h5", run, experiment=experiment,
                              controller=controller, backend=f"virtual:{rig_kw['config']}",
                              seed=SEED, params=params, nonidealities=nonideal.as_dict(), rrd=True,
                              if_exists="replace", timestamp=False)

@@ -31,7 +31,7 @@ import numpy as np
 import tqdm
 
 import tmd
-from tmd import models, runs, tuning, tuning_rig
+from tmd import models, recording, runs, tuning, tuning_rig
 from tmd.simulate import Protocol
 from tmd.tuning_bias import true_optimum, true_steady_state
 from tmd.virtual import Nonidealities, VirtualRig
@@ -66,7 +66,7 @@ def _rig(params, seed):
 
 
 def _record(ctx, params, name, ex, **extra):
-    path = runs.save_run(RUNS / f"{name}.h5", ex.run, experiment=ex.record_settings(**extra),
+    path = recording.save(RUNS / f"{name}.h5", ex.run, experiment=ex.record_settings(**extra),
                          controller={"type": "pd", "K1": params.payload.K1,
                                      "D1": params.payload.D1, "Kp2": "swept", "D2": "swept"},
                          backend="virtual:tmd", seed=SEED, params=params,

@@ -20,7 +20,7 @@ import numpy as np
 from _bench import write_section
 
 import tmd
-from tmd import identify, runs
+from tmd import identify, recording, runs
 from tmd.ebox import EBox, pd_controller, white_noise
 from tmd.virtual import Nonidealities, VirtualRig
 
@@ -43,7 +43,7 @@ def storage(params) -> dict:
     run, exp, ctl = identify.frf_experiment(params, VirtualRig(params, "tmd", seed=1), seed=1)
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
-        path = runs.save_run(Path(d) / "frf.h5", run, experiment=exp, controller=ctl,
+        path = recording.save(Path(d) / "frf.h5", run, experiment=exp, controller=ctl,
                              backend="virtual:tmd", seed=1, params=params, rrd=True,
                              timestamp=False)
         seconds = time.perf_counter() - t0

@@ -64,6 +64,22 @@ def book_html(pipeline_built, request):
 
 
 @pytest.fixture
+def read_only_dir(tmp_path):
+    """A folder on a file system mounted read-only (a tmpfs this test mounts, as root):
+    root writes through a folder's mode bits, not through a read-only mount."""
+    folder = tmp_path / "read-only"
+    folder.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=64k", "tmpfs", str(folder)],
+                          capture_output=True, text=True)
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a read-only tmpfs here: {made.stderr.strip()}")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", "-l", str(folder)], check=False)
+
+
+@pytest.fixture
 def small_disk(tmp_path):
     """A folder on a file system of 64 KiB (a tmpfs this test mounts, as root), to fill:
     what a full disk does to a command is tested on a real one."""
@@ -134,14 +150,14 @@ def run_tmd(*args) -> subprocess.CompletedProcess:
 
 
 def _signal_handlers() -> dict:
-    """SIGINT's and SIGTERM's handlers, as Python sees them and as the kernel does (a
-    native library can install its own with sigaction, which Python never sees)."""
+    """SIGINT's, SIGTERM's and SIGHUP's handlers, as Python sees them and as the kernel
+    does (a native library can install its own with sigaction, which Python never sees)."""
     import ctypes
     import signal
 
     libc = ctypes.CDLL(None, use_errno=True)
     state = {}
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         old = ctypes.create_string_buffer(256)  # struct sigaction; its handler comes first
         libc.sigaction(int(sig), None, old)
         state[sig.name] = (signal.getsignal(sig), ctypes.c_void_p.from_buffer(old).value)

@@ -192,7 +192,8 @@ def test_the_prose_names_no_files(html):
     assert COMMAND_PAGES <= set(pages)
     found = {}
     for name, article in pages.items():
-        hits = FILE_NAME.findall(_running_prose(article, code=name not in COMMAND_PAGES))
+        command = name.split("-")[0] in COMMAND_PAGES  # the guide, or a section of it
+        hits = FILE_NAME.findall(_running_prose(article, code=not command))
         if hits:
             found[name] = hits[:5]
     assert not found, found

@@ -176,7 +176,7 @@ CASES: list[tuple[str, int, str]] = [
     (FRF + " --rig ebox --emulate --ifname eth0", 2, "exclude each other"),
     (FRF + " --rig ebox --ideal --ifname eth0", 2, "--ideal"),
     (FRF.replace("{runs}", "{dir}/nowhere"), 2, "does not exist"),
-    (FRF.replace("{runs}", "{file:notes.txt}"), 2, "does not exist"),
+    (FRF.replace("{runs}", "{file:notes.txt}"), 2, "is not a folder"),
     (FRF.replace("{out}", "{dir}"), 2, "is a folder"),
     (FRF.replace("{out}", "{dir}/nowhere/f.json"), 2, "does not exist"),
     (FRF + " --params {dir}/nowhere", 2, "does not exist"),
@@ -354,6 +354,30 @@ TUNE_CASES = [
     ("tune --freq 30 --start -1e1 1e-4 --json {out}", 2, "start"),  # -1e1 read as a number
 ]
 CASES += TUNE_CASES
+
+# the second campaign's up-front refusals: nonsense is refused before a rig opens
+TUNE_RIG = "tune --rig virtual --freq 30 --runs {runs} --no-rrd --json {out}"
+SIMULATE = "ebox simulate --ifname lo"
+CASES += [
+    *_numeric(SIMULATE, "--seconds", ["0", "-5", "nan", "-nan", "inf", "-inf"], "--seconds"),
+    (STIFF.replace("{runs}", "{empty}"), 2, "--runs is empty"),
+    (TUNE_RIG.replace("{runs}", "{empty}"), 2, "--runs is empty"),
+    (STIFF + " --rt-cpu 0", 2, "--rt-cpu does not apply to --rig virtual"),
+    (STIFF + " --rt", 2, "--rt does not apply to --rig virtual"),
+    (STIFF + " --rig ebox --emulate --rt-cpu 0", 2, "--rt-cpu pins the real-time cycle thread: "
+                                                   "it needs --rt"),
+    (STIFF + " --rig ebox --emulate --rt --rt-cpu -1", 2, "--rt-cpu -1: this process may run on"),
+    (STIFF + " --rig ebox --emulate --rt --rt-cpu 4096", 2, "--rt-cpu 4096"),
+    (CHECK + " --rt-cpu 0", 2, "it needs --rt"),
+    (CHECK + " --rt --rt-cpu -1", 2, "--rt-cpu -1"),
+    (CHECK + " --rt --rt-priority 0", 2, "--rt-priority is a SCHED_FIFO priority"),
+    ("tune --freq 30 --rt-cpu 0 --json {out}", 2, "--rt-cpu does not apply to --rig model"),
+    (TUNE_RIG + " --max-seconds 1e-9", 2, "less than one sample"),
+    (TUNE_RIG + " --max-seconds 3", 2, "--max-seconds 3 s holds no tuning"),
+    (TUNE_RIG + " --window 1e9", 2, "holds no tuning"),
+    (TUNE_RIG + " --max-seconds 1e9", 2, "more than the 16777216 a run file holds"),
+    ("study passive --freq 1e-300 --grid 3 --protocol steady --json {out}", 2, "--freq"),
+]
 
 
 # ------------------------------------------------------------------ the files
@@ -580,6 +604,8 @@ def _argv(command: str, world, tmp: Path) -> list[str]:
             return str(tmp / "runs")
         if kind == "dir":
             return str(tmp)
+        if kind == "empty":
+            return ""
         if kind == "file":
             return str(world["files"][name])
         if kind == "params":

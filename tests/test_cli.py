@@ -232,7 +232,9 @@ def test_a_command_runs_with_blas_on_one_thread(monkeypatch, tmp_path):
         seen["threads"] = blas_threads()
         return 0
 
-    monkeypatch.setattr(cli, "_cmd_study", fake)
+    from tmd.cli import study as study_command
+
+    monkeypatch.setattr(study_command, "run", fake)
     with threadpoolctl.threadpool_limits(limits=2, user_api="blas"):
         outside = blas_threads()
         assert cli.main(["study", "passive", "--freq", "30",

@@ -349,8 +349,7 @@ def test_tune_live_without_a_viewer_keeps_the_tuning(tmp_path, monkeypatch):
     the tuning was lost."""
     from tmd import rerun_log
 
-    monkeypatch.setattr(rerun_log.shutil, "which", lambda name: "/nonexistent/rerun")
-    monkeypatch.setattr(rerun_log, "LIVE_PORT", 1)  # nothing listens there
+    monkeypatch.setattr(rerun_log, "rerun_executable", lambda: "/nonexistent/rerun")
     rrd, out = tmp_path / "t.rrd", tmp_path / "t.json"
     with pytest.warns(RuntimeWarning, match="cannot start the Rerun viewer"):
         code = cli.main(["tune", "--freq", "33", "--iterations", "1", "--live", "--rrd",

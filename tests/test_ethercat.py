@@ -730,28 +730,59 @@ def test_a_lost_frame_is_not_retried_and_the_timeout_fits_the_cycle(monkeypatch)
     assert b.stats["lost_frames"] == 3
 
 
-def test_a_stall_is_skipped_booked_and_marked_not_caught_up():
+class _Clock:
+    """The paced loop's clock, made virtual: each reading takes 1 us, a wait ends exactly
+    at its deadline, and a stall is a jump. The loop's arithmetic of slots and gaps is
+    then the same on a quiet machine and on one at load 17."""
+
+    def __init__(self):
+        self.now = 1000.0
+
+    def perf_counter(self):
+        self.now += 1e-6
+        return self.now
+
+    def wait_until(self, deadline):
+        self.now = max(self.now, deadline)
+
+
+def test_a_stall_is_skipped_booked_and_marked_not_caught_up(monkeypatch):
     """One 10 ms stall (~20 periods): the loop skips the cycles it missed and books
     them; the sample measured after the gap is marked; no burst of back-to-back
-    cycles follows (the old loop sent ~20 cycles 60 us apart to catch up)."""
+    cycles follows (the old loop sent ~20 cycles 60 us apart to catch up). The stall
+    is injected on a virtual clock (old: a real 10 ms sleep, and a busy machine added
+    gaps of its own)."""
+    from tmd.ebox import loop
+
+    clock = _Clock()
+    monkeypatch.setattr(loop, "time", types.SimpleNamespace(
+        perf_counter=clock.perf_counter, sleep=time.sleep, strftime=time.strftime,
+        gmtime=time.gmtime))
+    monkeypatch.setattr(loop, "wait_until", clock.wait_until)
     b, _ = _backend()
     calls = {"n": 0}
 
     def stall_once(y, fs):
         calls["n"] += 1
         if calls["n"] == 200:
-            time.sleep(0.010)
+            clock.now += 0.010
         return np.zeros(2)
 
     r = EBox(b, PARAMS).run(stall_once, 0.25, np.zeros((512, 2)), realtime=True,
                             max_miss_rate=0.01)
     t = r.timing
-    assert t["skipped_cycles"] >= 15 and t["missed_deadlines"] >= 15, t
-    assert any(k == 200 and missed >= 15 for k, missed in t["gaps"]), t["gaps"]
+    stall = 0.010 * 2048  # the stall in periods: 20.48
+    # the cycle after it starts in the first slot not yet half a period past, slot 219:
+    # 19 slots skipped, each a missed deadline; the measurement after the gap (sample
+    # 200) is booked 20 cycles late; nothing else is late
+    skipped = int(np.ceil(stall - loop.LATE)) - 1
+    assert t["gaps"] == [[200, round(stall)]], t["gaps"]
+    assert t["skipped_cycles"] == t["missed_deadlines"] == skipped == 19, t
     assert not r.valid and "invalid" in r.reason
     assert t["cycles"] == 512  # every sample was run; the slots skipped are extra
-    # no catch-up: a burst would start cycles a small fraction of a period apart
-    assert t["period_p50"] >= 0.5 * T
+    # no catch-up: every period is one slot but the stall's
+    assert t["period_p50"] == pytest.approx(T, rel=1e-3)
+    assert t["period_max"] == pytest.approx(stall * T, rel=1e-3)
 
 
 # ------------------------------------------------- the emulator follows the box

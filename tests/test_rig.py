@@ -10,7 +10,7 @@ import pytest
 
 import tmd
 from conftest import run_tmd
-from tmd import identify, runs
+from tmd import identify, recording, runs
 from tmd.ebox import EBox, RigLimitError, pd_controller, white_noise
 from tmd.virtual import Nonidealities, VirtualRig
 
@@ -471,7 +471,7 @@ def test_runs_are_stored_compactly(tmp_path):
 
     rig = VirtualRig(PARAMS, "tmd", seed=1)
     run, exp, ctl = identify.frf_experiment(PARAMS, rig, seed=1)
-    path = runs.save_run(tmp_path / "long.h5", run, experiment=exp, controller=ctl,
+    path = recording.save(tmp_path / "long.h5", run, experiment=exp, controller=ctl,
                          backend="virtual:tmd", seed=1, params=PARAMS, rrd=True)
     assert _mb(path) < 8.0, _mb(path)  # 19.7 MB as float64
     rrd = path.with_suffix(".rrd")

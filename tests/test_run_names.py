@@ -3,7 +3,7 @@
 import numpy as np
 
 import tmd
-from tmd import runs
+from tmd import recording, runs
 from tmd.ebox import Run
 
 PARAMS = tmd.load_params()
@@ -15,9 +15,9 @@ def _run(value=0.0):
                np.zeros((n, 2)), np.zeros((n, 2)))
 
 
-def _save(path, run, **kw):
-    return runs.save_run(path, run, experiment={}, controller={}, backend="test", seed=0,
-                         params=PARAMS, **kw)
+def _save(path, run, rrd=False, **kw):
+    return recording.save(path, run, experiment={}, controller={}, backend="test", seed=0,
+                          params=PARAMS, rrd=rrd, **kw)
 
 
 def test_the_next_free_name_is_name_2_name_3_not_a_chain(tmp_path):

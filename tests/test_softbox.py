@@ -333,6 +333,10 @@ class _InNamespace:
         os.close(self._home)
 
 
+#: How often :func:`_observe` asks for the enumeration (a try is 20 ms and a pause).
+ENUMERATION_TRIES = 1000
+
+
 def _observe(m, sdo_error, watchdog):
     """What the backend relies on, through a pysoem-shaped master `m` (opened), whose
     box trips after `watchdog` seconds without process data."""
@@ -340,16 +344,19 @@ def _observe(m, sdo_error, watchdog):
 
     seen = {}
     # SOEM waits 20 ms for the enumeration's answer, which a busy host can miss: the
-    # backend tries ENUMERATION_ATTEMPTS times, ENUMERATION_PAUSE apart; what is observed
-    # here is what comes after, so this tries for up to 10 s (at load 16, with the box in
-    # a Python process of its own, three tries 0.1 s apart missed them all)
-    deadline = time.monotonic() + 10.0
+    # backend tries ENUMERATION_ATTEMPTS times, ENUMERATION_PAUSE apart. What is observed
+    # here is what comes after, so this tries until the box (which said "ready") has
+    # answered once: at load 16, with the box in a Python process of its own, tries for
+    # 10 s all missed. The bound only ends a test whose box is gone.
+    tries = 0
     while True:
         seen["slaves"] = m.config_init()
-        if seen["slaves"] > 0 or time.monotonic() > deadline:
+        tries += 1
+        if seen["slaves"] > 0 or tries >= ENUMERATION_TRIES:
             break
         time.sleep(ENUMERATION_PAUSE)
-    assert seen["slaves"] > 0, f"no slave enumerated in 10 s (config_init: {seen['slaves']})"
+    assert seen["slaves"] > 0, f"no slave enumerated in {tries} tries (config_init: " \
+        f"{seen['slaves']})"
     s = m.slaves[0]
     seen["name"] = s.name
     seen["preop"] = m.state_check(ec.PREOP, 2_000_000)

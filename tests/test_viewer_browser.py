@@ -3,8 +3,8 @@ served on free loopback ports, opened in Debian's chromium with software WebGL, 
 draw every series in its own view over the whole run and show the run's settings.
 
 Screenshots go to build/viewer-screens. The picture takes 20-25 s of real time to
-complete here; the test polls for it (up to VIEWER_WAIT_S) rather than sleeping a
-fixed time.
+complete here; the test takes pictures until every series is drawn (at most
+VIEWER_SHOTS) rather than sleeping a fixed time.
 """
 
 from __future__ import annotations
@@ -29,7 +29,9 @@ ROOT = Path(__file__).resolve().parent.parent
 SCREENS = ROOT / "build" / "viewer-screens"
 RUN = ROOT / "data" / "runs" / "frf-tmd-kp-5.h5"
 VIEWPORT = {"width": 1600, "height": 1000}
-VIEWER_WAIT_S = 180.0
+#: Pictures taken at most, 5 s apart, before the view is judged incomplete: a count, not
+#: a time, so that a machine at load 10 (each picture slower) gets as many.
+VIEWER_SHOTS = 36
 
 pytestmark = [
     pytest.mark.long,
@@ -117,13 +119,15 @@ def test_an_identification_run_in_the_web_viewer(served):
         browser = pw.chromium.launch(executable_path=shutil.which("chromium"), args=CHROMIUM_ARGS)
         try:
             page = browser.new_page(viewport=VIEWPORT)
-            page.goto(served)
-            deadline = time.monotonic() + VIEWER_WAIT_S
-            while True:
+            page.goto(served, timeout=0)
+            page.wait_for_selector("canvas", timeout=0)  # the viewer's own: it has started
+            # each picture is taken when the browser can (a busy machine made one take
+            # over playwright's 30 s); the series drawn are the signal that it is done
+            for _ in range(VIEWER_SHOTS):
                 time.sleep(5)
-                page.screenshot(path=str(shot))
+                page.screenshot(path=str(shot), timeout=0)
                 checks = view_checks(np.asarray(Image.open(shot).convert("RGB")))
-                if all(checks.values()) or time.monotonic() > deadline:
+                if all(checks.values()):
                     break
         finally:
             browser.close()

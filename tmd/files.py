@@ -39,6 +39,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from .errors import TmdError
+
 __all__ = ["OutputError", "atomic_path", "atomic_write", "write_json", "plain", "check_output"]
 
 #: The longest part of the target's name kept in a temporary file's name: with the dot,
@@ -52,7 +54,7 @@ _TTY_MAJORS = {4, 5, *range(136, 144)}
 _FD_PATH = re.compile(r"/dev/(stdout|stderr)|/dev/fd/(\d+)|/proc/(self|thread-self|\d+)/fd/(\d+)")
 
 
-class OutputError(OSError):
+class OutputError(TmdError, OSError):
     """An output path that cannot be written (a folder, a device, a socket, a missing
     folder); the message names the path as the user gave it."""
 

@@ -11,6 +11,8 @@ from __future__ import annotations
 import math
 import os
 
+from .errors import TmdError
+
 __all__ = ["LimitError", "check_number", "check_seed", "check_memory", "check_record",
            "memory_available", "MAX_SEED", "MAX_BYTES", "BYTES_PER_SAMPLE",
            "MAX_RUN_SAMPLES"]
@@ -29,7 +31,7 @@ MAX_RUN_SAMPLES = 2**24
 BYTES_PER_SAMPLE = 8 * 24
 
 
-class LimitError(ValueError):
+class LimitError(TmdError, ValueError):
     """A value outside its range, or a size that will not fit in memory."""
 
 

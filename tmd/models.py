@@ -28,10 +28,22 @@ from __future__ import annotations
 
 import math
 
-import control as ct
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from .params import RigParams
+
+if TYPE_CHECKING:
+    import control as ct
+
+
+def _control():
+    """python-control, imported when a system is built (1-3 s on this machine; the
+    energy studies and the tuner use only this module's closed forms)."""
+    import control
+
+    return control
 
 __all__ = [
     "two_inertia",
@@ -95,7 +107,7 @@ def two_inertia(I1, I2, k_rod, d2, k1=0.0, d1=0.0, *, name="two_inertia") -> ct.
     B = np.array([[0.0, 0.0], [0.0, 0.0], [1.0 / I1, 0.0], [0.0, 1.0 / I2]])
     C = np.eye(4)
     D = np.zeros((4, 2))
-    return ct.ss(
+    return _control().ss(
         A,
         B,
         C,
@@ -110,7 +122,7 @@ def two_inertia(I1, I2, k_rod, d2, k1=0.0, d1=0.0, *, name="two_inertia") -> ct.
 def _driven_by_voltage(sys: ct.StateSpace, gain: float, name: str) -> ct.StateSpace:
     """Input U [V] on inertia 1 (torque gain*U); outputs theta1, theta2."""
     A, B, C, D = sys.A, sys.B[:, :1] * gain, sys.C[:2, :], sys.D[:2, :1] * gain
-    return ct.ss(A, B, C, D, states=sys.state_labels, inputs=["U"],
+    return _control().ss(A, B, C, D, states=sys.state_labels, inputs=["U"],
                  outputs=["theta1", "theta2"], name=name)
 
 
@@ -165,13 +177,13 @@ def active_tmd_system(params: RigParams, Kp2: float, D2: float, *, k_rod=None, d
     B = plant.B[:, :1] * g
     C = np.vstack([plant.C[:2, :], K])
     D = np.zeros((3, 1))
-    return ct.ss(A, B, C, D, states=plant.state_labels, inputs=["U"],
+    return _control().ss(A, B, C, D, states=plant.state_labels, inputs=["U"],
                  outputs=["theta1", "theta2", "U2"], name="active_tmd")
 
 
 def payload_plant(params: RigParams) -> ct.TransferFunction:
     """The payload plant H = ampl Ke / (I1 s^2) from U [V] to theta1 [rad] (2.23)."""
-    return ct.tf([params.gain], [params.payload.I1, 0.0, 0.0], inputs="U", outputs="theta1",
+    return _control().tf([params.gain], [params.payload.I1, 0.0, 0.0], inputs="U", outputs="theta1",
                  name="H")
 
 
@@ -185,7 +197,7 @@ def payload_process_sensitivity(params: RigParams, controller: ct.TransferFuncti
     if controller is None:
         controller = pd(params.payload.K1, params.payload.D1)
     H = payload_plant(params)
-    return ct.feedback(H, controller, sign=-1)
+    return _control().feedback(H, controller, sign=-1)
 
 
 # ----------------------------------------------------------------------- closed forms
@@ -236,7 +248,7 @@ def resonance_hz(k, I1, I2):
 
 def pd(K, D) -> ct.TransferFunction:
     """PD controller C(s) = K + D s (2.24); K [V/rad], D [V s/rad]."""
-    return ct.tf([D, K], [1.0])
+    return _control().tf([D, K], [1.0])
 
 
 def leadlag(gain, zero_hz, pole_hz) -> ct.TransferFunction:
@@ -245,7 +257,7 @@ def leadlag(gain, zero_hz, pole_hz) -> ct.TransferFunction:
     Its low-frequency gain is `gain`, its high-frequency gain ``gain*wp/wz``.
     """
     wz, wp = _TWO_PI * zero_hz, _TWO_PI * pole_hz
-    return ct.tf([gain * wp / wz, gain * wp], [1.0, wp])
+    return _control().tf([gain * wp / wz, gain * wp], [1.0, wp])
 
 
 def leadlag_zero_for_phase(phase_deg, f_hz, pole_hz):

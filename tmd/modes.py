@@ -10,15 +10,10 @@ import numpy as np
 
 from . import models
 from .params import RigParams
+from .vocabulary import SETUPS
 
 __all__ = ["Modes", "modes", "setup_system", "SETUPS"]
 
-#: The configurations :func:`setup_system` knows, with the transfer it returns.
-SETUPS = {
-    "pato": "PATO setup, theta1/U (2.11)",
-    "payload": "payload in closed loop with its PD controller, theta1/U (2.32)",
-    "tmd": "passive TMD configuration, theta1/U (2.42)",
-}
 
 
 @dataclasses.dataclass(frozen=True)

@@ -43,6 +43,8 @@ import tomllib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 
+from .errors import TmdError
+
 __all__ = ["ParamsError", "Quantity", "ParamSet", "RigParams", "SCHEMA", "OPTIONAL",
            "PLAUSIBLE", "PLAUSIBLE_KEYS", "MODE_BAND", "MAX_FILE_BYTES", "plausible_range",
            "check_modes", "load_params"]
@@ -174,7 +176,7 @@ _OTHER_UNITS = {
 }
 
 
-class ParamsError(ValueError):
+class ParamsError(TmdError, ValueError):
     """A parameter file is missing, unreadable or fails validation."""
 
 

@@ -29,6 +29,7 @@ own times, so that the envelope, the peaks and the limits stay visible (a
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import sys
 import warnings
@@ -36,10 +37,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .files import atomic_path
+from .files import atomic_write
 from .runs import RunFileError
 
-__all__ = ["write_rrd", "check_rrd", "read_rrd_scalars", "viewer_command", "envelope", "MAX_POINTS", "TuningLog"]
+__all__ = ["write_rrd", "view_copy", "check_rrd", "read_rrd_scalars", "viewer_command",
+           "rerun_executable", "envelope", "MAX_POINTS", "TuningLog"]
 
 
 #: Series colours (matplotlib's first colours): theta1 blue, theta2 orange, and so on.
@@ -181,36 +183,66 @@ def write_rrd(path, recorded, *, shunt: float, force_sensitivity: float,
         "force": run.y[:, 3] * force_sensitivity,
     }
     frf = bool(recorded.experiment) and "nperseg" in recorded.experiment
-    with atomic_path(path) as tmp:
-        rec = rr.RecordingStream("tmd", recording_id=recorded.path.stem)
-        rec.save(str(tmp), default_blueprint=_blueprint(frf))
-        for entity, values in series.items():
-            rec.log(entity, rr.SeriesLines(colors=[COLORS[entity]], names=[NAMES[entity]]),
-                    static=True)
-            k = envelope(values, block)
-            ns = np.round(k * (1e9 / run.sample_rate)).astype(np.int64).astype("timedelta64[ns]")
-            rec.send_columns(entity, indexes=[rr.TimeColumn("time", duration=ns)],
-                             columns=rr.Scalars.columns(scalars=values[k]))
-        meta = {"run": str(recorded.path.name), "backend": recorded.backend,
-                "recorded_at": recorded.recorded_at, "seed": recorded.seed,
-                "aborted": run.aborted, "reason": run.reason, "valid": run.valid,
-                "saturation": run.saturation, "timing": run.timing,
-                "viewing_copy": ("every sample" if block == 1 else
-                                 f"smallest and largest of every {block} samples; every sample "
-                                 f"of every channel is in {recorded.path.name}"),
-                "experiment": recorded.experiment,
-                "controller": recorded.controller, "nonidealities": recorded.nonidealities,
-                "tmd_version": recorded.tmd_version}
-        if frf:
-            band = (recorded.experiment.get("bandwidth_hz") or None)
-            meta["frf"] = (f"{', '.join(_log_frfs(rec, recorded, band))} over frequency: "
-                           f"pick the timeline {FREQUENCY_TIMELINE} in the time panel and the "
-                           "FRF tab (Rerun's views plot against the selected timeline)")
-        rec.log("run", rr.TextDocument("```json\n" + json.dumps(meta, indent=1) + "\n```",
-                                       media_type=rr.MediaType.MARKDOWN), static=True)
-        rec.flush()
-        rec.disconnect()
+    frf_skipped = ""
+    if frf:  # the FRFs of a partial record are not shown (nor analysed, tmd.recording)
+        nperseg = int(recorded.experiment["nperseg"])
+        if run.aborted or n < 2 * nperseg:
+            frf, frf_skipped = False, (
+                f"not computed: the run {'was aborted' if run.aborted else 'is too short'} "
+                f"at {n} samples; its FRFs need the whole record (segments of {nperseg})")
+    rec = rr.RecordingStream("tmd", recording_id=recorded.path.stem)
+    memory = rec.memory_recording()
+    # active, not only default: in memory the recording's data comes before the
+    # blueprint, and a viewer would keep the layout it made for the data first
+    rec.send_blueprint(_blueprint(frf), make_active=True, make_default=True)
+    for entity, values in series.items():
+        rec.log(entity, rr.SeriesLines(colors=[COLORS[entity]], names=[NAMES[entity]]),
+                static=True)
+        k = envelope(values, block)
+        ns = np.round(k * (1e9 / run.sample_rate)).astype(np.int64).astype("timedelta64[ns]")
+        rec.send_columns(entity, indexes=[rr.TimeColumn("time", duration=ns)],
+                         columns=rr.Scalars.columns(scalars=values[k]))
+    meta = {"run": str(recorded.path.name), "backend": recorded.backend,
+            "recorded_at": recorded.recorded_at, "seed": recorded.seed,
+            "aborted": run.aborted, "reason": run.reason, "valid": run.valid,
+            "saturation": run.saturation, "timing": run.timing,
+            "viewing_copy": ("every sample" if block == 1 else
+                             f"smallest and largest of every {block} samples; every sample "
+                             f"of every channel is in {recorded.path.name}"),
+            "experiment": recorded.experiment,
+            "controller": recorded.controller, "nonidealities": recorded.nonidealities,
+            "tmd_version": recorded.tmd_version}
+    if frf_skipped:
+        meta["frf"] = frf_skipped
+    if frf:
+        band = (recorded.experiment.get("bandwidth_hz") or None)
+        meta["frf"] = (f"{', '.join(_log_frfs(rec, recorded, band))} over frequency: "
+                       f"pick the timeline {FREQUENCY_TIMELINE} in the time panel and the "
+                       "FRF tab (Rerun's views plot against the selected timeline)")
+    rec.log("run", rr.TextDocument("```json\n" + json.dumps(meta, indent=1) + "\n```",
+                                   media_type=rr.MediaType.MARKDOWN), static=True)
+    return _publish(rec, memory, path)
+
+
+def _publish(rec, memory, path: Path) -> Path:
+    """Write a recording made in memory to `path` atomically, with plain writes: a full
+    disk is one OutputError and no partial file (Rerun's own file sink would report it
+    from a thread of its own, or not at all)."""
+    rec.flush()
+    data = memory.drain_as_bytes()
+    rec.disconnect()
+    atomic_write(path, data)
     return path
+
+
+def view_copy(path, params) -> Path:
+    """Write the viewing copy of the run file `path` (its .rrd, beside it) from the run
+    as saved, with the units of `params`; returns the .rrd's path."""
+    from .runs import load_run
+
+    path = Path(path)
+    return write_rrd(path.with_suffix(".rrd"), load_run(path), shunt=params.actuators.shunt,
+                     force_sensitivity=params.actuators.force_sensitivity)
 
 
 #: The first bytes of a Rerun recording (the .rrd stream header's FourCC, RRF0 to RRF2).
@@ -254,20 +286,25 @@ def read_rrd_scalars(path) -> dict:
     return result
 
 
-def viewer_command(rrd, web: bool = False) -> list[str]:
-    """The command that opens `rrd` in the Rerun viewer (web: served on 127.0.0.1)."""
-    exe = shutil.which("rerun")
-    if exe is None:
-        import sys
+def rerun_executable() -> str:
+    """The Rerun viewer of this environment (beside this Python, the version the SDK
+    writes), else the first ``rerun`` on PATH."""
+    exe = Path(sys.executable).parent / "rerun"
+    if exe.is_file() and os.access(exe, os.X_OK):
+        return str(exe)
+    found = shutil.which("rerun")
+    if found is None:
+        raise OSError("the Rerun viewer is not installed: pip install rerun-sdk")
+    return found
 
-        candidate = Path(sys.executable).parent / "rerun"
-        if not candidate.exists():
-            raise OSError("the Rerun viewer is not installed: pip install rerun-sdk")
-        exe = str(candidate)
-    cmd = [exe]
+
+def viewer_command(rrd, web: bool = False) -> list[str]:
+    """The command that opens `rrd` in the Rerun viewer (web: served on 127.0.0.1). The
+    path comes after ``--``: a file named ``--bind=0.0.0.0.rrd`` is a file."""
+    cmd = [rerun_executable()]
     if web:
         cmd += ["--web-viewer", "--bind", "127.0.0.1"]
-    return cmd + [str(rrd)]
+    return cmd + ["--", str(rrd)]
 
 
 def _tuning_blueprint():
@@ -315,7 +352,13 @@ TUNING_SERIES = {"tuning/gains/Kp2": ("Kp2", (31, 119, 180)),
                  "signals/theta2": ("θ2", COLORS["angles/theta2"])}
 
 
-LIVE_PORT = 9876  # the Rerun viewer's gRPC port on 127.0.0.1
+def _free_port() -> int:
+    """A TCP port on 127.0.0.1 that nothing listens on now (the kernel's choice)."""
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def _listening(port: int) -> bool:
@@ -326,31 +369,69 @@ def _listening(port: int) -> bool:
         return s.connect_ex(("127.0.0.1", port)) == 0
 
 
-def _live_viewer(port: int, wait: float = 5.0) -> str | None:
-    """A Rerun viewer listening on 127.0.0.1:`port`, spawned (bound to 127.0.0.1 only) if
-    none is; None when one is there, else what went wrong."""
+def _listener_inodes(port: int) -> set[str]:
+    """The socket inodes listening on 127.0.0.1:`port` (/proc/net/tcp; empty elsewhere)."""
+    inodes = set()
+    try:
+        lines = Path("/proc/net/tcp").read_text().splitlines()[1:]
+    except OSError:
+        return inodes
+    for line in lines:
+        f = line.split()
+        if len(f) > 9 and f[3] == "0A" and f[1] == f"0100007F:{port:04X}":
+            inodes.add(f[9])
+    return inodes
+
+
+def _owns(pid: int, inodes: set[str]) -> bool:
+    """Whether process `pid` holds one of the socket `inodes`."""
+    try:
+        fds = os.listdir(f"/proc/{pid}/fd")
+    except OSError:
+        return False
+    for fd in fds:
+        try:
+            target = os.readlink(f"/proc/{pid}/fd/{fd}")
+        except OSError:
+            continue
+        if target.startswith("socket:[") and target[8:-1] in inodes:
+            return True
+    return False
+
+
+def _live_viewer(wait: float = 10.0):
+    """A Rerun viewer of our own, listening on a fresh port of 127.0.0.1: (port, None), or
+    (None, what went wrong). The stream goes only to a listener that is the viewer this
+    process started (its socket is the child's, /proc), never to whatever else listens
+    on the viewer's usual port."""
     import subprocess
     import time
 
-    if _listening(port):
-        return None
-    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    port = _free_port()
     try:
-        proc = subprocess.Popen([exe, "--bind", "127.0.0.1", "--port", str(port),
+        proc = subprocess.Popen([rerun_executable(), "--bind", "127.0.0.1", "--port", str(port),
                                  "--hide-welcome-screen"], stdin=subprocess.DEVNULL,
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                 start_new_session=True)
     except OSError as exc:
-        return f"cannot start the Rerun viewer ({exc})"
+        return None, f"cannot start the Rerun viewer ({exc})"
     end = time.monotonic() + wait
     while time.monotonic() < end:
-        if _listening(port):
-            return None
+        inodes = _listener_inodes(port)
+        if inodes and _owns(proc.pid, inodes):
+            return port, None
+        if inodes or (not Path("/proc/net/tcp").exists() and _listening(port)):
+            if not Path("/proc/net/tcp").exists():
+                return port, None  # no /proc to tell whose the listener is
+            proc.terminate()
+            return None, (f"another process took 127.0.0.1:{port} before the viewer started "
+                          f"there; nothing is streamed to it")
         if proc.poll() is not None:
-            return (f"the Rerun viewer exited at once (status {proc.returncode}; no display?), "
-                    f"nothing listens on 127.0.0.1:{port}")
+            return None, (f"the Rerun viewer exited at once (status {proc.returncode}; no "
+                          f"display?)")
         time.sleep(0.1)
-    return f"no Rerun viewer listens on 127.0.0.1:{port} after {wait:g} s"
+    proc.terminate()
+    return None, f"the Rerun viewer did not listen on 127.0.0.1:{port} within {wait:g} s"
 
 
 class TuningLog:
@@ -362,10 +443,12 @@ class TuningLog:
     Parameters
     ----------
     path : path
-        The .rrd written (atomically, on :meth:`close`).
+        The .rrd written (atomically, on :meth:`close`; the recording is kept in memory
+        until then).
     live : bool
-        Also stream to a Rerun viewer on 127.0.0.1 (port 9876), spawning one if none
-        is listening, so that the tuning can be watched as it runs.
+        Also stream to a Rerun viewer of this process's own, spawned on a fresh port of
+        127.0.0.1, so that the tuning can be watched as it runs (nothing is sent to a
+        listener that is not that viewer).
     """
 
     def __init__(self, path, *, live: bool = False, name: str = "tune"):
@@ -373,30 +456,42 @@ class TuningLog:
 
         self._rr = rr
         self.path = Path(path)
-        self._atomic = atomic_path(self.path)
-        tmp = self._atomic.__enter__()
         self.rec = rr.RecordingStream("tmd-tune", recording_id=name)
-        sinks = [rr.FileSink(str(tmp))]
+        self._memory = self.rec.memory_recording()  # the file: written on close()
+        self.rec.send_blueprint(_tuning_blueprint(), make_active=True, make_default=True)
+        self._live = None
         self.live_problem = None
         if live:
-            self.live_problem = _live_viewer(LIVE_PORT)
+            port, self.live_problem = _live_viewer()
             if self.live_problem is None:
-                sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{LIVE_PORT}/proxy"))
+                self._live = rr.RecordingStream("tmd-tune", recording_id=name)
+                self._live.connect_grpc(f"rerun+http://127.0.0.1:{port}/proxy",
+                                        default_blueprint=_tuning_blueprint())
             else:  # the tuning goes on, into the file
                 warnings.warn(f"--live: {self.live_problem}; the tuning is written to "
                               f"{self.path} only", RuntimeWarning, stacklevel=2)
-        self.rec.set_sinks(*sinks, default_blueprint=_tuning_blueprint())
         for entity, (label, color) in TUNING_SERIES.items():
-            self.rec.log(entity, rr.SeriesLines(colors=[color], names=[label]), static=True)
+            self._log(entity, rr.SeriesLines(colors=[color], names=[label]), static=True)
         self._n = 0
+
+    def _streams(self):
+        return (self.rec,) if self._live is None else (self.rec, self._live)
+
+    def _log(self, entity, value, **kw):
+        for rec in self._streams():
+            rec.log(entity, value, **kw)
+
+    def _set_time(self, timeline, **kw):
+        for rec in self._streams():
+            rec.set_time(timeline, **kw)
 
     def _scalar(self, entity, value):
         if value is not None and np.isfinite(value):
-            self.rec.log(entity, self._rr.Scalars(float(value)))
+            self._log(entity, self._rr.Scalars(float(value)))
 
     def iteration(self, it: dict) -> None:
         """Log one iteration record of :func:`tmd.tuning.tune`."""
-        self.rec.set_time("iteration", sequence=int(it["iteration"]))
+        self._set_time("iteration", sequence=int(it["iteration"]))
         self._scalar("tuning/gains/Kp2", it.get("Kp2"))
         self._scalar("tuning/gains/D2", it.get("D2"))
         self._scalar("tuning/J", it.get("J"))
@@ -404,7 +499,7 @@ class TuningLog:
             for axis, v in zip(("Kp2", "D2"), it.get(name) or ()):
                 self._scalar(f"tuning/model/{name}/{axis}", v)
         if it.get("refused"):
-            self.rec.log("safety", self._rr.TextLog(
+            self._log("safety", self._rr.TextLog(
                 f"iteration {int(it['iteration'])}: {it['refused']}", level="WARN"))
         curvature = it.get("curvature")
         if curvature is not None:
@@ -415,14 +510,14 @@ class TuningLog:
     def experiment(self, m, window=None, start: int = 0, sample_rate: float = 1.0) -> None:
         """Log one experiment (a :class:`tmd.tuning.Measurement`), and on a rig its
         window of samples (columns theta1, theta2, ...) starting at sample `start`."""
-        self.rec.set_time("experiment", sequence=self._n)
+        self._set_time("experiment", sequence=self._n)
         self._n += 1
         self._scalar("experiment/J", m.J)
         self._scalar("experiment/rms_theta1", m.rms_theta1)
         self._scalar("experiment/Kp2", m.point.Kp2)
         self._scalar("experiment/D2", m.point.D2)
         if getattr(m, "refused", ""):
-            self.rec.log("safety", self._rr.TextLog(
+            self._log("safety", self._rr.TextLog(
                 f"experiment {self._n - 1} (Kp2 {m.point.Kp2:.4g}, D2 {m.point.D2:.3g}): "
                 f"refused: {m.refused}", level="WARN"))
         if window is not None and len(window):
@@ -430,29 +525,33 @@ class TuningLog:
             k = start + np.arange(len(window))
             ns = np.round(k * (1e9 / sample_rate)).astype(np.int64).astype("timedelta64[ns]")
             for j, name in enumerate(("theta1", "theta2")):
-                self.rec.send_columns(f"signals/{name}",
-                                      indexes=[rr.TimeColumn("time", duration=ns)],
-                                      columns=rr.Scalars.columns(scalars=window[:, j]))
+                for rec in self._streams():
+                    rec.send_columns(f"signals/{name}",
+                                     indexes=[rr.TimeColumn("time", duration=ns)],
+                                     columns=rr.Scalars.columns(scalars=window[:, j]))
 
     def close(self, summary: dict | None = None) -> Path:
-        """Log the summary and write the file."""
+        """Log the summary and write the file (atomically; a full disk is one
+        OutputError, no partial file)."""
         if summary is not None:
-            self.rec.log("tune", self._rr.TextDocument(
+            self._log("tune", self._rr.TextDocument(
                 "```json\n" + json.dumps(summary, indent=1, default=str) + "\n```",
                 media_type=self._rr.MediaType.MARKDOWN), static=True)
+        self._close_live()
+        return _publish(self.rec, self._memory, self.path)
+
+    def _close_live(self) -> None:
+        if self._live is None:
+            return
         try:
-            self.rec.flush()
-        except RuntimeError as exc:  # the live viewer went away; the file sink has it all
+            self._live.flush()
+            self._live.disconnect()
+        except RuntimeError as exc:  # the live viewer went away; the file has it all
             warnings.warn(f"--live: the viewer did not take the tuning ({exc})", RuntimeWarning,
-                          stacklevel=2)
-        self.rec.disconnect()
-        self._atomic.__exit__(None, None, None)
-        return self.path
+                          stacklevel=3)
+        self._live = None
 
     def abandon(self) -> None:
-        """Drop the file (on an error before the tuning ended)."""
+        """Drop the recording (on an error before the tuning ended): no file is written."""
+        self._close_live()
         self.rec.disconnect()
-        try:
-            self._atomic.__exit__(RuntimeError, RuntimeError("abandoned"), None)
-        except RuntimeError:
-            pass

@@ -41,6 +41,7 @@ import h5py
 import numpy as np
 
 from .ebox import Run
+from .errors import TmdError
 from .files import plain
 from .limits import MAX_RUN_SAMPLES as _MAX_SAMPLES
 
@@ -63,7 +64,7 @@ _CHUNK = 2**16  # samples per chunk
 _IF_EXISTS = ("error", "replace", "number")
 
 
-class RunFileError(ValueError):
+class RunFileError(TmdError, ValueError):
     """A run file cannot be read or written, or is not a run of this schema."""
 
 
@@ -174,8 +175,8 @@ def _image(run: Run, params, attrs: dict) -> bytes:
 
 
 def save_run(path, run: Run, *, experiment: dict, controller: dict, backend: str, seed,
-             params, nonidealities: dict | None = None, rrd: bool = False,
-             if_exists: str = "error", timestamp: bool = True) -> Path:
+             params, nonidealities: dict | None = None, if_exists: str = "error",
+             timestamp: bool = True) -> Path:
     """Write `run` to `path` atomically; returns the path written.
 
     Parameters
@@ -191,11 +192,8 @@ def save_run(path, run: Run, *, experiment: dict, controller: dict, backend: str
     params : RigParams
         Hashed into the file; its converters' scales store the counts.
     nonidealities : dict, optional
-    rrd : bool
-        Also log the run for the Rerun viewer, to the same name with the
-        suffix .rrd (a viewing copy, see :mod:`tmd.rerun_log`).
     if_exists : {"error", "replace", "number"}
-        If `path` (or, with `rrd`, its .rrd) exists: raise (the default),
+        If `path` exists: raise (the default),
         replace it, or write the next free name ``<stem>-2.h5``, ``<stem>-3.h5``...
         A recording is never replaced by another without "replace".
     timestamp : bool
@@ -265,13 +263,9 @@ def save_run(path, run: Run, *, experiment: dict, controller: dict, backend: str
     finally:
         if tmp is not None:
             tmp.unlink(missing_ok=True)
-    if not rrd:  # an .rrd left by the run this one replaced would show the old data
-        path.with_suffix(".rrd").unlink(missing_ok=True)
-    if rrd:
-        from .rerun_log import write_rrd
-
-        write_rrd(path.with_suffix(".rrd"), load_run(path), shunt=params.actuators.shunt,
-                  force_sensitivity=params.actuators.force_sensitivity)
+    # an .rrd left by the run this one replaced would show the old data; the viewing
+    # copy of this one is made from the file (tmd.rerun_log.view_copy, tmd.recording)
+    path.with_suffix(".rrd").unlink(missing_ok=True)
     return path
 
 
@@ -440,7 +434,7 @@ def _check_storage(path: Path, name: str, d) -> None:
 
 
 def _check_channels(path: Path, f) -> int:
-    """Every channel a 1-D numeric dataset of this file, of one length from 1 to
+    """Every channel a 1-D numeric dataset of this file, of one length up to
     :data:`MAX_RUN_SAMPLES`, its size consistent with the bytes the file stores for
     it, and all of them, decoded, within memory; checked before anything is read.
     Returns the length."""
@@ -473,8 +467,6 @@ def _check_channels(path: Path, f) -> int:
         lengths[name] = n
     if len(set(lengths.values())) != 1:
         raise RunFileError(f"{path}: channels of different lengths {lengths}")
-    if n == 0:
-        raise RunFileError(f"{path}: the run holds no samples")
     try:
         check_memory(8 * len(_CHANNELS) * n, f"reading {path} ({n} samples a channel)")
     except LimitError as exc:
@@ -509,8 +501,8 @@ def load_run(path) -> RecordedRun:
         If the file is missing, not a regular file, truncated, not HDF5, of another
         schema or version, or lacks a channel or attribute; if an attribute is not a
         single value of its type, or the metadata is not strict JSON objects of
-        bounded depth; if a channel is not a 1-D numeric dataset of this file, holds
-        no sample, claims more samples than :data:`MAX_RUN_SAMPLES` or than its stored
+        bounded depth; if a channel is not a 1-D numeric dataset of this file, if the
+        run holds no sample but is not marked aborted, if a channel claims more samples than :data:`MAX_RUN_SAMPLES` or than its stored
         bytes can hold (:data:`MAX_PACKING`), declares chunks above
         :data:`MAX_CHUNK_BYTES`, or would not fit in memory; if the sample rate is not
         a number within :data:`SAMPLE_RATES`. Sizes are checked before any channel is
@@ -546,6 +538,9 @@ def load_run(path) -> RecordedRun:
         _check_attrs(path, a)
         meta = _metadata(path, a)
         n = _check_channels(path, f)
+        if n == 0 and not a["aborted"]:
+            raise RunFileError(f"{path}: the run holds no samples, and only a run stopped "
+                               f"before its first sample (aborted) may")
         fields = {"y": np.empty((n, 4)), "dac": np.empty((n, 2)), "excitation": np.empty((n, 2)),
                   "current": np.empty((n, 2))}
         try:

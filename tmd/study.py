@@ -34,8 +34,10 @@ import dataclasses
 import numpy as np
 
 from . import models
-from .params import RigParams
+from .errors import TmdError
+from .params import MODE_BAND, RigParams
 from .simulate import Protocol, harmonic_moments, is_stable, tmd_matrices
+from .vocabulary import CRITERIA
 
 __all__ = [
     "StudyError",
@@ -56,31 +58,6 @@ __all__ = [
     "criterion_key",
 ]
 
-#: The criteria by the names the commands take: (map key, what it is).
-CRITERIA = {
-    "d2": ("J", "energy dissipated in the rod's damper d2 over the input energy (3.2)"),
-    "mean": ("J_ctrl_mean", "the controller's power as the thesis books it, the mean of "
-             "tau (omega1 - omega2), over the mean input power (3.14b, 4.1)"),
-    "rms": ("J_ctrl_rms", "the rms of that booked controller power over the mean input power "
-            "(3.14a)"),
-    "partial": ("J_ctrl_mean", "the booked controller power from the motor's torque (5.1) over "
-                "the input power; in the model the torque is the commanded one, so this is "
-                "'mean'"),
-    "total": ("J_total", "d2 and the booked controller power together (5.2) over the input "
-              "power"),
-    "extracted": ("J_extracted", "the power the grounded motor really takes out, -tau omega2, "
-                  "over the input power"),
-    # the corrected criteria: on a rig, the measured signals corrected by the identified
-    # actuator lead and encoder resonance (tmd.tuning_rig.phasor_criteria), an estimate of
-    # the criterion of the rig's true states. The model has neither dynamics: its states
-    # are the true ones, so here each is the criterion it corrects, its target
-    "mean-corrected": ("J_ctrl_mean", "on a rig, 'mean' from the measured signals corrected "
-                       "by the identified actuator lead and encoder resonance (rig.toml), an "
-                       "estimate of the booked power of the rig's true states; in the model, "
-                       "whose states are the true ones, it is 'mean', the correction's target"),
-    "extracted-corrected": ("J_extracted", "on a rig, 'extracted' so corrected; in the model "
-                            "it is 'extracted', the correction's target"),
-}
 
 
 def criterion_key(name: str) -> str:
@@ -95,14 +72,18 @@ MAX_GRID_BYTES = 4 * 2**30
 _BYTES_PER_POINT = 8 * (25 + 4 * 100 + 60)  # moments, expm work space, streaming state
 
 
-class StudyError(ValueError):
+class StudyError(TmdError, ValueError):
     """Bad input to a study: frequency, range or grid size."""
 
 
 def check_frequency(freq: float, protocol: Protocol) -> None:
-    """A disturbance frequency must be positive and, sampled, below Nyquist."""
+    """A disturbance frequency must lie from :data:`tmd.params.MODE_BAND` [0] (the
+    lowest mode a rig may have) up to, sampled, the Nyquist frequency."""
     if not (np.isfinite(freq) and freq > 0):
         raise StudyError(f"the disturbance frequency must be positive, got {freq!r} Hz")
+    if freq < MODE_BAND[0]:
+        raise StudyError(f"--freq {freq:g} Hz: the disturbance frequency lies below "
+                         f"{MODE_BAND[0]:g} Hz, the lowest mode this toolkit resolves")
     if protocol.sample_rate is not None and freq >= protocol.sample_rate / 2:
         raise StudyError(f"the disturbance frequency {freq:g} Hz is at or above the Nyquist "
                          f"frequency {protocol.sample_rate / 2:g} Hz of the protocol's rate")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from ..errors import TmdError
+
 __all__ = ["EndRun", "RigLimitError"]
 
 
@@ -10,6 +12,6 @@ class EndRun(Exception):
     that is done): the outputs are ramped to 0 V and the run is kept, not aborted."""
 
 
-class RigLimitError(ValueError):
+class RigLimitError(TmdError, ValueError):
     """An experiment asks for more than the rig can do, or for what no rig can do (a
     gain that is NaN or infinite); checked before it runs."""

@@ -26,6 +26,7 @@ import time
 
 import numpy as np
 
+from ..vocabulary import MAX_SATURATION
 from .controllers import LinearController
 from .errors import EndRun, RigLimitError
 from .stop import STOP, StopRequest
@@ -61,10 +62,6 @@ def white_noise(n: int, rms: float, seed: int, clip: float | None = None, *,
 #: (:meth:`EBox.run`): it polls its stop requests between stretches (2 s at 2048 Hz).
 SPAN_SAMPLES = 4096
 
-#: Default share of a run's samples at the amplifiers' current limit beyond which
-#: the run is invalid (:meth:`EBox.run`). The Kp2 = -5 V/rad FRF run, "the most the
-#: amplifier allows" (5.4), is at the limit in about 1 % of its samples.
-MAX_SATURATION = 0.02
 
 
 @dataclasses.dataclass

@@ -7,6 +7,8 @@ E/BOX's layouts in SOEM's ``test/linux/ebox/ebox.c``.
 
 from __future__ import annotations
 
+from ..errors import TmdError
+
 __all__ = ["INIT", "PREOP", "SAFEOP", "OP", "STATE_ERROR", "STATE_ACK", "STATE_NAMES",
            "NOFRAME", "SM2_ASSIGN", "SM3_ASSIGN", "RX_PDO", "TX_PDO", "PDO_BYTES", "WATCHDOG",
            "AL_SM_WATCHDOG", "AL_STATUS_TEXT", "SLAVE_NAME", "EtherCATError", "state_text"]
@@ -34,7 +36,7 @@ AL_STATUS_TEXT = {AL_SM_WATCHDOG: "sync manager watchdog",
 
 
 
-class EtherCATError(RuntimeError):
+class EtherCATError(TmdError, RuntimeError):
     """The bus or the slave failed: lost frames, a wrong working counter, a slave
     that left OP or did not reach a state, a wrong PDO mapping. The message says
     what and when."""

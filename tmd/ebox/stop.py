@@ -1,13 +1,15 @@
-"""Stop requests: Ctrl-C (SIGINT) and SIGTERM become one request that every running
-loop obeys the same way as a fault: outputs ramped to 0 V at the cycle rate, the
-run kept and marked aborted with the reason.
+"""Stop requests: Ctrl-C (SIGINT), SIGTERM and SIGHUP (a closed terminal, a dropped ssh
+session) become one request that every running loop obeys the same way as a fault:
+outputs ramped to 0 V at the cycle rate, the run kept and marked aborted with the
+reason.
 
 A signal is delivered to the main thread, while the loop may run on another
 (paced loops always do); raising KeyboardInterrupt there would leave the loop
 cycling, or interrupt it at an arbitrary point. :func:`stop_on_signals` installs
-handlers that only set :data:`STOP`; the loop polls it once a cycle. A third
-Ctrl-C while a stop is under way restores Python's own handler and raises
-KeyboardInterrupt (for a process that hangs elsewhere).
+handlers that only set :data:`STOP`; the loop polls it once a cycle. The
+`escape`-th Ctrl-C (the third by default; :class:`tmd.recording.Recording` the fifth
+while the experiment runs and never while its files are written) restores Python's
+own handler and raises KeyboardInterrupt, for a process that hangs elsewhere.
 """
 
 from __future__ import annotations
@@ -18,7 +20,8 @@ import threading
 
 __all__ = ["StopRequest", "STOP", "stop_on_signals", "exit_status"]
 
-SIGNAL_NAMES = {signal.SIGINT: "Ctrl-C (SIGINT)", signal.SIGTERM: "SIGTERM"}
+SIGNAL_NAMES = {signal.SIGINT: "Ctrl-C (SIGINT)", signal.SIGTERM: "SIGTERM",
+                signal.SIGHUP: "SIGHUP (the terminal closed)"}
 
 
 class StopRequest:
@@ -29,6 +32,8 @@ class StopRequest:
         self._lock = threading.Lock()
         self.reason = ""
         self.signum: int | None = None
+        #: Ctrl-C presses after which the handler raises KeyboardInterrupt (None: never).
+        self.escape: int | None = 3
 
     def request(self, reason: str, signum: int | None = None) -> None:
         with self._lock:
@@ -60,9 +65,10 @@ STOP = StopRequest()
 
 
 @contextlib.contextmanager
-def stop_on_signals(stop: StopRequest = STOP):
-    """While inside, SIGINT and SIGTERM set `stop` instead of raising or ending the
-    process; the previous handlers come back on leaving, and `stop` is disarmed
+def stop_on_signals(stop: StopRequest = STOP, escape: int | None = 3):
+    """While inside, SIGINT, SIGTERM and SIGHUP set `stop` instead of raising or ending
+    the process (the `escape`-th SIGINT raises KeyboardInterrupt; ``stop.escape`` may
+    change it inside); the previous handlers come back on leaving, and `stop` is disarmed
     (:meth:`StopRequest.disarm`): a signal stops the runs inside, not a later run of
     the same process (a notebook's, a test's), while :func:`exit_status` still
     reads which signal came. Outside the main thread (where handlers cannot be
@@ -74,18 +80,20 @@ def stop_on_signals(stop: StopRequest = STOP):
 
     def handler(signum, frame):
         presses["n"] += 1
-        if signum == signal.SIGINT and presses["n"] >= 3:
+        if signum == signal.SIGINT and stop.escape is not None and presses["n"] >= stop.escape:
             signal.signal(signal.SIGINT, signal.default_int_handler)
             raise KeyboardInterrupt
         stop.request(f"interrupted by {SIGNAL_NAMES.get(signum, f'signal {signum}')}", signum)
 
     stop.clear()
+    stop.escape = escape
     old = {s: signal.signal(s, handler) for s in SIGNAL_NAMES}
     try:
         yield stop
     finally:
         for s, h in old.items():
             signal.signal(s, h)
+        stop.escape = 3
         stop.disarm()
 
 

@@ -5,10 +5,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
-from ..params import RigParams
+from ..errors import TmdError
+from ..params import MODE_BAND, RigParams
 
 
-class TuningError(ValueError):
+class TuningError(TmdError, ValueError):
     """Bad input to the tuner (a frequency, a start point, a setting)."""
 
 
@@ -63,6 +64,9 @@ def check_frequency(freq: float, sample_rate: float) -> None:
     """A disturbance frequency must be positive and below the E-box's Nyquist frequency."""
     if not (isinstance(freq, (int, float)) and math.isfinite(freq) and freq > 0):
         raise TuningError(f"--freq: the disturbance frequency must be positive, got {freq!r} Hz")
+    if freq < MODE_BAND[0]:
+        raise TuningError(f"--freq: {freq:g} Hz lies below {MODE_BAND[0]:g} Hz, the lowest mode "
+                          f"this toolkit resolves")
     if freq >= sample_rate / 2:
         raise TuningError(f"--freq: {freq:g} Hz is at or above the Nyquist frequency "
                           f"{sample_rate / 2:g} Hz of the E-box")

@@ -10,6 +10,7 @@ import numpy as np
 from .. import study
 from ..params import RigParams
 from ..simulate import Protocol
+from ..vocabulary import TUNE_CRITERIA as CRITERIA
 from .base import Measurement, Point, TuningError, check_frequency
 from .safety import settle_time
 
@@ -106,11 +107,6 @@ class ModelExperiment(_ModelBase):
                 "k_rod": self.k_rod, "d2": self.d2, "I2": self.I2}
 
 
-#: The criteria the tuner maximizes, by command-line name: (key, description).
-CRITERIA = {**study.CRITERIA, "isolation": (
-    "J_isolation", "isolation: the disturbance torque over the payload's motion at the "
-    "disturbance, |T| / (I1 w^2 |theta1|) (the encoder's lock-in on a rig): the least payload "
-    "motion, not the most dissipation")}
 
 #: The criterion that tunes for isolation directly (``--criterion isolation``): the
 #: amplitude of the disturbance torque over that of a free payload's response,

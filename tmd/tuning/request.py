@@ -15,8 +15,10 @@ from collections.abc import Callable
 import numpy as np
 
 from .. import study
+from ..limits import LimitError, check_record
 from ..params import RigParams
 from ..simulate import Protocol
+from ..vocabulary import RIGS, RUNNERS
 from .base import Point, TuningError, check_frequency, check_rod
 from .experiments import CRITERIA, ModelExperiment
 from .laws import NewtonSettings
@@ -24,10 +26,6 @@ from .result import EXIT_CODES, TuneResult
 from .safety import Safety, Uncertainty
 from .tuner import check_start, default_start, tune
 
-#: The update laws ``tmd tune --method`` names: those of :func:`tune`, and extremum
-#: seeking (a rig only, :func:`tmd.tuning_rig.esc_tune`).
-RUNNERS = ("prior", "newton", "thesis", "esc")
-RIGS = ("model", "virtual", "ebox")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -97,6 +95,8 @@ class TunePlan:
     start: Point | None
     safety: Safety
     protocol: Protocol
+    #: A rig: the samples of the run at most (--max-seconds); 0 on the model.
+    samples: int = 0
 
 
 def plan_tuning(request: TuneRequest, params: RigParams) -> TunePlan:
@@ -130,6 +130,19 @@ def plan_tuning(request: TuneRequest, params: RigParams) -> TunePlan:
         v = getattr(r, name)
         if v is not None and not (math.isfinite(v) and v > 0):
             raise TuningError(f"--{name.replace('_', '-')} must be positive, got {v!r}")
+    samples = 0
+    if r.rig != "model":  # the run's record, allocated before anything runs
+        try:
+            samples = check_record(r.max_seconds, fs, "--max-seconds: the tuning's run")
+        except LimitError as exc:
+            raise TuningError(str(exc)) from None
+        window = max(r.window, 10.0 / r.freq)
+        least = 2 * window + r.settle_max
+        if r.max_seconds < least:
+            raise TuningError(f"--max-seconds {r.max_seconds:g} s holds no tuning: the "
+                              f"controller-off measurement and one experiment take at least "
+                              f"{least:.3g} s (two windows of {window:.3g} s, --window or 10 "
+                              f"periods at {r.freq:g} Hz, and --settle-max {r.settle_max:g} s)")
     limit = params.drive_limit_V
     disturbance = 0.5 * limit if r.disturbance is None else float(r.disturbance)
     if disturbance > limit:
@@ -158,7 +171,7 @@ def plan_tuning(request: TuneRequest, params: RigParams) -> TunePlan:
         raise TuningError(f"--protocol: {exc}") from None
     if start is not None:
         check_start(safety, start)
-    return TunePlan(r, params, k_rod, d2, disturbance, start, safety, proto)
+    return TunePlan(r, params, k_rod, d2, disturbance, start, safety, proto, samples)
 
 
 @dataclasses.dataclass

@@ -1,0 +1,27 @@
+"""The one base of every error a ``tmd`` command reports in a line.
+
+Each module raises its own error (:class:`tmd.params.ParamsError`,
+:class:`tmd.runs.RunFileError`, :class:`tmd.limits.LimitError`...), each a
+:class:`TmdError` as well as the built-in kind it is (ValueError, OSError,
+RuntimeError): the command line catches this one class without importing the
+modules that define the others, and a caller of the library can too.
+"""
+
+from __future__ import annotations
+
+__all__ = ["TmdError", "Stopped"]
+
+
+class TmdError(Exception):
+    """Bad input, a file that cannot be read or written, a rig that refused: what
+    ``tmd`` prints as ``tmd: error: ...`` with exit status 2."""
+
+
+class Stopped(BaseException):
+    """SIGTERM or SIGHUP outside a recording: raised where the process is, like
+    KeyboardInterrupt for Ctrl-C, so that temporary files are removed on the way out
+    (the exit status is 128 + `signum`)."""
+
+    def __init__(self, signum: int, name: str):
+        super().__init__(f"stopped by {name}")
+        self.signum = signum
