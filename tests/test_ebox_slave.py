@@ -116,3 +116,25 @@ def test_an_error_stays_until_acknowledged(box):
     answers(box, (FPWR, 0x1001, 0x0120, struct.pack("<H", p.INIT | p.STATE_ACK)))
     (_, st, _), = answers(box, (FPRD, 0x1001, 0x0130, bytes(2)))
     assert st[0] == p.INIT
+
+
+def test_the_assignment_keeps_coes_rule():
+    """An entry of 0x1C12/0x1C13 is written only while :00 is 0 (abort 0x06010003),
+    :00 at most 1, the PDO one of the box's; SOEM's config_map then maps what :00 says."""
+    from tmd.ebox.slave import Assignment, AssignmentAbort
+
+    a = Assignment(0x1601, 0x1A01)
+    with pytest.raises(AssignmentAbort) as e:
+        a.write(0x1C12, 1, struct.pack("<H", 0x1600))  # :01 alone, as SOEM's ebox.c writes it
+    assert e.value.code == 0x06010003 and a.pdo(0x1C12) == 0x1601
+    a.write(0x1C12, 0, b"\x00")
+    assert a.pdo(0x1C12) is None  # nothing assigned: nothing mapped
+    with pytest.raises(AssignmentAbort) as e:
+        a.write(0x1C12, 1, struct.pack("<H", 0x1A00))  # an input PDO in the output assignment
+    assert e.value.code == 0x06090030
+    a.write(0x1C12, 1, struct.pack("<H", 0x1600))
+    with pytest.raises(AssignmentAbort) as e:
+        a.write(0x1C12, 0, b"\x02")
+    assert e.value.code == 0x06090031
+    a.write(0x1C12, 0, b"\x01")
+    assert a.pdo(0x1C12) == 0x1600 and a.pdo(0x1C13) == 0x1A01

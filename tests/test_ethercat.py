@@ -120,7 +120,13 @@ class FakeSlave:
             raise SdoError(1, index, subindex, 0x08000022,
                            "Data cannot be transferred or stored to the application because of "
                            "the present device state")
-        value = struct.unpack("<H", data)[0]
+        if index in (0x1C12, 0x1C13) and subindex == 0 and bytes(data) in (b"\x00", b"\x01"):
+            m.count[index] = bytes(data)[0]  # CoE: the entries are written while this is 0
+            return
+        if index in (0x1C12, 0x1C13) and subindex == 1 and m.count[index]:
+            raise SdoError(1, index, subindex, 0x06010003,
+                           "Subindex can not be written, SI0 must be 0 for write access")
+        value = struct.unpack("<H", data)[0] if len(data) == 2 else None
         if (index, subindex) not in ((0x1C12, 1), (0x1C13, 1)) or value not in _PDO_BYTES:
             raise SdoError(1, index, subindex, 0x06090030, "Value range of parameter exceeded")
         if not m.box["ignore_assign"]:
@@ -165,6 +171,7 @@ class FakeMaster:
         self._last_good = self._last_pd = -1e9
         self.al_status = 0
         self.assign = {0x1C12: self.box["assign"][0], 0x1C13: self.box["assign"][1]}
+        self.count = {0x1C12: 1, 0x1C13: 1}  # each assignment's :00
         self.obytes = self.ibytes = 0
         self._wkc = (0, 0)
         self.iomap = bytearray(512)
@@ -619,8 +626,9 @@ def test_pdos_are_assigned_in_pre_op_and_the_sizes_checked(monkeypatch):
     back to 0x1600/0x1A00 by SDO in PRE-OP, before the mapping."""
     b, m = _fake_backend(monkeypatch, assign=(0x1601, 0x1A01))
     writes = [e for e in m.log if e[0] == "sdo_write"]
-    assert [(i, s, struct.unpack("<H", d)[0]) for _, i, s, d, _ in writes] == [
-        (0x1C12, 1, 0x1600), (0x1C13, 1, 0x1A00)]
+    assert [(i, s, d) for _, i, s, d, _ in writes] == [  # CoE's order: :00 = 0, :01, :00 = 1
+        (0x1C12, 0, b"\x00"), (0x1C12, 1, struct.pack("<H", 0x1600)), (0x1C12, 0, b"\x01"),
+        (0x1C13, 0, b"\x00"), (0x1C13, 1, struct.pack("<H", 0x1A00)), (0x1C13, 0, b"\x01")]
     assert all(state == ec.PREOP for *_, state in writes)
     assert len(m.slaves[0].output) == 10 and len(m.slaves[0].input) == 23
     r = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
@@ -900,6 +908,63 @@ def test_a_box_with_timestamped_encoders_is_refused(monkeypatch):
     assert m.log[-1] == ("close",)
 
 
-def test_a_box_without_the_settings_object_runs_on_the_defaults(monkeypatch):
-    b, _ = _fake_backend(monkeypatch, settings=None)
-    assert b.slaves_info[0]["settings"] == {"adc_sum": [1, 1], "encoder_mode": 0, "read": False}
+def test_a_box_whose_settings_cannot_be_read_is_refused(monkeypatch):
+    """Old (Rig-ready, 8): a failed read of 0x8001 silently meant "no summation filter";
+    a box set to n = 4 would have read 4 times high."""
+    b, m = _fake_backend(monkeypatch, connect=False, settings=None)
+    with pytest.raises(ec.EtherCATError, match=r"cannot read the E/BOX's settings 0x8001 .*the "
+                                               r"ADC scale is unknown"):
+        b.connect()
+    assert m.log[-1] == ("close",)
+
+
+def test_an_interface_that_is_not_there_is_named_so(monkeypatch):
+    """Old (Rig-ready, 8): `--ifname nope0` blamed the access rights, even for root."""
+    from tmd.ebox import driver
+
+    class NoSuchInterface:
+        class Master:
+            def open(self, ifname):
+                raise ConnectionError(f"could not open interface {ifname}")
+
+    monkeypatch.setitem(sys.modules, "pysoem", NoSuchInterface)
+    with pytest.raises(ec.EtherCATError, match="no network interface of that name here"):
+        driver.open_master("nope0")
+
+
+# ------------------------------------------------- the box leaves OP, its WKC whole
+
+
+@pytest.mark.parametrize("keep_wkc", [False, True])
+def test_a_box_that_leaves_op_is_caught_whatever_its_working_counter(keep_wkc):
+    """Old (Rig-ready, 1): the driver read the AL state only when the working counter was
+    wrong; a slave that keeps it whole in SAFE-OP+ERROR (an independent one did, a real
+    ESC may) left a run recorded with the box's outputs off in 11 706 of 12 288 samples,
+    aborted = False. Now the state is read every STATE_EVERY_S (20 cycles at 2048 Hz)
+    as well: the trip in the 300th cycle ends the run within them, 0 V last, the state named."""
+    from tmd.ebox.driver import STATE_EVERY_S
+    from tmd.ebox.protocol import AL_SM_WATCHDOG
+
+    rig = VirtualRig(PARAMS, "tmd", Nonidealities(), seed=1)
+    master = ec.EmulatedMaster(rig, PARAMS, watchdog=SHARED_MACHINE_WATCHDOG,
+                               keep_wkc=keep_wkc)
+    b = ec.EtherCATBackend(master, PARAMS)
+    _OPEN.append(b)
+    b.connect()
+    calls = {"n": 0}
+
+    def trip_at_300(y, fs):
+        calls["n"] += 1
+        if calls["n"] == 300:
+            master._error(AL_SM_WATCHDOG)  # the box trips; its WKC as keep_wkc says
+        return np.full(2, 0.5)
+
+    r = EBox(b, PARAMS).run(trip_at_300, 1.0, np.zeros((2048, 2)), max_miss_rate=1.0)
+    every = int(STATE_EVERY_S * 2048)
+    assert r.aborted and "left OP during the run" in r.reason, r.reason
+    assert "SAFE-OP+ERROR" in r.reason and "0x001B" in r.reason
+    seen = r.y.shape[0] - 1  # the sample whose exchange saw the trip
+    assert 299 <= seen <= 299 + every, (seen, every)  # the trip came in sample 299's cycle
+    if not keep_wkc:  # a short working counter is seen on that very frame
+        assert seen == 299
+    assert r.dac[-1].tolist() == [0.0, 0.0]

@@ -135,27 +135,17 @@ def test_truncated_corrupt_and_foreign_files(tmp_path):
         runs.load_run(tmp_path / "nothing.h5")
 
 
-def test_unwritable_folder_leaves_nothing(tmp_path):
+def test_unwritable_folder_leaves_nothing(tmp_path, read_only_dir):
+    """A folder that is missing, and one on a read-only mount (which root cannot write
+    either; a folder's mode bits root writes through): one error, nothing left."""
     run, _ = _saved(tmp_path)
     with pytest.raises(runs.RunFileError, match="does not exist"):
         runs.save_run(tmp_path / "no" / "r.h5", run, experiment={}, controller={},
                       backend="virtual", seed=1, params=PARAMS)
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o500)
-    try:
-        if not (ro / "probe").parent.stat().st_mode & 0o200:
-            try:
-                (ro / "probe").write_text("x")
-                pytest.skip("running as a user who can write a read-only folder (root)")
-            except PermissionError:
-                pass
-        with pytest.raises(runs.RunFileError, match="cannot write"):
-            runs.save_run(ro / "r.h5", run, experiment={}, controller={}, backend="virtual",
-                          seed=1, params=PARAMS)
-        assert list(ro.iterdir()) == []
-    finally:
-        ro.chmod(0o700)
+    with pytest.raises(runs.RunFileError, match="cannot write .*r.h5: Read-only file system"):
+        runs.save_run(read_only_dir / "r.h5", run, experiment={}, controller={},
+                      backend="virtual", seed=1, params=PARAMS)
+    assert list(read_only_dir.iterdir()) == []
 
 
 def test_full_disk_leaves_nothing(tmp_path, small_disk):

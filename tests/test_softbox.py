@@ -241,10 +241,13 @@ def test_working_counter_errors_through_soem(link, tmp_path):
     assert rec.run.timing["bus_wkc_errors"] >= 10
 
 
-def test_a_master_stalled_past_the_watchdog(link, tmp_path):
+@pytest.mark.parametrize("faults", [(), ("--faults", "keep-wkc")])
+def test_a_master_stalled_past_the_watchdog(link, tmp_path, faults):
     """The master's process stopped (SIGSTOP) for four watchdog periods: the box drops to
-    SAFE-OP+ERROR; the driver sees it on the next frame and ends the run."""
-    link.start_box(watchdog=0.1)  # the real box's
+    SAFE-OP+ERROR; the driver sees it (on the next frame; with keep-wkc, a box that keeps
+    its working counter whole there, at its next read of the AL state) and ends the run.
+    Old: with keep-wkc the run went on blind and was saved not aborted."""
+    link.start_box(*faults, watchdog=0.1)  # the real box's
     proc = link.popen(*_frf(link, tmp_path, "6"))
     link.wait_box("OP")
     time.sleep(1.0)  # cycling in the run
@@ -276,7 +279,7 @@ def test_the_box_ended_mid_run(link, tmp_path):
 
 
 @pytest.mark.parametrize("fault, message", [
-    ("sdo-abort", "cannot assign PDO 0x1600 to 0x1C12:01"),
+    ("sdo-abort,stream-default", "cannot assign PDO 0x1600 to 0x1C12:01"),
     ("refuse-map", "mapping the process data failed: SDO 0x1C12:00 aborted"),
 ])
 def test_bring_up_faults_are_one_clear_line(link, tmp_path, capsys, fault, message):
@@ -287,6 +290,19 @@ def test_bring_up_faults_are_one_clear_line(link, tmp_path, capsys, fault, messa
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and message in err[0], err
     assert not list(tmp_path.glob("*.h5"))
+
+
+@pytest.mark.parametrize("faults", ["stream-default", "sdo-abort"])
+def test_the_pdos_are_assigned_in_coes_order_or_found_assigned(link, tmp_path, faults):
+    """The software box keeps CoE's rule (an entry only while :00 is 0): from the stream
+    mapping the driver assigns 0x1600/0x1A00 (:00 = 0, :01, :00 = 1), and a box that
+    refuses every write to the assignment but holds the right PDOs runs (old: SOEM's
+    ebox.c order, :01 alone, which a strict box aborts, and a refusal ended the run
+    before it started whatever the box held)."""
+    link.start_box("--faults", faults)
+    code = _tmd(link, *_frf(link, tmp_path, "2"))
+    assert code in (0, 1), code  # 1: a busy machine missed deadlines
+    assert _only_run(tmp_path).run.y.shape[0] == 2 * 2048
 
 
 def _child_python(pid: int) -> int:
@@ -366,8 +382,14 @@ def _observe(m, sdo_error, watchdog):
         seen["missing"] = "no error"
     except sdo_error as exc:
         seen["missing"] = hex(exc.abort_code)
-    s.sdo_write(0x1C12, 1, (0x1600).to_bytes(2, "little"))
-    s.sdo_write(0x1C13, 1, (0x1A00).to_bytes(2, "little"))
+    for index, pdo in ((0x1C12, 0x1600), (0x1C13, 0x1A00)):  # CoE's order, as the driver
+        for sub, data in ((0, b"\x00"), (1, pdo.to_bytes(2, "little")), (0, b"\x01")):
+            s.sdo_write(index, sub, data)
+    try:  # an entry while :00 is 1: a strict box (the software box) aborts it
+        s.sdo_write(0x1C12, 1, (0x1600).to_bytes(2, "little"))
+        seen["entry_while_assigned"] = "taken"
+    except sdo_error as exc:
+        seen["entry_while_assigned"] = hex(exc.abort_code)
     m.config_map()
     seen["sizes"] = (len(s.output), len(s.input), m.expected_wkc)
     seen["safeop"] = m.state_check(ec.SAFEOP, 2_000_000)

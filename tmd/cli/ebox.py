@@ -107,6 +107,11 @@ def run_check(args) -> int:
     print(f"E/BOX check on {out['interface']}: {len(slaves)} slave(s)")
     for sl in slaves:
         print(f"  {sl['name']}: hardware {sl['hardware']}, software {sl['software']}")
+        if "settings" in sl:  # 0x8001, read in PRE-OP
+            st = sl["settings"]
+            print(f"    settings 0x8001: ADC summation filters {st['adc_sum'][0]} and "
+                  f"{st['adc_sum'][1]} (the inputs are divided by them), encoder mode "
+                  f"{st['encoder_mode']} (counts)")
     if "period_p50" in t:
         print(f"  {t['cycles']} cycles at {box.sample_rate:g} Hz: period p50 "
               f"{t['period_p50'] * 1e6:.0f} us, p99 {t['period_p99'] * 1e6:.0f} us, p99.9 "

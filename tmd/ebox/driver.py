@@ -25,7 +25,11 @@ from .protocol import (INIT, OP, PDO_BYTES, PREOP, RX_PDO, SAFEOP, SLAVE_NAME, S
                        SM3_ASSIGN, STATE_ACK, STATE_ERROR, STATE_NAMES, TX_PDO, EtherCATError,
                        state_text)
 
-__all__ = ["EtherCATBackend", "open_master"]
+__all__ = ["EtherCATBackend", "open_master", "STATE_EVERY_S"]
+
+#: The longest a run goes without reading the box's AL state [s]: a trip is caught
+#: within it even when the box keeps its working counter whole in SAFE-OP.
+STATE_EVERY_S = 0.010
 
 
 class _PysoemMaster:
@@ -93,8 +97,29 @@ def open_master(ifname: str):
     try:
         return _PysoemMaster(pysoem, ifname)
     except Exception as exc:  # pysoem raises ConnectionError and others
-        raise EtherCATError(f"cannot open {ifname!r} for EtherCAT: {exc} (root or CAP_NET_RAW "
-                            f"needed)") from None
+        raise EtherCATError(f"cannot open {ifname!r} for EtherCAT: {exc} ({_open_hint(ifname)})")\
+            from None
+
+
+def _open_hint(ifname: str) -> str:
+    """Why an interface may not open: it is not there, it is down, or the process may
+    not send raw frames."""
+    import os
+    import socket
+
+    try:
+        socket.if_nametoindex(ifname)
+    except OSError:
+        return "there is no network interface of that name here; ip link lists them"
+    try:
+        flags = int(open(f"/sys/class/net/{ifname}/flags").read(), 16)
+    except (OSError, ValueError):
+        flags = 1
+    if not flags & 1:  # IFF_UP
+        return f"the interface is down: ip link set {ifname} up"
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        return "as root: is another program holding it?"
+    return "raw Ethernet needs root or CAP_NET_RAW: setcap cap_net_raw+ep on the Python binary"
 
 
 def _config_map_reason(exc: Exception) -> str:
@@ -222,7 +247,12 @@ class EtherCATBackend:
         self._rx_us = max(1, int(round(rx * 1e6)))  # pysoem takes microseconds
         self.state_timeout = float(state_timeout)
         self.keepalive_period = float(keepalive_period)
-        self.stats = {"lost_frames": 0, "wkc_errors": 0, "counter_gaps": 0, "recoveries": 0}
+        self.stats = {"lost_frames": 0, "wkc_errors": 0, "counter_gaps": 0, "recoveries": 0,
+                      "state_reads": 0}
+        # the AL state is read every this many good cycles: a box that leaves OP but
+        # keeps its working counter whole (some ESCs do) is caught within STATE_EVERY_S
+        self._state_every = max(1, int(STATE_EVERY_S * self.sample_rate))
+        self._since_state = 0
         self.idle_stats = {"frames": 0, "lost_frames": 0, "wkc_errors": 0, "errors": 0}
         self.keepalive = None
         self.slave = None
@@ -296,10 +326,14 @@ class EtherCATBackend:
         self._adc_sum = np.array(self.box_settings["adc_sum"], dtype=float)
         info[m.slaves.index(self.slave)]["settings"] = dict(self.box_settings)
         for index, pdo in ((SM2_ASSIGN, RX_PDO), (SM3_ASSIGN, TX_PDO)):
-            # as SOEM's ebox.c does: subindex 1 of the assignment, in PRE-OP
+            # in PRE-OP, in CoE's order: :00 = 0, the entry, :00 = 1 (a strict box takes
+            # an entry only while :00 is 0; SOEM's ebox.c writes :01 alone)
             try:
-                self.slave.sdo_write(index, 1, struct.pack("<H", pdo))
+                for sub, data in ((0, b"\x00"), (1, struct.pack("<H", pdo)), (0, b"\x01")):
+                    self.slave.sdo_write(index, sub, data)
             except Exception as exc:  # pysoem raises SdoError, MailboxError, WkcError
+                if self._assigned(index) == pdo:  # a box of fixed PDOs, holding the right one
+                    continue
                 raise EtherCATError(f"cannot assign PDO 0x{pdo:04X} to 0x{index:04X}:01 of the "
                                     f"E/BOX in PRE-OP: {_sdo_reason(exc)}") from None
         try:
@@ -327,6 +361,17 @@ class EtherCATBackend:
         self.keepalive = _KeepAlive(self, self.keepalive_period)
         self.keepalive.start()
         return info
+
+    def _assigned(self, index: int) -> int | None:
+        """The one PDO the assignment `index` holds (read by SDO), or None."""
+        try:
+            n = bytes(self.slave.sdo_read(index, 0))[:1]
+            entry = bytes(self.slave.sdo_read(index, 1))[:2]
+        except Exception:  # noqa: BLE001 - unreadable: not known to be right
+            return None
+        if n != b"\x01" or len(entry) != 2:
+            return None
+        return struct.unpack("<H", entry)[0]
 
     def _wait_state(self, state: int, when: str) -> None:
         reached = self.master.state_check(state, int(self.state_timeout * 1e6))
@@ -387,15 +432,17 @@ class EtherCATBackend:
         value is a sum of n samples, +-n 100000 counts for +-10 V; 0 and 1 mean
         one sample); the inputs are divided by n. 0x8001:03 is the encoder mode
         (u8: 0 counts; with timestamping on, the second encoder word is a time):
-        anything but 0 is refused, the TMD angle would be a time. A box without
-        the object (SDO abort) is taken to run with the defaults, which the
-        report shows as not read.
+        anything but 0 is refused, the TMD angle would be a time. A box whose
+        settings cannot be read is refused: a summation filter of n unknown would
+        scale the ADCs by n without a word.
         """
         out = {"adc_sum": [1, 1], "encoder_mode": 0, "read": False}
         try:
             raw = [bytes(self.slave.sdo_read(0x8001, sub)) for sub in (1, 2, 3)]
-        except Exception:  # noqa: BLE001 - SdoError: the object is not there
-            return out
+        except Exception as exc:  # noqa: BLE001 - SdoError, MailboxError, WkcError
+            raise EtherCATError(f"cannot read the E/BOX's settings 0x8001 (the ADC summation "
+                                f"filters and the encoder mode) in PRE-OP: {_sdo_reason(exc)}; "
+                                f"without them the ADC scale is unknown") from None
         values = [int.from_bytes(r[:1] or b"\0", "little") for r in raw]
         out.update(adc_sum=[max(1, values[0]), max(1, values[1])], encoder_mode=values[2],
                    read=True)
@@ -469,6 +516,7 @@ class EtherCATBackend:
         try:
             self.stats = dict.fromkeys(self.stats, 0)  # per run
             self._consecutive = 0
+            self._since_state = 0
             self._unwrap = [EncoderUnwrapper(), EncoderUnwrapper()]
             self._enc0 = None
             self._last_counter = None
@@ -528,6 +576,11 @@ class EtherCATBackend:
                                     f"{self._describe()}")
             return self._last_y
         self._consecutive = 0
+        self._since_state += 1
+        if self._since_state >= self._state_every:  # whatever the working counter says
+            self._since_state = 0
+            self.stats["state_reads"] += 1
+            self._check_state()
         inputs = unpack_inputs(self.slave.input)
         if self._last_counter is not None and (inputs.counter - self._last_counter) & 0xFF != 1:
             self.stats["counter_gaps"] += 1

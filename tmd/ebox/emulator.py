@@ -12,7 +12,7 @@ import numpy as np
 from .protocol import (AL_SM_WATCHDOG, INIT, NOFRAME, OP, PDO_BYTES, PREOP, RX_PDO, SAFEOP,
                        SLAVE_NAME, SM2_ASSIGN, SM3_ASSIGN, STATE_ACK, STATE_ERROR, TX_PDO,
                        WATCHDOG, EtherCATError)
-from .slave import BoxRig, object_dictionary
+from .slave import Assignment, AssignmentAbort, BoxRig, object_dictionary
 
 __all__ = ["EmulatedMaster", "EmulatedSdoError"]
 
@@ -97,11 +97,13 @@ class _EmulatedSlave:
             raise EmulatedSdoError(index, subindex, 0x08000022,
                                    "data cannot be transferred because of the present device "
                                    "state")
-        value = struct.unpack("<H", bytes(data))[0] if len(data) == 2 else None
-        if (index, subindex) not in ((SM2_ASSIGN, 1), (SM3_ASSIGN, 1)) or value not in PDO_BYTES:
-            raise EmulatedSdoError(index, subindex, 0x06090030, "value range of parameter "
-                                   "exceeded")
-        bus.assign[index] = value
+        if index not in (SM2_ASSIGN, SM3_ASSIGN):
+            raise EmulatedSdoError(index, subindex, 0x06010002, "attempt to write a read only "
+                                   "object")
+        try:
+            bus.assign.write(index, subindex, data)
+        except AssignmentAbort as exc:
+            raise EmulatedSdoError(index, subindex, exc.code, exc.text) from None
 
     @property
     def output(self) -> bytes:
@@ -146,6 +148,9 @@ class EmulatedMaster:
     settings : (int, int, int)
         The box's 0x8001:01/02 (ADC summation filter: each ADC value is the sum of
         n samples) and 0x8001:03 (encoder mode, 0: counts).
+    keep_wkc : bool
+        In SAFE-OP (after a trip, say) answer with OP's working counter, the outputs
+        not applied: what some ESCs do, so that only the AL state shows the trip.
 
     The master is open when made (as :func:`open_master` returns it) and stays
     open until :meth:`close`.
@@ -157,8 +162,9 @@ class EmulatedMaster:
     def __init__(self, rig, params, *, drop=(), bad_wkc=(), counter_skip=(),
                  watchdog: float | None = None, transition: float = 0.002,
                  assign=(RX_PDO, TX_PDO), enc_offset=(2**31 - 1000, -(2**31) + 500),
-                 settings=(1, 1, 0)):
+                 settings=(1, 1, 0), keep_wkc: bool = False):
         self.rig = rig
+        self.keep_wkc = bool(keep_wkc)  # SAFE-OP answers with OP's working counter
         self.settings = tuple(settings)  # 0x8001:01/02 (ADC sums), :03 (encoder mode)
         self.params = params
         self.watchdog = float(WATCHDOG if watchdog is None else watchdog)
@@ -167,7 +173,7 @@ class EmulatedMaster:
         self.slaves = None
         self.opened = "emulated"  # open, as what open_master() returns; None once closed
         self.frames = 0  # frames sent
-        self.assign = {SM2_ASSIGN: assign[0], SM3_ASSIGN: assign[1]}
+        self.assign = Assignment(*assign)
         self._al, self._pending, self._since, self._al_status = INIT, None, 0.0, 0
         self._last_good = self._last_pd = -np.inf
         self._obytes = self._ibytes = 0
@@ -228,8 +234,8 @@ class EmulatedMaster:
 
     def config_map(self):
         self._check_open()
-        self._obytes = PDO_BYTES[self.assign[SM2_ASSIGN]]
-        self._ibytes = PDO_BYTES[self.assign[SM3_ASSIGN]]
+        self._obytes = PDO_BYTES.get(self.assign.pdo(SM2_ASSIGN), 0)
+        self._ibytes = PDO_BYTES.get(self.assign.pdo(SM3_ASSIGN), 0)
         self._wkc = (1, 1)  # one output FMMU, one input FMMU
         self._request(SAFEOP)
         return self._obytes + self._ibytes
@@ -283,8 +289,8 @@ class EmulatedMaster:
             slave.output if state == OP else None, slave.counter, self.frames)
         now = time.monotonic()
         self._last_pd = now
-        if state == SAFEOP:
-            return self._wkc[1]
+        if state == SAFEOP:  # the outputs are not applied; a box may still count them
+            return self.expected_wkc if self.keep_wkc else self._wkc[1]
         self._last_good = now
         return self.expected_wkc - 1 if k in self.bad_wkc else self.expected_wkc
 

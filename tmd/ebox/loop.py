@@ -168,8 +168,6 @@ def wait_until(deadline: float) -> None:
         pass
 
 
-_wait_until = wait_until
-
 
 @dataclasses.dataclass(frozen=True)
 class RealTime:

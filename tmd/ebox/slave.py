@@ -12,7 +12,7 @@ import numpy as np
 from .image import ADC_FULL_SCALE, DAC_FULL_SCALE, Inputs, pack_inputs, unpack_outputs
 from .protocol import SLAVE_NAME, SM2_ASSIGN, SM3_ASSIGN
 
-__all__ = ["BoxRig", "object_dictionary", "pdo_bytes", "PDO_ENTRIES", "VENDOR", "PRODUCT",
+__all__ = ["BoxRig", "Assignment", "AssignmentAbort", "object_dictionary", "pdo_bytes", "PDO_ENTRIES", "VENDOR", "PRODUCT",
            "REVISION", "SERIAL"]
 
 
@@ -83,19 +83,68 @@ def pdo_bytes(pdo: int) -> int:
     return sum(e & 0xFF for e in PDO_ENTRIES[pdo]) // 8
 
 
-def object_dictionary(assign: dict, settings) -> dict:
+class AssignmentAbort(Exception):
+    """A write to the PDO assignment refused, with its CoE abort code."""
+
+    def __init__(self, code: int, text: str):
+        super().__init__(text)
+        self.code, self.text = code, text
+
+
+class Assignment:
+    """The PDO assignment objects 0x1C12 (outputs) and 0x1C13 (inputs) of a box, by
+    CoE's rule (ETG.1000.6, as a strict ESC keeps it): subindex 0 is the number of
+    PDOs assigned; an entry may be written only while subindex 0 is 0, and subindex 0
+    set back to the entries written. The emulator and the software box share it; the
+    driver writes :00 = 0, :01 = the PDO, :00 = 1 (SOEM's ebox.c writes :01 alone, which
+    only a lenient box takes)."""
+
+    #: The PDOs each assignment may hold (the box's RxPDOs, its TxPDOs).
+    PDOS = {SM2_ASSIGN: (0x1600, 0x1601), SM3_ASSIGN: (0x1A00, 0x1A01)}
+
+    def __init__(self, rx: int = 0x1600, tx: int = 0x1A00):
+        self.entry = {SM2_ASSIGN: int(rx), SM3_ASSIGN: int(tx)}
+        self.count = {SM2_ASSIGN: 1, SM3_ASSIGN: 1}
+
+    def pdo(self, index: int) -> int | None:
+        """The PDO assigned to `index`, or None while subindex 0 is 0."""
+        return self.entry[index] if self.count[index] else None
+
+    def write(self, index: int, sub: int, data: bytes) -> None:
+        """One SDO download to the assignment (the caller checks the AL state)."""
+        data = bytes(data)
+        if sub == 0:
+            if len(data) < 1:
+                raise AssignmentAbort(0x06070010, "data type does not match")
+            if data[0] > 1:
+                raise AssignmentAbort(0x06090031, "value of parameter written too high")
+            self.count[index] = data[0]
+        elif sub == 1:
+            if self.count[index]:
+                raise AssignmentAbort(0x06010003, "subindex cannot be written, SI0 must be 0 "
+                                                  "for write access")
+            value = struct.unpack("<H", data[:2])[0] if len(data) >= 2 else None
+            if value not in self.PDOS[index]:
+                raise AssignmentAbort(0x06090030, "value range of parameter exceeded")
+            self.entry[index] = value
+        else:
+            raise AssignmentAbort(0x06090011, "the subindex does not exist")
+
+
+def object_dictionary(assign: Assignment, settings) -> dict:
     """The box's objects, ``{(index, subindex): bytes}``: device type, name, hardware
     and software versions, identity, the sync managers' types, the PDO assignment
-    (`assign`, keyed by 0x1C12/0x1C13), the PDOs' entries and the settings
-    0x8001:01-03 (`settings`)."""
+    (`assign`), the PDOs' entries and the settings 0x8001:01-03 (`settings`)."""
     u8, u16, u32 = (lambda v: struct.pack("<B", v)), (lambda v: struct.pack("<H", v)), \
         (lambda v: struct.pack("<I", v))
     od = {(0x1000, 0): u32(0), (0x1008, 0): SLAVE_NAME.encode(), (0x1009, 0): b"1.0",
           (0x100A, 0): b"2.1", (0x1018, 0): u8(4),
           **{(0x1018, i + 1): u32(v) for i, v in enumerate((VENDOR, PRODUCT, REVISION, SERIAL))},
           (0x1C00, 0): u8(4), **{(0x1C00, i): u8(i) for i in (1, 2, 3, 4)},
-          (SM2_ASSIGN, 0): u8(1), (SM2_ASSIGN, 1): u16(assign[SM2_ASSIGN]),
-          (SM3_ASSIGN, 0): u8(1), (SM3_ASSIGN, 1): u16(assign[SM3_ASSIGN]),
+          (SM2_ASSIGN, 0): u8(assign.count[SM2_ASSIGN]),
+          (SM2_ASSIGN, 1): u16(assign.entry[SM2_ASSIGN]),
+          (SM3_ASSIGN, 0): u8(assign.count[SM3_ASSIGN]),
+          (SM3_ASSIGN, 1): u16(assign.entry[SM3_ASSIGN]),
           (0x8001, 0): u8(3), **{(0x8001, i + 1): u8(v) for i, v in enumerate(settings)}}
     for pdo, entries in PDO_ENTRIES.items():
         od[(pdo, 0)] = u8(len(entries))

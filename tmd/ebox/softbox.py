@@ -45,7 +45,11 @@ Faults (``--faults``, for tests): ``lose:FROM:N`` does not answer N process-data
 frames from the FROM-th after OP was reached; ``wkc:FROM:N`` answers them with a
 working counter one short; ``sdo-abort`` aborts the write of the PDO assignment;
 ``refuse-map`` aborts SOEM's read of the mapping (0x1C12:00), so ``config_map``
-fails.
+fails; ``keep-wkc`` counts the outputs' datagram in SAFE-OP as in OP, so that the
+working counter stays whole after a trip while the outputs are not applied (what an
+independent slave did in review, and a real ESC may do): only the AL state tells;
+``stream-default`` starts the box in SOEM's stream mapping (0x1601/0x1A01), so that
+the driver must assign the PDOs (with ``sdo-abort``: and cannot).
 """
 
 from __future__ import annotations
@@ -59,7 +63,8 @@ import numpy as np
 
 from .protocol import (AL_SM_WATCHDOG, INIT, OP, PREOP, SAFEOP, SLAVE_NAME, STATE_ACK,
                        STATE_ERROR, WATCHDOG, state_text)
-from .slave import PRODUCT, REVISION, SERIAL, VENDOR, BoxRig, object_dictionary, pdo_bytes
+from .slave import (PRODUCT, REVISION, SERIAL, VENDOR, Assignment, AssignmentAbort, BoxRig,
+                    object_dictionary, pdo_bytes)
 
 __all__ = ["SoftBox", "Faults", "ETHERTYPE"]
 
@@ -119,6 +124,8 @@ class Faults:
     wkc: tuple[int, int] | None = None
     sdo_abort: bool = False
     refuse_map: bool = False
+    keep_wkc: bool = False  # SAFE-OP counts the outputs like OP (and ignores them)
+    stream_default: bool = False  # the box holds SOEM's stream PDOs 0x1601/0x1A01 at start
 
     @classmethod
     def parse(cls, text: str | None) -> "Faults":
@@ -128,13 +135,16 @@ class Faults:
             try:
                 if name in ("lose", "wkc") and len(args) == 2:
                     setattr(f, name, (int(args[0]), int(args[1])))
-                elif name in ("sdo-abort", "refuse-map") and not args:
+                elif name in ("sdo-abort", "refuse-map", "keep-wkc", "stream-default") \
+                        and not args:
                     setattr(f, name.replace("-", "_"), True)
                 else:
                     raise ValueError
             except ValueError:
                 raise ValueError(f"--faults: cannot read {item!r}; give lose:FROM:N, wkc:FROM:N, "
-                                 f"sdo-abort or refuse-map, separated by commas") from None
+                                 f"sdo-abort, refuse-map, keep-wkc or stream-default, separated by "
+                                 f"commas") \
+                    from None
         return f
 
 
@@ -169,7 +179,8 @@ class SoftBox:
         self.mem = bytearray(0x10000)
         self.eeprom = _eeprom()
         self.al, self.al_code = INIT, 0
-        self.assign = {0x1C12: 0x1600, 0x1C13: 0x1A00}
+        self.assign = Assignment(*((0x1601, 0x1A01) if self.faults.stream_default else
+                                   (0x1600, 0x1A00)))
         self.settings = list(settings)
         self.box_rig = BoxRig(rig, params, self.RIG_SAMPLES, self.settings, enc_offset)
         self._last_out = -np.inf  # last write of the outputs (the watchdog's time)
@@ -230,7 +241,8 @@ class SoftBox:
         elif req == SAFEOP and cur in (PREOP, OP):
             if cur == PREOP:
                 sm2, sm3 = self._sm(2), self._sm(3)
-                want = (pdo_bytes(self.assign[0x1C12]), pdo_bytes(self.assign[0x1C13]))
+                want = tuple(0 if self.assign.pdo(i) is None else pdo_bytes(self.assign.pdo(i))
+                             for i in (0x1C12, 0x1C13))
                 if not (sm2[3] and sm2[1] == want[0] == OUT_BYTES):
                     return self._error(0x001D)  # invalid output configuration
                 if not (sm3[3] and sm3[1] == want[1] == IN_BYTES):
@@ -260,12 +272,10 @@ class SoftBox:
                 raise SdoAbort(0x08000020)
             if self.al & 0x0F != PREOP:
                 raise SdoAbort(0x08000022)  # not in the present device state
-            if sub != 1 or len(data) < 2:
-                raise SdoAbort(0x06090011)
-            pdo = struct.unpack_from("<H", data)[0]
-            if pdo not in ((0x1600, 0x1601) if index == 0x1C12 else (0x1A00, 0x1A01)):
-                raise SdoAbort(0x06090030)  # value range exceeded
-            self.assign[index] = pdo
+            try:
+                self.assign.write(index, sub, data)
+            except AssignmentAbort as exc:
+                raise SdoAbort(exc.code) from None
         elif index == 0x8001 and sub in (1, 2, 3):
             if self.al & 0x0F != PREOP:
                 raise SdoAbort(0x08000022)
@@ -454,7 +464,8 @@ class SoftBox:
             if kind == 1 and cmd in (10, 12) and self.al & 0x0F in (SAFEOP, OP):
                 out[a:b] = self.mem[phys + lo - flog:phys + hi - flog]
                 count += 1
-            elif kind == 2 and cmd in (11, 12) and self.al & 0x0F == OP:
+            elif kind == 2 and cmd in (11, 12) and (
+                    self.al & 0x0F == OP or (self.faults.keep_wkc and self.al & 0x0F == SAFEOP)):
                 count += 2 if cmd == 12 else 1
         return count
 
