@@ -968,3 +968,27 @@ def test_a_box_that_leaves_op_is_caught_whatever_its_working_counter(keep_wkc):
     if not keep_wkc:  # a short working counter is seen on that very frame
         assert seen == 299
     assert r.dac[-1].tolist() == [0.0, 0.0]
+
+
+def test_a_run_that_ends_whole_ramps_its_outputs_down():
+    """Old (Rig-ready, 8): a normal end stepped the outputs straight to 0 V (1.59 V to 0
+    seen on the wire); now as a stop does, over RAMP_SECONDS at the cycle rate."""
+    from tmd.ebox import RAMP_SECONDS
+
+    b, _ = _backend()
+    sent = []
+    exchange = b.exchange
+
+    def recorded(u):
+        sent.append(np.asarray(u, dtype=float).copy())
+        return exchange(u)
+
+    b.exchange = recorded
+    r = EBox(b, PARAMS).run(lambda y, fs: np.array([1.5, -1.0]), 0.05, np.zeros((102, 2)),
+                            max_miss_rate=1.0)
+    assert not r.aborted and r.y.shape[0] == 102
+    after = np.array(sent[102:])  # what went out after the record's last sample
+    steps = int(RAMP_SECONDS * 2048)
+    assert len(after) == steps and after[-1].tolist() == [0.0, 0.0]
+    np.testing.assert_allclose(after[:, 0], 1.5 * np.arange(steps - 1, -1, -1) / steps)
+    assert np.all(np.diff(np.abs(after), axis=0) <= 0)

@@ -232,6 +232,9 @@ class EtherCATBackend:
     #: The loop may not wait between samples (for a tuner, say): the box's watchdog
     #: trips after ~100 ms without frames, and the keep-alive is paused during a run.
     can_wait = False
+    #: A run that ends whole ramps the outputs to 0 V over RAMP_SECONDS, as a stopped
+    #: one does (a step from 1.59 V to 0 was seen at the end of a run).
+    ramp_at_end = True
 
     def __init__(self, master, params, *, max_consecutive_losses: int = 10,
                  recover: bool = False, receive_timeout: float | None = None,

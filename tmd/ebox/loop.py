@@ -460,7 +460,9 @@ class EBox:
                  "counter gaps": stats.get("counter_gaps", 0)}
         bad = sum(parts.values())
         slots = run.y.shape[0] + t.get("skipped_cycles", 0)  # the cycles due, run or skipped
-        t["miss_rate"] = bad / max(1, slots)
+        # a cycle late and with a counter gap is two faults of one slot: the share of
+        # slots is at most 1, the counts say which faults there were
+        t["miss_rate"] = min(1.0, bad / max(1, slots))
         t["max_miss_rate"] = max_miss_rate
         t.update({f"bus_{k}": v for k, v in stats.items()})
         if t["miss_rate"] > max_miss_rate:
@@ -584,8 +586,11 @@ class EBox:
             slot += 1
             gap, gap_after = gap_after, 0
             k += 1
-        else:
-            self.backend.safe_stop()
+        else:  # the whole run: a bus's outputs ramp to 0 V too, never a step
+            if getattr(self.backend, "ramp_at_end", False) and np.any(u_last):
+                self._ramp_down(u_last, realtime)
+            else:
+                self.backend.safe_stop()
         if aborted or ended:
             Y, U, I, exc = Y[: k + 1], U[: k + 1], I[: k + 1], exc[: k + 1]
             U[k] = 0.0
