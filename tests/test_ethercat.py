@@ -992,3 +992,25 @@ def test_a_run_that_ends_whole_ramps_its_outputs_down():
     assert len(after) == steps and after[-1].tolist() == [0.0, 0.0]
     np.testing.assert_allclose(after[:, 0], 1.5 * np.arange(steps - 1, -1, -1) / steps)
     assert np.all(np.diff(np.abs(after), axis=0) <= 0)
+
+
+def test_a_reply_after_its_cycle_is_late_not_good(monkeypatch):
+    """Old (Rig-ready, 4): a reply 2 ms late (four periods) was taken as a good exchange
+    (1990 of 2000 in review). It is booked as a reply after its cycle, and the run's
+    miss rate counts it."""
+    b, m = _fake_backend(monkeypatch)
+    b.keepalive.pause()
+    receive = b.master.receive_processdata
+    calls = {"n": 0}
+
+    def slow_once(timeout_us):
+        calls["n"] += 1
+        if calls["n"] == 40:
+            time.sleep(0.002)  # the frame comes back, 2 ms after it went out
+        return receive(timeout_us)
+
+    monkeypatch.setattr(b.master, "receive_processdata", slow_once)
+    r = EBox(b, PARAMS).run(pd_controller(), 0.05, np.zeros((102, 2)), max_miss_rate=1.0)
+    assert not r.aborted, r.reason
+    assert r.timing["bus_late_replies"] >= 1  # that one (a busy machine may add others)
+    assert r.timing["miss_rate"] >= 1 / (102 + r.timing.get("skipped_cycles", 0))

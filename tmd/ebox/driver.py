@@ -251,7 +251,8 @@ class EtherCATBackend:
         self.state_timeout = float(state_timeout)
         self.keepalive_period = float(keepalive_period)
         self.stats = {"lost_frames": 0, "wkc_errors": 0, "counter_gaps": 0, "recoveries": 0,
-                      "state_reads": 0}
+                      "state_reads": 0, "late_replies": 0}
+        self._period = 1.0 / self.sample_rate
         # the AL state is read every this many good cycles: a box that leaves OP but
         # keeps its working counter whole (some ESCs do) is caught within STATE_EVERY_S
         self._state_every = max(1, int(STATE_EVERY_S * self.sample_rate))
@@ -562,8 +563,13 @@ class EtherCATBackend:
     def _cycle(self) -> np.ndarray:
         """One frame: outputs out, inputs in. A frame lost or with a wrong working
         counter is booked and the inputs keep their last value; no retry."""
+        sent = time.perf_counter()
         self.master.send_processdata()
         wkc = self.master.receive_processdata(self._rx_us)
+        if time.perf_counter() - sent > self._period and self.needs_realtime:
+            # a reply after the cycle's end (SOEM's wait for a lost frame is a kernel
+            # jiffy, 4 ms at HZ = 250, whatever the timeout asked): late, not good
+            self.stats["late_replies"] += 1
         if wkc != self._expected_wkc:
             if wkc <= 0:  # SOEM's EC_NOFRAME (-1), or no slave took the frame (0)
                 self.stats["lost_frames"] += 1

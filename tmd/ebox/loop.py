@@ -457,7 +457,8 @@ class EBox:
         parts = {"late against the schedule": t.get("missed_deadlines", 0),
                  "lost frames": stats.get("lost_frames", 0),
                  "working-counter errors": stats.get("wkc_errors", 0),
-                 "counter gaps": stats.get("counter_gaps", 0)}
+                 "counter gaps": stats.get("counter_gaps", 0),
+                 "replies after their cycle": stats.get("late_replies", 0)}
         bad = sum(parts.values())
         slots = run.y.shape[0] + t.get("skipped_cycles", 0)  # the cycles due, run or skipped
         # a cycle late and with a counter gap is two faults of one slot: the share of
