@@ -1014,3 +1014,26 @@ def test_a_reply_after_its_cycle_is_late_not_good(monkeypatch):
     assert not r.aborted, r.reason
     assert r.timing["bus_late_replies"] >= 1  # that one (a busy machine may add others)
     assert r.timing["miss_rate"] >= 1 / (102 + r.timing.get("skipped_cycles", 0))
+
+
+def test_the_box_is_found_by_its_product_code_or_its_name():
+    """Old (Rig-ready, 7): the driver matched on the name "E/BOX" alone; the public TU/e
+    master knows the box by its product codes 0x01107001 and 0x00904004."""
+    rig = VirtualRig(PARAMS, "tmd", Nonidealities(), seed=1)
+    master = ec.EmulatedMaster(rig, PARAMS, watchdog=SHARED_MACHINE_WATCHDOG)
+    master.config_init()
+    slave = master.slaves[0]
+    slave.name, slave.id = "EBOX-2", 0x00904004  # another name, the second code
+    master.config_init = lambda: 1  # keep this slave object (enumeration done above)
+    b = ec.EtherCATBackend(master, PARAMS)
+    _OPEN.append(b)
+    info = b.connect()
+    assert info[0]["product"] == "0x00904004" and info[0]["name"] == "EBOX-2"
+    rig2 = VirtualRig(PARAMS, "tmd", Nonidealities(), seed=1)
+    other = ec.EmulatedMaster(rig2, PARAMS, watchdog=SHARED_MACHINE_WATCHDOG)
+    other.config_init()
+    other.slaves[0].name, other.slaves[0].id = "EL3102", 0x0C1E3052
+    other.config_init = lambda: 1
+    with pytest.raises(ec.EtherCATError, match=r"no E/BOX on the bus .*found: EL3102 "
+                                               r"\(0x0C1E3052\)"):
+        ec.EtherCATBackend(other, PARAMS).connect()

@@ -199,6 +199,8 @@ def test_ebox_check_through_soem(box_link, tmp_path):
     assert code in (0, 1)  # 1: the timing missed its bound (a busy machine)
     doc = json.loads(out.read_text())
     assert doc["slaves"][0]["name"] == "E/BOX" and doc["slaves"][0]["software"] == "2.1"
+    # the real box's product code, read by SOEM from the software box's SII
+    assert doc["slaves"][0]["product"] == "0x01107001"
     assert doc["slaves"][0]["settings"] == {"adc_sum": [1, 1], "encoder_mode": 0, "read": True}
     assert doc["timing"]["cycles"] == 1024 and not doc["aborted"]
 

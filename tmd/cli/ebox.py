@@ -106,7 +106,8 @@ def run_check(args) -> int:
     t = run.timing
     print(f"E/BOX check on {out['interface']}: {len(slaves)} slave(s)")
     for sl in slaves:
-        print(f"  {sl['name']}: hardware {sl['hardware']}, software {sl['software']}")
+        print(f"  {sl['name']} (product code {sl.get('product', '?')}): hardware "
+              f"{sl['hardware']}, software {sl['software']}")
         if "settings" in sl:  # 0x8001, read in PRE-OP
             st = sl["settings"]
             print(f"    settings 0x8001: ADC summation filters {st['adc_sum'][0]} and "

@@ -21,9 +21,9 @@ import numpy as np
 
 from .image import (DAC_FULL_SCALE, EncoderUnwrapper, adc_volts, dac_counts,
                     pack_outputs, unpack_inputs)
-from .protocol import (INIT, OP, PDO_BYTES, PREOP, RX_PDO, SAFEOP, SLAVE_NAME, SM2_ASSIGN,
-                       SM3_ASSIGN, STATE_ACK, STATE_ERROR, STATE_NAMES, TX_PDO, EtherCATError,
-                       state_text)
+from .protocol import (INIT, OP, PDO_BYTES, PREOP, PRODUCT_CODES, RX_PDO, SAFEOP, SLAVE_NAME,
+                       SM2_ASSIGN, SM3_ASSIGN, STATE_ACK, STATE_ERROR, STATE_NAMES, TX_PDO,
+                       EtherCATError, state_text)
 
 __all__ = ["EtherCATBackend", "open_master", "STATE_EVERY_S"]
 
@@ -120,6 +120,12 @@ def _open_hint(ifname: str) -> str:
     if hasattr(os, "geteuid") and os.geteuid() == 0:
         return "as root: is another program holding it?"
     return "raw Ethernet needs root or CAP_NET_RAW: setcap cap_net_raw+ep on the Python binary"
+
+
+def _product(slave) -> str:
+    """A slave's product code from its SII (pysoem's slave.id), '0x01107001', or '?'."""
+    code = getattr(slave, "id", None)
+    return f"0x{int(code):08X}" if isinstance(code, int) else "?"
 
 
 def _config_map_reason(exc: Exception) -> str:
@@ -318,13 +324,16 @@ class EtherCATBackend:
     def _bring_up(self) -> list[dict]:
         m = self.master
         self._enumerate()
-        found = [s for s in m.slaves if s.name == SLAVE_NAME]
+        found = [s for s in m.slaves
+                 if getattr(s, "id", None) in PRODUCT_CODES or s.name == SLAVE_NAME]
         if not found:
-            names = ", ".join(s.name for s in m.slaves)
-            raise EtherCATError(f"no slave named {SLAVE_NAME!r} on the bus (found: {names})")
+            names = ", ".join(f"{s.name} ({_product(s)})" for s in m.slaves)
+            raise EtherCATError(f"no E/BOX on the bus (product code "
+                                f"{' or '.join(f'0x{c:08X}' for c in PRODUCT_CODES)}, or the "
+                                f"name {SLAVE_NAME!r}); found: {names}")
         self.slave = found[0]
         self._wait_state(PREOP, "after enumeration")
-        info = [{"name": s.name, "hardware": self._sdo(s, 0x1009),
+        info = [{"name": s.name, "product": _product(s), "hardware": self._sdo(s, 0x1009),
                  "software": self._sdo(s, 0x100A)} for s in m.slaves]
         self.box_settings = self._read_settings()
         self._adc_sum = np.array(self.box_settings["adc_sum"], dtype=float)

@@ -12,7 +12,8 @@ import numpy as np
 from .protocol import (AL_SM_WATCHDOG, INIT, NOFRAME, OP, PDO_BYTES, PREOP, RX_PDO, SAFEOP,
                        SLAVE_NAME, SM2_ASSIGN, SM3_ASSIGN, STATE_ACK, STATE_ERROR, TX_PDO,
                        WATCHDOG, EtherCATError)
-from .slave import Assignment, AssignmentAbort, BoxRig, object_dictionary
+from .slave import (PRODUCT, REVISION, VENDOR, Assignment, AssignmentAbort, BoxRig,
+                    object_dictionary)
 
 __all__ = ["EmulatedMaster", "EmulatedSdoError"]
 
@@ -72,6 +73,7 @@ class _EmulatedSlave:
     def __init__(self, bus: "EmulatedMaster"):
         self._bus = bus
         self.name = SLAVE_NAME
+        self.man, self.id, self.rev = VENDOR, PRODUCT, REVISION  # from the box's SII
         self.state = 0  # what read_state() last found, or a state to request
         self.al_status = 0  # refreshed by read_state()
         self.counter = 0

@@ -11,9 +11,14 @@ from ..errors import TmdError
 
 __all__ = ["INIT", "PREOP", "SAFEOP", "OP", "STATE_ERROR", "STATE_ACK", "STATE_NAMES",
            "NOFRAME", "SM2_ASSIGN", "SM3_ASSIGN", "RX_PDO", "TX_PDO", "PDO_BYTES", "WATCHDOG",
-           "AL_SM_WATCHDOG", "AL_STATUS_TEXT", "SLAVE_NAME", "EtherCATError", "state_text"]
+           "AL_SM_WATCHDOG", "AL_STATUS_TEXT", "SLAVE_NAME", "PRODUCT_CODES", "EtherCATError",
+           "state_text"]
 
 SLAVE_NAME = "E/BOX"
+#: The E/BOX's product codes (its SII's, SOEM's eep_id, pysoem's slave.id), as the
+#: public TU/e master (ec.h, EBOX_DEV_ID and EBOX_DEV_ID2) knows the box by them; the
+#: box is found by one of these or by its name.
+PRODUCT_CODES = (0x01107001, 0x00904004)
 
 # EtherCAT states (SOEM ec_state); ACK shares the ERROR bit
 INIT, PREOP, SAFEOP, OP = 0x01, 0x02, 0x04, 0x08

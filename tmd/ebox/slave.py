@@ -10,7 +10,7 @@ import struct
 import numpy as np
 
 from .image import ADC_FULL_SCALE, DAC_FULL_SCALE, Inputs, pack_inputs, unpack_outputs
-from .protocol import SLAVE_NAME, SM2_ASSIGN, SM3_ASSIGN
+from .protocol import PRODUCT_CODES, SLAVE_NAME, SM2_ASSIGN, SM3_ASSIGN
 
 __all__ = ["BoxRig", "Assignment", "AssignmentAbort", "object_dictionary", "pdo_bytes", "PDO_ENTRIES", "VENDOR", "PRODUCT",
            "REVISION", "SERIAL"]
@@ -64,8 +64,10 @@ class BoxRig:
                                   tuple(enc)))
 
 
-#: The box's identity (0x1018:01-04, and the SII words).
-VENDOR, PRODUCT, REVISION, SERIAL = 0x00000000, 0x00000001, 0x00010000, 0x00000001
+#: The box's identity (0x1018:01-04, and the SII words): the first of the real box's
+#: product codes (tmd.ebox.protocol.PRODUCT_CODES); its vendor id is not in the public
+#: sources, so it stays 0 here.
+VENDOR, PRODUCT, REVISION, SERIAL = 0x00000000, PRODUCT_CODES[0], 0x00010000, 0x00000001
 
 #: The PDOs' entries (index << 16 | subindex << 8 | bits, in the order of ebox.c's
 #: structs): the control PDOs 0x1600/0x1A00 and the streaming ones 0x1601/0x1A01.
