@@ -1037,3 +1037,20 @@ def test_the_box_is_found_by_its_product_code_or_its_name():
     with pytest.raises(ec.EtherCATError, match=r"no E/BOX on the bus .*found: EL3102 "
                                                r"\(0x0C1E3052\)"):
         ec.EtherCATBackend(other, PARAMS).connect()
+
+
+def test_an_adc_at_its_limit_is_flagged():
+    """Old (Rig-ready, 7): a measurement clipped at +-(10 V - 1 LSB), which the TU/e
+    master's ec.c flags, was taken as a value. The box's converter clips there (the
+    emulator too), and the run says how many samples did."""
+    small = PARAMS.replace("ebox", adc_range=1e-3)  # 1 mV full scale: the shunt clips
+    rig = VirtualRig(small, "tmd", Nonidealities(), seed=1)
+    b = ec.EtherCATBackend(ec.EmulatedMaster(rig, small, watchdog=SHARED_MACHINE_WATCHDOG),
+                           small)
+    _OPEN.append(b)
+    b.connect()
+    r = EBox(b, small).run(lambda y, fs: np.array([1.0, 1.0]), 0.1, np.zeros((205, 2)),
+                           realtime=True, max_miss_rate=1.0)
+    clipped = r.timing["bus_adc_clipped"]
+    assert clipped > 0 and f"{clipped} samples with an ADC at its limit" in r.reason
+    assert np.max(np.abs(r.y[:, 2:4])) <= 1e-3 * (1 - 1e-5) + 1e-15

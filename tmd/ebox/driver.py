@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from .image import (DAC_FULL_SCALE, EncoderUnwrapper, adc_volts, dac_counts,
+from .image import (ADC_FULL_SCALE, DAC_FULL_SCALE, EncoderUnwrapper, adc_volts, dac_counts,
                     pack_outputs, unpack_inputs)
 from .protocol import (INIT, OP, PDO_BYTES, PREOP, PRODUCT_CODES, RX_PDO, SAFEOP, SLAVE_NAME,
                        SM2_ASSIGN, SM3_ASSIGN, STATE_ACK, STATE_ERROR, STATE_NAMES, TX_PDO,
@@ -257,7 +257,7 @@ class EtherCATBackend:
         self.state_timeout = float(state_timeout)
         self.keepalive_period = float(keepalive_period)
         self.stats = {"lost_frames": 0, "wkc_errors": 0, "counter_gaps": 0, "recoveries": 0,
-                      "state_reads": 0, "late_replies": 0}
+                      "state_reads": 0, "late_replies": 0, "adc_clipped": 0}
         self._period = 1.0 / self.sample_rate
         # the AL state is read every this many good cycles: a box that leaves OP but
         # keeps its working counter whole (some ESCs do) is caught within STATE_EVERY_S
@@ -609,6 +609,9 @@ class EtherCATBackend:
             self._enc0 = counts
         theta = [(c - c0) * 2 * np.pi / cpr for c, c0 in zip(counts, self._enc0)]
         ain = adc_volts(inputs.ain, self.params.ebox.adc_range) / self._adc_sum
+        if max(abs(inputs.ain[0]) / self._adc_sum[0], abs(inputs.ain[1]) / self._adc_sum[1]) \
+                >= ADC_FULL_SCALE - 1:  # at +-(10 V - 1 LSB): clipped, as ec.c flags it
+            self.stats["adc_clipped"] += 1
         self._last_y = np.array([theta[0], theta[1], ain[0], ain[1]])
         return self._last_y
 

@@ -466,6 +466,10 @@ class EBox:
         t["miss_rate"] = min(1.0, bad / max(1, slots))
         t["max_miss_rate"] = max_miss_rate
         t.update({f"bus_{k}": v for k, v in stats.items()})
+        if stats.get("adc_clipped"):  # a measurement at the converter's limit is not one
+            run.reason = (run.reason + "; " if run.reason else "") + (
+                f"{stats['adc_clipped']} samples with an ADC at its limit +-(10 V - 1 LSB): "
+                f"the shunt or force signal clipped there")
         if t["miss_rate"] > max_miss_rate:
             run.valid = False
             what = ", ".join(f"{v} {k}" for k, v in parts.items() if v)

@@ -58,8 +58,9 @@ class BoxRig:
         cpr, adc_range = self.params.rig.encoder_counts, self.params.ebox.adc_range
         enc = [int((int(np.round(y[j] / (2 * np.pi) * cpr)) + self.enc_offset[j] + 2**31)
                    % 2**32 - 2**31) for j in range(2)]
-        ain = [int(np.round(y[2 + j] / adc_range * ADC_FULL_SCALE)) * max(1, self.settings[j])
-               for j in range(2)]
+        top = ADC_FULL_SCALE - 1  # the converter clips at +-(10 V - 1 LSB)
+        ain = [int(np.clip(np.round(y[2 + j] / adc_range * ADC_FULL_SCALE), -top, top))
+               * max(1, self.settings[j]) for j in range(2)]
         return pack_inputs(Inputs(0, counter & 0xFF, 0, tuple(ain), timestamp & 0xFFFFFFFF,
                                   tuple(enc)))
 
