@@ -377,6 +377,14 @@ CASES += [
     (TUNE_RIG + " --window 1e9", 2, "holds no tuning"),
     (TUNE_RIG + " --max-seconds 1e9", 2, "more than the 16777216 a run file holds"),
     ("study passive --freq 1e-300 --grid 3 --protocol steady --json {out}", 2, "--freq"),
+    # the independent review's (tracebacks, a JSON over its run, late refusals)
+    (SIMULATE + " --seconds 0.5 --seed -1", 2, "--seed must be an integer"),
+    (TUNE_RIG + " --start 1e308 1e308", 2, "--start: Kp2 = 1e+308 V/rad is beyond"),
+    (FRF.replace("{out}", "{dir}/frf.h5"), 2, "the name of a run file"),
+    (STIFF.replace("{out}", "{dir}/static.rrd"), 2, "the name of a run file"),
+    (FRF.replace("{out}", "{file:unread.json}"), 2, "a FIFO that no process reads"),
+    ("modes --setup tmd --params {empty}", 2, "an empty name (--params '')"),
+    ("view --print {file:empty-dataspace.h5}", 2, "not a 1-D numeric dataset"),
 ]
 
 
@@ -467,6 +475,7 @@ def _hostile(root: Path, n: int) -> dict:
                                         external=[("/dev/urandom", 0, n * 8)]),
         "external-link.h5": lambda f: (f.__delitem__("theta1"), f.__setitem__(
             "theta1", h5py.ExternalLink(str(root / "elsewhere.h5"), "x"))),
+        "empty-dataspace.h5": _replace("theta1", data=h5py.Empty("<i2")),
         "soft-link.h5": lambda f: (f.__delitem__("theta1"), f.__setitem__(
             "theta1", h5py.SoftLink("/theta2"))),
         "virtual.h5": lambda f: (f.__delitem__("theta1"),
@@ -563,6 +572,8 @@ def _make_files(root: Path, good: Path) -> dict:
         files[name] = _spoil(good, root / name, how)
     os.mkfifo(root / "fifo.h5")  # reading it would wait for a writer for ever
     files["fifo.h5"] = root / "fifo.h5"
+    os.mkfifo(root / "unread.json")  # nobody reads it: a JSON there is refused up front
+    files["unread.json"] = root / "unread.json"
     # a flipped byte in a channel's data: Fletcher-32 catches it
     flipped = bytearray(data)
     with h5py.File(good) as f:

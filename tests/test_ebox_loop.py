@@ -344,16 +344,18 @@ def test_an_invalid_run_exits_non_zero_and_says_so(tmp_path):
     assert "invalid" in doc["reason"]
 
 
-def test_tune_live_without_a_viewer_keeps_the_tuning(tmp_path, monkeypatch):
+def test_tune_live_without_a_viewer_keeps_the_tuning(tmp_path, monkeypatch, capsys):
     """Old: --live with no viewer reachable raised from the gRPC flush at the end and
     the tuning was lost."""
     from tmd import rerun_log
 
     monkeypatch.setattr(rerun_log, "rerun_executable", lambda: "/nonexistent/rerun")
     rrd, out = tmp_path / "t.rrd", tmp_path / "t.json"
-    with pytest.warns(RuntimeWarning, match="cannot start the Rerun viewer"):
-        code = cli.main(["tune", "--freq", "33", "--iterations", "1", "--live", "--rrd",
-                         str(rrd), "--json", str(out)])
+    code = cli.main(["tune", "--freq", "33", "--iterations", "1", "--live", "--rrd",
+                     str(rrd), "--json", str(out)])
+    warned = [line for line in capsys.readouterr().err.splitlines() if "warning" in line]
+    assert len(warned) == 1 and warned[0].startswith("tmd: warning: --live: cannot start "
+                                                     "the Rerun viewer")
     # one iteration stops on the iteration limit: its documented code, the tuning kept
     from tmd.tuning import EXIT_CODES
 

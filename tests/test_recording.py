@@ -289,3 +289,87 @@ def test_an_early_stop_of_an_frf_keeps_its_run_json_and_status(tmp_path, monkeyp
     assert runs.load_run(h5).run.y.shape[0] == 2461  # up to the sample that saw the stop
     assert h5.with_suffix(".rrd").is_file()
     assert "aborted" in proc.stderr and "too short" not in proc.stderr
+
+
+# ------------------------------------------------------- the review's signal windows
+
+
+def test_a_second_ctrl_c_while_the_first_is_handled_is_only_noted(tmp_path, monkeypatch):
+    """Old: two SIGINT 1 ms apart outside a recording gave a traceback from main's own
+    clean-up (6 of 6 tries in review)."""
+    from tmd import cli, study
+
+    def interrupted(*args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)  # the first press, through main's handler
+        raise AssertionError("the first Ctrl-C did not interrupt")
+
+    say = cli._say
+
+    def say_after_another(text):
+        os.kill(os.getpid(), signal.SIGINT)  # the second press, while the first is handled
+        say(text)
+
+    monkeypatch.setattr(study, "passive_study", interrupted)
+    monkeypatch.setattr(cli, "_say", say_after_another)
+    proc = run_tmd("study", "passive", "--freq", "30", "--grid", "3", "--json",
+                   tmp_path / "s.json")
+    assert proc.returncode == 130 and "Traceback" not in proc.stderr
+
+
+def test_a_signal_as_a_recording_ends_names_what_was_written(tmp_path, monkeypatch):
+    """Old: a SIGHUP just after the JSON was written said "nothing was recorded" (or, in
+    a tqdm's __del__, exited 0 with an ignored exception) though the run, its .rrd and
+    the JSON were all there."""
+    original = recording.Recording.__exit__
+
+    def then_hup(self, *exc):
+        out = original(self, *exc)
+        os.kill(os.getpid(), signal.SIGHUP)
+        return out
+
+    monkeypatch.setattr(recording.Recording, "__exit__", then_hup)
+    runs_dir, out = tmp_path / "runs", tmp_path / "o.json"
+    runs_dir.mkdir()
+    proc = run_tmd(*STIFF, "--runs", runs_dir, "--json", out)
+    assert proc.returncode == 129 and "Traceback" not in proc.stderr
+    last = proc.stderr.strip().splitlines()[-1]
+    (h5,) = runs_dir.glob("*.h5")
+    assert last.startswith("tmd: stopped by SIGHUP; its files were written: ") and str(h5) in last
+    assert json.loads(out.read_text())["valid"]
+
+
+def test_ctrl_c_while_the_command_line_is_imported_is_one_line(monkeypatch, capsys):
+    """Old: a Ctrl-C in the first 0.02-0.12 s (1.5 s at load 11), while `tmd.cli` was
+    imported, printed a KeyboardInterrupt traceback; SIGTERM and SIGHUP killed silently."""
+    import importlib.abc
+
+    from tmd import _start
+
+    class Interrupting(importlib.abc.MetaPathFinder):
+        def find_spec(self, name, path, target=None):
+            if name == "tmd.cli":
+                raise KeyboardInterrupt  # as a press in the middle of the import
+            return None
+
+    for name in [m for m in sys.modules if m == "tmd.cli" or m.startswith("tmd.cli.")]:
+        monkeypatch.delitem(sys.modules, name)
+    monkeypatch.setattr(sys, "meta_path", [Interrupting(), *sys.meta_path])
+    assert _start.main() == 130
+    assert capsys.readouterr().err.strip() == ("tmd: interrupted by Ctrl-C (SIGINT) while "
+                                               "starting; nothing was recorded")
+
+
+def test_a_tuning_log_that_does_not_fit_keeps_the_tuning(tmp_path, small_disk):
+    """Old: a full disk for `tune --rrd` lost the JSON with a bare "No space left"."""
+    filler = small_disk / "filler"
+    free = os.statvfs(small_disk).f_bavail * os.statvfs(small_disk).f_frsize
+    filler.write_bytes(b"\0" * max(0, free - 4096))
+    out = tmp_path / "t.json"
+    proc = run_tmd("tune", "--freq", "30", "--iterations", "2", "--rrd", small_disk / "t.rrd",
+                   "--json", out)
+    assert "Traceback" not in proc.stderr
+    assert f"tmd: warning: the tuning's log {small_disk / 't.rrd'} was not written" in \
+        proc.stderr and "No space left on device" in proc.stderr
+    doc = json.loads(out.read_text())
+    assert doc["rrd"] is None and proc.returncode == doc["exit_code"]
+    assert _leftovers(small_disk) == []

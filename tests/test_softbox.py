@@ -116,7 +116,7 @@ class Link:
     def stop_box(self):
         if self.box is not None and self.box.poll() is not None:
             err = self.box.stderr.read()
-            assert self.box.returncode in (0, -9) and not err.strip(), \
+            assert self.box.returncode in (0, 143, -9) and not err.strip(), \
                 f"the software box failed ({self.box.returncode}): {err}"
         if self.box is not None and self.box.poll() is None:
             self.box.send_signal(signal.SIGTERM)

@@ -56,7 +56,16 @@ _FD_PATH = re.compile(r"/dev/(stdout|stderr)|/dev/fd/(\d+)|/proc/(self|thread-se
 
 class OutputError(TmdError, OSError):
     """An output path that cannot be written (a folder, a device, a socket, a missing
-    folder); the message names the path as the user gave it."""
+    folder); the message names the path as the user gave it (and is the whole text:
+    no "[Errno n]" before it)."""
+
+    def __str__(self) -> str:
+        return self.strerror if self.strerror else super().__str__()
+
+
+#: FIFOs whose reader :func:`check_output` found, kept open for the write: closing the
+#: probe would hand the reader an end of file before the data.
+_PROBED: dict[str, int] = {}
 
 
 def _fd_of(path: Path) -> int | None:
@@ -119,13 +128,9 @@ def _write_fd(fd: int, data: bytes) -> None:
 def _write_through(path: Path, real: Path, data: bytes) -> None:
     """Write `data` into the FIFO or device `real` without replacing it; a FIFO that no
     process reads is refused (opening it would wait for a reader for ever)."""
-    try:
-        fd = os.open(real, os.O_WRONLY | os.O_NONBLOCK | os.O_NOCTTY | os.O_CLOEXEC)
-    except OSError as exc:
-        if exc.errno == errno.ENXIO:
-            raise OutputError(exc.errno, f"cannot write {path}: a FIFO that no process reads")\
-                from None
-        raise OutputError(exc.errno, f"cannot write {path}: {exc.strerror}") from None
+    fd = _PROBED.pop(str(real), None)
+    if fd is None:
+        fd = _open_through(path, real)
     try:
         os.set_blocking(fd, True)
         _write_fd(fd, data)
@@ -133,6 +138,18 @@ def _write_through(path: Path, real: Path, data: bytes) -> None:
         raise OutputError(exc.errno, f"cannot write {path}: {exc.strerror}") from None
     finally:
         os.close(fd)
+
+
+def _open_through(path: Path, real: Path) -> int:
+    """A descriptor to write the FIFO or device `real`; a FIFO without a reader is refused
+    (opening it to write would wait for one for ever)."""
+    try:
+        return os.open(real, os.O_WRONLY | os.O_NONBLOCK | os.O_NOCTTY | os.O_CLOEXEC)
+    except OSError as exc:
+        if exc.errno == errno.ENXIO:
+            raise OutputError(exc.errno, f"cannot write {path}: a FIFO that no process reads")\
+                from None
+        raise OutputError(exc.errno, f"cannot write {path}: {exc.strerror}") from None
 
 
 def _umask() -> int:
@@ -175,8 +192,9 @@ def atomic_path(path):
     try:
         try:
             yield tmp
-        except OSError as exc:
-            if exc.filename is not None and Path(exc.filename) == tmp:
+        except OSError as exc:  # writing the temporary file (a full disk: at its close,
+            # with no file name), named by the user's path
+            if exc.filename is None or Path(exc.filename) == tmp:
                 raise _named(exc, path, tmp) from None
             raise
         try:
@@ -222,8 +240,12 @@ def check_output(path, option: str = "--json") -> None:
     path = Path(path)
     if _fd_of(path) is not None:
         return
+    real = Path(os.path.realpath(path))
     try:
-        _kind(path, Path(os.path.realpath(path)))
+        kind = _kind(path, real)
+        if kind == "through" and stat.S_ISFIFO(os.stat(real).st_mode) and \
+                str(real) not in _PROBED:  # its reader must be there now, not after the run
+            _PROBED[str(real)] = _open_through(path, real)
     except OutputError as exc:
         raise OutputError(exc.errno, f"{option} {str(exc).removeprefix('cannot write ')}") \
             from None

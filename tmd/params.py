@@ -283,6 +283,9 @@ def load_params(directory: str | Path = DEFAULT_DIR) -> RigParams:
         If the folder or a file is missing, a file is not valid TOML, or any
         entry fails validation. The message names the file, key and value.
     """
+    if not str(directory).strip():
+        raise ParamsError("the parameter directory is an empty name (--params ''); give a "
+                          "folder of parameter files")
     directory = Path(directory)
     if not directory.is_dir():
         raise ParamsError(f"parameter directory {directory} does not exist")

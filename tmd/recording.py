@@ -36,7 +36,7 @@ from .ebox.stop import STOP, exit_status, stop_on_signals
 from .files import write_json
 from .limits import LimitError, check_seed
 
-__all__ = ["RigOptions", "Recording", "save", "open_ebox", "RUN_BYTES_PER_SAMPLE"]
+__all__ = ["RigOptions", "Recording", "save", "open_ebox", "check_json", "RUN_BYTES_PER_SAMPLE"]
 
 #: What a run takes on disk per sample, the .h5 and the .rrd together at most [bytes]:
 #: ten channels of 8 bytes in the .h5 before compression and a viewing copy of at most
@@ -195,6 +195,17 @@ def check_runs_folder(runs, samples: int | None = None) -> Path:
     return folder
 
 
+def check_json(path) -> None:
+    """The JSON of a recording command: an output (:func:`tmd.files.check_output`) whose
+    name is not a run file's (a --json of NAME.h5 replaced the run it described)."""
+    from .files import check_output
+
+    check_output(path)
+    if path is not None and Path(str(path)).suffix in (".h5", ".rrd"):
+        raise LimitError(f"--json {path}: the name of a run file or of its viewing copy; "
+                         f"the JSON goes under a name of its own (OUT.json)")
+
+
 def open_ebox(options: RigOptions, params, rig=None):
     """The E/BOX backend, connected (the box in OP): on ``options.ifname``, or with
     ``options.emulate`` the emulated box (backed by `rig`, or the virtual TMD rig).
@@ -280,14 +291,22 @@ class Recording:
 
     #: Ctrl-C presses during the experiment after which the recording gives up.
     ESCAPE_PRESSES = 5
+    _last: "Recording | None" = None
 
     def __init__(self, options: RigOptions, params):
         self.options = options
         self.params = params
         self.label = self.nonideal = None
+        self.written: list[Path] = []  # the files this recording wrote, in order
         self._signals = None
 
+    @classmethod
+    def written_last(cls) -> list[Path]:
+        """The files the last recording of this process wrote."""
+        return list(cls._last.written) if cls._last is not None else []
+
     def __enter__(self) -> "Recording":
+        Recording._last = self
         self._signals = stop_on_signals(STOP, escape=self.ESCAPE_PRESSES)
         self._signals.__enter__()
         return self
@@ -330,6 +349,7 @@ class Recording:
                     controller=controller, backend=self.label, seed=o.seed,
                     nonidealities=self.nonideal.as_dict(),
                     if_exists="replace" if o.overwrite else "number")
+        self.written += [p for p in (path, path.with_suffix(".rrd")) if p.exists()]
         if run.aborted or not run.valid:
             _say(f"{path}: {'aborted' if run.aborted else 'not valid'}: {run.reason}")
         return path
@@ -341,6 +361,7 @@ class Recording:
         out = {"valid": bool(run.valid and not run.aborted), "aborted": bool(run.aborted),
                "reason": run.reason, **out}
         write_json(json_path, out)
+        self.written.append(Path(json_path))
         if str(json_path) != "-":
             try:
                 print(f"{summary} -> {json_path}", flush=True)

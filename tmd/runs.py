@@ -451,7 +451,8 @@ def _check_channels(path: Path, f) -> int:
             raise RunFileError(f"{path}: channel {name!r} is a {type(link).__name__} (to "
                                f"another place or file); a run file holds its own data")
         d = f[name]
-        if not isinstance(d, h5py.Dataset) or d.dtype.kind not in "iuf" or len(d.shape) != 1:
+        if not isinstance(d, h5py.Dataset) or d.dtype.kind not in "iuf" or d.shape is None \
+                or len(d.shape) != 1:  # (an empty dataspace has no shape at all)
             raise RunFileError(f"{path}: channel {name!r} is not a 1-D numeric dataset "
                                f"({type(d).__name__}, shape {getattr(d, 'shape', None)})")
         _check_storage(path, name, d)

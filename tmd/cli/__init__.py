@@ -47,8 +47,27 @@ def build_parser() -> Parser:
     return parser
 
 
-def _stopped(signum, frame):
-    raise Stopped(signum, signal.Signals(signum).name)
+class _Signals:
+    """main's handlers of SIGINT, SIGTERM and SIGHUP outside a recording: the first
+    signal raises where the process is (KeyboardInterrupt, :class:`Stopped`), so that a
+    file being written is removed on the way out; later ones are only noted (a second
+    Ctrl-C while the first is handled gave a traceback)."""
+
+    HANDLED = (signal.SIGINT, signal.SIGTERM, signal.SIGHUP)
+
+    def __init__(self):
+        self.got: int | None = None
+
+    def __call__(self, signum, frame):
+        if self.got is not None:
+            return
+        self.got = signum
+        if signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        raise Stopped(signum, signal.Signals(signum).name)
+
+    def install(self) -> dict:
+        return {s: signal.signal(s, self) for s in self.HANDLED}
 
 
 def _say(text: str) -> None:
@@ -58,20 +77,35 @@ def _say(text: str) -> None:
         pass
 
 
+def _written() -> str:
+    """What the last recording of this process wrote, for the line a signal ends with."""
+    recording = sys.modules.get("tmd.recording")
+    files = recording.Recording.written_last() if recording is not None else []
+    return ("its files were written: " + ", ".join(map(str, files)) if files else
+            "nothing was recorded")
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run ``tmd`` with `argv` (default: the process's arguments); the exit status."""
-    handled = (signal.SIGTERM, signal.SIGHUP)
-    old = {}
+    signals, old = _Signals(), {}
+    recording = sys.modules.get("tmd.recording")
+    if recording is not None:  # a caller's earlier command is not this one's
+        recording.Recording._last = None
     try:
         if _main_thread():
-            old = {s: signal.signal(s, _stopped) for s in handled}
+            old = signals.install()
         args = build_parser().parse_args(argv)
-        return _run(args)
+        code = _run(args)
+        if signals.got is not None:  # it came as the command ended (and was swallowed)
+            _say(f"tmd: {signal.Signals(signals.got).name} came as the command ended; "
+                 f"{_written()}")
+            return 128 + signals.got
+        return code
     except KeyboardInterrupt:
-        _say("tmd: interrupted by Ctrl-C (SIGINT); nothing was recorded")
+        _say(f"tmd: interrupted by Ctrl-C (SIGINT); {_written()}")
         return 128 + signal.SIGINT
     except Stopped as exc:
-        _say(f"tmd: {exc}; nothing was recorded")
+        _say(f"tmd: {exc}; {_written()}")
         return 128 + exc.signum
     finally:
         for s, h in old.items():

@@ -140,11 +140,12 @@ def run_simulate(args) -> int:
 
     if args.seconds is not None:
         check_number("--seconds", args.seconds, 0, unit="s", lo_open=True)
+    check_seed("--seed", args.seed)
     params = load_params(args.params)
     try:
         faults = Faults.parse(args.faults)
-    except ValueError as exc:
-        raise LimitError(f"--faults: {exc}") from None
+    except ValueError as exc:  # it names --faults itself
+        raise LimitError(str(exc)) from None
     if not (args.watchdog > 0):
         raise LimitError(f"--watchdog must be positive, got {args.watchdog!r} s")
     box = SoftBox(VirtualRig(params, args.config, seed=args.seed), params, faults,
@@ -169,4 +170,5 @@ def run_simulate(args) -> int:
     print(f"software E/BOX on {args.ifname}: {st['frames']} frames, {st['pd_frames']} with "
           f"process data, {st['lost']} not answered (faults), {st['trips']} watchdog trips",
           flush=True)
-    return 0
+    # stopped by a signal: 128 + n, as the epilog says (its own request's, not the process's)
+    return 128 + int(stopped.signum) if stopped.signum is not None else 0

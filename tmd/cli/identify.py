@@ -75,12 +75,11 @@ def _record(args, rig_kw: dict, experiment_fn, name, *, samples, analyse, check=
     run, experiment, path)` gives the JSON's fields and the summary line (not called for
     an aborted run, whose record is partial)."""
     from ..ebox import RigLimitError
-    from ..files import check_output
     from ..params import load_params
-    from ..recording import Recording, RigOptions, closed_after
+    from ..recording import Recording, RigOptions, check_json, closed_after
 
     params = load_params(args.params)
-    check_output(args.json)
+    check_json(args.json)
     options = RigOptions.from_args(args)
     if not 0 <= args.max_saturation <= 1:
         raise RigLimitError(f"--max-saturation is a share of the samples, between 0 and 1; got "

@@ -105,9 +105,9 @@ def run(args) -> int:
     from ..ebox.stop import exit_status
     from ..files import check_output, write_json
     from ..params import load_params
-    from ..recording import Recording, RigOptions, closed_after
+    from ..recording import Recording, RigOptions, check_json, closed_after
 
-    check_output(args.json)
+    check_json(args.json)
     if args.rrd is not None:
         check_output(args.rrd, "--rrd")
     params = load_params(args.params)
@@ -127,7 +127,8 @@ def run(args) -> int:
         from ..rerun_log import TuningLog
 
         rrd = Path(args.rrd) if args.rrd else Path(args.runs) / f"{tag}.rrd"
-        log = TuningLog(rrd, live=args.live, name=tag)
+        with _warnings_as_tmds():
+            log = TuningLog(rrd, live=args.live, name=tag)
     bar = tqdm.tqdm(total=req.iterations, unit="it", desc=f"tune {req.method} {req.freq:g} Hz",
                     disable=(not sys.stderr.isatty() or str(args.json) == "-"
                              or req.method == "esc"), leave=False)
@@ -148,8 +149,7 @@ def run(args) -> int:
         finally:
             bar.close()
         out = done.as_dict()
-        if log is not None:
-            out["rrd"] = str(log.close(_summary(out)))
+        _close_log(log, out)
         write_json(args.json, out)
         if str(args.json) != "-":
             _print(args, done, out)
@@ -176,8 +176,7 @@ def run(args) -> int:
                                           else "tuned")}
             path = rec.save(tag, done.run, experiment=done.record, controller=controller)
             out.update(run=str(path), backend=rec.label)
-        if log is not None:
-            out["rrd"] = str(log.close(_summary(out)))
+        _close_log(log, out)
         write_json(args.json, out)
         if str(args.json) != "-":
             _print(args, done, out)
@@ -189,6 +188,45 @@ def run(args) -> int:
 
 def _summary(out: dict) -> dict:
     return {k: v for k, v in out.items() if k not in ("experiments", "iterations")}
+
+
+def _close_log(log, out: dict) -> None:
+    """Write the tuning's .rrd; one that cannot be written (a full disk) is a warning,
+    and the tuning's JSON is kept."""
+    from ..errors import TmdError
+
+    if log is None:
+        return
+    try:
+        with _warnings_as_tmds():
+            out["rrd"] = str(log.close(_summary(out)))
+    except (TmdError, OSError) as exc:
+        out["rrd"] = None
+        _warn(f"the tuning's log {log.path} was not written ({exc}); the tuning is in the "
+              f"JSON")
+
+
+def _warn(text: str) -> None:
+    try:
+        print(f"tmd: warning: {text}", file=sys.stderr, flush=True)
+    except (OSError, ValueError):
+        pass
+
+
+class _warnings_as_tmds:
+    """The library's RuntimeWarnings (the live viewer's) as one ``tmd: warning:`` line."""
+
+    def __enter__(self):
+        import warnings
+
+        self._catch = warnings.catch_warnings(record=True)
+        self._seen = self._catch.__enter__()
+        warnings.simplefilter("always", RuntimeWarning)
+
+    def __exit__(self, *exc):
+        self._catch.__exit__(*exc)
+        for w in self._seen:
+            _warn(str(w.message))
 
 
 def _print(args, done, out) -> None:

@@ -16,7 +16,7 @@ import numpy as np
 
 from .. import study
 from ..limits import LimitError, check_record
-from ..params import RigParams
+from ..params import RigParams, plausible_range
 from ..simulate import Protocol
 from ..vocabulary import RIGS, RUNNERS
 from .base import Point, TuningError, check_frequency, check_rod
@@ -153,6 +153,11 @@ def plan_tuning(request: TuneRequest, params: RigParams) -> TunePlan:
     if r.start is not None:
         if not all(math.isfinite(v) for v in r.start):
             raise TuningError(f"--start: Kp2 and D2 must be finite, got {list(r.start)}")
+        for name, v, unit in (("Kp2", r.start[0], "V/rad"), ("D2", r.start[1], "V s/rad")):
+            hi = plausible_range(unit)[1]
+            if abs(v) > hi:
+                raise TuningError(f"--start: {name} = {v:g} {unit} is beyond the plausible "
+                                  f"{hi:g} {unit} of a gain")
         start = Point(*map(float, r.start))
     i2, kr, gn, dl = r.uncertainty
     if not float(dl).is_integer():
