@@ -371,6 +371,7 @@ CASES += [
     (CHECK + " --rt-cpu 0", 2, "it needs --rt"),
     (CHECK + " --rt --rt-cpu -1", 2, "--rt-cpu -1"),
     (CHECK + " --rt --rt-priority 0", 2, "--rt-priority is a SCHED_FIFO priority"),
+    (CHECK + " --rt-priority 0", 2, "--rt-priority 0 is the real-time cycle thread's"),
     ("tune --freq 30 --rt-cpu 0 --json {out}", 2, "--rt-cpu does not apply to --rig model"),
     (TUNE_RIG + " --max-seconds 1e-9", 2, "less than one sample"),
     (TUNE_RIG + " --max-seconds 3", 2, "--max-seconds 3 s holds no tuning"),

@@ -157,6 +157,9 @@ def check_realtime(rt: bool, priority: int, cpu: int | None) -> None:
     if not rt:
         if cpu is not None:
             raise LimitError("--rt-cpu pins the real-time cycle thread: it needs --rt")
+        if priority != RigOptions.rt_priority:
+            raise LimitError(f"--rt-priority {priority} is the real-time cycle thread's: it "
+                             f"needs --rt")
         return
     if not 1 <= priority <= 99:
         raise LimitError(f"--rt-priority is a SCHED_FIFO priority, 1 to 99 (40 is SOEM's); got "
