@@ -184,8 +184,9 @@ def test_exit_code_follows_the_stop_reason(tmp_path):
     code, _, err = _tmd("--freq", "30", "--json", str(out))
     s = json.loads(out.read_text())
     assert code == 0 and s["stop_reason"] == "converged" and s["exit_code"] == 0, err
-    assert s["safety"]["uncertainty"] == {"I2": 0.1, "k_rod": 0.1, "gain": 0.05,
-                                          "extra_delay": 1}
+    # on the model, which is the plant, no box of model error by default
+    assert s["safety"]["uncertainty"] == {"I2": 0, "k_rod": 0, "gain": 0, "extra_delay": 0}
+    assert s["criterion_name"] == "mean-corrected" and s["criterion_bias"] is None
 
 
 @pytest.mark.parametrize("args,message", [
@@ -214,3 +215,40 @@ def test_bad_options_are_one_clear_line(tmp_path, args, message):
     assert len(lines) == 1 and lines[0].startswith("tmd: error: "), err
     assert message in lines[0], err
     assert not out.exists()
+
+
+def test_the_reference_respects_the_d2_floor_and_never_loses_a_tuning(tmp_path):
+    """The model's least payload motion is sought among sets the tuner may command (it
+    was at D2 = 2.2e-6, under the floor, 4.5 times less motion than any of them); where
+    no set is safe (5 Hz on a rig's default box) the tuning that ended keeps its JSON
+    and its run, and the reference says why it is missing."""
+    out = tmp_path / "t.json"
+    code, _, err = _tmd("--freq", "30", "--json", str(out))
+    s = json.loads(out.read_text())
+    floor = tuning.d2_floor(PARAMS, 30.0)
+    assert code == 0, err
+    assert s["grid_min_rms"]["D2"] >= floor and s["grid_optimum"]["D2"] >= floor
+    assert s["reference_unavailable"] is None
+    code, stdout, err = _tmd("--rig", "virtual", "--freq", "5", "--runs", str(tmp_path),
+                             "--json", str(out))
+    s = json.loads(out.read_text())
+    assert code == 6 and s["stop_reason"] == "refused", err
+    assert s["grid_optimum"] is None and "is safe at 5 Hz" in s["reference_unavailable"]
+    assert (tmp_path / "tune-prior-mean-corrected-5hz-seed0-virtual.h5").exists()
+    assert s["run"].endswith("-5hz-seed0-virtual.h5") and "reference" in stdout
+
+
+def test_a_biased_criterion_on_a_rig_says_so(tmp_path):
+    out = tmp_path / "t.json"
+    code, _, err = _tmd("--rig", "virtual", "--freq", "30", "--criterion", "extracted",
+                        "--iterations", "1", "--runs", str(tmp_path), "--json", str(out))
+    s = json.loads(out.read_text())
+    assert "biased" in err and "--criterion extracted" in err
+    assert "lead" in s["criterion_bias"] and s["criterion_name"] == "extracted"
+    code, _, err = _tmd("--rig", "virtual", "--freq", "30", "--iterations", "1",
+                        "--runs", str(tmp_path), "--json", str(out))
+    s = json.loads(out.read_text())
+    assert s["criterion_name"] == "mean-corrected" and s["criterion_bias"] is None
+    assert s["safety"]["uncertainty"] == {"I2": 0.1, "k_rod": 0.1, "gain": 0.05,
+                                          "extra_delay": 1}
+    assert "biased" not in err

@@ -79,6 +79,10 @@ class RigOptions:
         Also write the viewing copy.
     overwrite : bool
         Replace a run file of the same name (default: the next free name).
+    plant, plant_spread, plant_seed
+        The virtual rig's own parameter folder, and a plant drawn about it (or about
+        the parameter files) within a relative spread (:func:`tmd.plant.resolve_plant`):
+        the rig then differs from the files the model, the twin and the safety read.
     """
 
     rig: str = "virtual"
@@ -94,6 +98,9 @@ class RigOptions:
     runs: str | Path = "data/runs"
     rrd: bool = True
     overwrite: bool = False
+    plant: str | None = None
+    plant_spread: float | None = None
+    plant_seed: int | None = None
 
     @classmethod
     def from_args(cls, args) -> "RigOptions":
@@ -116,6 +123,17 @@ class RigOptions:
         import socket
 
         check_seed("--seed", self.seed)
+        if self.plant_seed is not None:
+            check_seed("--plant-seed", self.plant_seed)
+        given = [opt for opt, on in (("--plant", self.plant is not None),
+                                     ("--plant-spread", self.plant_spread is not None),
+                                     ("--plant-seed", self.plant_seed is not None)) if on]
+        if given and (self.rig == "model" or (self.rig == "ebox" and not self.emulate)):
+            raise LimitError(f"{', '.join(given)} {'gives' if len(given) == 1 else 'give'} "
+                             f"the virtual rig its plant; "
+                             + ("on --rig model the model is the plant (--rig virtual)"
+                                if self.rig == "model" else "a real E/BOX drives its own "
+                                "(use --emulate, or --rig virtual)"))
         if self.rig != "ebox":
             given = [opt for opt, on in (("--emulate", self.emulate), ("--ifname", self.ifname),
                                          ("--recover", self.recover), ("--rt", self.rt),
@@ -297,8 +315,14 @@ class Recording:
     _last: "Recording | None" = None
 
     def __init__(self, options: RigOptions, params):
+        from .plant import resolve_plant
+
         self.options = options
         self.params = params
+        #: The virtual rig's parameters (the files unless --plant, --plant-spread) and what
+        #: the run file and the JSON record of them (None: the files).
+        self.plant, self.plant_info = resolve_plant(params, options.plant,
+                                                    options.plant_spread, options.plant_seed)
         self.label = self.nonideal = None
         self.written: list[Path] = []  # the files this recording wrote, in order
         self._signals = None
@@ -326,7 +350,7 @@ class Recording:
         nonideal = Nonidealities()
         if o.ideal:
             nonideal = dataclasses.replace(Nonidealities.none(), internal_damping=True)
-        rig = VirtualRig(self.params, nonideal=nonideal, seed=o.seed, **rig_kw)
+        rig = VirtualRig(self.plant, nonideal=nonideal, seed=o.seed, **rig_kw)
         self.nonideal = nonideal
         if o.rig != "ebox":
             self.label = f"virtual:{rig_kw['config']}"
@@ -348,7 +372,9 @@ class Recording:
         o = self.options
         path = save(Path(o.runs) / f"{name}-seed{o.seed}{'-ideal' if o.ideal else ''}-"
                                    f"{o.where()}.h5",
-                    run, params=self.params, rrd=o.rrd, experiment=experiment,
+                    run, params=self.params, rrd=o.rrd,
+                    experiment=experiment if self.plant_info is None else
+                    {**experiment, "plant": self.plant_info},
                     controller=controller, backend=self.label, seed=o.seed,
                     nonidealities=self.nonideal.as_dict(),
                     if_exists="replace" if o.overwrite else "number")
@@ -362,7 +388,7 @@ class Recording:
         print `summary`; the exit status (see the module's text)."""
         self.saving()
         out = {"valid": bool(run.valid and not run.aborted), "aborted": bool(run.aborted),
-               "reason": run.reason, **out}
+               "reason": run.reason, **out, "plant": self.plant_info}
         write_json(json_path, out)
         self.written.append(Path(json_path))
         if str(json_path) != "-":

@@ -71,6 +71,22 @@ def rt_options(p: argparse.ArgumentParser, which: str = "") -> None:
                    help="with --rt, pin the cycle thread to CPU N (one kept free: isolcpus=)")
 
 
+def plant_options(p: argparse.ArgumentParser) -> None:
+    """``--plant DIR``, ``--plant-spread S``, ``--plant-seed N``: the virtual rig's own
+    plant (tmd.plant), apart from the files the model, the twin and the safety read."""
+    p.add_argument("--plant", metavar="DIR",
+                   help="the virtual rig's own parameter files (default: --params); the "
+                   "model, the tuner's twin and the safety check still read --params")
+    p.add_argument("--plant-spread", type=float, metavar="S",
+                   help="a virtual rig drawn about the plant's files: every inertia, the "
+                   "rod's stiffness, the torque constant, the encoder resonance and the "
+                   "actuator's zero times a factor uniform in [1-S, 1+S] (0 < S <= 0.5), the "
+                   "rod's damping d2 log-uniform over a decade; the run and the JSON record "
+                   "the plant")
+    p.add_argument("--plant-seed", type=int, metavar="N",
+                   help="seed of the plant's draw (default 0; needs --plant-spread)")
+
+
 def rig_options() -> argparse.ArgumentParser:
     """The options of every command that records a run on a rig (identify, tune): the
     fields of :class:`tmd.recording.RigOptions`."""
@@ -91,6 +107,7 @@ def rig_options() -> argparse.ArgumentParser:
     p.add_argument("--runs", default="data/runs", metavar="DIR",
                    help="where the run file goes (default data/runs); checked writable and "
                    "with room for the run before it starts")
+    plant_options(p)
     p.add_argument("--no-rrd", action="store_true", help="do not write the .rrd for the viewer")
     p.add_argument("--overwrite", action="store_true",
                    help="replace the run file of the same name (default: a recording never "

@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 
 from ..limits import LimitError, check_number, check_record, check_seed
-from ._common import add_params, rt_options
+from ._common import add_params, plant_options, rt_options
 
 
 def register(sub, shared) -> None:
@@ -53,6 +53,7 @@ def register(sub, shared) -> None:
     q.add_argument("--config", choices=["tmd", "pato", "payload"], default="tmd",
                    help="the rig behind the box (default tmd)")
     q.add_argument("--seed", type=int, default=0, help="seed of the rig's noise")
+    plant_options(q)
     q.add_argument("--watchdog", type=float, default=0.1, metavar="S",
                    help="the sync-manager watchdog [s] (0.1, as the box)")
     q.add_argument("--seconds", type=float, help="stop after this long [s] (default: until "
@@ -136,6 +137,7 @@ def run_simulate(args) -> int:
     from ..ebox import StopRequest, stop_on_signals
     from ..ebox.softbox import Faults, SoftBox
     from ..params import load_params
+    from ..plant import resolve_plant
     from ..virtual import VirtualRig
 
     if args.seconds is not None:
@@ -148,8 +150,12 @@ def run_simulate(args) -> int:
         raise LimitError(str(exc)) from None
     if not (args.watchdog > 0):
         raise LimitError(f"--watchdog must be positive, got {args.watchdog!r} s")
-    box = SoftBox(VirtualRig(params, args.config, seed=args.seed), params, faults,
+    plant, plant_info = resolve_plant(params, args.plant, args.plant_spread, args.plant_seed)
+    box = SoftBox(VirtualRig(plant, args.config, seed=args.seed), params, faults,
                   watchdog=args.watchdog)
+    if plant_info is not None:
+        print(f"software E/BOX on {args.ifname}: the rig behind it is a plant of its own: "
+              f"{plant_info['differs_from_params']}", flush=True)
     box.on_state = lambda text: print(f"software E/BOX on {args.ifname}: {text}", flush=True)
     end = time.monotonic() + (float("inf") if args.seconds is None else args.seconds)
 

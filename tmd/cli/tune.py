@@ -41,9 +41,13 @@ def register(sub, shared) -> None:
                    help="the update law (default prior: the identified model as the prior, "
                    "the rig measuring only its offset and gradient); esc, classic extremum "
                    "seeking, runs on a rig for --max-seconds")
-    p.add_argument("--criterion", choices=list(TUNE_CRITERIA), default="mean",
-                   help="what is maximized (default mean, the thesis's 4.1): "
-                   + "; ".join(f"{k}: {v[1]}" for k, v in TUNE_CRITERIA.items()))
+    p.add_argument("--criterion", choices=list(TUNE_CRITERIA), metavar="NAME",
+                   help="what is maximized (default mean-corrected: the thesis's 4.1, on a "
+                   "rig from signals corrected by the identified actuator lead and encoder "
+                   "resonance; with --ideal, mean): "
+                   + "; ".join(f"{k}: {v[1]}" for k, v in TUNE_CRITERIA.items())
+                   + ". On a rig mean, rms, partial, total and extracted are biased (their "
+                   "measured peak lies off the true one): the JSON's criterion_bias says so")
     p.add_argument("--protocol", default="rest-5s", metavar="NAME",
                    help="--rig model: how a run becomes numbers, as in tmd study (default rest-5s)")
     p.add_argument("--iterations", type=int, default=15, metavar="N",
@@ -58,11 +62,12 @@ def register(sub, shared) -> None:
                    help="rod stiffness k_rod [N m/rad] (default from tmd.toml)")
     p.add_argument("--d2", type=float, metavar="D",
                    help="rod damping d2 [N m s/rad] (default from tmd.toml)")
-    p.add_argument("--uncertainty", type=float, nargs=4, default=(0.1, 0.1, 0.05, 1),
+    p.add_argument("--uncertainty", type=float, nargs=4,
                    metavar=("I2", "K_ROD", "GAIN", "DELAY"),
                    help="the model error every set must survive, checked at the box's corners: "
                    "relative half-widths of I2, k_rod and the gain per volt, and extra samples "
-                   "of delay (default 0.1 0.1 0.05 1; 0 0 0 0 trusts the parameter files)")
+                   "of delay (default on a rig 0.1 0.1 0.05 1; on the model, which is the "
+                   "plant, 0 0 0 0, the parameter files trusted)")
     p.add_argument("--decay-time", type=float, default=2.0, metavar="S",
                    help="every set's closed loop, at every corner of --uncertainty, must let a "
                    "transient decay to 1 %% within S seconds (default 2)")
@@ -89,13 +94,18 @@ def _request(args):
     """The options of ``tmd tune`` as a :class:`tmd.tuning.TuneRequest`."""
     from ..tuning import TuneRequest
 
+    criterion = args.criterion
+    if criterion is None:  # the unbiased criterion; with --ideal there is nothing to correct
+        criterion = "mean" if args.rig != "model" and args.ideal else "mean-corrected"
     return TuneRequest(
-        freq=args.freq, rig=args.rig, method=args.method, criterion=args.criterion,
+        freq=args.freq, rig=args.rig, method=args.method, criterion=criterion,
         protocol=args.protocol, iterations=args.iterations,
         start=None if args.start is None else tuple(args.start), disturbance=args.disturbance,
-        k_rod=args.k_rod, d2=args.d2, uncertainty=tuple(args.uncertainty),
+        k_rod=args.k_rod, d2=args.d2,
+        uncertainty=None if args.uncertainty is None else tuple(args.uncertainty),
         decay_time=args.decay_time, window=args.window, settle_max=args.settle_max,
-        max_seconds=args.max_seconds, realtime=args.realtime)
+        max_seconds=args.max_seconds, realtime=args.realtime,
+        ideal=bool(args.rig != "model" and args.ideal))
 
 
 def run(args) -> int:
@@ -121,6 +131,8 @@ def run(args) -> int:
         from ..virtual import Nonidealities
 
         rig_criterion_key(req.criterion, Nonidealities.none())
+    if req.criterion_bias:
+        _warn(f"--criterion {req.criterion} is biased on a rig: {req.criterion_bias}")
     tag = f"tune-{req.method}-{req.criterion}-{req.freq:g}hz"
     log = None
     if req.method != "esc" and (args.rrd is not None or args.live):
@@ -176,6 +188,7 @@ def run(args) -> int:
                                           else "tuned")}
             path = rec.save(tag, done.run, experiment=done.record, controller=controller)
             out.update(run=str(path), backend=rec.label)
+        out["plant"] = rec.plant_info
         _close_log(log, out)
         write_json(args.json, out)
         if str(args.json) != "-":
@@ -247,7 +260,10 @@ def _print(args, done, out) -> None:
     if "run" in out:
         print(f"  controller off: rms theta1 = {out['rms_theta1_controller_off']:.4g} rad; "
               f"run {out['run']}")
-    opt, low, mkey = out["grid_optimum"], out["grid_min_rms"], out["model_key"]
+    opt, low, mkey = out["grid_optimum"], out["grid_min_rms"], out.get("model_key")
+    if opt is None:
+        print(f"  the model's reference: {out['reference_unavailable']}")
+        return
     best = "" if req.criterion == "isolation" else (
         f"grid optimum Kp2 = {opt['Kp2']:.5g}, D2 = {opt['D2']:.4g}: {mkey} = "
         f"{opt[mkey]:.5g}, rms theta1 = {opt['rms_theta1']:.4g} rad; ")

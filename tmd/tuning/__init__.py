@@ -42,11 +42,13 @@ from .result import EXIT_CODES, METHODS, TuneResult
 from .safety import (CONSTRAINTS, Safety, Uncertainty, _held_mechanics, decay_rate,
                      sampled_closed_loop, settle_time)
 from .tuner import absorber_point, check_start, d2_floor, default_start, tune
-from .request import (RIGS, RUNNERS, TunePlan, TuneRequest, Tuning, model_reference, plan_tuning,
-                      run_tuning)
+from .request import (BIASED_ON_A_RIG, RIG_UNCERTAINTY, RIGS, RUNNERS, TunePlan, TuneRequest,
+                      Tuning, model_reference, plan_tuning, run_tuning)
 
 
 __all__ = [
+    "BIASED_ON_A_RIG",
+    "RIG_UNCERTAINTY",
     "TuningError",
     "Point",
     "Measurement",

@@ -15,6 +15,7 @@ from collections.abc import Callable
 import numpy as np
 
 from .. import study
+from ..errors import TmdError
 from ..limits import LimitError, check_record
 from ..params import RigParams, plausible_range
 from ..simulate import Protocol
@@ -26,6 +27,20 @@ from .result import EXIT_CODES, TuneResult
 from .safety import Safety, Uncertainty
 from .tuner import check_start, default_start, tune
 
+
+
+#: The model error a set must survive on a rig by default: I2, k_rod and the gain per
+#: volt within 10 %, 10 % and 5 % of the files, one sample of delay more.
+RIG_UNCERTAINTY = (0.1, 0.1, 0.05, 1)
+
+#: The criteria a rig measures through its actuator lead and encoder resonance
+#: uncorrected: their measured peak lies off the criterion of the rig's true states
+#: (the bias study, :mod:`tmd.tuning_bias`). A tuning by one says so in its JSON.
+BIASED_ON_A_RIG = {
+    name: "measured from the rig's signals without correcting the actuator lead and the "
+          "encoder resonance: its peak lies off the true criterion's (the -corrected "
+          "criteria undo them)"
+    for name in ("mean", "rms", "partial", "total", "extracted")}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,7 +58,11 @@ class TuneRequest:
         the model, on a rig its sampled twin
         (:class:`tmd.tuning_rig.SampledModelExperiment`).
     criterion : str
-        A name of :data:`CRITERIA`.
+        A name of :data:`CRITERIA` (default "mean-corrected": on a rig the booked power
+        from signals corrected by the identified actuator lead and encoder resonance,
+        unbiased where "mean" is not; on the model it is "mean"). A criterion that a
+        rig measures through those dynamics uncorrected is marked biased
+        (:data:`BIASED_ON_A_RIG`).
     protocol : str
         On the model: how a run becomes numbers (:meth:`tmd.simulate.Protocol.parse`);
         a rig always measures the steady state.
@@ -54,8 +73,9 @@ class TuneRequest:
         Amplitude on the payload's DAC [V]; default half the drive limit.
     k_rod, d2 : float, optional
         The rod (default tmd.toml's; a rig's stiffness is its own).
-    uncertainty : (I2, k_rod, gain, extra delay)
-        The model error every set must survive (:class:`Uncertainty`).
+    uncertainty : (I2, k_rod, gain, extra delay), optional
+        The model error every set must survive (:class:`Uncertainty`); default none on
+        the model (the model is the plant), :data:`RIG_UNCERTAINTY` on a rig.
     decay_time : float
         A transient decays to 1 % within this [s] (:class:`Safety`).
     window, settle_max, max_seconds : float
@@ -63,24 +83,35 @@ class TuneRequest:
         run's planned length [s].
     realtime : bool
         Pace the virtual rig to the sample rate.
+    ideal : bool
+        The rig is a virtual rig without its non-idealities (--ideal): no criterion is
+        biased there.
     """
 
     freq: float
     rig: str = "model"
     method: str = "prior"
-    criterion: str = "mean"
+    criterion: str = "mean-corrected"
     protocol: str = "rest-5s"
     iterations: int = 15
     start: tuple | None = None
     disturbance: float | None = None
     k_rod: float | None = None
     d2: float | None = None
-    uncertainty: tuple = (0.1, 0.1, 0.05, 1)
+    uncertainty: tuple | None = None
     decay_time: float = 2.0
     window: float = 1.0
     settle_max: float = 3.0
     max_seconds: float = 600.0
     realtime: bool = False
+    ideal: bool = False
+
+    @property
+    def criterion_bias(self) -> str | None:
+        """Why the criterion is biased where it is measured, or None."""
+        if self.rig == "model" or self.ideal:
+            return None
+        return BIASED_ON_A_RIG.get(self.criterion)
 
 
 @dataclasses.dataclass
@@ -159,7 +190,10 @@ def plan_tuning(request: TuneRequest, params: RigParams) -> TunePlan:
                 raise TuningError(f"--start: {name} = {v:g} {unit} is beyond the plausible "
                                   f"{hi:g} {unit} of a gain")
         start = Point(*map(float, r.start))
-    i2, kr, gn, dl = r.uncertainty
+    uncertainty = r.uncertainty
+    if uncertainty is None:
+        uncertainty = (0, 0, 0, 0) if r.rig == "model" else RIG_UNCERTAINTY
+    i2, kr, gn, dl = uncertainty
     if not float(dl).is_integer():
         raise TuningError(f"--uncertainty: the extra delay is a whole number of samples, "
                           f"got {dl:g}")
@@ -212,6 +246,7 @@ class Tuning:
         out = {"freq_hz": r.freq, "params": str(p.params.directory), "rig": r.rig,
                "method": r.method, "criterion": self.key, "criterion_name": r.criterion,
                "criterion_description": CRITERIA[r.criterion][1],
+               "criterion_bias": r.criterion_bias,
                "protocol": p.protocol.as_dict(), "disturbance_V": p.disturbance,
                "safety": p.safety.describe()}
         if isinstance(self.result, TuneResult):
@@ -233,23 +268,43 @@ class Tuning:
 
 
 def model_reference(plan: TunePlan, n: int = 61) -> dict:
-    """The model's grid optimum of the tuning's criterion over the safe sets (and its
-    least payload motion), under the plan's protocol, for comparison: ``grid_optimum``
-    and ``grid_min_rms``, each Kp2, D2, k_eff, d_eff, the criterion and rms theta1."""
+    """The model's grid optimum of the tuning's criterion over the sets the tuner may
+    command (safe, D2 at or above its floor :func:`d2_floor`), and its least payload
+    motion there, under the plan's protocol, for comparison: ``grid_optimum`` and
+    ``grid_min_rms``, each Kp2, D2, k_eff, d_eff, the criterion and rms theta1.
+
+    Where no grid point may be commanded (a frequency at the edge of what the rig can
+    tune), both are None and ``reference_unavailable`` says why: the tuning's own
+    result stands without them."""
+    from .tuner import d2_floor
+
     r, params = plan.request, plan.params
     isolation = r.criterion == "isolation"
     mkey = "rms_theta1" if isolation else study.criterion_key(r.criterion)
+    out = {"model_protocol": plan.protocol.name, "model_key": mkey,
+           "tuned_stiffness": plan.safety.I2 * (2 * math.pi * r.freq) ** 2,
+           "reference_unavailable": None}
+    floor = d2_floor(params, r.freq, I2=plan.safety.I2)
     kp_ax, D_ax = study.default_active_axes(params, r.freq, n)
+    D_ax = D_ax[D_ax >= floor]
+    if D_ax.size == 0:
+        return {**out, "grid_optimum": None, "grid_min_rms": None,
+                "reference_unavailable": f"the model's grid holds no D2 at or above the "
+                                         f"tuner's floor {floor:.3g} V s/rad"}
     grid = study.active_study(params, r.freq, plan.protocol, kp_ax, D_ax, k_rod=plan.k_rod,
                               d2=plan.d2, criterion="J_ctrl_mean" if isolation else mkey)
     KP, DD = np.meshgrid(kp_ax, D_ax, indexing="ij")
     grid.maps["stable"] = grid.maps["stable"] & plan.safety.safe(KP, DD)
-    opt, low = (grid.min_rms() if isolation else grid.optimum()), grid.min_rms()
+    try:
+        opt, low = (grid.min_rms() if isolation else grid.optimum()), grid.min_rms()
+    except study.StudyError:
+        return {**out, "grid_optimum": None, "grid_min_rms": None,
+                "reference_unavailable": f"no set of the model's {n} x {D_ax.size} grid "
+                                         f"(D2 at or above the floor {floor:.3g} V s/rad) is "
+                                         f"safe at {r.freq:g} Hz"}
     cols = ("Kp2", "D2", "k_eff", "d_eff", *dict.fromkeys((mkey, "rms_theta1")))
-    return {"grid_optimum": {k: opt[k] for k in cols},
-            "grid_min_rms": {k: low[k] for k in cols},
-            "model_protocol": plan.protocol.name, "model_key": mkey,
-            "tuned_stiffness": plan.safety.I2 * (2 * math.pi * r.freq) ** 2}
+    return {**out, "grid_optimum": {k: opt[k] for k in cols},
+            "grid_min_rms": {k: low[k] for k in cols}}
 
 
 def run_tuning(request: TuneRequest | TunePlan, params: RigParams | None = None, *,
@@ -290,8 +345,12 @@ def run_tuning(request: TuneRequest | TunePlan, params: RigParams | None = None,
         safety.delay = int(getattr(backend, "delay_samples", 1))
         out = (_run_esc(plan, backend) if r.method == "esc"
                else _run_rig(plan, backend, progress, observer))
-    if reference:
-        out.summary.update(model_reference(plan))
+    if reference:  # the tuning has ended: nothing the reference does may lose it
+        try:
+            out.summary.update(model_reference(plan))
+        except TmdError as exc:
+            out.summary.update(grid_optimum=None, grid_min_rms=None,
+                               reference_unavailable=str(exc))
     return out
 
 
