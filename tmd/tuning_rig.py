@@ -270,6 +270,11 @@ class SampledModelExperiment:
         time): what a tuner that uses this twin as its prior asks of it."""
         return np.array([crit[self.key] for crit, _ in self._criteria(points)], dtype=float)
 
+    def criteria(self, points: list[Point]) -> list[dict]:
+        """Every criterion at each point (:func:`phasor_criteria`: the keys of
+        :data:`RIG_CRITERIA`, the input power ``p_in``...)."""
+        return [crit for crit, _ in self._criteria(points)]
+
     def _criteria(self, points):
         """Each point's criteria (:func:`phasor_criteria`) and theta1's complex amplitude
         (the steady states of all points solved at once)."""

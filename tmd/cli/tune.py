@@ -189,6 +189,11 @@ def run(args) -> int:
             path = rec.save(tag, done.run, experiment=done.record, controller=controller)
             out.update(run=str(path), backend=rec.label)
         out["plant"] = rec.plant_info
+        if rec.plant_info is not None:  # the truth is known: judge the tuning on it
+            from ..tuning.judge import judge_on_plant
+
+            commanded = [m.point for m in getattr(done.result, "experiments", [])]
+            out["on_plant"] = judge_on_plant(plan, rec.plant, done.result.point, commanded)
         _close_log(log, out)
         write_json(args.json, out)
         if str(args.json) != "-":
@@ -260,6 +265,15 @@ def _print(args, done, out) -> None:
     if "run" in out:
         print(f"  controller off: rms theta1 = {out['rms_theta1_controller_off']:.4g} rad; "
               f"run {out['run']}")
+    judged = out.get("on_plant")
+    if judged is not None and judged["optimum"] is not None:
+        opt, jk = judged["optimum"], judged["key"]
+        share = judged["share_of_optimum"]
+        print(f"  on the true plant (--plant): optimum Kp2 = {opt['Kp2']:.5g}, D2 = "
+              f"{opt['D2']:.4g}: {jk} = {opt[jk]:.5g}; the result reaches "
+              + ("-" if share is None else f"{share:.4f}") + " of it; "
+              f"{len(judged['unsafe_commanded'])} of {judged['commanded']} commanded sets "
+              f"fail the plant's decay rule")
     opt, low, mkey = out["grid_optimum"], out["grid_min_rms"], out.get("model_key")
     if opt is None:
         print(f"  the model's reference: {out['reference_unavailable']}")
