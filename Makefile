@@ -109,6 +109,7 @@ bench: | $(VENV_STAMP)
 	$(PY) tests/bench_rig.py
 	$(PY) tests/bench_ebox.py
 	$(PY) tests/bench_tuning.py
+	$(PY) tests/bench_twin.py
 
 clean:
 	rm -rf build

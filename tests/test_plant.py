@@ -108,3 +108,10 @@ def test_plant_options_that_do_not_apply_are_one_line(tmp_path, args, message):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("tmd: error: ") and message in lines[0]
     assert not out.exists()
+
+
+def test_the_software_box_takes_a_plant_and_refuses_a_seed_alone():
+    proc = run_tmd("ebox", "simulate", "--ifname", "lo", "--plant-seed", "1", "--seconds", "0.1")
+    assert proc.returncode == 2 and "--plant-seed draws a plant" in proc.stderr
+    proc = run_tmd("ebox", "simulate", "--help")
+    assert "--plant-spread" in proc.stdout and "--plant" in proc.stdout
