@@ -33,8 +33,7 @@ from _bench import write_section
 import tmd
 from tmd import tuning
 from tmd.plant import SPREAD_QUANTITIES, draw_plant
-from tmd.tuning.judge import judge_on_plant
-from tmd.tuning_rig import SampledModelExperiment
+from tmd.tuning.judge import judge_on_plant, plant_twin
 from tmd.virtual import VirtualRig
 
 
@@ -49,8 +48,7 @@ def one(params, plant, freq, criterion, seed):
     points = [m.point for m in res.experiments]
     judged = judge_on_plant(plan, plant, res.point, points)
     opt = judged["optimum"]
-    twin = SampledModelExperiment(plant, freq, criterion, disturbance_V=plan.disturbance,
-                                  delay=plan.safety.delay, d2=plant.tmd.d2)
+    twin = plant_twin(plan, plant)
     within = None
     if opt is not None and points:
         values = twin.values(points) / opt[judged["key"]]

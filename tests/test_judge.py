@@ -25,8 +25,8 @@ def test_no_safe_set_beats_the_plants_optimum(freq, seed):
     optimum by more than 1e-4 of it."""
     plant, _ = draw_plant(P, 0.1, seed)
     V = 0.5 * plant.drive_limit_V
-    twin = SampledModelExperiment(plant, freq, "mean-corrected", disturbance_V=V)
-    safety = tuning.Safety(plant, freq, V, uncertainty=tuning.Uncertainty.none())
+    twin = SampledModelExperiment(plant, freq, "mean-corrected", disturbance_V=V, dynamics=True)
+    safety = tuning.Safety(plant, freq, V, uncertainty=tuning.Uncertainty.none(), dynamics=True)
     opt = plant_optimum(twin, safety)
     best = tuning.Point(opt["Kp2"], opt["D2"])
     assert not safety.check(best) and best.D2 >= tuning.d2_floor(plant, freq)
@@ -39,7 +39,7 @@ def test_no_safe_set_beats_the_plants_optimum(freq, seed):
     pts = [tuning.Point(a, b) for a, b in zip(kp[ok], dd[ok])]
     crit = twin.criteria(pts)
     J = np.array([c[twin.key] for c in crit])
-    p_in = np.array([c["p_in"] for c in crit])
+    p_in = np.array([c["p_in_corrected"] for c in crit])
     assert ok.sum() > 200
     assert np.max(J[p_in > 0]) <= opt[twin.key] * (1 + 1e-4)
 
@@ -65,14 +65,16 @@ def test_a_tuning_on_a_plant_8_percent_off_is_judged_on_the_plant(tmp_path, para
     assert "on the true plant" in proc.stdout
     plant = load_params(params_dir)
     assert s["plant"]["differs_from_params"]["tmd"]["I2"] == pytest.approx(2.51e-6 * 1.08)
-    twin = SampledModelExperiment(plant, 33.0, "mean-corrected", disturbance_V=s["disturbance_V"])
+    twin = SampledModelExperiment(plant, 33.0, "mean-corrected", disturbance_V=s["disturbance_V"],
+                                  dynamics=True)
     at = twin.values([tuning.Point(s["Kp2"], s["D2"])])[0]
     assert judged["at_result"] == pytest.approx(at, rel=1e-9)
     assert judged["share_of_optimum"] == pytest.approx(at / judged["optimum"][twin.key])
     assert 0.9 < judged["share_of_optimum"] <= 1.0 + 1e-9
     # the plant's optimum is softer than the files' (I2 up, the rod down)
-    files = SampledModelExperiment(P, 33.0, "mean-corrected", disturbance_V=s["disturbance_V"])
-    own = plant_optimum(files, tuning.Safety(P, 33.0, s["disturbance_V"],
+    files = SampledModelExperiment(P, 33.0, "mean-corrected", disturbance_V=s["disturbance_V"],
+                                   dynamics=True)
+    own = plant_optimum(files, tuning.Safety(P, 33.0, s["disturbance_V"], dynamics=True,
                                              uncertainty=tuning.Uncertainty.none()))
     assert not math.isclose(own["Kp2"], judged["optimum"]["Kp2"], rel_tol=0.05)
     assert judged["commanded"] == s["n_experiments"]

@@ -135,8 +135,7 @@ def test_the_sampled_loop_with_more_delay_is_the_loop_with_a_longer_queue():
         x = M @ x
         hist.append(x[:4].copy())
     # the same by hand: x_{k+1} = Ad x_k + Bd u_{k-2}
-    mech = tuning._held_mechanics(PARAMS)
-    Ad, Bd = mech
+    Ad, Bd, _ = tuning._held_mechanics(PARAMS)
     fs = PARAMS.ebox.sample_rate
     pl = PARAMS.payload
     s = np.zeros(4)

@@ -50,6 +50,7 @@ from . import energy
 from .ebox import EBox, EndRun, StopRequest, pd_controller
 from .params import RigParams
 from .tuning import Measurement, Point, TuningError, check_frequency, settle_time
+from .tuning.safety import ACTUATOR_POLE_RATIO
 
 __all__ = ["RigExperiment", "SampledModelExperiment", "RIG_CRITERIA", "phasor_criteria",
            "rig_dynamics", "rig_criterion_key", "CORRECTED_DYNAMICS",
@@ -93,10 +94,6 @@ def rig_criterion_key(criterion: str, nonideal=None) -> str:
                               f"--criterion {criterion.removesuffix('-corrected')}")
     return RIG_CRITERIA[criterion]
 
-
-#: The pole of the payload motor's identified lead, in multiples of its zero (rig.toml's
-#: actuator_zero: the pole "at 4 wz (assumed)").
-ACTUATOR_POLE_RATIO = 4.0
 
 _STOP = object()
 
@@ -150,6 +147,16 @@ def stationarity(x, phase) -> tuple[float, float]:
     noise = 2 * sigma * math.sqrt(1 / a.sum() + 1 / b.sum())
     size = abs(X)
     return (float(abs(Xa - Xb) / size), noise / size) if size > 0 else (math.nan, math.nan)
+
+
+def rig_has_dynamics(backend) -> bool:
+    """Whether a rig has the dynamics of rig.toml (the payload motor's lead, the
+    encoders' resonance): a virtual rig says so by its non-idealities; any other
+    backend (an E/BOX) is taken to have them."""
+    nonideal = getattr(backend, "nonideal", None)
+    if nonideal is None:
+        return True
+    return all(getattr(nonideal, name, True) for name in CORRECTED_DYNAMICS)
 
 
 def rig_dynamics(params: RigParams, w: float) -> tuple[complex, complex]:
@@ -208,6 +215,7 @@ def phasor_criteria(params: RigParams, w: float, Th1, Th2, U2, Ush, Exc, *, dela
     p_in = mean(T, W1)
     d2_power = 0.5 * d2 * abs(E) ** 2
     if dynamics is None:
+        p_in_c = p_in
         mean_c, extracted_c = mean(tau_cmd, E) / p_in, -mean(tau_shunt, W2) / p_in
     else:
         actuator, encoder = dynamics
@@ -225,6 +233,7 @@ def phasor_criteria(params: RigParams, w: float, Th1, Th2, U2, Ush, Exc, *, dela
         # the payload's motion from the encoder: the torque over a free payload's response
         "J_isolation": abs(T) / (params.tmd.I1 * w * w * abs(Th1)) if abs(Th1) > 0 else math.inf,
         "p_in": p_in,
+        "p_in_corrected": p_in_c,
         "J_ctrl_mean_corrected": mean_c,
         "J_extracted_corrected": extracted_c,
     }
@@ -239,12 +248,17 @@ class SampledModelExperiment:
     (Kp2 near -K_rod/(Ke ampl), the low frequencies) the held stiffness alone adds damping
     of the order of |Kp2| Ke ampl / (2 fs).
 
-    Parameters as :class:`RigExperiment`; `delay` in samples (the E-box's 1).
+    Parameters as :class:`RigExperiment`; `delay` in samples (the E-box's 1). With
+    `dynamics` the rig's own dynamics of rig.toml are in the twin's loop (the payload
+    motor's lead, the encoders' resonance: :func:`tmd.tuning.sampled_closed_loop`) and
+    the twin measures as the rig does, from the encoders' angles, its ``-corrected``
+    criteria corrected by :func:`rig_dynamics`: without them, at 70 Hz the twin is 3 to
+    9 % above what the rig measures, and its peak lies elsewhere.
     """
 
     def __init__(self, params: RigParams, freq: float, criterion: str = "mean", *,
                  disturbance_V: float, delay: int = 1, d2=None, window: float = 1.0,
-                 settle_max: float = 3.0):
+                 settle_max: float = 3.0, dynamics: bool = False):
         fs = float(params.ebox.sample_rate)
         check_frequency(freq, fs)
         self.params, self.freq, self.criterion = params, float(freq), criterion
@@ -252,6 +266,7 @@ class SampledModelExperiment:
         self.disturbance_V, self.delay = float(disturbance_V), int(delay)
         self.d2 = params.tmd.d2 if d2 is None else float(d2)
         self.window, self.settle_max = max(window, 10.0 / freq), settle_max
+        self.dynamics = bool(dynamics)
         self.protocol = None
         self._mech = None
 
@@ -259,8 +274,8 @@ class SampledModelExperiment:
         p = self.params
         out = []
         for pt, (crit, th1) in zip(points, self._criteria(points)):
-            settle = min(max(settle_time(p, pt.Kp2, pt.D2, d2=self.d2, delay=self.delay), 0.2),
-                         self.settle_max)
+            settle = min(max(settle_time(p, pt.Kp2, pt.D2, d2=self.d2, delay=self.delay,
+                                         dynamics=self.dynamics), 0.2), self.settle_max)
             out.append(Measurement(pt, float(crit[self.key]), float(abs(th1) / math.sqrt(2)),
                                    settle + self.window, crit))
         return out
@@ -287,35 +302,32 @@ class SampledModelExperiment:
         z = np.exp(1j * w / fs)
         shunt_gain = p.actuators.ampl * p.actuators.shunt
         if self._mech is None:  # held once: only the gains change between points
-            self._mech = _held_mechanics(p, d2=self.d2)
+            self._mech = _held_mechanics(p, d2=self.d2, dynamics=self.dynamics)
         kp = np.array([pt.Kp2 for pt in points], dtype=float)
         dd = np.array([pt.D2 for pt in points], dtype=float)
         M = _close_loop(self._mech, kp, dd, p.payload.K1, p.payload.D1, fs, self.delay)
-        n = M.shape[-1]
+        n, nm = M.shape[-1], self._mech[0].shape[0]
         exc = -1j * self.disturbance_V  # V sin(w t) = Re(-j V exp(j w t))
         b = np.zeros(n, dtype=complex)
         if self.delay == 0:
-            from .simulate import discretize, tmd_matrices
-
-            t = p.tmd
-            A, _ = tmd_matrices(t.I1, t.I2, 0.0, 0.0, t.k_rod, self.d2)
-            B = np.zeros((4, 1))
-            B[2, 0] = p.gain / t.I1
-            b[:4] = discretize(A, B, 1.0 / fs)[1][:, 0] * exc
+            b[:nm] = self._mech[1][:, 0] * exc
         else:
-            b[6] = exc  # the disturbance enters with DAC 1's output, one sample late
+            b[nm + 2] = exc  # the disturbance enters with DAC 1's output, one sample late
         X = np.linalg.solve(z * np.eye(n) - M, np.broadcast_to(b, M.shape[:-1])[..., None])[..., 0]
+        Y = X[:, :nm] @ self._mech[2].T  # the angles as the encoders give them
+        dynamics = rig_dynamics(p, w) if self.dynamics else None
         for i, pt in enumerate(points):
-            th1, th2 = X[i, 0], X[i, 1]
-            e, e_prev = th1 - th2, X[i, 5]
+            th1, th2 = Y[i, 0], Y[i, 1]
+            e, e_prev = th1 - th2, X[i, nm + 1]
             u2 = pt.Kp2 * e + pt.D2 * fs * (e - e_prev)  # the PD's backward difference
             ush = shunt_gain * u2 * z ** (-(1 + self.delay))  # the current held before
             yield phasor_criteria(p, w, th1, th2, u2, ush, exc, delay=self.delay,
-                                  d2=self.d2), th1
+                                  d2=self.d2, dynamics=dynamics), th1
 
     def describe(self) -> dict:
         return {"runner": "sampled-model", "criterion": self.key, "delay_samples": self.delay,
-                "disturbance_V": self.disturbance_V, "d2": self.d2}
+                "disturbance_V": self.disturbance_V, "d2": self.d2,
+                "rig_dynamics": self.dynamics}
 
 
 @dataclasses.dataclass
@@ -463,8 +475,11 @@ class RigExperiment:
                  disturbance_V: float, window: float = 1.0, settle_max: float = 3.0,
                  max_seconds: float = 600.0, realtime: bool = False,
                  max_limit_fraction: float = 0.01, d2=None, nominal_freq=None, delay=None,
-                 observer=None, max_extensions: int = 2):
+                 observer=None, max_extensions: int = 2, dynamics: bool | None = None):
         fs = float(params.ebox.sample_rate)
+        #: The settling is computed with rig.toml's dynamics in the loop (default: unless
+        #: the backend is a virtual rig without them).
+        self.dynamics = rig_has_dynamics(backend) if dynamics is None else bool(dynamics)
         self.nominal_freq = float(nominal_freq if nominal_freq is not None else
                                   (freq if not callable(freq) else math.nan))
         check_frequency(self.nominal_freq, fs)
@@ -546,7 +561,8 @@ class RigExperiment:
 
     # -- measuring -----------------------------------------------------------------
     def _settle_samples(self, p: Point) -> int:
-        ts = settle_time(self.params, p.Kp2, p.D2, d2=self.d2, delay=self.delay)
+        ts = settle_time(self.params, p.Kp2, p.D2, d2=self.d2, delay=self.delay,
+                         dynamics=self.dynamics)
         return int(round(min(max(ts, 0.2), self.settle_max) * self.sample_rate))
 
     def measure(self, points: list[Point]) -> list[Measurement]:

@@ -201,8 +201,9 @@ def plan_tuning(request: TuneRequest, params: RigParams) -> TunePlan:
         box = Uncertainty(i2, kr, gn, int(dl))
     except TuningError as exc:
         raise TuningError(f"--uncertainty: {exc}") from None
+    # on a rig its own dynamics (rig.toml) are in the loop the safety checks
     safety = Safety(params, r.freq, disturbance, k_rod=k_rod, d2=d2, uncertainty=box,
-                    decay_time=r.decay_time)
+                    decay_time=r.decay_time, dynamics=r.rig != "model" and not r.ideal)
     try:
         proto = Protocol.parse(r.protocol if r.rig == "model" else "steady",
                                amplitude=params.gain * disturbance, sample_rate=fs)
@@ -342,7 +343,10 @@ def run_tuning(request: TuneRequest | TunePlan, params: RigParams | None = None,
     else:
         if backend is None:
             raise TuningError(f"--rig {r.rig}: a tuning on a rig needs its backend")
+        from ..tuning_rig import rig_has_dynamics
+
         safety.delay = int(getattr(backend, "delay_samples", 1))
+        safety.dynamics = safety.dynamics and rig_has_dynamics(backend)
         out = (_run_esc(plan, backend) if r.method == "esc"
                else _run_rig(plan, backend, progress, observer))
     if reference:  # the tuning has ended: nothing the reference does may lose it
@@ -360,11 +364,12 @@ def _run_rig(plan: TunePlan, backend, progress, observer) -> Tuning:
     r, params, safety = plan.request, plan.params, plan.safety
     twin = SampledModelExperiment(params, r.freq, r.criterion, disturbance_V=plan.disturbance,
                                   delay=safety.delay, d2=plan.d2, window=r.window,
-                                  settle_max=r.settle_max)
+                                  settle_max=r.settle_max, dynamics=safety.dynamics)
     experiment = RigExperiment(params, backend, r.freq, r.criterion,
                                disturbance_V=plan.disturbance, window=r.window,
                                settle_max=r.settle_max, max_seconds=r.max_seconds,
-                               realtime=r.realtime, d2=plan.d2, observer=observer)
+                               realtime=r.realtime, d2=plan.d2, observer=observer,
+                               dynamics=safety.dynamics)
     with experiment:
         off = experiment.controller_off()
         res = tune(experiment, safety, method=r.method, start=plan.start,

@@ -14,7 +14,8 @@ from .base import Point, TuningError
 
 
 def sampled_closed_loop(params: RigParams, Kp2, D2, *, K1=None, D1=None, k_rod=None, d2=None,
-                        I2=None, gain=None, delay: int = 1) -> np.ndarray:
+                        I2=None, gain=None, delay: int = 1,
+                        dynamics: bool = False) -> np.ndarray:
     """The closed loop as the E-box runs it, sampled: its transition matrix.
 
     The mechanics (I1, I2 on the rod, no spring to ground: the payload's
@@ -24,66 +25,113 @@ def sampled_closed_loop(params: RigParams, Kp2, D2, *, K1=None, D1=None, k_rod=N
     does, and the outputs computed at sample k are applied from sample
     k + `delay` on (the E-box's computation delay is one sample). Kp2 and D2
     may be arrays (broadcast); `gain` is the torque per DAC volt, ampl Ke
-    [N m/V] (default from the parameters).
+    [N m/V] (default from the parameters). With `dynamics`, the rig's own
+    dynamics of rig.toml are in the loop (:func:`_held_mechanics`): the payload
+    motor's lead and the encoders' resonance, the controllers seeing the
+    encoders' angles.
 
     Returns
     -------
-    ndarray, shape (..., 6 + 2 delay, 6 + 2 delay)
-        State ``[theta1, theta2, omega1, omega2, theta1[k-1], e[k-1],
-        u[k-1], ..., u[k-delay]]`` (u the two DAC outputs); the loop is stable
-        when every eigenvalue lies inside the unit circle.
+    ndarray, shape (..., n + 2 + 2 delay, n + 2 + 2 delay)
+        State ``[x (n), theta1[k-1], e[k-1], u[k-1], ..., u[k-delay]]`` with x the
+        held mechanics' n states (4: theta1, theta2, omega1, omega2; 9 with
+        `dynamics`), theta1 and e as measured, u the two DAC outputs; the loop is
+        stable when every eigenvalue lies inside the unit circle.
     """
     pl = params.payload
-    mech = _held_mechanics(params, k_rod=k_rod, d2=d2, I2=I2, gain=gain)
+    mech = _held_mechanics(params, k_rod=k_rod, d2=d2, I2=I2, gain=gain, dynamics=dynamics)
     return _close_loop(mech, Kp2, D2, pl.K1 if K1 is None else K1, pl.D1 if D1 is None else D1,
                        float(params.ebox.sample_rate), delay)
 
 
-def _held_mechanics(params: RigParams, *, k_rod=None, d2=None, I2=None, gain=None):
-    """The mechanics from the two DAC voltages, held over a sample: (Ad, Bd)."""
+#: The pole of the payload motor's lead, in multiples of its zero (rig.toml's
+#: actuator_zero: the pole "at 4 wz (assumed)", as the virtual rig has it).
+ACTUATOR_POLE_RATIO = 4.0
+
+#: Where the held mechanics with the rig's dynamics keep what (:func:`_held_mechanics`).
+STATE_ACTUATOR, STATE_ENCODER1, STATE_ENCODER2 = 4, 5, 7
+
+
+def _held_mechanics(params: RigParams, *, k_rod=None, d2=None, I2=None, gain=None,
+                    dynamics: bool = False):
+    """The mechanics from the two DAC voltages, held over a sample: (Ad, Bd, Cm), Cm the
+    angles the controllers see.
+
+    Without `dynamics` the states are theta1, theta2, omega1, omega2 and the controllers
+    see the angles. With it, rig.toml's dynamics are added as the virtual rig has them:
+    the payload motor's torque through the lead ``(1 + s/wz) / (1 + s/wp)`` (wp =
+    :data:`ACTUATOR_POLE_RATIO` wz, a state a in volts: ``a' = wp (u1 - a)``, torque
+    ``gain (wp/wz u1 + (1 - wp/wz) a)``), and each encoder a resonant low-pass of its
+    angle (encoder_resonance, encoder_damping), whose output the controllers see."""
     t = params.tmd
     g = params.gain if gain is None else gain
     k_rod = t.k_rod if k_rod is None else k_rod
     d2 = t.d2 if d2 is None else d2
     I2 = t.I2 if I2 is None else I2
-    A, _ = tmd_matrices(t.I1, I2, 0.0, 0.0, k_rod, d2)
-    B = np.zeros((4, 2))
-    B[2, 0], B[3, 1] = g / t.I1, g / I2  # DAC volts to angular accelerations
-    return discretize(A, B, 1.0 / float(params.ebox.sample_rate))
+    A4, _ = tmd_matrices(t.I1, I2, 0.0, 0.0, k_rod, d2)
+    if not dynamics:
+        B = np.zeros((4, 2))
+        B[2, 0], B[3, 1] = g / t.I1, g / I2  # DAC volts to angular accelerations
+        Cm = np.eye(2, 4)
+        return (*discretize(A4, B, 1.0 / float(params.ebox.sample_rate)), Cm)
+    r = params.rig
+    n = 9
+    A = np.zeros((n, n))
+    A[:4, :4] = A4
+    B = np.zeros((n, 2))
+    wz = 2 * math.pi * r.actuator_zero
+    wp = ACTUATOR_POLE_RATIO * wz
+    a = STATE_ACTUATOR
+    A[a, a], B[a, 0] = -wp, wp
+    B[2, 0] = g * (wp / wz) / t.I1
+    A[2, a] = g * (1.0 - wp / wz) / t.I1
+    B[3, 1] = g / I2
+    we, ze = 2 * math.pi * r.encoder_resonance, r.encoder_damping
+    Cm = np.zeros((2, n))
+    for k, pe in enumerate((STATE_ENCODER1, STATE_ENCODER2)):
+        A[pe, pe + 1] = 1.0
+        A[pe + 1, k] = we**2
+        A[pe + 1, pe] = -we**2
+        A[pe + 1, pe + 1] = -2 * ze * we
+        Cm[k, pe] = 1.0
+    return (*discretize(A, B, 1.0 / float(params.ebox.sample_rate)), Cm)
 
 
 def _close_loop(mech, Kp2, D2, K1, D1, fs, delay):
-    """The sampled closed loop of :func:`sampled_closed_loop` over held mechanics `mech`."""
-    Ad, Bd = mech
+    """The sampled closed loop of :func:`sampled_closed_loop` over held mechanics `mech`
+    ((Ad, Bd, Cm); Ad and Bd may carry leading axes of corners)."""
+    Ad, Bd, Cm = mech
+    nm = Ad.shape[-1]
     delay = int(delay)
     if delay < 0:
         raise TuningError(f"the computation delay must be 0 or more samples, got {delay}")
     Kp2, D2 = np.broadcast_arrays(np.asarray(Kp2, dtype=float), np.asarray(D2, dtype=float))
     shape = Kp2.shape
-    # u = Cx x + Cp [theta1_prev, e_prev]
-    Cx = np.zeros(shape + (2, 4))
-    Cx[..., 0, 0] = -(K1 + D1 * fs)
-    Cx[..., 1, 0] = Kp2 + D2 * fs
-    Cx[..., 1, 1] = -(Kp2 + D2 * fs)
+    # u = K (Cm x) + Cp [theta1_prev, e_prev], the angles as measured
+    K = np.zeros(shape + (2, 2))
+    K[..., 0, 0] = -(K1 + D1 * fs)
+    K[..., 1, 0] = Kp2 + D2 * fs
+    K[..., 1, 1] = -(Kp2 + D2 * fs)
+    Cx = K @ Cm
     Cp = np.zeros(shape + (2, 2))
     Cp[..., 0, 0] = D1 * fs
     Cp[..., 1, 1] = -D2 * fs
-    Sx = np.array([[1.0, 0, 0, 0], [1.0, -1.0, 0, 0]])  # theta1 and e of the state
+    Sx = np.array([[1.0, 0.0], [1.0, -1.0]]) @ Cm  # theta1 and e as measured
     if delay == 0:
-        M = np.zeros(shape + (6, 6))
-        M[..., :4, :4] = Ad + Bd @ Cx
-        M[..., :4, 4:] = Bd @ Cp
-        M[..., 4:, :4] = Sx
+        M = np.zeros(shape + (nm + 2, nm + 2))
+        M[..., :nm, :nm] = Ad + Bd @ Cx
+        M[..., :nm, nm:] = Bd @ Cp
+        M[..., nm:, :nm] = Sx
         return M
-    n = 6 + 2 * delay
+    n = nm + 2 + 2 * delay
     M = np.zeros(shape + (n, n))
-    M[..., :4, :4] = Ad
-    M[..., :4, n - 2:] = Bd  # the oldest output acts now
-    M[..., 4:6, :4] = Sx
-    M[..., 6:8, :4] = Cx  # the newest output
-    M[..., 6:8, 4:6] = Cp
+    M[..., :nm, :nm] = Ad
+    M[..., :nm, n - 2:] = Bd  # the oldest output acts now
+    M[..., nm:nm + 2, :nm] = Sx
+    M[..., nm + 2:nm + 4, :nm] = Cx  # the newest output
+    M[..., nm + 2:nm + 4, nm:nm + 2] = Cp
     for j in range(1, delay):  # the outputs shift one place a sample
-        M[..., 6 + 2 * j:8 + 2 * j, 4 + 2 * j:6 + 2 * j] = np.eye(2)
+        M[..., nm + 2 + 2 * j:nm + 4 + 2 * j, nm + 2 * j:nm + 2 + 2 * j] = np.eye(2)
     return M
 
 
@@ -96,16 +144,18 @@ def decay_rate(M: np.ndarray, sample_rate: float) -> np.ndarray:
 
 
 def settle_time(params: RigParams, Kp2: float, D2: float, *, k_rod=None, d2=None, I2=None,
-                decay: float = 0.01, delay: int = 1) -> float:
+                decay: float = 0.01, delay: int = 1, dynamics: bool = False) -> float:
     """Time for the slowest mode of the sampled closed loop to decay to `decay` [s].
 
     The loop as the E-box runs it (:func:`sampled_closed_loop`, with its
     computation delay of `delay` samples): ``ln(1/decay) / sigma`` with sigma
     its slowest decay rate (:func:`decay_rate`). Infinite when a mode does not
     decay. (The continuous model's slowest mode decays several times faster
-    than the sampled loop's where the delay takes damping out.)
+    than the sampled loop's where the delay takes damping out.) `dynamics`: the rig's
+    own in the loop (:func:`sampled_closed_loop`).
     """
-    M = sampled_closed_loop(params, Kp2, D2, k_rod=k_rod, d2=d2, I2=I2, delay=delay)
+    M = sampled_closed_loop(params, Kp2, D2, k_rod=k_rod, d2=d2, I2=I2, delay=delay,
+                            dynamics=dynamics)
     sigma = float(decay_rate(M, float(params.ebox.sample_rate)))
     return math.inf if not sigma > 0 else math.log(1.0 / decay) / sigma
 
@@ -210,12 +260,17 @@ class Safety:
         :meth:`Uncertainty.none` trusts the files.
     k_rod, d2, I2 : float, optional
         The rod and TMD inertia (default from tmd.toml).
+    dynamics : bool
+        Check the loop with the rig's own dynamics of rig.toml in it (the payload
+        motor's lead, the encoders' resonance: :func:`sampled_closed_loop`), as on a
+        rig; the model (chapter 4) has neither (the default).
     """
 
     def __init__(self, params: RigParams, freq: float, disturbance_V: float, *,
                  stiffness_margin: float = 0.2, decay_time: float = 2.0, decay: float = 0.01,
                  current_margin: float = 0.8, delay: int = 1,
-                 uncertainty: Uncertainty | None = None, k_rod=None, d2=None, I2=None):
+                 uncertainty: Uncertainty | None = None, k_rod=None, d2=None, I2=None,
+                 dynamics: bool = False):
         t = params.tmd
         self.params, self.freq = params, float(freq)
         self.k_rod = t.k_rod if k_rod is None else float(k_rod)
@@ -228,6 +283,7 @@ class Safety:
         self.stiffness_margin, self.current_margin = stiffness_margin, current_margin
         self.decay_time, self.decay = float(decay_time), float(decay)
         self.delay = int(delay)
+        self.dynamics = bool(dynamics)
         self.uncertainty = Uncertainty() if uncertainty is None else uncertainty
         self.dac_limit = params.drive_limit_V
         self.k_tuned = self.I2 * (2 * math.pi * freq) ** 2
@@ -245,7 +301,7 @@ class Safety:
                 "decay_time_s": self.decay_time, "min_decay_rate": self.min_decay_rate,
                 "current_margin": self.current_margin, "delay_samples": self.delay,
                 "uncertainty": self.uncertainty.as_dict(), "k_rod": self.k_rod,
-                "d2": self.d2, "I2": self.I2}
+                "d2": self.d2, "I2": self.I2, "rig_dynamics": self.dynamics}
 
     def _continuous(self, Kp2, D2):
         t, pl, g = self.params.tmd, self.params.payload, self.params.gain
@@ -267,11 +323,13 @@ class Safety:
     def _held(self, fI, fk, fg):
         """The held mechanics at a corner's factors, made once: only the gains change
         between checks."""
-        mech = self._mechanics.get((fI, fk, fg))
+        key = (fI, fk, fg, self.dynamics)
+        mech = self._mechanics.get(key)
         if mech is None:
             g = self.params.gain
-            mech = self._mechanics[fI, fk, fg] = _held_mechanics(
-                self.params, k_rod=self.k_rod * fk, d2=self.d2, I2=self.I2 * fI, gain=g * fg)
+            mech = self._mechanics[key] = _held_mechanics(
+                self.params, k_rod=self.k_rod * fk, d2=self.d2, I2=self.I2 * fI, gain=g * fg,
+                dynamics=self.dynamics)
         return mech
 
     def _evaluate(self, Kp2, D2):
@@ -292,9 +350,10 @@ class Safety:
             group = [n for n, c in enumerate(corners) if c[3] == dl]
             mechs = [self._held(*corners[n][:3]) for n in group]
             lead = (len(group),) + (1,) * kp.ndim
-            Ad = np.stack([m[0] for m in mechs]).reshape(lead + (4, 4))
-            Bd = np.stack([m[1] for m in mechs]).reshape(lead + (4, 2))
-            M = _close_loop((Ad, Bd), np.broadcast_to(kp, lead[:1] + kp.shape),
+            nm = mechs[0][0].shape[0]
+            Ad = np.stack([m[0] for m in mechs]).reshape(lead + (nm, nm))
+            Bd = np.stack([m[1] for m in mechs]).reshape(lead + (nm, 2))
+            M = _close_loop((Ad, Bd, mechs[0][2]), np.broadcast_to(kp, lead[:1] + kp.shape),
                             np.broadcast_to(d, lead[:1] + d.shape), pl.K1, pl.D1, fs,
                             self.delay + dl)
             for n, s in zip(group, decay_rate(M, fs)):
@@ -343,7 +402,8 @@ class Safety:
         construction is not answered from the memo)."""
         return (id(self.params), self.freq, self.k_rod, self.d2, self.I2, self.disturbance_V,
                 self.stiffness_margin, self.current_margin, self.decay_time, self.decay,
-                self.delay, self.uncertainty, self.dac_limit, self.k_tuned, self.k_min)
+                self.delay, self.uncertainty, self.dac_limit, self.k_tuned, self.k_min,
+                self.dynamics)
 
     def violated(self, point: "Point") -> str:
         """The name of the first constraint `point` violates, or ''."""
@@ -377,7 +437,8 @@ class Safety:
             state = ("unstable" if sigma <= 0 else
                      f"too slow: a transient decays to {self.decay:.0%} in "
                      f"{math.log(1 / self.decay) / sigma:.3g} s")
-            return (f"the sampled closed loop (delay {self.delay}) is {state} at Kp2 = "
+            return (f"the sampled closed loop (delay {self.delay}"
+                    f"{', with the rig.toml dynamics' if self.dynamics else ''}) is {state} at Kp2 = "
                     f"{Kp2:.4g}, D2 = {D2:.4g}{where}; decay rate {sigma:.3g} 1/s against the "
                     f"least {self.min_decay_rate:.3g} 1/s (to {self.decay:.0%} within "
                     f"{self.decay_time:g} s)")
