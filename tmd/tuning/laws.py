@@ -44,6 +44,10 @@ class NewtonSettings:
     tol: float = 2e-3  # a step shorter than this (scaled) is convergence
     rel_improvement: float = 1e-5  # a predicted gain of J below this share is convergence
     noise: float = 0.0  # relative spread of one measurement of J: gains below 3x are noise
+    #: The prior tuner says "converged" only where its measurements near the centre
+    #: determine the rig's own curvature (a full quadratic: :func:`_verification`),
+    #: not only the model's: a twin off the rig stops short of the optimum otherwise.
+    verify: bool = False
 
     @classmethod
     def for_rig(cls) -> "NewtonSettings":
@@ -61,7 +65,7 @@ class NewtonSettings:
         quarter decade in D2), which lifts a gradient out of the noise where the
         criterion is flat in stiffness (the mean criterion on the virtual rig changes
         by 1 % over 0.17 of the tuned stiffness at 30 Hz)."""
-        return cls(h_stiffness=0.1, h_log_d2=0.25, radius=0.2, noise=1e-3)
+        return cls(h_stiffness=0.1, h_log_d2=0.25, radius=0.2, noise=1e-3, verify=True)
 
 
 def _scales(freq, I2, k_rod, gain):
@@ -487,6 +491,25 @@ def prior_law(start: Point, settings: NewtonSettings, history: list, *, freq: fl
         if edge:
             rec["active_constraint"] = _active_constraint(margins, to_point(free_w * scale))
         if predicted <= floor or norm < settings.tol:
+            extra = [] if edge or not settings.verify else [
+                (w, to_point(w * scale)) for w in _verification(W_meas, wc, reach, h)]
+            extra = [(w, p) for w, p in extra if safe_many([p])[0]]
+            if extra:  # the rig's curvature is not known here yet: measure it first
+                got = yield [p for _, p in extra]
+                spent += len(extra)
+                rec.update(verification=len(extra), experiments=spent)
+                history.append(rec)
+                for (w, p), m in zip(extra, got):
+                    W_meas.append(w)
+                    J_meas.append(m.J)
+                    M_meas.append(float(model([p])[0]))
+                if not all(math.isfinite(m.J) for m in got):
+                    return "nan", centre.point
+                spent = 0
+                k = int(np.argmax([m.J for m in got]))
+                if got[k].J > J0:
+                    wc, centre = extra[k][0], got[k]
+                continue
             rec["experiments"] = spent
             history.append(rec)
             return ("boundary" if edge else "converged"), centre.point
@@ -527,6 +550,49 @@ def _correction(D: np.ndarray, R: np.ndarray, h: float, J: float, ridge: float =
                            np.concatenate([y * wt, np.zeros(3)]), rcond=None)[0] * J
     C = np.array([[coef[3], coef[5]], [coef[5], coef[4]]]) / (h * h)
     return float(coef[0]), coef[1:3] / h, C
+
+
+def _design(F: np.ndarray) -> np.ndarray:
+    """The quadratic's columns at scaled displacements F (rows): 1, f, f0^2/2, f1^2/2,
+    f0 f1 (as :func:`_correction` fits them)."""
+    return np.column_stack([np.ones(len(F)), F, 0.5 * F[:, 0] ** 2, 0.5 * F[:, 1] ** 2,
+                            F[:, 0] * F[:, 1]])
+
+
+def _verification(W_meas: list, wc: np.ndarray, reach: float, h: float) -> list[np.ndarray]:
+    """The points to add around the centre `wc` so that the measured points within
+    `reach` of it determine a full quadratic (offset, gradient and the rig's own
+    curvature, six coefficients) with each coordinate probed on both sides: from
+    ``wc +- h e1``, ``wc +- h e2`` and the diagonals, in turn, each that raises the
+    design's rank or probes a side not yet probed, none within h/4 of a point measured.
+    Empty where the points measured already do."""
+    pts = [np.asarray(w) for w in W_meas if np.linalg.norm(np.asarray(w) - wc) <= reach]
+
+    def scaled(ps):
+        return np.array([(p - wc) / h for p in ps]).reshape(-1, 2)
+
+    def rank(F):
+        return int(np.linalg.matrix_rank(_design(F), tol=1e-6)) if len(F) else 0
+
+    def both_sides(F, k):
+        return bool((F[:, k] > 0.5).any() and (F[:, k] < -0.5).any())
+
+    d = 1.0 / math.sqrt(2.0)
+    out = []
+    for u in ((1, 0), (-1, 0), (0, 1), (0, -1), (d, d), (-d, -d), (d, -d), (-d, d)):
+        F = scaled(pts)
+        if rank(F) >= 6 and both_sides(F, 0) and both_sides(F, 1):
+            break
+        u = np.asarray(u, dtype=float)
+        w = wc + h * u
+        if any(np.linalg.norm(w - p) < 0.25 * h for p in pts):
+            continue
+        k = int(np.argmax(np.abs(u)))
+        new_side = not (len(F) and (F[:, k] * np.sign(u[k]) > 0.5).any())
+        if rank(np.vstack([F, u[None, :]])) > rank(F) or new_side:
+            out.append(w)
+            pts.append(w)
+    return out
 
 
 def _index_of(W: list, w) -> int:
