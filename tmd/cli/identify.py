@@ -6,7 +6,7 @@ import argparse
 
 from ..limits import LimitError, check_number, check_record
 from ..vocabulary import MAX_SATURATION
-from ._common import add_json, check_plausible
+from ._common import add_json, add_params, check_plausible
 
 
 def register(sub, shared) -> None:
@@ -65,6 +65,46 @@ def register(sub, shared) -> None:
     q.add_argument("--duration", type=float, default=120.0, help="record length [s] (120)")
     q.add_argument("--rms", type=float, default=1.0, help="excitation rms [V] (1)")
     q.set_defaults(func=run_torque)
+    q = idsub.add_parser(
+        "fit", help="fit the model to recorded runs: a parameter folder for the twin",
+        description="Fit the parametric model (I1, I2, k_rod, d2, the encoder resonance, "
+        "the actuator's zero and, given a stiffness run, the torque constant Ke) to recorded "
+        "white-noise FRF runs of the TMD configuration (tmd identify frf) and stiffness runs "
+        "(tmd identify stiffness): a least-squares fit of the plant FRFs theta1/u and "
+        "theta2/u as the E-box sees them, each bin weighted by its coherence, the standard "
+        "errors from the Jacobian. Writes a parameter folder (--out) in the usual format, "
+        "each fitted value's note naming its runs and standard error; tune with it as "
+        "--params. A quantity the runs do not identify is refused by name.")
+    q.add_argument("runs", nargs="+", metavar="RUN", help="run files (.h5)")
+    q.add_argument("--out", required=True, metavar="DIR",
+                   help="the parameter folder to write (must not exist, or be empty)")
+    add_params(q, help="the parameter files the fit starts from and copies (default: "
+               "data/params)")
+    q.add_argument("--json", metavar="OUT", help="also write the fit as JSON")
+    q.set_defaults(func=run_fit)
+
+
+def run_fit(args) -> int:
+    from ..files import check_output, write_json
+    from ..fit import fit_frf_runs, write_fit
+    from ..params import load_params
+
+    check_output(args.json)
+    params = load_params(args.params)
+    fit = fit_frf_runs(args.runs, params)
+    out = write_fit(fit, params, args.out)
+    load_params(out)  # what was written is a parameter folder
+    print(f"fit of {len(fit.runs)} run(s), {fit.bins} FRF bins -> {out}")
+    for name, v in fit.values.items():
+        s, f0 = fit.sigma[name], fit.files[name]
+        print(f"  {name:18s} {v:.6g} +- {s:.2g} ({100 * s / v:.2g} %)   files {f0:.6g} "
+              f"({100 * (v / f0 - 1):+.1f} %)")
+    if "Ke" not in fit.values:
+        print("  (no stiffness run: Ke is the files', and the inertias, the rod and d2 are "
+              "relative to it)")
+    if args.json:
+        write_json(args.json, {**fit.as_dict(), "out": str(out)})
+    return 0
 
 
 def _record(args, rig_kw: dict, experiment_fn, name, *, samples, analyse, check=None, **kwargs):
