@@ -34,21 +34,15 @@ import numpy as np
 
 from .errors import TmdError
 from .params import RigParams
+from .plant import SPREAD_QUANTITIES
 
 __all__ = ["FIT_QUANTITIES", "FitError", "Fit", "model_frfs", "fit_frf_runs", "write_fit"]
 
-#: What the fit determines: name -> (file, key); each a factor on the files' value.
-FIT_QUANTITIES = {
-    "I1": ("tmd", "I1"),
-    "I2": ("tmd", "I2"),
-    "k_rod": ("tmd", "k_rod"),
-    "d2": ("tmd", "d2"),
-    "encoder_resonance": ("rig", "encoder_resonance"),
-    "actuator_zero": ("rig", "actuator_zero"),
-    "Ke": ("actuators", "Ke"),  # only with a stiffness run
-}
-#: The same physical quantity in the other files (one rod, one payload).
-ALSO_IN = {"I1": (("payload", "I1"),), "k_rod": (("pato", "k_rod"),), "d2": (("pato", "d2"),)}
+#: What the fit determines (Ke only with a stiffness run): name -> the (file, key) its
+#: value is read from; it is written wherever a file holds the same physical quantity
+#: (:data:`tmd.plant.SPREAD_QUANTITIES`: one rod, one payload).
+FIT_QUANTITIES = {name: SPREAD_QUANTITIES[name][0] for name in
+                  ("I1", "I2", "k_rod", "d2", "encoder_resonance", "actuator_zero", "Ke")}
 #: Bins of lower coherence are left out of the fit.
 MIN_COHERENCE = 0.5
 #: A quantity of larger relative standard error is not identified by the runs.
@@ -86,9 +80,7 @@ class Fit:
 def _with(params: RigParams, values: dict) -> RigParams:
     out = params
     for name, v in values.items():
-        group, key = FIT_QUANTITIES[name]
-        out = out.replace(group, **{key: float(v)})
-        for group, key in ALSO_IN.get(name, ()):
+        for group, key in SPREAD_QUANTITIES[name]:
             if key in getattr(out, group):
                 out = out.replace(group, **{key: float(v)})
     return out
@@ -232,7 +224,7 @@ def write_fit(fit: Fit, src: RigParams, out) -> Path:
     runs = ", ".join(p.name for p in fit.runs)
     targets: dict = {}
     for name in fit.values:
-        for group, key in (FIT_QUANTITIES[name], *ALSO_IN.get(name, ())):
+        for group, key in SPREAD_QUANTITIES[name]:
             targets.setdefault(group, []).append((key, name))
     for path in src.files:
         text = path.read_text()

@@ -112,8 +112,9 @@ def judge_on_plant(plan, plant: RigParams, point: Point, commanded) -> dict:
     # where that power vanishes)
     min_power = 0.0
     if ok:
-        _, p_at = _values(twin, np.array([point.Kp2]), np.array([point.D2]))
-        min_power = 0.5 * float(p_at[0]) if np.isfinite(p_at[0]) else 0.0
+        z_at, p_at = (float(v[0]) for v in _values(twin, np.array([point.Kp2]),
+                                                    np.array([point.D2])))
+        min_power = 0.5 * p_at if math.isfinite(p_at) else 0.0
     opt = plant_optimum(twin, safety, min_power=min_power)
     out = {"key": twin.key, "optimum": opt, "min_input_power": min_power, "at_result": None,
            "share_of_optimum": None, "unsafe_commanded": [], "commanded": len(commanded)}
@@ -123,8 +124,7 @@ def judge_on_plant(plan, plant: RigParams, point: Point, commanded) -> dict:
             out["unsafe_commanded"].append({"Kp2": p.Kp2, "D2": p.D2, "why": why})
     if not ok:
         return out
-    z = float(twin.values([point])[0])
-    out["at_result"] = z
-    if opt is not None and math.isfinite(z):
-        out["share_of_optimum"] = z / opt[twin.key]
+    out["at_result"] = z_at
+    if opt is not None and math.isfinite(z_at):
+        out["share_of_optimum"] = z_at / opt[twin.key]
     return out

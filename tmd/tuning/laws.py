@@ -418,6 +418,15 @@ def prior_law(start: Point, settings: NewtonSettings, history: list, *, freq: fl
     radius = settings.radius
     rejected = 0
     spent = 1
+
+    def book(pairs, got) -> bool:
+        """Keep the measured points (w, point) with their measurements; all finite?"""
+        for (w, p), m in zip(pairs, got):
+            W_meas.append(w)
+            J_meas.append(m.J)
+            M_meas.append(float(model([p])[0]))
+        return all(math.isfinite(m.J) for m in got)
+
     for i in range(iterations):
         rec = {"iteration": i, "Kp2": centre.point.Kp2, "D2": centre.point.D2, "J": centre.J,
                "rms_theta1": centre.rms_theta1, "radius": radius}
@@ -442,11 +451,7 @@ def prior_law(start: Point, settings: NewtonSettings, history: list, *, freq: fl
         if probes:  # each on the side where the model is higher
             got = yield [p for _, p in probes]
             spent += len(probes)
-            for (w, p), m in zip(probes, got):
-                W_meas.append(w)
-                J_meas.append(m.J)
-                M_meas.append(float(model([p])[0]))
-            if not all(math.isfinite(m.J) for m in got):
+            if not book(probes, got):
                 rec["experiments"] = spent
                 history.append(rec)
                 return "nan", centre.point
@@ -499,11 +504,7 @@ def prior_law(start: Point, settings: NewtonSettings, history: list, *, freq: fl
                 spent += len(extra)
                 rec.update(verification=len(extra), experiments=spent)
                 history.append(rec)
-                for (w, p), m in zip(extra, got):
-                    W_meas.append(w)
-                    J_meas.append(m.J)
-                    M_meas.append(float(model([p])[0]))
-                if not all(math.isfinite(m.J) for m in got):
+                if not book(extra, got):
                     return "nan", centre.point
                 spent = 0
                 k = int(np.argmax([m.J for m in got]))
@@ -518,9 +519,7 @@ def prior_law(start: Point, settings: NewtonSettings, history: list, *, freq: fl
         spent += 1
         rec["experiments"] = spent
         spent = 0
-        W_meas.append(best_w)
-        J_meas.append(trial.J)
-        M_meas.append(float(model([new])[0]))
+        book([(best_w, new)], [trial])
         accepted, radius = _judged(trial, J0, predicted, radius, norm, settings, rec, history)
         if accepted:
             wc, centre = best_w, trial
