@@ -46,7 +46,7 @@ def main(ctx: Context) -> None:
                for name, p in (("protocol", proto), ("steady", steady))}
         a = res["protocol"]
         tag = f"{f:g}hz"
-        o_rms, o_mean, low = a.optimum("J_ctrl_rms"), a.optimum("J_ctrl_mean"), a.min_rms()
+        o_rms, o_mean, low = a.optimum("rms"), a.optimum("mean"), a.min_rms()
         ctx.number(f"rms_form_Kp2_{tag}", o_rms["Kp2"])
         ctx.number(f"rms_form_D2_{tag}", o_rms["D2"])
         ctx.number(f"rms_form_k_eff_{tag}", o_rms["k_eff"])
@@ -61,7 +61,7 @@ def main(ctx: Context) -> None:
         ctx.number(f"rms_min_{tag}", low["rms_theta1"])
         ctx.number(f"rms_none_{tag}", a.rms_none)
         ctx.number(f"reduction_{tag}", 100 * (1 - low["rms_theta1"] / a.rms_none))
-        so = res["steady"].optimum("J_ctrl_mean")
+        so = res["steady"].optimum("mean")
         ctx.number(f"steady_mean_form_Kp2_{tag}", so["Kp2"])
         ctx.number(f"steady_mean_form_D2_{tag}", so["D2"])
 
@@ -77,7 +77,7 @@ def main(ctx: Context) -> None:
                           xlabel=r"$K_{p2}$ [V/rad]" if row else "",
                           ylabel=r"$D_2$ [V s/rad]" if not col else "",
                           log_x=False, stable=st.maps["stable"], label=unit)
-                o = st.optimum(key)
+                o = st.optimum("rms" if key == "J_ctrl_rms" else "mean")
                 mark_point(ax, o["Kp2"], o["D2"], "X", "max")
                 if key == "J_ctrl_rms":
                     mark_point(ax, kp_rms, d_rms, "*", "thesis's optimum", color="r", ms=12)
@@ -94,7 +94,7 @@ def main(ctx: Context) -> None:
                       title=f"{f:g} Hz, {name}", label=RELATIVE_LABEL,
                       xlabel=r"$K_{p2}$ [V/rad]", ylabel=r"$D_2$ [V s/rad]", log_x=False,
                       cmap="magma_r", stable=st.maps["stable"])
-            m, o = st.min_rms(), st.optimum("J_ctrl_mean")
+            m, o = st.min_rms(), st.optimum("mean")
             mark_point(ax, m["Kp2"], m["D2"], "o", r"min rms $\theta_1$")
             mark_point(ax, o["Kp2"], o["D2"], "X", "max mean dissipation")
         axs[0].legend(loc="lower left")

@@ -174,8 +174,8 @@ def example_45hz(ctx, p) -> None:
     ctx.number("example_45hz.d2", float(p.tmd.d2))
     for tag, d2 in (("rod", p.tmd.d2), ("no_d2", 0.0)):
         st = study.active_study(p, f, Protocol.parse("rest-5s"), kp, D2, d2=d2, rms_power=False)
-        ctx.number(f"example_45hz.{tag}.booked_k_eff", st.optimum("J_ctrl_mean")["k_eff"])
-        ctx.number(f"example_45hz.{tag}.extracted_k_eff", st.optimum("J_extracted")["k_eff"])
+        ctx.number(f"example_45hz.{tag}.booked_k_eff", st.optimum("mean")["k_eff"])
+        ctx.number(f"example_45hz.{tag}.extracted_k_eff", st.optimum("extracted")["k_eff"])
         ctx.number(f"example_45hz.{tag}.least_k_eff", st.min_rms()["k_eff"])
 
 

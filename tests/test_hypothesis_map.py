@@ -30,8 +30,8 @@ def test_the_active_criteria_part_at_45_hz():
     st = study.active_study(p, 45.0, Protocol.parse("rest-5s"),
                             models.kp_for_stiffness(k, p.tmd.k_rod, p.gain),
                             np.logspace(-6, -1, 61))
-    assert st.optimum("J_ctrl_mean")["k_eff"] == pytest.approx(0.227, abs=0.002)
-    assert st.optimum("J_extracted")["k_eff"] == pytest.approx(0.193, abs=0.002)
+    assert st.optimum("mean")["k_eff"] == pytest.approx(0.227, abs=0.002)
+    assert st.optimum("extracted")["k_eff"] == pytest.approx(0.193, abs=0.002)
     assert st.min_rms()["k_eff"] == pytest.approx(0.204, abs=0.002)
     assert p.tmd.I2 * w * w == pytest.approx(0.2007, rel=1e-3)
 

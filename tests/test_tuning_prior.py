@@ -19,7 +19,7 @@ GOAL = (8, 30.0)  # experiments and rig-seconds to within 1 % (the tuner issue's
 
 def _safe_grid_optimum(safety, freq, key="J_ctrl_mean", n=81, d2=None):
     kp, D = study.default_active_axes(PARAMS, freq, n)
-    st = study.active_study(PARAMS, freq, PROTO, kp, D, d2=d2, criterion=key)
+    st = study.active_study(PARAMS, freq, PROTO, kp, D, d2=d2)
     KP, DD = np.meshgrid(kp, D, indexing="ij")
     return float(np.nanmax(np.where(safety.safe(KP, DD), st.maps[key], np.nan)))
 

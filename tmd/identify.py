@@ -16,9 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import control as ct
 import numpy as np
-import scipy.signal
 
 from . import models
 from .ebox import (MAX_SATURATION, EBox, RigLimitError, Run, leadlag_controller, pd_controller,
@@ -68,6 +66,8 @@ def frf_h1(x, y, fs: float, nperseg: int) -> FRF:
     if x.size < 2 * nperseg:
         raise RigLimitError(f"a record of {x.size} samples is too short for segments of {nperseg} "
                             f"(a resolution of {fs / nperseg:g} Hz needs at least {2 * nperseg})")
+    import scipy.signal  # at first use, as python-control below: ~1 s of imports
+
     f, Pxy = scipy.signal.csd(x, y, fs=fs, nperseg=nperseg, window="hann")
     _, Pxx = scipy.signal.welch(x, fs=fs, nperseg=nperseg, window="hann")
     _, Pyy = scipy.signal.welch(y, fs=fs, nperseg=nperseg, window="hann")
@@ -229,6 +229,8 @@ def sampled_model_frfs(params: RigParams, config: str, f_hz, *, K1, D1, Kp2=0.0,
     else:
         mech = params.pato if config == "pato" else params.tmd
         sys = models.two_inertia(mech.I1, mech.I2, mech.k_rod, mech.d2 if d2 is None else d2)
+    import control as ct
+
     sysd = ct.c2d(sys, 1 / fs, method="zoh")
     z = np.exp(2j * np.pi * np.asarray(f_hz) / fs)
     H = ct.frequency_response(sysd, 2 * np.pi * np.asarray(f_hz)).complex  # (4, 2, F)

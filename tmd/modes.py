@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import TYPE_CHECKING
 
-import control as ct
 import numpy as np
 
 from . import models
 from .params import RigParams
 from .vocabulary import SETUPS
+
+if TYPE_CHECKING:
+    import control as ct
 
 __all__ = ["Modes", "modes", "setup_system", "SETUPS"]
 
@@ -64,6 +67,8 @@ def modes(sys: ct.LTI) -> Modes:
     """
     if not sys.issiso():
         raise ValueError(f"modes needs a SISO system, got {sys.ninputs} inputs and {sys.noutputs} outputs")
+    import control as ct  # at first use: python-control takes ~1 s to import
+
     poles = np.asarray(ct.poles(sys), dtype=complex)
     zeros = np.asarray(ct.zeros(sys), dtype=complex)
     scale = max(np.max(np.abs(poles), initial=0.0), np.max(np.abs(zeros), initial=0.0), 1.0)
@@ -85,7 +90,9 @@ def modes(sys: ct.LTI) -> Modes:
         zeros_hz.append(0.0 if wn < origin else wn / (2 * math.pi))
         if wn >= origin and abs(z.imag) > 1e-9 * wn:
             anti.append(wn / (2 * math.pi))
-    return Modes(poles_hz, zeros_hz, damping, res, anti)
+    plain = [[None if v is None else float(v) for v in values]  # print as numbers
+             for values in (poles_hz, zeros_hz, damping, res, anti)]
+    return Modes(*plain)
 
 
 def setup_system(params: RigParams, setup: str) -> ct.LTI:

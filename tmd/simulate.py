@@ -20,9 +20,9 @@ from __future__ import annotations
 import dataclasses
 import re
 
-import numba
 import numpy as np
-import scipy.linalg
+
+from ._jit import njit
 
 __all__ = ["tmd_matrices", "is_stable", "discretize", "simulate", "steady_state", "Protocol",
            "Moments", "harmonic_moments"]
@@ -110,7 +110,7 @@ def discretize(A, B, dt: float):
     M = np.zeros(A.shape[:-2] + (n + m, n + m))
     M[..., :n, :n] = A * dt
     M[..., :n, n:] = B * dt
-    E = scipy.linalg.expm(M)
+    E = _expm(M)
     return E[..., :n, :n], E[..., :n, n:]
 
 
@@ -162,6 +162,14 @@ def steady_state(A, B, omega: float, amplitude: float = 1.0):
     n = A.shape[-1]
     M = 1j * omega * np.eye(n) - A
     return np.linalg.solve(M, B * amplitude)[..., 0]
+
+
+def _expm(M):
+    """scipy.linalg.expm, imported at first use (0.1-0.2 s that ``import tmd.study`` need
+    not pay)."""
+    import scipy.linalg
+
+    return scipy.linalg.expm(M)
 
 
 # --------------------------------------------------------------------- protocols
@@ -451,7 +459,7 @@ def _moments_direct(Ad, Bd, u_all, k0, c1, c2):
                          np.ascontiguousarray(u_all, dtype=float), int(k0), c1, c2, product)
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _step_moments(Ad, bd, u_all, k0, c1, c2, product):
     """:func:`_moments_direct` compiled: each point's state stepped sample by sample."""
     P, n = Ad.shape[0], u_all.size
@@ -512,7 +520,7 @@ def _interval_integral_expm(A, B, S, h):
     M[..., :5, :5] = -F * h
     M[..., :5, 5:] = S / scale
     M[..., 5:, 5:] = np.swapaxes(F, -1, -2) * h
-    E = scipy.linalg.expm(M)
+    E = _expm(M)
     return np.swapaxes(E[..., 5:, 5:], -1, -2) @ E[..., :5, 5:] * (h * scale)
 
 

@@ -37,7 +37,7 @@ from . import models
 from .errors import TmdError
 from .params import MODE_BAND, RigParams
 from .simulate import Protocol, harmonic_moments, is_stable, tmd_matrices
-from .vocabulary import CRITERIA
+from .vocabulary import CRITERIA, DEFAULT_PROTOCOL
 
 __all__ = [
     "StudyError",
@@ -55,17 +55,39 @@ __all__ = [
     "perturbation_sweep",
     "MAX_GRID_BYTES",
     "CRITERIA",
+    "DEFAULT_PROTOCOL",
     "criterion_key",
+    "as_protocol",
 ]
 
 
 
 def criterion_key(name: str) -> str:
-    """The map key of a criterion given by its command-line name (see CRITERIA)."""
+    """The map key of a criterion given by its name (:data:`CRITERIA`): ``"d2"`` -> ``"J"``,
+    ``"mean"`` -> ``"J_ctrl_mean"``. The names are those of the command line and of the
+    tuner; the keys name the maps of a :class:`Study`."""
     try:
         return CRITERIA[name][0]
-    except KeyError:
-        raise StudyError(f"unknown criterion {name!r}; choose from {', '.join(CRITERIA)}") from None
+    except (KeyError, TypeError):
+        keys = {v[0]: k for k, v in reversed(CRITERIA.items())}
+        hint = (f" ({name!r} is the key of its map; the criterion is called {keys[name]!r})"
+                if name in keys else "")
+        raise StudyError(f"unknown criterion {name!r}{hint}; choose from "
+                         f"{', '.join(CRITERIA)}") from None
+
+
+def as_protocol(protocol) -> Protocol:
+    """A :class:`~tmd.simulate.Protocol`, or one from its name (``"steady"``,
+    ``"rest-5s"``, ``"rest-10s-last-2s"``; unit disturbance amplitude, 2048 Hz)."""
+    if isinstance(protocol, Protocol):
+        return protocol
+    if isinstance(protocol, str):
+        try:
+            return Protocol.parse(protocol)
+        except ValueError as exc:
+            raise StudyError(str(exc)) from None
+    raise StudyError(f"a protocol is a tmd.simulate.Protocol or its name, got {protocol!r}")
+
 
 #: Memory a grid may take before it is refused [bytes].
 MAX_GRID_BYTES = 4 * 2**30
@@ -290,15 +312,42 @@ def rms_without_tmd(params: RigParams, freq: float, protocol: Protocol) -> float
 
 @dataclasses.dataclass
 class Study:
-    """A grid study: axes, maps and optima."""
+    """A grid study: axes, maps and optima.
+
+    Attributes
+    ----------
+    kind : {"passive", "active"}
+    freq : float
+        The disturbance frequency [Hz].
+    protocol : Protocol
+    axes : dict
+        Axis name -> 1-D array, in map order (``k_rod``, ``d2`` or ``Kp2``, ``D2``).
+    maps : dict
+        Map key (``J``, ``J_ctrl_mean``, ..., ``rms_theta1``, ``stable``) -> 2-D array.
+    criterion : str
+        The criterion's name (:data:`CRITERIA`) that :meth:`optimum` maximizes.
+    rms_none : float
+        rms theta1 [rad] of the payload without the TMD, under the same protocol.
+    """
 
     kind: str
     freq: float
     protocol: Protocol
-    axes: dict  # name -> 1-D array, in map order (first axis first)
-    maps: dict  # criterion -> 2-D array
+    axes: dict
+    maps: dict
     criterion: str
     rms_none: float
+
+    @property
+    def key(self) -> str:
+        """The key of the criterion's map in :attr:`maps`."""
+        return criterion_key(self.criterion)
+
+    def __repr__(self) -> str:
+        names = list(self.axes)
+        shape = "x".join(str(self.axes[n].size) for n in names)
+        return (f"Study({self.kind}, {self.freq:g} Hz, {self.protocol.name}, {shape} over "
+                f"({', '.join(names)}), criterion {self.criterion!r})")
 
     def _at(self, index) -> dict:
         names = list(self.axes)
@@ -322,11 +371,23 @@ class Study:
         return out
 
     def optimum(self, criterion: str | None = None) -> dict:
-        """The stable grid point of maximal `criterion` (a map key; default the study's)."""
-        return self._best(criterion or self.criterion, 1.0)
+        """The stable grid point where `criterion` is maximal.
+
+        Parameters
+        ----------
+        criterion : str, optional
+            A criterion's name (:data:`CRITERIA`: ``"d2"``, ``"mean"``, ``"rms"``,
+            ``"extracted"``, ...); default the study's own.
+
+        Returns
+        -------
+        dict
+            The point's axis values and every map's value there, as plain numbers.
+        """
+        return self._best(criterion_key(criterion or self.criterion), 1.0)
 
     def min_rms(self) -> dict:
-        """The stable grid point of minimal rms theta1."""
+        """The stable grid point of least rms theta1, as :meth:`optimum` gives one."""
         return self._best("rms_theta1", -1.0)
 
     def as_dict(self) -> dict:
@@ -334,7 +395,8 @@ class Study:
             "kind": self.kind,
             "freq_hz": self.freq,
             "protocol": self.protocol.as_dict(),
-            "criterion": self.criterion,
+            "criterion": self.key,  # the map's key, as in the JSON of tmd study and tmd tune
+            "criterion_name": self.criterion,
             "axes": {k: v.tolist() for k, v in self.axes.items()},
             "maps": {k: v.tolist() for k, v in self.maps.items()},
             "rms_theta1_without_tmd": self.rms_none,
@@ -359,9 +421,50 @@ def default_active_axes(params: RigParams, freq: float, n: int, I2=None):
     return (lin_axis(kp[0], kp[-1], n, "Kp2"), models.d_for_damping(d, g))
 
 
-def passive_study(params: RigParams, freq: float, protocol: Protocol, k_rod, d2, *, I2=None,
-                  criterion: str = "J") -> Study:
-    """J and rms theta1 over the grid k_rod x d2 (no actuator)."""
+def passive_study(params: RigParams, freq: float, protocol=DEFAULT_PROTOCOL, k_rod=None,
+                  d2=None, *, I2=None, criterion: str = "d2", grid: int = 61) -> Study:
+    """J and rms theta1 over the grid k_rod x d2 of the passive TMD (no actuator).
+
+    Parameters
+    ----------
+    params : RigParams
+        The rig (:func:`tmd.load_params`).
+    freq : float
+        Disturbance frequency [Hz].
+    protocol : Protocol or str, optional
+        How a response becomes numbers (:func:`as_protocol`); default
+        :data:`DEFAULT_PROTOCOL`, as ``tmd study``.
+    k_rod, d2 : array_like, optional
+        The axes: rod stiffness [N m/rad] and damping [N m s/rad]; default
+        :func:`default_passive_axes` with `grid` points each, as ``tmd study``.
+    I2 : float, optional
+        The TMD's inertia [kg m^2] in place of tmd.toml's.
+    criterion : str, optional
+        The criterion's name that :meth:`Study.optimum` maximizes; a passive TMD has
+        no controller, so ``"d2"`` (the energy dissipated in the rod's damper).
+    grid : int, optional
+        Points per default axis.
+
+    Returns
+    -------
+    Study
+
+    Examples
+    --------
+    >>> import tmd
+    >>> st = passive_study(tmd.load_params(), 40.0, "steady", grid=21)
+    >>> k = st.optimum()["k_rod"]
+    >>> round(k / (tmd.load_params().tmd.I2 * (2 * 3.14159265 * 40) ** 2), 2)
+    1.0
+    """
+    protocol = as_protocol(protocol)
+    if criterion != "d2":
+        raise StudyError(f"criterion {criterion!r}: a passive study has no controller; its "
+                         f"criterion is d2")
+    if k_rod is None or d2 is None:
+        k_default, d_default = default_passive_axes(params, freq, grid, I2)
+        k_rod = k_default if k_rod is None else k_rod
+        d2 = d_default if d2 is None else d2
     k_rod, d2 = np.asarray(k_rod, dtype=float), np.asarray(d2, dtype=float)
     _check_rod(k_rod, d2)
     check_grid((k_rod.size, d2.size))
@@ -372,16 +475,46 @@ def passive_study(params: RigParams, freq: float, protocol: Protocol, k_rod, d2,
                  rms_without_tmd(p, freq, protocol))
 
 
-def active_study(params: RigParams, freq: float, protocol: Protocol, Kp2, D2, *, k_rod=None,
-                 d2=None, I2=None, criterion: str = "J_ctrl_mean",
-                 rms_power: bool = True) -> Study:
+def active_study(params: RigParams, freq: float, protocol=DEFAULT_PROTOCOL, Kp2=None, D2=None,
+                 *, k_rod=None, d2=None, I2=None, criterion: str = "mean",
+                 rms_power: bool = True, grid: int = 61) -> Study:
     """Controller criteria and rms theta1 over the grid Kp2 x D2 on a fixed rod.
 
-    The maps also hold ``k_eff`` and ``d_eff``, the effective stiffness
-    k_rod + Kp2 ampl Ke and added damping D2 ampl Ke of each point.
-    ``rms_power=False`` leaves ``J_ctrl_rms`` NaN, for a study that does not read
-    it: from rest, its sampled product makes the grid about 2.4 times slower.
+    Parameters
+    ----------
+    params : RigParams
+    freq : float
+        Disturbance frequency [Hz].
+    protocol : Protocol or str, optional
+        As in :func:`passive_study`; default :data:`DEFAULT_PROTOCOL`.
+    Kp2, D2 : array_like, optional
+        The TMD controller's gains [V/rad], [V s/rad]; default
+        :func:`default_active_axes` with `grid` points each.
+    k_rod, d2 : float, optional
+        The rod [N m/rad], [N m s/rad]; default tmd.toml's.
+    I2 : float, optional
+        The TMD's inertia [kg m^2] in place of tmd.toml's.
+    criterion : str, optional
+        The criterion's name (:data:`CRITERIA`) that :meth:`Study.optimum` maximizes;
+        default ``"mean"`` (3.14b, 4.1), as ``tmd study active``.
+    rms_power : bool, optional
+        False leaves ``J_ctrl_rms`` NaN, for a study that does not read it: from rest,
+        its sampled product makes the grid about 2.4 times slower.
+    grid : int, optional
+        Points per default axis.
+
+    Returns
+    -------
+    Study
+        Its maps also hold ``k_eff`` and ``d_eff``, the effective stiffness
+        k_rod + Kp2 ampl Ke and the added damping D2 ampl Ke of each point.
     """
+    protocol = as_protocol(protocol)
+    criterion_key(criterion)
+    if Kp2 is None or D2 is None:
+        kp_default, d_default = default_active_axes(params, freq, grid, I2)
+        Kp2 = kp_default if Kp2 is None else Kp2
+        D2 = d_default if D2 is None else D2
     Kp2, D2 = np.asarray(Kp2, dtype=float), np.asarray(D2, dtype=float)
     t, g = params.tmd, params.gain
     k_rod = t.k_rod if k_rod is None else k_rod

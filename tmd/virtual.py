@@ -31,9 +31,9 @@ from __future__ import annotations
 
 import dataclasses
 
-import numba
 import numpy as np
 
+from ._jit import njit
 from .ebox.image import ADC_FULL_SCALE, DAC_FULL_SCALE
 from .params import RigParams
 from .simulate import discretize
@@ -343,7 +343,7 @@ class VirtualRig:
 # ------------------------------------------------------------- compiled kernels
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _quantize(v, full_scale, span):
     """`v` to the nearest of `full_scale` counts per `span`, and back as the driver
     computes it (counts / full_scale * span); unchanged if full_scale is 0."""
@@ -352,7 +352,7 @@ def _quantize(v, full_scale, span):
     return v
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _measure(x, i, C, D, noise, enc_cpr, adc_fs, adc_range):
     y = C @ x + D @ i
     out = np.empty(4)
@@ -368,7 +368,7 @@ def _measure(x, i, C, D, noise, enc_cpr, adc_fs, adc_range):
     return out
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _dac(u, dac_range, dac_fs):
     out = np.empty(2)
     for j in range(2):
@@ -376,7 +376,7 @@ def _dac(u, dac_range, dac_fs):
     return out
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _current(dac, ampl, i_max):
     out = np.empty(2)
     for j in range(2):
@@ -392,7 +392,7 @@ CHUNK = 4096
 _NO_ROWS = np.empty((0, 2))
 
 
-@numba.njit(cache=True)
+@njit(cache=True)
 def _run(Ad, Bd, C, D, Ac, Bc, Cc, Dc, exc, noise, ampl, i_max, dac_range, dac_fs, enc_cpr,
          adc_fs, adc_range, delay, k0, k1, x, xc, i, pending, Y, U, I, commands, states):
     """Samples k0 to k1 - 1 into Y, U, I (and, unless they have no rows, the

@@ -8,7 +8,8 @@ them import them from here).
 
 from __future__ import annotations
 
-__all__ = ["SETUPS", "CRITERIA", "TUNE_CRITERIA", "RUNNERS", "RIGS", "MAX_SATURATION"]
+__all__ = ["SETUPS", "CRITERIA", "TUNE_CRITERIA", "RUNNERS", "RIGS", "MAX_SATURATION",
+           "DEFAULT_PROTOCOL"]
 
 #: The configurations :func:`setup_system` knows, with the transfer it returns.
 SETUPS = {
@@ -58,3 +59,11 @@ RIGS = ("model", "virtual", "ebox")
 #: the run is invalid (:meth:`EBox.run`). The Kp2 = -5 V/rad FRF run, "the most the
 #: amplifier allows" (5.4), is at the limit in about 1 % of its samples.
 MAX_SATURATION = 0.02
+
+#: The simulation protocol a study or a model tuning uses unless told otherwise, in Python
+#: and on the command line alike: from rest, a 5 s run, the means over all of it. The
+#: thesis states no protocol of its own (its finite optimal dampings depend on one); the
+#: reproduction fits a run length to the thesis's optima and says which (the book,
+#: chapter 3), and ``steady`` is the closed-form steady state, whose J has no finite
+#: optimal damping.
+DEFAULT_PROTOCOL = "rest-5s"

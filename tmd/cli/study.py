@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from ..limits import check_number
 from ..params import plausible_range
-from ..vocabulary import CRITERIA
+from ..vocabulary import CRITERIA, DEFAULT_PROTOCOL
 from ._common import add_json, add_params, check_plausible, not_for
 
 
@@ -25,8 +25,8 @@ def register(sub, shared) -> None:
     p.add_argument("--freq", type=float, required=True, metavar="F",
                    help="disturbance frequency [Hz], 0 < F < Nyquist")
     add_params(p)
-    p.add_argument("--protocol", default="rest-5s", metavar="NAME",
-                   help="simulation protocol (default: rest-5s)")
+    p.add_argument("--protocol", default=DEFAULT_PROTOCOL, metavar="NAME",
+                   help=f"simulation protocol (default {DEFAULT_PROTOCOL}; the thesis states none)")
     p.add_argument("--amplitude", type=float, default=1.0, metavar="T0",
                    help="disturbance amplitude [N m] (default 1)")
     p.add_argument("--grid", type=int, default=61, metavar="N", help="N x N points (default 61)")
@@ -94,15 +94,12 @@ def run(args) -> int:
     criterion = args.criterion or ("d2" if args.kind == "passive" else "mean")
     key = study.criterion_key(criterion)
     if args.kind == "passive":
-        if criterion != "d2":
-            raise study.StudyError(f"--criterion {criterion}: a passive study has no controller; "
-                                   f"its criterion is d2")
         k_ax, d_ax = study.default_passive_axes(params, args.freq, n)
         if args.k_rod_range:
             k_ax = study.log_axis(*args.k_rod_range, n, "--k-rod-range")
         if args.d2_range:
             d_ax = study.log_axis(*args.d2_range, n, "--d2-range")
-        res = study.passive_study(params, args.freq, proto, k_ax, d_ax)
+        res = study.passive_study(params, args.freq, proto, k_ax, d_ax, criterion=criterion)
         keys = ("k_rod", "d2")
     else:
         kp_ax, D_ax = study.default_active_axes(params, args.freq, n)
@@ -111,7 +108,7 @@ def run(args) -> int:
         if args.D2_range:
             D_ax = study.log_axis(*args.D2_range, n, "--D2-range")
         res = study.active_study(params, args.freq, proto, kp_ax, D_ax, k_rod=args.k_rod,
-                                 d2=args.d2, criterion=key)
+                                 d2=args.d2, criterion=criterion)
         keys = ("Kp2", "D2", "k_eff", "d_eff")
     opt, low = res.optimum(), res.min_rms()
     out = {
@@ -120,6 +117,7 @@ def run(args) -> int:
         "params": str(params.directory),
         "protocol": proto.as_dict(),
         "criterion": key,
+        "criterion_name": criterion,
         "criterion_description": study.CRITERIA[criterion][1],
         "axes": res.axes,
         key: res.maps[key],

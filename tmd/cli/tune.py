@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from ..vocabulary import RIGS, RUNNERS, TUNE_CRITERIA
+from ..vocabulary import DEFAULT_PROTOCOL, RIGS, RUNNERS, TUNE_CRITERIA
 from ._common import add_json
 
 
@@ -48,8 +48,9 @@ def register(sub, shared) -> None:
                    + "; ".join(f"{k}: {v[1]}" for k, v in TUNE_CRITERIA.items())
                    + ". On a rig mean, rms, partial, total and extracted are biased (their "
                    "measured peak lies off the true one): the JSON's criterion_bias says so")
-    p.add_argument("--protocol", default="rest-5s", metavar="NAME",
-                   help="--rig model: how a run becomes numbers, as in tmd study (default rest-5s)")
+    p.add_argument("--protocol", default=DEFAULT_PROTOCOL, metavar="NAME",
+                   help=f"--rig model: how a run becomes numbers, as in tmd study (default "
+                   f"{DEFAULT_PROTOCOL})")
     p.add_argument("--iterations", type=int, default=15, metavar="N",
                    help="at most N iterations (default 15)")
     p.add_argument("--start", type=float, nargs=2, metavar=("KP2", "D2"),

@@ -90,13 +90,21 @@ class Run:
     def t(self) -> np.ndarray:
         return np.arange(self.y.shape[0]) / self.sample_rate
 
+    #: The channels :meth:`channel` gives, as a run file names them (:mod:`tmd.runs`).
+    CHANNELS = (*(c for c, _ in INPUTS), "dac1", "dac2", "exc1", "exc2", "current1", "current2")
+
     def channel(self, name: str) -> np.ndarray:
-        names = [c for c, _ in INPUTS]
-        if name in names:
-            return self.y[:, names.index(name)]
-        if name in ("dac1", "dac2"):
-            return self.dac[:, int(name[-1]) - 1]
-        raise KeyError(name)
+        """One channel's samples by its name in :attr:`CHANNELS`: the inputs ``theta1``,
+        ``theta2`` [rad], ``u_shunt``, ``force`` [V]; the outputs ``dac1``, ``dac2`` [V];
+        the excitation ``exc1``, ``exc2`` [V]; the currents ``current1``, ``current2``
+        [A]. A name not among them raises a KeyError that lists them."""
+        inputs = [c for c, _ in INPUTS]
+        if name in inputs:
+            return self.y[:, inputs.index(name)]
+        arrays = {"dac": self.dac, "exc": self.excitation, "current": self.current}
+        if name in self.CHANNELS:
+            return arrays[name[:-1]][:, int(name[-1]) - 1]
+        raise KeyError(f"no channel {name!r}; a run has {', '.join(self.CHANNELS)}")
 
 
 RAMP_SECONDS = 0.05  # how long a stop takes the outputs to 0 V [s], paced at the cycle rate

@@ -19,7 +19,7 @@ from ..errors import TmdError
 from ..limits import LimitError, check_record
 from ..params import RigParams, plausible_range
 from ..simulate import Protocol
-from ..vocabulary import RIGS, RUNNERS
+from ..vocabulary import DEFAULT_PROTOCOL, RIGS, RUNNERS
 from .base import Point, TuningError, check_frequency, check_rod
 from .experiments import CRITERIA, ModelExperiment
 from .laws import NewtonSettings
@@ -92,7 +92,7 @@ class TuneRequest:
     rig: str = "model"
     method: str = "prior"
     criterion: str = "mean-corrected"
-    protocol: str = "rest-5s"
+    protocol: str = DEFAULT_PROTOCOL
     iterations: int = 15
     start: tuple | None = None
     disturbance: float | None = None
@@ -293,7 +293,7 @@ def model_reference(plan: TunePlan, n: int = 61) -> dict:
                 "reference_unavailable": f"the model's grid holds no D2 at or above the "
                                          f"tuner's floor {floor:.3g} V s/rad"}
     grid = study.active_study(params, r.freq, plan.protocol, kp_ax, D_ax, k_rod=plan.k_rod,
-                              d2=plan.d2, criterion="J_ctrl_mean" if isolation else mkey)
+                              d2=plan.d2, criterion="mean" if isolation else r.criterion)
     KP, DD = np.meshgrid(kp_ax, D_ax, indexing="ij")
     grid.maps["stable"] = grid.maps["stable"] & plan.safety.safe(KP, DD)
     try:

@@ -1,0 +1,171 @@
+"""``tmd`` as a library: its public names are documented, its entry points load lazily,
+its lookups name what is valid, and the pipeline and the command line use public
+names only.
+
+Run as a script (``python tests/test_library.py``) it prints every public name whose
+docstring lacks a section, as the test reports them.
+"""
+
+from __future__ import annotations
+
+import ast
+import importlib
+import inspect
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import tmd
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _public_names():
+    """(module name, name, object) of every name in every public module's __all__."""
+    for m in tmd.MODULES:
+        mod = importlib.import_module(f"tmd.{m}")
+        for name in mod.__all__:
+            yield m, name, getattr(mod, name)
+
+
+def _sections(doc: str) -> set[str]:
+    """The numpydoc sections of a docstring: a title line underlined by dashes."""
+    lines = doc.splitlines()
+    return {lines[i].strip() for i in range(len(lines) - 1)
+            if re.fullmatch(r"-{3,}", lines[i + 1].strip()) and lines[i].strip()}
+
+
+def _documented_parameters(doc: str) -> set[str]:
+    """The names the Parameters section lists (``a, b : type`` lists two)."""
+    lines = doc.splitlines()
+    out, inside = set(), False
+    for i, line in enumerate(lines):
+        if i + 1 < len(lines) and re.fullmatch(r"-{3,}", lines[i + 1].strip()):
+            inside = line.strip() in ("Parameters", "Other Parameters")
+            continue
+        if inside and line and not line.startswith((" ", "\t")) and not re.fullmatch(r"-+", line):
+            head = line.split(" : ")[0]
+            out |= {n.strip().lstrip("*") for n in head.split(",")}
+    return out
+
+
+def docstring_defects(obj) -> list[str]:
+    """What a public function's or class's docstring lacks: the docstring itself, a
+    Parameters section naming every parameter, a Returns (or Yields) section unless
+    the function is annotated to return None."""
+    doc = inspect.getdoc(obj) or ""
+    if not doc.strip():
+        return ["no docstring"]
+    if not (inspect.isfunction(obj) or inspect.isclass(obj)):
+        return []
+    if inspect.isclass(obj):
+        return []  # a class's docstring says what it is; its methods are its own
+    sig = inspect.signature(obj)
+    params = [p.name for p in sig.parameters.values()
+              if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)]
+    defects = []
+    sections = _sections(doc)
+    if params:
+        listed = _documented_parameters(doc)
+        lacking = [p for p in params if p not in listed]
+        if lacking:
+            defects.append("Parameters lacks " + ", ".join(lacking))
+    returns_none = sig.return_annotation in (None, "None")
+    if not returns_none and not sections & {"Returns", "Yields"}:
+        defects.append("no Returns section (or '-> None')")
+    return defects
+
+
+def all_defects() -> dict[str, list[str]]:
+    return {f"tmd.{m}.{n}": d for m, n, obj in _public_names() if (d := docstring_defects(obj))}
+
+
+def test_every_public_name_is_documented():
+    defects = all_defects()
+    assert not defects, "\n".join(f"{k}: {'; '.join(v)}" for k, v in sorted(defects.items()))
+
+
+def test_the_entry_points_load_lazily_and_resolve():
+    code = ("import sys, tmd; before = set(sys.modules); "
+            "assert not {'numpy', 'scipy', 'control', 'numba'} & before, before; "
+            "import tmd; print([n for n in tmd.__all__ if getattr(tmd, n) is None])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"
+    for name in tmd.__all__:
+        assert getattr(tmd, name) is not None
+    assert tmd.study is importlib.import_module("tmd.study")
+    with pytest.raises(AttributeError, match="no attribute 'stduy'"):
+        tmd.stduy
+
+
+def test_modelling_imports_leave_python_control_numba_and_scipy_signal_out():
+    code = ("import sys, tmd.study, tmd.tuning, tmd.modes; "
+            "print(sorted({'control', 'numba', 'scipy.signal', 'matplotlib'} & set(sys.modules)))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True)
+    assert out.stdout.strip() == "[]"
+
+
+def _private_imports(path: Path) -> list[str]:
+    """The names starting with '_' that a file imports from tmd, or reaches as tmd._x."""
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("tmd"):
+            if any(p.startswith("_") for p in node.module.split(".")):
+                found.append(f"{path.name}:{node.lineno} from {node.module}")
+            found += [f"{path.name}:{node.lineno} {a.name}" for a in node.names
+                      if a.name.startswith("_")]
+        if isinstance(node, ast.Import):
+            found += [f"{path.name}:{node.lineno} {a.name}" for a in node.names
+                      if a.name.startswith("tmd") and any(p.startswith("_")
+                                                           for p in a.name.split("."))]
+    return found
+
+
+def test_the_pipeline_imports_only_public_names():
+    found = [f for p in sorted((ROOT / "pipeline").glob("*.py")) for f in _private_imports(p)]
+    assert found == []
+
+
+def test_the_private_import_check_finds_one():
+    bad = ROOT / "build" / "private_import_probe.py"
+    bad.parent.mkdir(exist_ok=True)
+    bad.write_text("from tmd.tuning import _scales\nimport tmd._jit\n")
+    try:
+        assert len(_private_imports(bad)) == 2
+    finally:
+        bad.unlink()
+
+
+def test_lookups_name_what_is_valid():
+    import numpy as np
+
+    from tmd.ebox import Run
+    from tmd.study import criterion_key
+
+    run = Run(2048.0, np.zeros((4, 4)), np.ones((4, 2)), np.full((4, 2), 2.0),
+              np.full((4, 2), 3.0))
+    assert run.channel("exc1")[0] == 2.0 and run.channel("current2")[0] == 3.0
+    with pytest.raises(KeyError, match="a run has theta1, theta2, .*current2"):
+        run.channel("exc3")
+    with pytest.raises(ValueError, match="'J_ctrl_mean' is the key of its map; the criterion "
+                                         "is called 'mean'"):
+        criterion_key("J_ctrl_mean")
+    with pytest.raises(ValueError, match="unknown criterion 'J2'; choose from d2, mean"):
+        criterion_key("J2")
+
+
+def test_results_print_as_plain_numbers():
+    from tmd.modes import modes, setup_system
+
+    text = repr(modes(setup_system(tmd.load_params(), "tmd")))
+    assert "np.float64" not in text and re.search(r"poles_hz=\[9\.0\d+, 55\.\d+\]", text)
+
+
+if __name__ == "__main__":
+    for key, value in sorted(all_defects().items()):
+        print(f"{key}: {'; '.join(value)}")
