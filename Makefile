@@ -40,6 +40,7 @@ STAGE_JSONS := $(STAGES:%=build/numbers/%.json)
 STAGE_OUTPUTS :=
 PARAM_FILES := $(wildcard data/params/*.toml)
 BOOK_SOURCES := $(shell find book -type f -not -name '*.pyc' 2>/dev/null)
+TMD_SOURCES := $(shell find tmd -name "*.py" 2>/dev/null)
 
 .PHONY: all stages numbers data book pdf test test-fast bench clean help venv
 
@@ -81,7 +82,7 @@ numbers: build/numbers.json
 	@$(PY) -m pipeline.numbers --table
 
 build/book/index.html: build/numbers.json $(STAGE_JSONS) $(STAGE_OUTPUTS) $(BOOK_SOURCES) \
-		pipeline/book.py | $(VENV_STAMP)
+		pipeline/book.py pipeline/api_pages.py $(TMD_SOURCES) | $(VENV_STAMP)
 	$(PY) -m pipeline.book
 
 book: build/book/index.html

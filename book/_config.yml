@@ -5,14 +5,19 @@ author: "tmd-repro, reproducing G. van Hattum (TU/e, 2020)"
 copyright: "2026"
 only_build_toc_files: true
 
+# The notebooks (book/notebooks) run at every build whose sources changed, with a cache
+# (pipeline/book.py puts it in build/.jupyter_cache, outside the rebuilt sources); a cell
+# that raises fails the build.
 execute:
-  execute_notebooks: "off"
+  execute_notebooks: cache
+  timeout: 300
+  allow_errors: false
 
 html:
   use_issues_button: false
   use_repository_button: false
   use_edit_page_button: false
-  use_download_button: false
+  use_download_button: true
   home_page_in_navbar: true
 
 latex:
@@ -39,3 +44,4 @@ sphinx:
     html_css_files: ["tables.css"]
     numfig: false   # figures carry the thesis's numbers ("Fig. 3.9."), not Sphinx's
     suppress_warnings: ["myst.header"]
+    nb_execution_raise_on_error: true

@@ -13,4 +13,11 @@ chapters:
   - file: appendix-b
   - file: appendix-c
   - file: guide
+  - file: notebooks/index
+    sections:
+      - file: notebooks/modes
+      - file: notebooks/energy-grid
+      - file: notebooks/identify-fit-tune
+      - file: notebooks/recorded-run
+  - file: api/index   # pipeline/api_pages.py adds one page per public module as its sections
   - file: findings

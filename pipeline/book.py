@@ -21,6 +21,7 @@ from pathlib import Path
 
 import yaml
 
+from . import api_pages
 from .forensics import (TRAJECTORY_START_WORDS, param_words, row_labels,
                         scenario_figure_stems)
 from .stage import BUILD, FIGURES, ROOT, atomic_write, stage_record
@@ -31,6 +32,11 @@ ASSEMBLED = BUILD / "book-src"
 #: and building one never rewrites what the other's build or a reader of it is using.
 ASSEMBLED_PDF = BUILD / "book-src-pdf"
 OUTPUT = BUILD / "book"
+#: The notebooks' execution cache: outside the sources, which every build rewrites, so a
+#: second ``make book`` with the notebooks unchanged runs none of them.
+NOTEBOOK_CACHE = BUILD / ".jupyter_cache"
+#: Files a notebook opens, copied beside it (book/notebooks/): the run it reads.
+NOTEBOOK_FILES = {"notebooks/frf-tmd.h5": ROOT / "data" / "runs" / "frf-tmd.h5"}
 
 # Which ledger rows each generated table shows: name -> predicate on a record.
 TABLES = {
@@ -789,6 +795,9 @@ def assemble(pdf: bool = False) -> Path:
         shutil.rmtree(folder)
     shutil.copytree(SOURCE, folder)
     shutil.copytree(FIGURES, folder / "figures")
+    for name, source in NOTEBOOK_FILES.items():
+        shutil.copyfile(source, folder / name)
+    api_entries = api_pages.write_pages(folder)
     data = json.loads((BUILD / "numbers.json").read_text())
     records = data["entries"]
     reasons = Reasons(records)
@@ -821,13 +830,17 @@ def assemble(pdf: bool = False) -> Path:
     atomic_write(folder / "reasons.md", reasons.page())
     toc_path = folder / "_toc.yml"
     toc = yaml.safe_load(toc_path.read_text())
-    toc = split_pages(folder, toc)
+    toc = split_pages(folder, api_pages.add_to_toc(toc, api_entries))
     toc_path.write_text(yaml.safe_dump(toc, sort_keys=False))
     config_path = folder / "_config.yml"
     config = yaml.safe_load(config_path.read_text())
     parse = config.setdefault("parse", {})
     parse.setdefault("myst_enable_extensions", []).append("substitution")
     parse["myst_substitutions"] = substitutions()
+    config.setdefault("execute", {})["cache"] = str(NOTEBOOK_CACHE)
+    sphinx = config.setdefault("sphinx", {})
+    sphinx["extra_extensions"] = [*sphinx.get("extra_extensions", []), *api_pages.EXTENSIONS]
+    sphinx.setdefault("config", {}).update(api_pages.SPHINX_CONFIG)
     if pdf:
         # one chapter label, the thesis's: LaTeX numbers no chapter or section (it counted
         # the report and the reasons as chapters 1 and 2, so the thesis's chapter 3 was

@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 
 import tmd
+from pipeline import api_pages
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -52,15 +53,16 @@ def _documented_parameters(doc: str) -> set[str]:
     return out
 
 
-def docstring_defects(obj) -> list[str]:
-    """What a public function's or class's docstring lacks: the docstring itself, a
-    Parameters section naming every parameter, a Returns (or Yields) section unless
-    the function is annotated to return None."""
+def docstring_defects(module: str, name: str, obj) -> list[str]:
+    """What a public name's documentation lacks: the docstring itself (a constant's
+    ``#:`` comment where it is defined, as the book's reference reads it); for a
+    function, a Parameters section naming every parameter and a Returns (or Yields)
+    section unless it is annotated to return None."""
+    if not (inspect.isfunction(obj) or inspect.isclass(obj)):
+        return [] if api_pages.data_doc(module, name) else ["no #: comment where it is defined"]
     doc = inspect.getdoc(obj) or ""
     if not doc.strip():
         return ["no docstring"]
-    if not (inspect.isfunction(obj) or inspect.isclass(obj)):
-        return []
     if inspect.isclass(obj):
         return []  # a class's docstring says what it is; its methods are its own
     sig = inspect.signature(obj)
@@ -80,7 +82,8 @@ def docstring_defects(obj) -> list[str]:
 
 
 def all_defects() -> dict[str, list[str]]:
-    return {f"tmd.{m}.{n}": d for m, n, obj in _public_names() if (d := docstring_defects(obj))}
+    return {f"tmd.{m}.{n}": d for m, n, obj in _public_names()
+            if (d := docstring_defects(m, n, obj))}
 
 
 def test_every_public_name_is_documented():

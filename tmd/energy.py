@@ -54,18 +54,58 @@ __all__ = [
 
 
 def dissipation_d2(omega1, omega2, d2):
-    """Instantaneous power dissipated in the damper d2 (3.1) [W]."""
+    """Instantaneous power dissipated in the damper d2 (3.1) [W].
+
+    Parameters
+    ----------
+    omega1, omega2 : array_like
+        Velocities of the payload and the TMD [rad/s].
+    d2 : float
+        Damping of the rod [N m s/rad].
+
+    Returns
+    -------
+    ndarray
+        ``d2 (omega1 - omega2)^2`` [W].
+    """
     e = np.asarray(omega1) - np.asarray(omega2)
     return d2 * e * e
 
 
 def input_power(T, omega1):
-    """Instantaneous power put in by the disturbance torque, T theta1' [W]."""
+    """Instantaneous power put in by the disturbance torque, T theta1' [W].
+
+    Parameters
+    ----------
+    T : array_like
+        Disturbance torque on the payload [N m].
+    omega1 : array_like
+        Velocity of the payload [rad/s].
+
+    Returns
+    -------
+    ndarray
+        ``T omega1`` [W].
+    """
     return np.asarray(T) * np.asarray(omega1)
 
 
 def energy_ratio(power, p_in, axis=-1):
     """J = sum(power) / sum(p_in) over `axis` (3.2, 4.1), dimensionless.
+
+    Parameters
+    ----------
+    power : array_like
+        Instantaneous power of interest (e.g. :func:`dissipation_d2`) [W].
+    p_in : array_like
+        Instantaneous input power (:func:`input_power`) [W], sampled as `power`.
+    axis : int, optional
+        The time axis.
+
+    Returns
+    -------
+    float or ndarray
+        J, with `axis` summed out.
 
     Raises
     ------
@@ -80,18 +120,57 @@ def energy_ratio(power, p_in, axis=-1):
 
 
 def mean_power(power, axis=-1):
-    """Mean of an instantaneous power [W] (the 'mean' form, 3.14b)."""
+    """Mean of an instantaneous power [W] (the 'mean' form, 3.14b).
+
+    Parameters
+    ----------
+    power : array_like
+        Instantaneous power [W].
+    axis : int, optional
+        The time axis.
+
+    Returns
+    -------
+    float or ndarray
+        The mean [W], with `axis` taken out.
+    """
     return np.mean(power, axis=axis)
 
 
 def rms_power(power, axis=-1):
-    """Root mean square of an instantaneous power [W] (the 'rms' form, 3.14a)."""
+    """Root mean square of an instantaneous power [W] (the 'rms' form, 3.14a).
+
+    Parameters
+    ----------
+    power : array_like
+        Instantaneous power [W].
+    axis : int, optional
+        The time axis.
+
+    Returns
+    -------
+    float or ndarray
+        The rms [W], with `axis` taken out.
+    """
     p = np.asarray(power)
     return np.sqrt(np.mean(p * p, axis=axis))
 
 
 def controller_power(tau, omega1, omega2):
-    """Controller power as the thesis books it, tau (omega1 - omega2) [W] (3.4.1)."""
+    """Controller power as the thesis books it, tau (omega1 - omega2) [W] (3.4.1).
+
+    Parameters
+    ----------
+    tau : array_like
+        The TMD motor's torque on I2 [N m].
+    omega1, omega2 : array_like
+        Velocities of the payload and the TMD [rad/s].
+
+    Returns
+    -------
+    ndarray
+        The instantaneous booked power [W].
+    """
     return np.asarray(tau) * (np.asarray(omega1) - np.asarray(omega2))
 
 
@@ -106,6 +185,16 @@ def torque_from_shunt(u_shunt, shunt, Ke):
         Shunt resistance [ohm].
     Ke : float
         Torque constant [N m/A].
+
+    Returns
+    -------
+    ndarray
+        The torque [N m], of `u_shunt`'s shape.
+
+    Examples
+    --------
+    >>> float(torque_from_shunt(0.2, 0.1, 0.0439))
+    0.0878
     """
     return Ke * np.asarray(u_shunt) / shunt
 
@@ -116,12 +205,43 @@ def e_partial(omega1, omega2, tau, axis=-1):
     The thesis prints (5.1) as mean((theta1' - theta2')^2 U2 amp Ke), a torque
     times a squared velocity, which is no power; this is the form of (3.1) and
     3.4.1 that (5.1) stands for.
+
+    Parameters
+    ----------
+    omega1, omega2 : array_like
+        Velocities of the payload and the TMD [rad/s].
+    tau : array_like
+        The TMD motor's torque on I2 [N m].
+    axis : int, optional
+        The time axis.
+
+    Returns
+    -------
+    float or ndarray
+        The mean booked controller power [W], with `axis` taken out.
     """
     return np.mean(controller_power(tau, omega1, omega2), axis=axis)
 
 
 def e_total(omega1, omega2, tau, d2, axis=-1):
-    """Mean power dissipated by the controller and the damper d2 together (5.2) [W]."""
+    """Mean power dissipated by the controller and the damper d2 together (5.2) [W].
+
+    Parameters
+    ----------
+    omega1, omega2 : array_like
+        Velocities of the payload and the TMD [rad/s].
+    tau : array_like
+        The TMD motor's torque on I2 [N m].
+    d2 : float
+        Damping of the rod [N m s/rad].
+    axis : int, optional
+        The time axis.
+
+    Returns
+    -------
+    float or ndarray
+        :func:`e_partial` plus the mean of :func:`dissipation_d2` [W].
+    """
     return e_partial(omega1, omega2, tau, axis) + np.mean(dissipation_d2(omega1, omega2, d2),
                                                           axis=axis)
 
@@ -130,6 +250,18 @@ def velocity(theta, sample_rate):
     """Angular velocity [rad/s] from sampled angles, by central differences.
 
     One-sided differences at the ends; second-order accurate inside.
+
+    Parameters
+    ----------
+    theta : array_like, shape (..., N)
+        Angles sampled along the last axis [rad].
+    sample_rate : float
+        Sampling rate [Hz].
+
+    Returns
+    -------
+    ndarray, shape (..., N)
+        The velocity [rad/s].
     """
     theta = np.asarray(theta, dtype=float)
     return np.gradient(theta, 1.0 / sample_rate, axis=-1)
@@ -164,6 +296,30 @@ def power_balance(t, theta1, theta2, omega1, omega2, T, tau, *, I1, I2, k1, d1, 
     held torque. The other powers are integrated with the trapezoidal rule, so
     the residual shrinks with the sample time squared; the simulator's exact
     integrals close it to rounding (see :func:`tmd.study.evaluate`).
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Sample instants [s].
+    theta1, theta2 : array_like, shape (..., N)
+        Angles of the payload and the TMD [rad].
+    omega1, omega2 : array_like, shape (..., N)
+        Their velocities [rad/s].
+    T : array_like, shape (..., N)
+        Disturbance torque on the payload, held over each sample [N m].
+    tau : array_like, shape (..., N)
+        The TMD motor's torque on I2 [N m].
+    I1, I2 : float
+        Inertias [kg m^2].
+    k1, d1 : float
+        Payload stiffness [N m/rad] and damping [N m s/rad] to ground.
+    k_rod, d2 : float
+        Rod stiffness [N m/rad] and damping [N m s/rad].
+
+    Returns
+    -------
+    PowerBalance
+        The energies over the window [J].
     """
     def integral(p):
         return np.trapezoid(p, t, axis=-1)

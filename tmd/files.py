@@ -171,6 +171,17 @@ def atomic_path(path):
     written there becomes `path` (see the module's rules), else it is removed and
     `path` is untouched.
 
+    Parameters
+    ----------
+    path : str or path
+        The target.
+
+    Yields
+    ------
+    Path
+        The temporary file to write: beside the target for a regular file, in the
+        temporary folder for what is written through.
+
     Raises
     ------
     OutputError
@@ -224,7 +235,20 @@ def atomic_path(path):
 
 def atomic_write(path, data: bytes | str) -> None:
     """Write `data` (bytes, or text as UTF-8) to `path` whole or not at all (see
-    :func:`atomic_path`)."""
+    :func:`atomic_path`).
+
+    Parameters
+    ----------
+    path : str or path
+        The target.
+    data : bytes or str
+        What to write; text is encoded as UTF-8.
+
+    Raises
+    ------
+    OutputError
+        If `path` cannot be written.
+    """
     with atomic_path(path) as tmp:
         tmp.write_bytes(data if isinstance(data, bytes) else data.encode())
 
@@ -232,7 +256,20 @@ def atomic_write(path, data: bytes | str) -> None:
 def check_output(path, option: str = "--json") -> None:
     """Refuse an output that cannot be written, before any work is done: a folder, a
     missing folder, a device or socket (see the module's rules). ``None`` and ``"-"``
-    (standard output) pass."""
+    (standard output) pass.
+
+    Parameters
+    ----------
+    path : str or path or None
+        The output the command will write.
+    option : str, optional
+        The command-line option that gave `path`, for the message.
+
+    Raises
+    ------
+    OutputError
+        If `path` is an empty name or cannot be written; the message names `option`.
+    """
     if path is None or str(path) == "-":
         return
     if str(path) == "":
@@ -254,7 +291,24 @@ def check_output(path, option: str = "--json") -> None:
 def plain(obj):
     """`obj` with numpy arrays and scalars as plain lists and numbers, and every
     value that is not finite (NaN where a set is unstable, no response) as None,
-    so that it is strict JSON."""
+    so that it is strict JSON.
+
+    Parameters
+    ----------
+    obj : object
+        Dicts, lists, tuples, numpy arrays and scalars, numbers and other values, nested.
+
+    Returns
+    -------
+    object
+        Dicts (with keys as strings) and lists of plain values; other values as they are.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> plain({"J": np.array([0.5, np.nan]), 1: (np.float64(2.0),)})
+    {'J': [0.5, None], '1': [2.0]}
+    """
     if isinstance(obj, dict):
         return {str(k): plain(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -268,7 +322,20 @@ def plain(obj):
 
 def write_json(path, obj) -> None:
     """Write `obj` as strict JSON to `path` ('-' for standard output), whole or not at
-    all; values that are not finite are written as null."""
+    all; values that are not finite are written as null.
+
+    Parameters
+    ----------
+    path : str or path
+        The target, or ``"-"`` for standard output.
+    obj : object
+        What to write, made plain by :func:`plain`.
+
+    Raises
+    ------
+    OutputError
+        If `path` cannot be written.
+    """
     text = json.dumps(plain(obj), indent=1, allow_nan=False) + "\n"
     if str(path) == "-":
         sys.stdout.write(text)

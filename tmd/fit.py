@@ -5,8 +5,8 @@ files; at a real rig those are estimates. :func:`fit_frf_runs` fits the model to
 white-noise FRF runs (``tmd identify frf``): the plant transfers theta1/u and theta2/u
 from the payload's DAC to the encoders (the two-point FRFs, independent of the
 controller that ran), as the E-box sees them: the mechanics held over a sample, the
-payload motor's lead and the encoders' resonance (:func:`tmd.tuning.safety.
-_held_mechanics` with the rig's dynamics), the computation delay.
+payload motor's lead and the encoders' resonance (the held mechanics of
+:mod:`tmd.tuning.safety`, with the rig's dynamics), the computation delay.
 
 The fit is a least-squares fit (scipy's ``least_squares``) of the relative complex
 error, each bin weighted by its coherence as the H1 estimate's spread is,
@@ -88,7 +88,22 @@ def _with(params: RigParams, values: dict) -> RigParams:
 
 def model_frfs(params: RigParams, f_hz, delay: int = 1) -> np.ndarray:
     """theta1/u and theta2/u of the rig `params` describes, as the E-box sees them, at
-    `f_hz`: shape (2, F), complex [rad/V]."""
+    `f_hz`: shape (2, F), complex [rad/V].
+
+    Parameters
+    ----------
+    params : RigParams
+        The rig, with its dynamics of rig.toml.
+    f_hz : array_like
+        Frequencies [Hz].
+    delay : int, optional
+        Computation delay [samples].
+
+    Returns
+    -------
+    ndarray, shape (2, F)
+        theta1/u and theta2/u [rad/V].
+    """
     from .tuning.safety import _held_mechanics
 
     fs = float(params.ebox.sample_rate)
@@ -143,6 +158,23 @@ def _measured(paths, params, f_band):
 
 def fit_frf_runs(paths, params: RigParams, *, f_band=(2.0, None), delay: int = 1) -> Fit:
     """Fit :data:`FIT_QUANTITIES` to the FRF run files `paths` (see the module's text).
+
+    Parameters
+    ----------
+    paths : list of path
+        Run files (.h5) of white-noise FRF runs of the TMD configuration with the TMD's
+        controller off (``tmd identify frf``), and optionally stiffness runs (``tmd
+        identify stiffness``), which add Ke to the fit.
+    params : RigParams
+        The parameter files: the model fitted and the values it starts from.
+    f_band : (float, float or None), optional
+        The band of bins fitted [Hz]; an upper end of None is the Nyquist frequency.
+    delay : int, optional
+        Computation delay of the model [samples].
+
+    Returns
+    -------
+    Fit
 
     Raises
     ------
@@ -213,7 +245,21 @@ def fit_frf_runs(paths, params: RigParams, *, f_band=(2.0, None), delay: int = 1
 def write_fit(fit: Fit, src: RigParams, out) -> Path:
     """Write the parameter folder `out`: `src`'s files, each fitted value replaced and
     its note naming the fit, its standard error and the runs. `out` must not exist (or
-    be an empty folder); each file is written whole (tmd.files.atomic_write)."""
+    be an empty folder); each file is written whole (tmd.files.atomic_write).
+
+    Parameters
+    ----------
+    fit : Fit
+    src : RigParams
+        The parameter folder fitted (its files and its .py files are copied).
+    out : path
+        The folder to write.
+
+    Returns
+    -------
+    Path
+        `out`.
+    """
     from .files import atomic_write
 
     out = Path(out)

@@ -30,6 +30,8 @@ __all__ = ["FRF", "frf_h1", "frf_experiment", "frfs_from_run", "sampled_model_fr
            "static_ramp_rig", "stiffness_fit", "static_torque_fit", "force_torque", "current_torque",
            "coherence_limit"]
 
+#: The transfers :func:`frfs_from_run` gives, by name: theta1 and theta2 over the excitation U,
+#: theta2 over theta1, and the plant theta1/u, theta2/u (u the payload's DAC output).
 FRF_NAMES = ("theta1_over_U", "theta2_over_U", "theta2_over_theta1", "theta1_over_u",
              "theta2_over_u")
 
@@ -61,7 +63,22 @@ class FRF:
 
 
 def frf_h1(x, y, fs: float, nperseg: int) -> FRF:
-    """H1 = Pxy / Pxx over Hann-windowed, half-overlapping segments, and the coherence."""
+    """H1 = Pxy / Pxx over Hann-windowed, half-overlapping segments, and the coherence.
+
+    Parameters
+    ----------
+    x, y : array_like
+        The input and the output, sample by sample.
+    fs : float
+        Sample rate [Hz].
+    nperseg : int
+        Samples per Welch segment; the record needs at least two.
+
+    Returns
+    -------
+    FRF
+        H1 of y over x and the coherence, at the segments' frequencies.
+    """
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     if x.size < 2 * nperseg:
         raise RigLimitError(f"a record of {x.size} samples is too short for segments of {nperseg} "
@@ -130,7 +147,21 @@ def _record_samples(duration, fs, what="the record") -> int:
 
 def coherence_limit(frf: FRF, start: float = 20.0, level: float = 0.9) -> float:
     """The first frequency above `start` where a 5 Hz running mean of the coherence
-    falls below `level`: where the signal-to-noise ratio gives out."""
+    falls below `level`: where the signal-to-noise ratio gives out.
+
+    Parameters
+    ----------
+    frf : FRF
+    start : float, optional
+        Frequency above which to look [Hz].
+    level : float, optional
+        The coherence [-] it must stay at or above.
+
+    Returns
+    -------
+    float
+        That frequency [Hz], or NaN if the smoothed coherence stays at `level` or above.
+    """
     df = frf.f_hz[1] - frf.f_hz[0]
     width = max(1, int(round(5.0 / df)))
     smooth = np.convolve(frf.coherence, np.ones(width) / width, mode="same")
@@ -153,6 +184,32 @@ def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: 
 
     With ``payload_controller="leadlag"`` the payload runs its lead-lag filter
     (2.28-2.29: phase matched to the PD at f0, pole from payload.toml) instead.
+
+    Parameters
+    ----------
+    params : RigParams
+    backend : object
+        The E-box backend to run on (:class:`tmd.ebox.EBox`).
+    duration : float, optional
+        Length of the run [s].
+    rms : float, optional
+        rms of the noise [V].
+    seed : int, optional
+        Seed of the excitation's stream.
+    Kp2, D2 : float, optional
+        The TMD PD's gains [V/rad], [V s/rad] (default 0: off).
+    resolution_hz : float, optional
+        The FRFs' frequency resolution at most [Hz]; it sets the Welch segment.
+    clip : float, optional
+        The noise is clipped at this many rms [sigma].
+    payload_controller : {"pd", "leadlag"}, optional
+        The payload's controller.
+    realtime : bool, optional
+        Pace the loop to the sample rate (:meth:`tmd.ebox.EBox.run`).
+    bandwidth : float, optional
+        Low-pass corner of the noise [Hz]; default none (white).
+    max_saturation : float, optional
+        Share of samples at the current limit [-] beyond which the run is invalid.
 
     Returns
     -------
@@ -189,7 +246,19 @@ _STREAM_NOTE = "tmd.virtual.random_streams(seed)['excitation']"
 
 
 def frfs_from_run(run: Run, nperseg: int) -> dict:
-    """The FRFs of :data:`FRF_NAMES` from a white-noise run on DAC 1."""
+    """The FRFs of :data:`FRF_NAMES` from a white-noise run on DAC 1.
+
+    Parameters
+    ----------
+    run : Run
+    nperseg : int
+        Samples per Welch segment (the experiment's ``nperseg``).
+
+    Returns
+    -------
+    dict
+        :data:`FRF_NAMES` -> :class:`FRF`; a ratio's coherence is the lesser of its two.
+    """
     fs = run.sample_rate
     r = run.excitation[:, 0]
     th1, th2, u = run.y[:, 0], run.y[:, 1], run.dac[:, 0]
@@ -218,6 +287,25 @@ def sampled_model_frfs(params: RigParams, config: str, f_hz, *, K1, D1, Kp2=0.0,
     dynamics; `d2` overrides the rod's damping (0 for a rig without it). The
     ``"payload"`` configuration is the payload of payload.toml alone (2.2): one
     inertia, no rod, no TMD mass (its theta2 transfers are 0).
+
+    Parameters
+    ----------
+    params : RigParams
+    config : {"tmd", "pato", "payload"}
+        The configuration whose mechanics are sampled.
+    f_hz : array_like
+        Frequencies [Hz].
+    K1, D1 : float
+        The payload PD's gains [V/rad], [V s/rad].
+    Kp2, D2 : float, optional
+        The TMD PD's gains [V/rad], [V s/rad].
+    d2 : float, optional
+        The rod's damping [N m s/rad] in place of the configuration's.
+
+    Returns
+    -------
+    dict
+        :data:`FRF_NAMES` -> complex ndarray of H at `f_hz`.
     """
     if config not in ("tmd", "pato", "payload"):
         raise ValueError(f"no sampled model of the {config!r} configuration; "
@@ -272,6 +360,35 @@ def torque_experiment(params: RigParams, backend, *, bandwidth: float = 500.0,
     The run holds the shunt voltage (the current) and the force sensor on the
     TMD motor; :func:`torque_frfs` compares the two torques. The noise and
     `max_saturation` as in :func:`frf_experiment`.
+
+    Parameters
+    ----------
+    params : RigParams
+    backend : object
+        The E-box backend to run on (:class:`tmd.ebox.EBox`).
+    bandwidth : float, optional
+        Low-pass corner of the noise [Hz].
+    duration : float, optional
+        Length of the run [s].
+    rms : float, optional
+        rms of the noise [V].
+    seed : int, optional
+        Seed of the excitation's stream.
+    resolution_hz : float, optional
+        The FRFs' frequency resolution at most [Hz]; it sets the Welch segment.
+    clip : float, optional
+        The noise is clipped at this many rms [sigma].
+    realtime : bool, optional
+        Pace the loop to the sample rate (:meth:`tmd.ebox.EBox.run`).
+    max_saturation : float, optional
+        Share of samples at the current limit [-] beyond which the run is invalid.
+
+    Returns
+    -------
+    run : Run
+    experiment : dict
+        The settings, to store with the run.
+    controller : dict
     """
     box = EBox(backend, params)
     n, nperseg = _noise_plan(params, box, duration, rms, clip, resolution_hz, max_saturation)
@@ -291,7 +408,22 @@ def torque_experiment(params: RigParams, backend, *, bandwidth: float = 500.0,
 def torque_frfs(run: Run, params: RigParams, nperseg: int) -> dict:
     """Torque from the force sensor over torque from the current (3.19, 3.20), and
     the amplifier (shunt voltage over DAC 2) and encoder (theta2 over shunt
-    voltage) FRFs (3.21)."""
+    voltage) FRFs (3.21).
+
+    Parameters
+    ----------
+    run : Run
+        A run of :func:`torque_experiment`.
+    params : RigParams
+        For the torque constant, the shunt and the force sensor.
+    nperseg : int
+        Samples per Welch segment.
+
+    Returns
+    -------
+    dict
+        ``force_over_current``, ``amplifier`` and ``encoder`` -> :class:`FRF`.
+    """
     fs = run.sample_rate
     tau_current, tau_force = current_torque(run, params), force_torque(run, params)
     return {
@@ -302,9 +434,23 @@ def torque_frfs(run: Run, params: RigParams, nperseg: int) -> dict:
 
 
 def band_limit(frf: FRF, tolerance_db: float, f_min: float) -> float:
-    """The highest frequency up to which |H| stays within +-tolerance_db of 0 dB,
+    """The highest frequency up to which ``abs(H)`` stays within +-tolerance_db of 0 dB,
     counting from `f_min` (above the sensor's AC coupling); NaN when it is outside
-    the tolerance already at the first line from `f_min`."""
+    the tolerance already at the first line from `f_min`.
+
+    Parameters
+    ----------
+    frf : FRF
+    tolerance_db : float
+        The band's half-width about 0 dB [dB].
+    f_min : float
+        Frequency to count from [Hz].
+
+    Returns
+    -------
+    float
+        The limit [Hz], or NaN.
+    """
     if not (math.isfinite(tolerance_db) and tolerance_db > 0):
         raise RigLimitError(f"the tolerance must be positive, got {tolerance_db!r} dB")
     ok = np.abs(frf.mag_db) <= tolerance_db
@@ -317,7 +463,18 @@ def band_limit(frf: FRF, tolerance_db: float, f_min: float) -> float:
 
 def static_ramp_rig(dac: int) -> dict:
     """How the virtual rig is set up for :func:`static_ramp_experiment` on `dac`: the
-    TMD mass held and a static force sensor on the driven motor."""
+    TMD mass held and a static force sensor on the driven motor.
+
+    Parameters
+    ----------
+    dac : {1, 2}
+        The motor driven.
+
+    Returns
+    -------
+    dict
+        The virtual rig's keywords (``config``, ``force_on``, ``static_force_sensor``).
+    """
     return {"config": "clamped", "force_on": dac, "static_force_sensor": True}
 
 
@@ -369,6 +526,33 @@ def static_ramp_experiment(params: RigParams, backend, *, dac: int = 1,
     TMD motor) the static torque test of 3.5.1 (Fig. 3.17). `current` is the
     peak current [A] (default: 90 % of the amplifier's limit); a peak beyond
     the limit is refused. `max_saturation` as in :meth:`tmd.ebox.EBox.run`.
+
+    Parameters
+    ----------
+    params : RigParams
+    backend : object
+        The E-box backend to run on (:class:`tmd.ebox.EBox`), set up by
+        :func:`static_ramp_rig`.
+    dac : {1, 2}, optional
+        The motor driven.
+    current : float, optional
+        Peak current [A].
+    period : float, optional
+        Period of the triangle [s]; at least :func:`min_ramp_period`.
+    cycles : int, optional
+        Periods of the triangle the run lasts.
+    realtime : bool, optional
+        Pace the loop to the sample rate (:meth:`tmd.ebox.EBox.run`).
+    max_saturation : float, optional
+        Share of samples at the current limit [-] beyond which the run is invalid.
+
+    Returns
+    -------
+    run : Run
+    experiment : dict
+        The settings, to store with the run.
+    controller : dict
+        ``{"type": "none"}``: no controller acts.
     """
     if dac not in (1, 2):
         raise RigLimitError(f"dac must be 1 or 2, got {dac!r}")
@@ -400,17 +584,54 @@ def static_ramp_experiment(params: RigParams, backend, *, dac: int = 1,
 
 
 def force_torque(run: Run, params: RigParams) -> np.ndarray:
-    """Torque from the force sensor [N m]: volts x sensitivity x radius."""
+    """Torque from the force sensor [N m]: volts x sensitivity x radius.
+
+    Parameters
+    ----------
+    run : Run
+    params : RigParams
+        For the force sensor's sensitivity and radius.
+
+    Returns
+    -------
+    ndarray
+        The torque, sample by sample [N m].
+    """
     return run.y[:, 3] * params.actuators.force_sensitivity * params.rig.force_radius
 
 
 def current_torque(run: Run, params: RigParams) -> np.ndarray:
-    """Torque from the TMD motor's current [N m]: Ke x shunt voltage / shunt."""
+    """Torque from the TMD motor's current [N m]: Ke x shunt voltage / shunt.
+
+    Parameters
+    ----------
+    run : Run
+    params : RigParams
+        For the torque constant and the shunt.
+
+    Returns
+    -------
+    ndarray
+        The torque, sample by sample [N m].
+    """
     return params.actuators.Ke * run.y[:, 2] / params.actuators.shunt
 
 
 def static_torque_fit(run: Run, params: RigParams) -> dict:
-    """Line fit of the force sensor's torque over the current's, through a static test."""
+    """Line fit of the force sensor's torque over the current's, through a static test.
+
+    Parameters
+    ----------
+    run : Run
+        A run of :func:`static_ramp_experiment` on DAC 2.
+    params : RigParams
+
+    Returns
+    -------
+    dict
+        ``force_over_current`` (the slope [-]) and ``offset`` [N m] of the line, the
+        torques ``force`` and ``current`` [N m], and ``max_torque_current`` [N m].
+    """
     tau_f, tau_c = force_torque(run, params), current_torque(run, params)
     slope, offset = _line_fit(tau_c, tau_f, "the static torque test")
     return {"force_over_current": slope, "offset": offset, "force": tau_f,
@@ -418,7 +639,20 @@ def static_torque_fit(run: Run, params: RigParams) -> dict:
 
 
 def stiffness_fit(run: Run, params: RigParams) -> dict:
-    """Line fit torque = K_rod theta1 (+ offset) through the angle-torque test."""
+    """Line fit torque = K_rod theta1 (+ offset) through the angle-torque test.
+
+    Parameters
+    ----------
+    run : Run
+        A run of :func:`static_ramp_experiment` on DAC 1.
+    params : RigParams
+
+    Returns
+    -------
+    dict
+        ``k_rod`` [N m/rad] and ``offset`` [N m] of the line, the samples ``angle``
+        [rad] and ``torque`` [N m], and ``max_angle`` [rad], ``max_torque`` [N m].
+    """
     torque = force_torque(run, params)
     angle = run.y[:, 0]
     slope, offset = _line_fit(angle, torque, "the angle-torque test")

@@ -43,7 +43,38 @@ def check_number(name: str, value, lo=None, hi=None, *, unit: str = "", lo_open:
                  hi_open: bool = False, why: str = "") -> float:
     """`value` as a float if it is a finite number within [lo, hi] (an open end with
     `lo_open`/`hi_open`; None: unbounded); otherwise :class:`LimitError` naming `name`,
-    the value, the range and `why`."""
+    the value, the range and `why`.
+
+    Parameters
+    ----------
+    name : str
+        The quantity's name in the message (an option, ``"--plant-spread"``).
+    value : object
+        The value to check; anything ``float()`` takes.
+    lo, hi : float, optional
+        The bounds; None leaves that end unbounded.
+    unit : str, optional
+        The unit, shown after the value and the bounds.
+    lo_open, hi_open : bool, optional
+        Exclude that bound itself.
+    why : str, optional
+        Why the range is what it is, appended to the message.
+
+    Returns
+    -------
+    float
+        ``float(value)``.
+
+    Raises
+    ------
+    LimitError
+        If `value` is not a number, not finite, or out of range.
+
+    Examples
+    --------
+    >>> check_number("--rms", "0.5", 0.0, 10.0, unit="V", lo_open=True)
+    0.5
+    """
     u = f" {unit}" if unit else ""
     try:
         v = float(value)
@@ -69,7 +100,25 @@ def check_number(name: str, value, lo=None, hi=None, *, unit: str = "", lo_open:
 
 
 def check_seed(name: str, value) -> int:
-    """A seed: an integer from 0 to :data:`MAX_SEED` (run files store it as int64)."""
+    """A seed: an integer from 0 to :data:`MAX_SEED` (run files store it as int64).
+
+    Parameters
+    ----------
+    name : str
+        The seed's name in the message (``"--seed"``).
+    value : object
+        The value to check: an int (a bool is refused).
+
+    Returns
+    -------
+    int
+        `value`.
+
+    Raises
+    ------
+    LimitError
+        If `value` is not such an integer.
+    """
     if isinstance(value, bool) or not isinstance(value, int) or not 0 <= value <= MAX_SEED:
         raise LimitError(f"{name} must be an integer from 0 to 2**63 - 1, got {value!r}")
     return value
@@ -77,7 +126,13 @@ def check_seed(name: str, value) -> int:
 
 def memory_available() -> int:
     """Memory available to a new allocation [bytes]: MemAvailable of /proc/meminfo,
-    else the free physical pages."""
+    else the free physical pages.
+
+    Returns
+    -------
+    int
+        The memory [bytes]; :data:`MAX_BYTES` where neither can be read.
+    """
     try:
         with open("/proc/meminfo") as f:
             for line in f:
@@ -93,7 +148,20 @@ def memory_available() -> int:
 
 def check_memory(nbytes: float, what: str) -> None:
     """Refuse `what` if its `nbytes` exceed :data:`MAX_BYTES` or half the memory
-    available now, before anything is allocated."""
+    available now, before anything is allocated.
+
+    Parameters
+    ----------
+    nbytes : float
+        The memory it will need [bytes].
+    what : str
+        What needs it, for the message.
+
+    Raises
+    ------
+    LimitError
+        If `nbytes` is not finite or more than allowed.
+    """
     allowed = min(MAX_BYTES, memory_available() // 2)
     if not math.isfinite(nbytes):
         raise LimitError(f"{what} needs more memory than any machine has")
@@ -107,7 +175,27 @@ def check_record(duration: float, fs: float, what: str = "the record") -> int:
     """The samples of a record of `duration` seconds at `fs` [Hz], refused before
     anything is allocated if it is not positive, holds no sample, is longer than a
     run file holds (:data:`MAX_RUN_SAMPLES`) or will not fit in memory (:data:`BYTES_PER_SAMPLE` a sample, :func:`check_memory`); `what` names it
-    in the message."""
+    in the message.
+
+    Parameters
+    ----------
+    duration : float
+        Length of the record [s].
+    fs : float
+        Sample rate [Hz].
+    what : str, optional
+        The record's name in the messages.
+
+    Returns
+    -------
+    int
+        The number of samples, ``round(duration * fs)``.
+
+    Raises
+    ------
+    LimitError
+        If the record is refused.
+    """
     if not duration > 0:
         raise LimitError(f"the record length must be positive, got {duration!r} s")
     samples = duration * fs

@@ -89,6 +89,8 @@ def two_inertia(I1, I2, k_rod, d2, k1=0.0, d1=0.0, *, name="two_inertia") -> ct.
         Stiffness [N m/rad] and damping [N m s/rad] between the inertias.
     k1, d1 : float, optional
         Stiffness and damping of inertia 1 to the fixed world (0 for PATO).
+    name : str, optional
+        The system's name (python-control).
 
     Returns
     -------
@@ -127,13 +129,37 @@ def _driven_by_voltage(sys: ct.StateSpace, gain: float, name: str) -> ct.StateSp
 
 
 def pato_system(params: RigParams) -> ct.StateSpace:
-    """The PATO setup (Fig. 2.3): input U [V] on I1, outputs theta1, theta2 [rad]."""
+    """The PATO setup (Fig. 2.3): input U [V] on I1, outputs theta1, theta2 [rad].
+
+    Parameters
+    ----------
+    params : RigParams
+        I1, I2, k_rod, d2 from ``params.pato``; the torque per volt ``params.gain``.
+
+    Returns
+    -------
+    sys : control.StateSpace
+        States ``theta1, theta2, omega1, omega2``; input ``U`` [V]; outputs
+        ``theta1, theta2`` [rad].
+    """
     p = params.pato
     return _driven_by_voltage(two_inertia(p.I1, p.I2, p.k_rod, p.d2), params.gain, "pato")
 
 
 def tmd_system(params: RigParams) -> ct.StateSpace:
-    """The passive TMD configuration (Fig. 2.16): input U [V] on the payload."""
+    """The passive TMD configuration (Fig. 2.16): input U [V] on the payload.
+
+    Parameters
+    ----------
+    params : RigParams
+        I1, I2, k1, d1, k_rod, d2 from ``params.tmd``; the torque per volt ``params.gain``.
+
+    Returns
+    -------
+    sys : control.StateSpace
+        States ``theta1, theta2, omega1, omega2``; input ``U`` [V] on I1; outputs
+        ``theta1, theta2`` [rad].
+    """
     p = params.tmd
     sys = two_inertia(p.I1, p.I2, p.k_rod, p.d2, p.k1, p.d1)
     return _driven_by_voltage(sys, params.gain, "tmd")
@@ -182,7 +208,18 @@ def active_tmd_system(params: RigParams, Kp2: float, D2: float, *, k_rod=None, d
 
 
 def payload_plant(params: RigParams) -> ct.TransferFunction:
-    """The payload plant H = ampl Ke / (I1 s^2) from U [V] to theta1 [rad] (2.23)."""
+    """The payload plant H = ampl Ke / (I1 s^2) from U [V] to theta1 [rad] (2.23).
+
+    Parameters
+    ----------
+    params : RigParams
+        I1 from ``params.payload``; ampl Ke is ``params.gain``.
+
+    Returns
+    -------
+    H : control.TransferFunction
+        Input ``U`` [V], output ``theta1`` [rad].
+    """
     return _control().tf([params.gain], [params.payload.I1, 0.0, 0.0], inputs="U", outputs="theta1",
                  name="H")
 
@@ -193,6 +230,19 @@ def payload_process_sensitivity(params: RigParams, controller: ct.TransferFuncti
 
     With the default PD controller (K1, D1 of ``payload.toml``) this is
     ``ampl Ke / (I1 s^2 + D1 ampl Ke s + K1 ampl Ke)``.
+
+    Parameters
+    ----------
+    params : RigParams
+        The payload (``params.payload``) and ``params.gain``.
+    controller : control.TransferFunction, optional
+        The payload's controller C from theta1 [rad] to U [V]; default
+        ``pd(K1, D1)``.
+
+    Returns
+    -------
+    PS : control.TransferFunction
+        From a voltage U [V] at the plant's input to theta1 [rad].
     """
     if controller is None:
         controller = pd(params.payload.K1, params.payload.D1)
@@ -205,6 +255,15 @@ def payload_process_sensitivity(params: RigParams, controller: ct.TransferFuncti
 
 def pato_polynomials(I1, I2, k_rod, d2, gain=1.0):
     """Numerators and denominator of (2.11) and (2.13), highest power first.
+
+    Parameters
+    ----------
+    I1, I2 : float
+        Inertias [kg m^2].
+    k_rod, d2 : float
+        Rod stiffness [N m/rad] and damping [N m s/rad].
+    gain : float, optional
+        Torque per volt ampl Ke [N m/V]; 1 gives the transfers from the torque [N m].
 
     Returns
     -------
@@ -222,6 +281,22 @@ def tmd_polynomials(I1, I2, k1, d1, k_rod, d2, gain=1.0):
 
     The denominator is ``I1 I2 s^4 + e1 s^3 + e2 s^2 + e3 s + e4`` with the
     epsilons of (2.41).
+
+    Parameters
+    ----------
+    I1, I2 : float
+        Inertias of the payload and the TMD [kg m^2].
+    k1, d1 : float
+        Payload stiffness [N m/rad] and damping [N m s/rad] to ground.
+    k_rod, d2 : float
+        Rod stiffness [N m/rad] and damping [N m s/rad].
+    gain : float, optional
+        Torque per volt ampl Ke [N m/V]; 1 gives the transfers from the torque [N m].
+
+    Returns
+    -------
+    num1, num2, den : ndarray
+        theta1/U = num1/den, theta2/U = num2/den.
     """
     e1 = I1 * d2 + I2 * (d1 + d2)
     e2 = I1 * k_rod + I2 * (k1 + k_rod) + d1 * d2
@@ -234,12 +309,38 @@ def tmd_polynomials(I1, I2, k1, d1, k_rod, d2, gain=1.0):
 
 
 def antiresonance_hz(k, I2):
-    """Anti-resonance sqrt(k/I2)/(2 pi) [Hz] of the collocated FRF (2.15, 3.10)."""
+    """Anti-resonance sqrt(k/I2)/(2 pi) [Hz] of the collocated FRF (2.15, 3.10).
+
+    Parameters
+    ----------
+    k : float or array_like
+        Stiffness between the inertias (the rod's, or an effective one) [N m/rad].
+    I2 : float
+        Inertia of the TMD [kg m^2].
+
+    Returns
+    -------
+    float or ndarray
+        The anti-resonance [Hz], of `k`'s shape.
+    """
     return np.sqrt(np.asarray(k) / I2) / _TWO_PI
 
 
 def resonance_hz(k, I1, I2):
-    """Resonance sqrt(k (I1+I2)/(I1 I2))/(2 pi) [Hz] of two free inertias (2.16)."""
+    """Resonance sqrt(k (I1+I2)/(I1 I2))/(2 pi) [Hz] of two free inertias (2.16).
+
+    Parameters
+    ----------
+    k : float or array_like
+        Stiffness between the inertias [N m/rad].
+    I1, I2 : float
+        Inertias [kg m^2].
+
+    Returns
+    -------
+    float or ndarray
+        The resonance [Hz], of `k`'s shape.
+    """
     return np.sqrt(np.asarray(k) * (I1 + I2) / (I1 * I2)) / _TWO_PI
 
 
@@ -247,7 +348,19 @@ def resonance_hz(k, I1, I2):
 
 
 def pd(K, D) -> ct.TransferFunction:
-    """PD controller C(s) = K + D s (2.24); K [V/rad], D [V s/rad]."""
+    """PD controller C(s) = K + D s (2.24); K [V/rad], D [V s/rad].
+
+    Parameters
+    ----------
+    K : float
+        Proportional gain [V/rad].
+    D : float
+        Derivative gain [V s/rad].
+
+    Returns
+    -------
+    C : control.TransferFunction
+    """
     return _control().tf([D, K], [1.0])
 
 
@@ -255,6 +368,17 @@ def leadlag(gain, zero_hz, pole_hz) -> ct.TransferFunction:
     """Lead-lag filter ``gain * (wp/wz) (s + wz)/(s + wp)`` (2.28).
 
     Its low-frequency gain is `gain`, its high-frequency gain ``gain*wp/wz``.
+
+    Parameters
+    ----------
+    gain : float
+        Low-frequency gain (the payload's K1 [V/rad] in the pipeline).
+    zero_hz, pole_hz : float
+        Zero fz and pole fp [Hz]; ``wz = 2 pi fz``, ``wp = 2 pi fp``.
+
+    Returns
+    -------
+    C : control.TransferFunction
     """
     wz, wp = _TWO_PI * zero_hz, _TWO_PI * pole_hz
     return _control().tf([gain * wp / wz, gain * wp], [1.0, wp])
@@ -265,10 +389,29 @@ def leadlag_zero_for_phase(phase_deg, f_hz, pole_hz):
 
     Solves ``atan(f/fz) - atan(f/fp) = phase`` (2.29).
 
+    Parameters
+    ----------
+    phase_deg : float
+        Phase lead wanted [deg].
+    f_hz : float
+        Frequency of that lead [Hz].
+    pole_hz : float
+        The lead-lag's pole [Hz].
+
+    Returns
+    -------
+    float
+        The zero fz [Hz].
+
     Raises
     ------
     ValueError
         If the lead cannot be reached with that pole (no positive zero).
+
+    Examples
+    --------
+    >>> round(leadlag_zero_for_phase(30.0, 10.0, 100.0), 2)
+    13.91
     """
     total = math.radians(phase_deg) + math.atan(f_hz / pole_hz)
     if not 0.0 < total < math.pi / 2:
@@ -283,27 +426,96 @@ def leadlag_zero_for_phase(phase_deg, f_hz, pole_hz):
 
 
 def effective_stiffness(k_rod, Kp2, gain):
-    """Stiffness seen by I2: ``k_rod + Kp2 * ampl * Ke`` [N m/rad] (3.4, 4.3)."""
+    """Stiffness seen by I2: ``k_rod + Kp2 * ampl * Ke`` [N m/rad] (3.4, 4.3).
+
+    Parameters
+    ----------
+    k_rod : float
+        Rod stiffness [N m/rad].
+    Kp2 : float or array_like
+        Proportional gain of the TMD controller [V/rad].
+    gain : float
+        Torque per volt ampl Ke [N m/V].
+
+    Returns
+    -------
+    float or ndarray
+        The effective stiffness [N m/rad].
+    """
     return k_rod + np.asarray(Kp2) * gain
 
 
 def kp_for_stiffness(k_eff, k_rod, gain):
-    """Gain Kp2 [V/rad] that gives the effective stiffness `k_eff`."""
+    """Gain Kp2 [V/rad] that gives the effective stiffness `k_eff`.
+
+    Parameters
+    ----------
+    k_eff : float or array_like
+        Effective stiffness wanted [N m/rad].
+    k_rod : float
+        Rod stiffness [N m/rad].
+    gain : float
+        Torque per volt ampl Ke [N m/V].
+
+    Returns
+    -------
+    float or ndarray
+        ``(k_eff - k_rod) / gain`` [V/rad].
+    """
     return (np.asarray(k_eff) - k_rod) / gain
 
 
 def active_damping(D2, gain):
-    """Damping added by the controller: ``D2 * ampl * Ke`` [N m s/rad] (3.11, B.1)."""
+    """Damping added by the controller: ``D2 * ampl * Ke`` [N m s/rad] (3.11, B.1).
+
+    Parameters
+    ----------
+    D2 : float or array_like
+        Derivative gain of the TMD controller [V s/rad].
+    gain : float
+        Torque per volt ampl Ke [N m/V].
+
+    Returns
+    -------
+    float or ndarray
+        The added damping [N m s/rad].
+    """
     return np.asarray(D2) * gain
 
 
 def d_for_damping(d, gain):
-    """Gain D2 [V s/rad] that adds the damping `d` [N m s/rad]."""
+    """Gain D2 [V s/rad] that adds the damping `d` [N m s/rad].
+
+    Parameters
+    ----------
+    d : float or array_like
+        Damping to add [N m s/rad].
+    gain : float
+        Torque per volt ampl Ke [N m/V].
+
+    Returns
+    -------
+    float or ndarray
+        ``d / gain`` [V s/rad].
+    """
     return np.asarray(d) / gain
 
 
 def kp_lower_bound(k_rod, gain):
-    """Kp2 [V/rad] below which the effective stiffness is negative: -k_rod/gain."""
+    """Kp2 [V/rad] below which the effective stiffness is negative: -k_rod/gain.
+
+    Parameters
+    ----------
+    k_rod : float
+        Rod stiffness [N m/rad].
+    gain : float
+        Torque per volt ampl Ke [N m/V].
+
+    Returns
+    -------
+    float
+        The bound [V/rad].
+    """
     return -k_rod / gain
 
 
@@ -312,6 +524,11 @@ def kp_lower_bound(k_rod, gain):
 
 def classic_tunings(mu):
     """Classic tunings of an absorber of mass ratio `mu` on an undamped primary.
+
+    Parameters
+    ----------
+    mu : float
+        Mass ratio, the absorber's over the primary's (here I2 / I1).
 
     Returns
     -------

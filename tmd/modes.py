@@ -26,7 +26,7 @@ class Modes:
     Attributes
     ----------
     poles_hz, zeros_hz : list of float
-        Natural frequencies |p|/(2 pi) [Hz], one per real root or per
+        Natural frequencies ``abs(p) / (2 pi)`` [Hz], one per real root or per
         complex-conjugate pair, ascending.
     damping : list of float or None
         Damping ratio of each entry of `poles_hz`; None for a pole at the
@@ -96,7 +96,27 @@ def modes(sys: ct.LTI) -> Modes:
 
 
 def setup_system(params: RigParams, setup: str) -> ct.LTI:
-    """The SISO transfer theta1/U of one of :data:`SETUPS`."""
+    """The SISO transfer theta1/U of one of :data:`SETUPS`.
+
+    Parameters
+    ----------
+    params : RigParams
+        The rig.
+    setup : {"pato", "payload", "tmd"}
+        Which configuration: :func:`tmd.models.pato_system`,
+        :func:`tmd.models.payload_process_sensitivity` or :func:`tmd.models.tmd_system`.
+
+    Returns
+    -------
+    control.LTI
+        From U [V] to theta1 [rad]: a state-space system for ``"pato"`` and ``"tmd"``, a
+        transfer function for ``"payload"``.
+
+    Raises
+    ------
+    ValueError
+        If `setup` is none of :data:`SETUPS`.
+    """
     if setup == "pato":
         return models.pato_system(params)[0, 0]
     if setup == "payload":

@@ -275,7 +275,13 @@ def load_params(directory: str | Path = DEFAULT_DIR) -> RigParams:
     ----------
     directory : path
         Folder holding ``pato.toml``, ``payload.toml``, ``tmd.toml``,
-        ``actuators.toml`` and ``ebox.toml``.
+        ``actuators.toml``, ``ebox.toml`` and ``rig.toml``; default the PATO rig's
+        files shipped with the package.
+
+    Returns
+    -------
+    RigParams
+        The validated parameters, their modes in band (:func:`check_modes`).
 
     Raises
     ------
@@ -326,6 +332,11 @@ def check_modes(params: RigParams) -> None:
     """Refuse a rig whose mechanical modes do not all lie between :data:`MODE_BAND` [0]
     and the E-box's Nyquist frequency; the message names the mode, the values it is made
     of and, where a value in another unit would bring it into band, that unit.
+
+    Parameters
+    ----------
+    params : RigParams
+        The rig; the band's top is half of ``params.ebox.sample_rate``.
 
     Raises
     ------
@@ -468,7 +479,26 @@ def _short(value) -> str:
 
 
 def plausible_range(unit: str, name: str | None = None, key: str | None = None):
-    """The plausible [lo, hi] of a value of `unit` (of `key` in file `name`), or None."""
+    """The plausible [lo, hi] of a value of `unit` (of `key` in file `name`), or None.
+
+    Parameters
+    ----------
+    unit : str
+        The value's unit, a key of :data:`PLAUSIBLE` (``"kg m^2"``, ``"Hz"``, ...).
+    name, key : str, optional
+        The file (``"ebox"``) and key (``"sample_rate"``): a range of
+        :data:`PLAUSIBLE_KEYS` for that key takes precedence over the unit's.
+
+    Returns
+    -------
+    tuple or None
+        The range ``(lo, hi)``, or None where neither the key nor the unit has one.
+
+    Examples
+    --------
+    >>> plausible_range("Hz"), plausible_range("Hz", "ebox", "sample_rate")
+    ((0.001, 1000000.0), (10.0, 100000.0))
+    """
     return PLAUSIBLE_KEYS.get((name, key), PLAUSIBLE.get(unit))
 
 

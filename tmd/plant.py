@@ -47,6 +47,21 @@ def draw_plant(params: RigParams, spread: float, seed: int = 0) -> tuple[RigPara
     The draw is ``numpy.random.default_rng(seed)``: the same seed and spread give the
     same plant. The plant is validated as parameter files are (its modes in band).
 
+    Parameters
+    ----------
+    params : RigParams
+        The files the plant is drawn about.
+    spread : float
+        Relative half-width of the uniform factors, within (0, :data:`MAX_SPREAD`].
+    seed : int, optional
+        Seed of the draw, from 0 to :data:`tmd.limits.MAX_SEED`.
+
+    Returns
+    -------
+    plant : RigParams
+    factors : dict
+        Quantity name (:data:`SPREAD_QUANTITIES`) -> the factor drawn.
+
     Raises
     ------
     LimitError
@@ -74,7 +89,24 @@ def draw_plant(params: RigParams, spread: float, seed: int = 0) -> tuple[RigPara
 
 def describe_plant(plant: RigParams, params: RigParams, **how) -> dict:
     """What a run file and a JSON record of a plant: `how` (its folder, spread, seed,
-    factors) and every value where it differs from the files' (file -> key -> value)."""
+    factors) and every value where it differs from the files' (file -> key -> value).
+
+    Parameters
+    ----------
+    plant : RigParams
+        The plant.
+    params : RigParams
+        The files it is compared with (``--params``).
+    **how
+        What made the plant (``plant_params``, ``spread``, ``seed``, ``factors``), copied
+        into the description.
+
+    Returns
+    -------
+    dict
+        `how` and ``differs_from_params``: file -> key -> the plant's value, for every
+        value that is not the files' (to a relative 1e-12).
+    """
     differs: dict = {}
     for group in ("pato", "payload", "tmd", "actuators", "ebox", "rig"):
         mine, theirs = getattr(plant, group), getattr(params, group)
@@ -90,6 +122,24 @@ def resolve_plant(params: RigParams, plant_dir=None, spread=None, seed=None):
     S`` and ``--plant-seed N`` (:func:`draw_plant` about DIR's files, or `params`):
     ``(plant, description)``, or ``(params, None)`` when none is given (the rig is the
     files).
+
+    Parameters
+    ----------
+    params : RigParams
+        The parameter files (``--params``).
+    plant_dir : path, optional
+        ``--plant``: a folder of the plant's own parameter files, at the sample rate of
+        `params`.
+    spread : float, optional
+        ``--plant-spread``: draw the plant (:func:`draw_plant`) with this spread.
+    seed : int, optional
+        ``--plant-seed``: the draw's seed (default 0); only with `spread`.
+
+    Returns
+    -------
+    plant : RigParams
+    description : dict or None
+        :func:`describe_plant` of it, or None when the plant is `params`.
 
     Raises
     ------

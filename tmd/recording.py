@@ -218,7 +218,20 @@ def check_runs_folder(runs, samples: int | None = None) -> Path:
 
 def check_json(path) -> None:
     """The JSON of a recording command: an output (:func:`tmd.files.check_output`) whose
-    name is not a run file's (a --json of NAME.h5 replaced the run it described)."""
+    name is not a run file's (a --json of NAME.h5 replaced the run it described).
+
+    Parameters
+    ----------
+    path : path or None
+        The --json option's value (``None`` or ``"-"``: standard output).
+
+    Raises
+    ------
+    OutputError
+        If it cannot be written (:func:`tmd.files.check_output`).
+    LimitError
+        If `path` names a run file (.h5) or a viewing copy (.rrd).
+    """
     from .files import check_output
 
     check_output(path)
@@ -233,6 +246,19 @@ def open_ebox(options: RigOptions, params, rig=None):
 
     The backend is closed (the box stepped down to INIT, the master closed) when the
     process exits, if it was not closed before.
+
+    Parameters
+    ----------
+    options : RigOptions
+        ``ifname`` or ``emulate``, ``recover``, the real-time options and ``seed``.
+    params : RigParams
+    rig : object, optional
+        The rig behind the emulated box (default a :class:`tmd.virtual.VirtualRig` of
+        the TMD configuration with ``options.seed``).
+
+    Returns
+    -------
+    EtherCATBackend
     """
     import atexit
 
@@ -278,7 +304,24 @@ def closed_after(backend):
 def save(path, run, *, params, rrd: bool = True, **kw) -> Path:
     """Save `run` to the run file `path` (:func:`tmd.runs.save_run`, with `kw`), then,
     with `rrd`, its viewing copy beside it; returns the path written. A viewing copy
-    that cannot be written is a warning: the run file is the record."""
+    that cannot be written is a warning: the run file is the record.
+
+    Parameters
+    ----------
+    path : path
+        The run file (.h5).
+    run : tmd.ebox.Run
+    params : RigParams
+    rrd : bool, optional
+        Also write the viewing copy (.rrd).
+    **kw
+        The other keywords of :func:`tmd.runs.save_run`.
+
+    Returns
+    -------
+    Path
+        The run file written.
+    """
     from . import runs
 
     path = runs.save_run(path, run, params=params, **kw)

@@ -132,7 +132,20 @@ MAX_POINTS = 2**16
 
 def envelope(values: np.ndarray, block: int) -> np.ndarray:
     """Indices of the smallest and the largest sample of each block of `block`
-    samples, in time order (NaN samples are skipped; one index if they coincide)."""
+    samples, in time order (NaN samples are skipped; one index if they coincide).
+
+    Parameters
+    ----------
+    values : ndarray
+        One series, sample by sample.
+    block : int
+        Samples per block; 1 or less keeps every sample.
+
+    Returns
+    -------
+    ndarray of int
+        The indices kept, ascending.
+    """
     n = values.size
     if block <= 1 or n == 0:
         return np.arange(n)
@@ -164,6 +177,11 @@ def write_rrd(path, recorded, *, shunt: float, force_sensitivity: float,
     max_points : int
         A run of more samples is down-sampled to about this many points per
         series by :func:`envelope`.
+
+    Returns
+    -------
+    Path
+        `path`.
     """
     import rerun as rr
 
@@ -237,7 +255,20 @@ def _publish(rec, memory, path: Path) -> Path:
 
 def view_copy(path, params) -> Path:
     """Write the viewing copy of the run file `path` (its .rrd, beside it) from the run
-    as saved, with the units of `params`; returns the .rrd's path."""
+    as saved, with the units of `params`; returns the .rrd's path.
+
+    Parameters
+    ----------
+    path : path
+        The run file (.h5).
+    params : RigParams
+        For the shunt and the force sensor's sensitivity.
+
+    Returns
+    -------
+    Path
+        The .rrd written.
+    """
     from .runs import load_run
 
     path = Path(path)
@@ -251,7 +282,17 @@ RRD_MAGIC = b"RRF"
 
 def check_rrd(path) -> Path:
     """`path` if it is a file that begins like a Rerun recording; else RunFileError (a
-    text file named .rrd is not handed to the viewer)."""
+    text file named .rrd is not handed to the viewer).
+
+    Parameters
+    ----------
+    path : path
+
+    Returns
+    -------
+    Path
+        `path`.
+    """
     path = Path(path)
     if not path.is_file():
         raise RunFileError(f"{path}: no such file" if not path.exists() else
@@ -266,7 +307,18 @@ def check_rrd(path) -> Path:
 
 
 def read_rrd_scalars(path) -> dict:
-    """The scalar series of an .rrd, by entity path, in time order."""
+    """The scalar series of an .rrd, by entity path, in time order.
+
+    Parameters
+    ----------
+    path : path
+        The .rrd.
+
+    Returns
+    -------
+    dict
+        Entity path -> ndarray of its scalars (on the ``time`` timeline).
+    """
     import rerun.chunk as chunk
 
     out: dict[str, list] = {}
@@ -288,7 +340,18 @@ def read_rrd_scalars(path) -> dict:
 
 def rerun_executable() -> str:
     """The Rerun viewer of this environment (beside this Python, the version the SDK
-    writes), else the first ``rerun`` on PATH."""
+    writes), else the first ``rerun`` on PATH.
+
+    Returns
+    -------
+    str
+        The executable's path.
+
+    Raises
+    ------
+    OSError
+        If there is none.
+    """
     exe = Path(sys.executable).parent / "rerun"
     if exe.is_file() and os.access(exe, os.X_OK):
         return str(exe)
@@ -300,7 +363,20 @@ def rerun_executable() -> str:
 
 def viewer_command(rrd, web: bool = False) -> list[str]:
     """The command that opens `rrd` in the Rerun viewer (web: served on 127.0.0.1). The
-    path comes after ``--``: a file named ``--bind=0.0.0.0.rrd`` is a file."""
+    path comes after ``--``: a file named ``--bind=0.0.0.0.rrd`` is a file.
+
+    Parameters
+    ----------
+    rrd : path
+        The recording to open.
+    web : bool, optional
+        Serve the web viewer on 127.0.0.1 instead of the native viewer.
+
+    Returns
+    -------
+    list of str
+        The command's arguments (:func:`rerun_executable` first).
+    """
     cmd = [rerun_executable()]
     if web:
         cmd += ["--web-viewer", "--bind", "127.0.0.1"]

@@ -85,7 +85,17 @@ class RecordedRun:
 
 
 def param_hashes(params) -> dict:
-    """SHA-256 of each parameter file, by file name."""
+    """SHA-256 of each parameter file, by file name.
+
+    Parameters
+    ----------
+    params : RigParams
+
+    Returns
+    -------
+    dict
+        File name -> hex digest.
+    """
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in params.files}
 
 
@@ -199,6 +209,11 @@ def save_run(path, run: Run, *, experiment: dict, controller: dict, backend: str
     timestamp : bool
         Store when the run was recorded (``run.recorded_at``, else now; ISO
         8601, UTC). Without it the same run gives the same bytes.
+
+    Returns
+    -------
+    Path
+        The path written (with ``if_exists="number"``, the free name taken).
 
     Raises
     ------
@@ -495,6 +510,15 @@ def load_run(path) -> RecordedRun:
     A run file is data, never a path to other files: channels kept in external
     files, external or soft links, virtual datasets and filters that need a plugin
     are refused before a byte is read.
+
+    Parameters
+    ----------
+    path : path
+        The run file (.h5).
+
+    Returns
+    -------
+    RecordedRun
 
     Raises
     ------

@@ -102,6 +102,25 @@ def discretize(A, B, dt: float):
 
     Returns ``Ad = expm(A dt)`` and ``Bd = int_0^dt expm(A s) ds B`` from the
     exponential of the augmented matrix ``[[A, B], [0, 0]] dt``.
+
+    Parameters
+    ----------
+    A : ndarray, shape (..., n, n)
+        Continuous-time state matrices (:func:`tmd_matrices`).
+    B : ndarray, shape (..., n, m)
+        Continuous-time input matrices.
+    dt : float
+        Sample time [s].
+
+    Returns
+    -------
+    Ad : ndarray, shape (..., n, n)
+    Bd : ndarray, shape (..., n, m)
+
+    Raises
+    ------
+    ValueError
+        If `dt` is not positive.
     """
     if not dt > 0:
         raise ValueError(f"the sample time must be positive, got {dt!r}")
@@ -151,6 +170,17 @@ def steady_state(A, B, omega: float, amplitude: float = 1.0):
 
     The steady state is ``x(t) = Im(X exp(j omega t))`` with
     ``X = (j omega I - A)^-1 B amplitude``.
+
+    Parameters
+    ----------
+    A : ndarray, shape (..., n, n)
+        State matrices (:func:`tmd_matrices`).
+    B : ndarray, shape (..., n, 1)
+        Input matrices.
+    omega : float
+        Disturbance frequency [rad/s], positive.
+    amplitude : float, optional
+        Disturbance amplitude [N m].
 
     Returns
     -------
@@ -277,6 +307,17 @@ def harmonic_moments(A, B, omega: float, protocol: Protocol, product=None,
     modes : tuple of two arrays, optional
         ``np.linalg.eig(A)``, where the caller already made it (a steady
         protocol does not use it).
+
+    Returns
+    -------
+    Moments
+        The window statistics, batched over the leading axes of `A`.
+
+    Raises
+    ------
+    ValueError
+        If `omega` is not positive, or (from rest) at or above the Nyquist frequency of
+        the protocol's sample rate.
 
     Notes
     -----

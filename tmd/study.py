@@ -65,7 +65,28 @@ __all__ = [
 def criterion_key(name: str) -> str:
     """The map key of a criterion given by its name (:data:`CRITERIA`): ``"d2"`` -> ``"J"``,
     ``"mean"`` -> ``"J_ctrl_mean"``. The names are those of the command line and of the
-    tuner; the keys name the maps of a :class:`Study`."""
+    tuner; the keys name the maps of a :class:`Study`.
+
+    Parameters
+    ----------
+    name : str
+        A criterion's name, a key of :data:`CRITERIA`.
+
+    Returns
+    -------
+    str
+        The key of its map.
+
+    Raises
+    ------
+    StudyError
+        If `name` is no criterion's name (the message says so when it is a map's key).
+
+    Examples
+    --------
+    >>> criterion_key("extracted")
+    'J_extracted'
+    """
     try:
         return CRITERIA[name][0]
     except (KeyError, TypeError):
@@ -78,7 +99,27 @@ def criterion_key(name: str) -> str:
 
 def as_protocol(protocol) -> Protocol:
     """A :class:`~tmd.simulate.Protocol`, or one from its name (``"steady"``,
-    ``"rest-5s"``, ``"rest-10s-last-2s"``; unit disturbance amplitude, 2048 Hz)."""
+    ``"rest-5s"``, ``"rest-10s-last-2s"``; unit disturbance amplitude, 2048 Hz).
+
+    Parameters
+    ----------
+    protocol : Protocol or str
+        A protocol, returned as it is, or its name (:meth:`Protocol.parse`).
+
+    Returns
+    -------
+    Protocol
+
+    Raises
+    ------
+    StudyError
+        If `protocol` is neither, or its name is not a protocol's.
+
+    Examples
+    --------
+    >>> as_protocol("rest-10s-last-2s").window
+    2.0
+    """
     if isinstance(protocol, Protocol):
         return protocol
     if isinstance(protocol, str):
@@ -100,7 +141,21 @@ class StudyError(TmdError, ValueError):
 
 def check_frequency(freq: float, protocol: Protocol) -> None:
     """A disturbance frequency must lie from :data:`tmd.params.MODE_BAND` [0] (the
-    lowest mode a rig may have) up to, sampled, the Nyquist frequency."""
+    lowest mode a rig may have) up to, sampled, the Nyquist frequency.
+
+    Parameters
+    ----------
+    freq : float
+        Disturbance frequency [Hz].
+    protocol : Protocol
+        Its sample rate, if any, sets the Nyquist frequency (a steady protocol has none).
+
+    Raises
+    ------
+    StudyError
+        If `freq` is not positive and finite, lies below the band, or is at or above
+        the Nyquist frequency.
+    """
     if not (np.isfinite(freq) and freq > 0):
         raise StudyError(f"the disturbance frequency must be positive, got {freq!r} Hz")
     if freq < MODE_BAND[0]:
@@ -112,7 +167,27 @@ def check_frequency(freq: float, protocol: Protocol) -> None:
 
 
 def log_axis(lo: float, hi: float, n: int, name: str) -> np.ndarray:
-    """n log-spaced values from lo to hi; positive bounds required."""
+    """n log-spaced values from lo to hi; positive bounds required.
+
+    Parameters
+    ----------
+    lo, hi : float
+        First and last value, positive.
+    n : int
+        Number of values, at least 1.
+    name : str
+        The axis' name, for the messages.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+
+    Raises
+    ------
+    StudyError
+        If `n` is less than 1, a bound is not positive and finite, or the range is empty
+        (``hi <= lo`` with ``n > 1``).
+    """
     if not n >= 1:
         raise StudyError(f"{name}: the grid needs at least one point, got {n}")
     if not (np.isfinite(lo) and np.isfinite(hi) and lo > 0 and hi > 0):
@@ -123,7 +198,27 @@ def log_axis(lo: float, hi: float, n: int, name: str) -> np.ndarray:
 
 
 def lin_axis(lo: float, hi: float, n: int, name: str) -> np.ndarray:
-    """n evenly spaced values from lo to hi."""
+    """n evenly spaced values from lo to hi.
+
+    Parameters
+    ----------
+    lo, hi : float
+        First and last value, finite.
+    n : int
+        Number of values, at least 1.
+    name : str
+        The axis' name, for the messages.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+
+    Raises
+    ------
+    StudyError
+        If `n` is less than 1, a bound is not finite, or the range is empty
+        (``hi <= lo`` with ``n > 1``).
+    """
     if not n >= 1:
         raise StudyError(f"{name}: the grid needs at least one point, got {n}")
     if not (np.isfinite(lo) and np.isfinite(hi)):
@@ -212,6 +307,8 @@ def evaluate(params: RigParams, freq: float, protocol: Protocol, *, k_rod, d2, k
     k_act, d_act : array_like, optional
         Stiffness and damping made by the TMD motor, ``Kp2 ampl Ke`` and
         ``D2 ampl Ke`` [N m/rad, N m s/rad].
+    I2 : float or array_like, optional
+        The TMD's inertia [kg m^2] in place of ``params.tmd``'s.
     rms_power : bool
         Also compute ``J_ctrl_rms`` (rms of the sampled controller power);
         NaN otherwise.
@@ -268,21 +365,32 @@ def evaluate(params: RigParams, freq: float, protocol: Protocol, *, k_rod, d2, k
 
 
 def perturbation_sweep(params: RigParams, freq: float, protocol: Protocol, name: str, values,
-                       step: float, criterion: str = "J", **fixed):
+                       step: float, criterion: str = "d2", **fixed):
     """A criterion along one parameter, with its perturbation gradient (3.5, 3.8).
 
     Parameters
     ----------
+    params : RigParams
+        The rig; k_rod and d2 default to ``params.tmd``'s.
+    freq : float
+        Disturbance frequency [Hz].
+    protocol : Protocol
     name : {"k_rod", "d2", "k_act", "d_act"}
         The parameter that varies; `fixed` gives the others.
     values : array_like
         Where to evaluate.
     step : float
         The perturbation: ``dJ ~ (J(x + step) - J(x)) / step``.
+    criterion : str, optional
+        The criterion's name (:data:`CRITERIA`: ``"d2"``, ``"mean"``, ...) to sweep.
+    **fixed
+        Keyword arguments of :func:`evaluate` (``k_rod``, ``d2``, ``k_act``, ``d_act``,
+        ``I2``, ``rms_power``).
 
     Returns
     -------
     J, dJ : ndarray
+        The criterion at `values` and its perturbation gradient there.
     """
     if name not in ("k_rod", "d2", "k_act", "d_act"):
         raise StudyError(f"cannot sweep {name!r}")
@@ -291,7 +399,7 @@ def perturbation_sweep(params: RigParams, freq: float, protocol: Protocol, name:
     x = np.asarray(values, dtype=float)
     kwargs = {"k_rod": params.tmd.k_rod, "d2": params.tmd.d2, **fixed}
     kwargs[name] = np.concatenate([x, x + step])
-    J = evaluate(params, freq, protocol, **kwargs)[criterion]
+    J = evaluate(params, freq, protocol, **kwargs)[criterion_key(criterion)]
     return J[:x.size], (J[x.size:] - J[:x.size]) / step
 
 
@@ -301,6 +409,19 @@ def rms_without_tmd(params: RigParams, freq: float, protocol: Protocol) -> float
     Without the rod the TMD's state is a free double integrator, which has no
     eigenvector basis; it does not touch theta1, so it is tied to ground by a
     unit spring and damper here to keep the system diagonalizable.
+
+    Parameters
+    ----------
+    params : RigParams
+        I1, I2, k1, d1 from ``params.tmd``.
+    freq : float
+        Disturbance frequency [Hz].
+    protocol : Protocol
+
+    Returns
+    -------
+    float
+        rms theta1 [rad].
     """
     check_frequency(freq, protocol)
     t = params.tmd
@@ -405,7 +526,24 @@ class Study:
 
 def default_passive_axes(params: RigParams, freq: float, n: int, I2=None):
     """A grid centred (in log) on the tuned stiffness I2 omega^2 (/1.3 to x1.3) and damping
-    from 1e-4 to 3 times I2 omega (relative damping 5e-5 to 1.5)."""
+    from 1e-4 to 3 times I2 omega (relative damping 5e-5 to 1.5).
+
+    Parameters
+    ----------
+    params : RigParams
+        I2 from ``params.tmd`` unless given.
+    freq : float
+        Disturbance frequency [Hz]; omega = 2 pi freq.
+    n : int
+        Points per axis.
+    I2 : float, optional
+        The TMD's inertia [kg m^2] in place of tmd.toml's.
+
+    Returns
+    -------
+    k_rod, d2 : ndarray, shape (n,)
+        Log-spaced stiffness [N m/rad] and damping [N m s/rad].
+    """
     I2 = params.tmd.I2 if I2 is None else I2
     w = 2 * np.pi * freq
     k0 = I2 * w * w
@@ -414,7 +552,24 @@ def default_passive_axes(params: RigParams, freq: float, n: int, I2=None):
 
 
 def default_active_axes(params: RigParams, freq: float, n: int, I2=None):
-    """Kp2 for effective stiffness I2 omega^2 /1.3 to x1.3, D2 for 1e-4 to 3 times I2 omega."""
+    """Kp2 for effective stiffness I2 omega^2 /1.3 to x1.3, D2 for 1e-4 to 3 times I2 omega.
+
+    Parameters
+    ----------
+    params : RigParams
+        The rod's k_rod (and I2 unless given) from ``params.tmd``; ``params.gain``.
+    freq : float
+        Disturbance frequency [Hz]; omega = 2 pi freq.
+    n : int
+        Points per axis.
+    I2 : float, optional
+        The TMD's inertia [kg m^2] in place of tmd.toml's.
+
+    Returns
+    -------
+    Kp2, D2 : ndarray, shape (n,)
+        Evenly spaced gains Kp2 [V/rad] and log-spaced gains D2 [V s/rad].
+    """
     k, d = default_passive_axes(params, freq, n, I2)
     g = params.gain
     kp = models.kp_for_stiffness(np.array([k[0], k[-1]]), params.tmd.k_rod, g)
@@ -537,6 +692,21 @@ def white_noise_response(params: RigParams, *, k_rod, d2, k_act=0.0, d_act=0.0, 
     Solves the Lyapunov equation ``A P + P A^T + B W B^T = 0`` for every
     parameter set at once. The mean input power is ``W / (2 I1)`` whatever the
     rest of the system (the same finding).
+
+    Parameters
+    ----------
+    params : RigParams
+        I1, k1, d1 (and I2 unless given) from ``params.tmd``.
+    k_rod, d2 : array_like
+        Rod stiffness [N m/rad] and damping [N m s/rad].
+    k_act, d_act : array_like, optional
+        Stiffness and damping made by the TMD motor, ``Kp2 ampl Ke`` and
+        ``D2 ampl Ke`` [N m/rad, N m s/rad].
+    I2 : float or array_like, optional
+        The TMD's inertia [kg m^2] in place of ``params.tmd``'s.
+    intensity : float, optional
+        Intensity W of the white-noise torque on the payload,
+        ``E[T(t) T(t + s)] = W delta(s)`` [N^2 m^2 s].
 
     Returns
     -------

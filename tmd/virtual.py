@@ -40,6 +40,7 @@ from .simulate import discretize
 
 __all__ = ["Nonidealities", "VirtualRig", "CONFIGS", "STREAMS", "random_streams"]
 
+#: The configurations a :class:`VirtualRig` simulates (see the module's text).
 CONFIGS = ("tmd", "pato", "clamped", "payload")
 
 #: The random streams one seed gives, in the order of SeedSequence(seed).spawn.

@@ -53,6 +53,8 @@ TUNE_CRITERIA = {**CRITERIA, "isolation": (
 #: The update laws ``tmd tune --method`` names: those of :func:`tune`, and extremum
 #: seeking (a rig only, :func:`tmd.tuning_rig.esc_tune`).
 RUNNERS = ("prior", "newton", "thesis", "esc")
+#: Where ``tmd tune --rig`` runs its experiments: the closed-form model, the virtual rig, or
+#: the E/BOX over EtherCAT.
 RIGS = ("model", "virtual", "ebox")
 
 #: Default share of a run's samples at the amplifiers' current limit beyond which

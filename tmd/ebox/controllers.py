@@ -142,6 +142,17 @@ def pd_controller(K1=0.0, D1=0.0, Kp2=0.0, D2=0.0) -> LinearController:
     The payload controller pushes theta1 back, as a spring k1 = K1 ampl Ke and
     damper d1 = D1 ampl Ke to ground (2.25, 2.26); the TMD controller acts on
     the relative angle through the TMD's grounded motor (Fig. 3.13).
+
+    Parameters
+    ----------
+    K1, D1 : float, optional
+        The payload PD's gains [V/rad], [V s/rad].
+    Kp2, D2 : float, optional
+        The TMD PD's gains on theta1 - theta2 [V/rad], [V s/rad].
+
+    Returns
+    -------
+    LinearController
     """
     return LinearController(_pd_build, K1=K1, D1=D1, Kp2=Kp2, D2=D2)
 
@@ -172,7 +183,21 @@ def _leadlag_build(g, fs):
 
 
 def leadlag_controller(K1, zero_hz, pole_hz, Kp2=0.0, D2=0.0) -> LinearController:
-    """The payload's lead-lag filter (2.28-2.29) in place of its PD, and the TMD PD."""
+    """The payload's lead-lag filter (2.28-2.29) in place of its PD, and the TMD PD.
+
+    Parameters
+    ----------
+    K1 : float
+        The filter's gain at 0 Hz [V/rad]: K of C = K (wp/wz)(s + wz)/(s + wp).
+    zero_hz, pole_hz : float
+        The filter's zero and pole [Hz].
+    Kp2, D2 : float, optional
+        The TMD PD's gains on theta1 - theta2 [V/rad], [V s/rad].
+
+    Returns
+    -------
+    LinearController
+    """
     return LinearController(_leadlag_build, K1=K1, zero_hz=zero_hz, pole_hz=pole_hz, Kp2=Kp2,
                             D2=D2)
 

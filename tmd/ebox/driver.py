@@ -87,7 +87,23 @@ class _PysoemMaster:
 
 
 def open_master(ifname: str):
-    """A pysoem Master on network interface `ifname` (needs root or CAP_NET_RAW)."""
+    """A pysoem Master on network interface `ifname` (needs root or CAP_NET_RAW).
+
+    Parameters
+    ----------
+    ifname : str
+        The network interface of the E/BOX.
+
+    Returns
+    -------
+    object
+        The master, opened (for :class:`EtherCATBackend`).
+
+    Raises
+    ------
+    EtherCATError
+        If pysoem is missing or the interface cannot be opened (with a hint why).
+    """
     try:
         import pysoem
     except ImportError:

@@ -154,6 +154,8 @@ class EmulatedMaster:
         In SAFE-OP (after a trip, say) answer with OP's working counter, the outputs
         not applied: what some ESCs do, so that only the AL state shows the trip.
 
+    Notes
+    -----
     The master is open when made (as :func:`open_master` returns it) and stays
     open until :meth:`close`.
     """

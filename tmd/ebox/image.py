@@ -26,8 +26,10 @@ __all__ = ["RX_FORMAT", "TX_FORMAT", "DAC_FULL_SCALE", "ADC_FULL_SCALE", "Inputs
            "pack_outputs", "unpack_outputs", "pack_inputs", "unpack_inputs", "adc_volts",
            "EncoderUnwrapper"]
 
-RX_FORMAT = "<BBhhHH"  # outputs to the box: 10 bytes
-TX_FORMAT = "<BBBiiIii"  # inputs from the box: 23 bytes
+#: The struct format of the outputs to the box (RxPDO, little-endian): 10 bytes.
+RX_FORMAT = "<BBhhHH"
+#: The struct format of the inputs from the box (TxPDO, little-endian): 23 bytes.
+TX_FORMAT = "<BBBiiIii"
 assert struct.calcsize(RX_FORMAT) == 10 and struct.calcsize(TX_FORMAT) == 23
 DAC_FULL_SCALE = 32767
 ADC_FULL_SCALE = 100000
@@ -44,14 +46,41 @@ class Inputs:
 
 
 def dac_counts(volts, dac_range: float = 10.0) -> tuple[int, int]:
-    """DAC volts to counts, clipped to +-32767 before packing (never wrapped)."""
+    """DAC volts to counts, clipped to +-32767 before packing (never wrapped).
+
+    Parameters
+    ----------
+    volts : array_like
+        The two DAC voltages [V]; NaN is written as 0 V.
+    dac_range : float, optional
+        The voltage of full scale [V].
+
+    Returns
+    -------
+    (int, int)
+        The two DACs' counts.
+    """
     v = np.clip(np.nan_to_num(np.asarray(volts, dtype=float), nan=0.0), -dac_range, dac_range)
     c = np.clip(np.round(v / dac_range * DAC_FULL_SCALE), -DAC_FULL_SCALE, DAC_FULL_SCALE)
     return int(c[0]), int(c[1])
 
 
 def pack_outputs(volts, dac_range: float = 10.0, control: int = 0, dout: int = 0) -> bytes:
-    """The 10-byte RxPDO for the two DAC voltages."""
+    """The 10-byte RxPDO for the two DAC voltages.
+
+    Parameters
+    ----------
+    volts : array_like
+        The two DAC voltages [V] (:func:`dac_counts`).
+    dac_range : float, optional
+        The voltage of full scale [V].
+    control, dout : int, optional
+        The control byte and the digital outputs (their low 8 bits).
+
+    Returns
+    -------
+    bytes
+    """
     a0, a1 = dac_counts(volts, dac_range)
     return struct.pack(RX_FORMAT, control & 0xFF, dout & 0xFF, a0, a1, 0, 0)
 
@@ -67,7 +96,22 @@ def pack_inputs(i: Inputs) -> bytes:
 
 
 def unpack_inputs(data: bytes) -> Inputs:
-    """The 23-byte TxPDO."""
+    """The 23-byte TxPDO.
+
+    Parameters
+    ----------
+    data : bytes
+        The TxPDO as the box sent it.
+
+    Returns
+    -------
+    Inputs
+
+    Raises
+    ------
+    EtherCATError
+        If `data` is not 23 bytes long.
+    """
     if len(data) != 23:
         raise EtherCATError(f"the E/BOX sent {len(data)} input bytes, expected 23")
     s, c, d, a0, a1, ts, e0, e1 = struct.unpack(TX_FORMAT, bytes(data))
@@ -75,7 +119,20 @@ def unpack_inputs(data: bytes) -> Inputs:
 
 
 def adc_volts(counts, adc_range: float = 10.0) -> np.ndarray:
-    """ADC counts to volts: +-100000 counts is +-10 V."""
+    """ADC counts to volts: +-100000 counts is +-10 V.
+
+    Parameters
+    ----------
+    counts : array_like
+        ADC counts.
+    adc_range : float, optional
+        The voltage of full scale [V].
+
+    Returns
+    -------
+    ndarray
+        The voltages [V].
+    """
     return np.asarray(counts, dtype=float) / ADC_FULL_SCALE * adc_range
 
 

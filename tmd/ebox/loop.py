@@ -36,6 +36,7 @@ __all__ = ["EndRun", "RigLimitError", "Run", "EBox", "white_noise", "MAX_SATURAT
 
 #: Input channel names and units, in the order of a measurement vector y.
 INPUTS = (("theta1", "rad"), ("theta2", "rad"), ("u_shunt", "V"), ("force", "V"))
+#: Output channel names and units, in the order of a run's dac columns.
 OUTPUTS = (("dac1", "V"), ("dac2", "V"))
 
 
@@ -44,7 +45,28 @@ OUTPUTS = (("dac1", "V"), ("dac2", "V"))
 def white_noise(n: int, rms: float, seed: int, clip: float | None = None, *,
                 bandwidth: float | None = None, sample_rate: float | None = None) -> np.ndarray:
     """Zero-mean Gaussian noise [V] of the given rms, seeded; optionally band-limited
-    (8th-order Butterworth low-pass at `bandwidth` Hz) and clipped."""
+    (8th-order Butterworth low-pass at `bandwidth` Hz) and clipped.
+
+    Parameters
+    ----------
+    n : int
+        Samples.
+    rms : float
+        rms of the noise [V] (before clipping).
+    seed : int or numpy.random.SeedSequence
+        Seeds ``numpy.random.default_rng``.
+    clip : float, optional
+        Clip at +-`clip` [V]; default no clipping.
+    bandwidth : float, optional
+        Low-pass corner [Hz], below the Nyquist frequency; default white.
+    sample_rate : float, optional
+        [Hz]; needed with `bandwidth`.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        The noise [V].
+    """
     x = np.random.default_rng(seed).standard_normal(n)
     if bandwidth is not None:
         import scipy.signal
@@ -107,7 +129,8 @@ class Run:
         raise KeyError(f"no channel {name!r}; a run has {', '.join(self.CHANNELS)}")
 
 
-RAMP_SECONDS = 0.05  # how long a stop takes the outputs to 0 V [s], paced at the cycle rate
+#: How long a stop takes the outputs to 0 V [s], paced at the cycle rate.
+RAMP_SECONDS = 0.05
 
 LATE = 0.5  # a cycle starting more than this many periods after its slot missed it
 
@@ -168,7 +191,13 @@ def _timing(starts, compute, fs, t0, slots=None) -> dict:
 
 
 def wait_until(deadline: float) -> None:
-    """Sleep to just before `deadline` (perf_counter seconds), then spin."""
+    """Sleep to just before `deadline` (perf_counter seconds), then spin.
+
+    Parameters
+    ----------
+    deadline : float
+        A time of :func:`time.perf_counter` [s].
+    """
     remaining = deadline - time.perf_counter()
     if remaining > 0.002:
         time.sleep(remaining - 0.001)
@@ -241,6 +270,8 @@ class EBox:
         A stop request this box's runs obey besides the process's
         (:data:`tmd.ebox.stop.STOP`).
 
+    Notes
+    -----
     Every way a run stops early -- a stop request (Ctrl-C, SIGTERM), a fault of the
     controller or of the backend -- takes one path: the outputs go to 0 V (ramped
     over :data:`RAMP_SECONDS`, paced at the cycle rate, when the backend still

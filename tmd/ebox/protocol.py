@@ -14,6 +14,7 @@ __all__ = ["INIT", "PREOP", "SAFEOP", "OP", "STATE_ERROR", "STATE_ACK", "STATE_N
            "AL_SM_WATCHDOG", "AL_STATUS_TEXT", "SLAVE_NAME", "PRODUCT_CODES", "EtherCATError",
            "state_text"]
 
+#: The name the E/BOX gives in its SII EEPROM, which the driver expects of its slave.
 SLAVE_NAME = "E/BOX"
 #: The E/BOX's product codes (its SII's, SOEM's eep_id, pysoem's slave.id), as the
 #: public TU/e master (ec.h, EBOX_DEV_ID and EBOX_DEV_ID2) knows the box by them; the

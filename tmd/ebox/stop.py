@@ -72,7 +72,20 @@ def stop_on_signals(stop: StopRequest = STOP, escape: int | None = 3):
     (:meth:`StopRequest.disarm`): a signal stops the runs inside, not a later run of
     the same process (a notebook's, a test's), while :func:`exit_status` still
     reads which signal came. Outside the main thread (where handlers cannot be
-    installed) it does nothing but yield `stop`."""
+    installed) it does nothing but yield `stop`.
+
+    Parameters
+    ----------
+    stop : StopRequest, optional
+        The request the signals set (default the process's, :data:`STOP`).
+    escape : int or None, optional
+        The SIGINT that raises KeyboardInterrupt (None: none does).
+
+    Yields
+    ------
+    StopRequest
+        `stop`.
+    """
     if threading.current_thread() is not threading.main_thread():
         yield stop
         return
@@ -100,7 +113,19 @@ def stop_on_signals(stop: StopRequest = STOP, escape: int | None = 3):
 def exit_status(stop: StopRequest = STOP, failed: bool = False) -> int:
     """The exit status of a command that ran a loop: 128 + the signal's number after
     a signal (the shell's convention: 130 for SIGINT, 143 for SIGTERM), 1 when the run
-    was aborted or is not valid, else 0."""
+    was aborted or is not valid, else 0.
+
+    Parameters
+    ----------
+    stop : StopRequest, optional
+        The request whose signal counts (default the process's, :data:`STOP`).
+    failed : bool, optional
+        The run was aborted or is not valid.
+
+    Returns
+    -------
+    int
+    """
     if stop.signum is not None:
         return 128 + int(stop.signum)
     return 1 if failed else 0

@@ -81,6 +81,19 @@ def check_rod(params: RigParams, k_rod: float | None, d2: float | None) -> tuple
     frequency sqrt(k_rod / I2) below the E-box's Nyquist frequency; d2 finite, at
     least 0 and at most the rod's critical damping 2 sqrt(k_rod I2).
 
+    Parameters
+    ----------
+    params : RigParams
+    k_rod : float or None
+        Rod stiffness [N m/rad]; None: tmd.toml's.
+    d2 : float or None
+        Rod damping [N m s/rad]; None: tmd.toml's.
+
+    Returns
+    -------
+    k_rod, d2 : float
+        [N m/rad], [N m s/rad].
+
     Raises
     ------
     TuningError

@@ -97,6 +97,28 @@ def thesis_law(start: Point, settings: ThesisSettings, history: list, *,
 
     `bound` (from the tuner) may shorten a step; the iteration records say so.
     Returns the stop reason and the last gains measured.
+
+    Parameters
+    ----------
+    start : Point
+        The first reference.
+    settings : ThesisSettings
+    history : list
+        The law appends each iteration's record (a dict) to it.
+    iterations : int, optional
+        At most this many iterations.
+    bound : callable, optional
+        ``bound(x, new) -> Point``: the step from `x` to `new`, shortened.
+
+    Yields
+    ------
+    list of Point
+        The sets to measure: the reference and the two perturbed sets.
+
+    Receives
+    --------
+    list of Measurement
+        Their measurements, in the same order.
     """
     x = last = start
     for i in range(iterations):
@@ -241,6 +263,40 @@ def newton_law(start: Point, settings: NewtonSettings, history: list, *, freq: f
 
     Convergence is decided on the unconstrained step, before any cut. Returns
     the stop reason and the centre it ended on.
+
+    Parameters
+    ----------
+    start : Point
+        The first centre.
+    settings : NewtonSettings
+    history : list
+        The law appends each iteration's record (a dict) to it.
+    freq : float
+        Disturbance frequency [Hz], for the scaled coordinates.
+    I2 : float
+        The TMD's inertia [kg m^2].
+    k_rod : float
+        Rod stiffness [N m/rad].
+    gain : float
+        Torque per DAC volt, ampl Ke [N m/V].
+    iterations : int, optional
+        At most this many iterations.
+    safe : callable, optional
+        ``safe(point) -> bool``: whether a set may be measured (default: every set).
+    margins : callable, optional
+        ``margins(point) -> dict``: each constraint's margin (>= 0 admitted), to
+        find the active constraint and its edge; default none (the constraint is
+        named "safety" and the step is only cut back).
+
+    Yields
+    ------
+    list of Point
+        The sets to measure: the start, then each iteration's stencil and trial step.
+
+    Receives
+    --------
+    list of Measurement
+        Their measurements, in the same order.
     """
     to_z, to_point = _scales(freq, I2, k_rod, gain)
     h = np.array([settings.h_stiffness, settings.h_log_d2])

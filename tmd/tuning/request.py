@@ -133,6 +133,15 @@ class TunePlan:
 def plan_tuning(request: TuneRequest, params: RigParams) -> TunePlan:
     """Check every setting of `request` and resolve its defaults (no experiment runs).
 
+    Parameters
+    ----------
+    request : TuneRequest
+    params : RigParams
+
+    Returns
+    -------
+    TunePlan
+
     Raises
     ------
     TuningError
@@ -276,7 +285,21 @@ def model_reference(plan: TunePlan, n: int = 61) -> dict:
 
     Where no grid point may be commanded (a frequency at the edge of what the rig can
     tune), both are None and ``reference_unavailable`` says why: the tuning's own
-    result stands without them."""
+    result stands without them.
+
+    Parameters
+    ----------
+    plan : TunePlan
+    n : int, optional
+        Points of the grid's Kp2 axis and of its D2 axis before the floor cuts it
+        (:func:`tmd.study.default_active_axes`).
+
+    Returns
+    -------
+    dict
+        ``grid_optimum``, ``grid_min_rms``, ``reference_unavailable``, and the
+        ``model_protocol``, ``model_key`` and ``tuned_stiffness`` [N m/rad].
+    """
     from .tuner import d2_floor
 
     r, params = plan.request, plan.params
@@ -317,6 +340,8 @@ def run_tuning(request: TuneRequest | TunePlan, params: RigParams | None = None,
     ----------
     request : TuneRequest or TunePlan
         A request (checked here by :func:`plan_tuning` with `params`), or a plan.
+    params : RigParams, optional
+        With a request: the rig (a plan holds its own).
     backend : object, optional
         For ``rig != "model"``: the E-box backend to run on (the virtual rig, the
         emulated or the real E/BOX), already connected; the caller closes it. A stop
@@ -329,6 +354,10 @@ def run_tuning(request: TuneRequest | TunePlan, params: RigParams | None = None,
         A rig: called after each experiment (:class:`tmd.tuning_rig.RigExperiment`).
     reference : bool
         Add the model's grid optimum (:func:`model_reference`) to the summary.
+
+    Returns
+    -------
+    Tuning
     """
     plan = request if isinstance(request, TunePlan) else plan_tuning(request, params)
     r, params, safety = plan.request, plan.params, plan.safety

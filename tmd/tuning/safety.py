@@ -30,6 +30,26 @@ def sampled_closed_loop(params: RigParams, Kp2, D2, *, K1=None, D1=None, k_rod=N
     motor's lead and the encoders' resonance, the controllers seeing the
     encoders' angles.
 
+    Parameters
+    ----------
+    params : RigParams
+    Kp2, D2 : float or array_like
+        The TMD PD's gains [V/rad], [V s/rad].
+    K1, D1 : float, optional
+        The payload PD's gains [V/rad], [V s/rad] (default payload.toml's).
+    k_rod : float, optional
+        Rod stiffness [N m/rad] (default tmd.toml's).
+    d2 : float, optional
+        Rod damping [N m s/rad] (default tmd.toml's).
+    I2 : float, optional
+        The TMD's inertia [kg m^2] (default tmd.toml's).
+    gain : float, optional
+        Torque per DAC volt, ampl Ke [N m/V] (default ``params.gain``).
+    delay : int, optional
+        Computation delay [samples].
+    dynamics : bool, optional
+        The rig's own dynamics in the loop.
+
     Returns
     -------
     ndarray, shape (..., n + 2 + 2 delay, n + 2 + 2 delay)
@@ -137,7 +157,20 @@ def _close_loop(mech, Kp2, D2, K1, D1, fs, delay):
 
 def decay_rate(M: np.ndarray, sample_rate: float) -> np.ndarray:
     """The slowest decay rate of a sampled loop of transition matrix `M` [1/s]:
-    ``-ln(rho) fs`` with rho its spectral radius (negative when it grows)."""
+    ``-ln(rho) fs`` with rho its spectral radius (negative when it grows).
+
+    Parameters
+    ----------
+    M : ndarray, shape (..., n, n)
+        Transition matrices (:func:`sampled_closed_loop`).
+    sample_rate : float
+        [Hz].
+
+    Returns
+    -------
+    ndarray, shape (...)
+        The decay rate [1/s].
+    """
     rho = np.max(np.abs(np.linalg.eigvals(M)), axis=-1)
     with np.errstate(divide="ignore"):
         return -np.log(rho) * sample_rate
@@ -153,6 +186,29 @@ def settle_time(params: RigParams, Kp2: float, D2: float, *, k_rod=None, d2=None
     decay. (The continuous model's slowest mode decays several times faster
     than the sampled loop's where the delay takes damping out.) `dynamics`: the rig's
     own in the loop (:func:`sampled_closed_loop`).
+
+    Parameters
+    ----------
+    params : RigParams
+    Kp2, D2 : float
+        The TMD PD's gains [V/rad], [V s/rad].
+    k_rod : float, optional
+        Rod stiffness [N m/rad] (default tmd.toml's).
+    d2 : float, optional
+        Rod damping [N m s/rad] (default tmd.toml's).
+    I2 : float, optional
+        The TMD's inertia [kg m^2] (default tmd.toml's).
+    decay : float, optional
+        The share of a transient left [-].
+    delay : int, optional
+        Computation delay [samples].
+    dynamics : bool, optional
+        The rig's own dynamics in the loop.
+
+    Returns
+    -------
+    float
+        [s]; ``inf`` when a mode does not decay.
     """
     M = sampled_closed_loop(params, Kp2, D2, k_rod=k_rod, d2=d2, I2=I2, delay=delay,
                             dynamics=dynamics)

@@ -19,7 +19,26 @@ from .safety import Safety
 def absorber_point(params: RigParams, freq: float, stiffness: float = 1.0, zeta: float = 0.05,
                    *, k_rod=None, I2=None) -> Point:
     """The gains that make the TMD an absorber with `stiffness` times the tuned stiffness
-    I2 (2 pi f)^2 and the relative damping `zeta` at that frequency."""
+    I2 (2 pi f)^2 and the relative damping `zeta` at that frequency.
+
+    Parameters
+    ----------
+    params : RigParams
+    freq : float
+        Disturbance frequency [Hz].
+    stiffness : float, optional
+        Effective stiffness as a share of the tuned stiffness [-].
+    zeta : float, optional
+        Relative damping [-].
+    k_rod : float, optional
+        Rod stiffness [N m/rad] (default tmd.toml's).
+    I2 : float, optional
+        The TMD's inertia [kg m^2] (default tmd.toml's).
+
+    Returns
+    -------
+    Point
+    """
     t, g = params.tmd, params.gain
     k_rod = t.k_rod if k_rod is None else k_rod
     I2 = t.I2 if I2 is None else I2
@@ -30,7 +49,23 @@ def absorber_point(params: RigParams, freq: float, stiffness: float = 1.0, zeta:
 
 def d2_floor(params: RigParams, freq: float, *, I2=None, zeta: float = 1e-3) -> float:
     """The smallest D2 the tuner starts from [V s/rad]: the relative damping `zeta`
-    (0.1 %) of the absorber tuned to `freq`, ``2 zeta I2 (2 pi freq) / (ampl Ke)``."""
+    (0.1 %) of the absorber tuned to `freq`, ``2 zeta I2 (2 pi freq) / (ampl Ke)``.
+
+    Parameters
+    ----------
+    params : RigParams
+    freq : float
+        Disturbance frequency [Hz].
+    I2 : float, optional
+        The TMD's inertia [kg m^2] (default tmd.toml's).
+    zeta : float, optional
+        Relative damping [-].
+
+    Returns
+    -------
+    float
+        D2 [V s/rad].
+    """
     I2 = params.tmd.I2 if I2 is None else I2
     return float(models.d_for_damping(2 * zeta * I2 * 2 * math.pi * freq, params.gain))
 
@@ -42,6 +77,22 @@ def default_start(params: RigParams, freq: float, *, k_rod=None, I2=None,
     with `safety`, the damping is raised (to 40 %, which the E-box's delay asks for at
     high frequencies) or lowered (to 0.5 %), and the stiffness moved toward the tuned
     one, until the set is safe.
+
+    Parameters
+    ----------
+    params : RigParams
+    freq : float
+        Disturbance frequency [Hz].
+    k_rod : float, optional
+        Rod stiffness [N m/rad] (default tmd.toml's).
+    I2 : float, optional
+        The TMD's inertia [kg m^2] (default tmd.toml's).
+    safety : Safety, optional
+        The check the start must pass; default none (the first set, 80 % and 5 %).
+
+    Returns
+    -------
+    Point
 
     Raises
     ------
@@ -65,6 +116,17 @@ def default_start(params: RigParams, freq: float, *, k_rod=None, I2=None,
 def check_start(safety: Safety, start: Point | None) -> Point:
     """The tuner's start: `start`, checked (at or above the D2 floor of :func:`d2_floor`,
     and safe), or :func:`default_start`.
+
+    Parameters
+    ----------
+    safety : Safety
+        The check, with the rig, frequency, rod and inertia of the tuning.
+    start : Point or None
+        The start asked for; None: :func:`default_start`.
+
+    Returns
+    -------
+    Point
 
     Raises
     ------
@@ -138,6 +200,10 @@ def tune(experiment, safety: Safety, *, method: str = "newton", start: Point | N
         At most this many iterations.
     progress : callable, optional
         Called with each iteration's record as it completes.
+    thesis : ThesisSettings, optional
+        Settings of the "thesis" law (:func:`thesis_law`).
+    newton : NewtonSettings, optional
+        Settings of the "newton" and "prior" laws (:func:`newton_law`).
 
     Returns
     -------
