@@ -6,6 +6,10 @@ of REPEAT runs, and the modules a ``--help`` imports that the CLI keeps out (num
 python-control, scipy.signal, numba, rerun). The goal: each at most 0.5 s on this
 machine (the load is printed beside it), and none of those modules imported.
 
+Beside them, the library's imports a script starts with (``import tmd``, ``import
+tmd.study``, ``import tmd.tuning``), each the median of REPEAT runs less the bare
+interpreter's: the goal, at most 0.5 s over it.
+
 Writes the results under "cli" in build/bench.json; exits 1 if a goal is missed.
 """
 
@@ -28,6 +32,8 @@ CALLS = {
        ("modes", "study", "tune", "identify", "identify frf", "ebox", "ebox check", "view")},
     "tmd tune (argument error)": ["tune", "--freq"],
 }
+#: The library's imports, timed over a bare interpreter.
+IMPORTS = ("tmd", "tmd.study", "tmd.tuning", "tmd.identify")
 
 
 def _wall(argv: list[str]) -> float:
@@ -58,6 +64,15 @@ def main() -> int:
         missed += [] if ok else [name]
         print(f"  {name:32s} {t:6.3f} s  {t / bare:5.1f} x bare"
               f"{'  imports ' + ', '.join(heavy) if heavy else ''}{'' if ok else '  MISSED'}")
+    result["imports"] = {}
+    print("the library's imports, over the bare interpreter:")
+    for module in IMPORTS:
+        t = statistics.median(_wall([sys.executable, "-c", f"import {module}"])
+                              for _ in range(REPEAT)) - bare
+        result["imports"][module] = {"over_bare_s": t}
+        ok = t <= GOAL_S
+        missed += [] if ok else [f"import {module}"]
+        print(f"  import {module:25s} {t:6.3f} s{'' if ok else '  MISSED'}")
     result["missed"] = missed
     write_section("cli", result)
     return 1 if missed else 0

@@ -169,6 +169,15 @@ def test_results_print_as_plain_numbers():
     assert "np.float64" not in text and re.search(r"poles_hz=\[9\.0\d+, 55\.\d+\]", text)
 
 
+def test_the_readmes_python_runs(tmp_path):
+    code = re.search(r"## From Python.*?```python\n(.*?)```", (ROOT / "README.md").read_text(),
+                     re.S).group(1)
+    out = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                         text=True, check=True).stdout
+    assert re.search(r"'k_rod': 0\.15\d+", out)  # about I2 omega^2 at 40 Hz: 0.1586
+    assert re.search(r"TuneResult\(prior: converged after \d+ experiments", out)
+
+
 if __name__ == "__main__":
     for key, value in sorted(all_defects().items()):
         print(f"{key}: {'; '.join(value)}")

@@ -70,6 +70,11 @@ class Fit:
     rms_residual: float
     params: RigParams  # the files with the fitted values
 
+    def __repr__(self) -> str:
+        values = ", ".join(f"{k} = {v:.5g} +- {self.sigma[k]:.2g}" for k, v in self.values.items())
+        return (f"Fit({len(self.runs)} run{'s' * (len(self.runs) != 1)}, {self.bins} bins, "
+                f"rms residual {self.rms_residual:.3g}: {values})")
+
     def as_dict(self) -> dict:
         return {"values": self.values, "sigma": self.sigma, "files": self.files,
                 "relative_sigma": {k: self.sigma[k] / self.values[k] for k in self.values},
@@ -136,6 +141,10 @@ def _measured(paths, params, f_band):
             raise FitError(f"{path}: neither a white-noise FRF run (tmd identify frf) nor a "
                            f"stiffness run (tmd identify stiffness); its experiment is "
                            f"{exp.get('name', '?')!r}")
+        if config is None:
+            raise FitError(f"{path}: the run does not say the rig's configuration (its "
+                           f"experiment's rig.config; tmd identify frf --config records it); "
+                           f"the fit is of the TMD configuration")
         if config != "tmd":
             raise FitError(f"{path}: a run of the {config!r} configuration; the fit is of the "
                            f"TMD configuration (tmd identify frf --config tmd)")

@@ -215,7 +215,10 @@ def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: 
     -------
     run : Run
     experiment : dict
-        The settings, to store with the run.
+        The settings, to store with the run; on a virtual rig also its configuration
+        (``experiment["rig"]["config"]``, which :func:`tmd.fit.fit_frf_runs` reads; on
+        the E/BOX the rig's configuration is the caller's to record, as
+        ``tmd identify frf --config`` does).
     controller : dict
     """
     box = EBox(backend, params)
@@ -239,6 +242,8 @@ def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: 
                   "bandwidth_hz": bandwidth, "rms_V": rms, "clip_sigma": clip, "excitation_seed": seed,
                   "excitation_stream": _STREAM_NOTE, "resolution_hz": resolution_hz,
                   "nperseg": nperseg, "max_saturation": max_saturation}
+    if getattr(backend, "config", None) is not None:  # a virtual rig knows its configuration
+        experiment["rig"] = {"config": backend.config}
     return run, experiment, {"type": payload_controller, **gains}
 
 

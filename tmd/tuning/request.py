@@ -232,6 +232,11 @@ class Tuning:
     `record` the run file's experiment settings and `controller_off` the
     measurement with the TMD controller off. `summary` holds the JSON fields
     beyond the result's own (:meth:`as_dict`).
+
+    The run is not saved: ``tmd tune`` saves it, and from Python
+    ``tmd.save_run(path, tuning.run, experiment=tuning.record, controller={"type": "pd",
+    "K1": ..., "D1": ..., "Kp2": "tuned", "D2": "tuned"}, backend="virtual:tmd", seed=S,
+    params=params)`` does (:func:`tmd.runs.save_run`).
     """
 
     plan: TunePlan

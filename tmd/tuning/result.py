@@ -44,6 +44,12 @@ class TuneResult:
     d_eff: float
     active_constraint: str = ""  # the constraint of a "boundary" (or "refused") stop
 
+    def __repr__(self) -> str:
+        return (f"TuneResult({self.method}: {self.stop_reason} after {len(self.experiments)} "
+                f"experiments, {self.rig_seconds:.3g} rig-s; Kp2 = {self.point.Kp2:.4g} V/rad, "
+                f"D2 = {self.point.D2:.4g} V s/rad, J = {self.J:.4g}; the experiments and "
+                f"iterations in .experiments, .iterations)")
+
     @property
     def success(self) -> bool:
         """True only when the tuning converged."""
