@@ -6,8 +6,8 @@ copyright: "2026"
 only_build_toc_files: true
 
 # The notebooks (book/notebooks) run at every build whose sources changed, with a cache
-# (pipeline/book.py puts it in build/.jupyter_cache, outside the rebuilt sources); a cell
-# that raises fails the build.
+# (pipeline/book.py puts it in build/.jupyter_cache/<hash of tmd/ and the run files the
+# notebooks open>, outside the rebuilt sources); a cell that raises fails the build.
 execute:
   execute_notebooks: cache
   timeout: 300

@@ -38,9 +38,11 @@ SPHINX_CONFIG = {
     "napoleon_numpy_docstring": True,
     "napoleon_use_rtype": False,
     "add_module_names": False,
-    # cross-references to numpy, python-control, builtins and the type names of signatures
-    # have no target in an offline book (no intersphinx): not a defect of the reference
-    "nitpick_ignore_regex": [[r"py:.*", r".*"]],
+    # a reference to numpy, python-control, a builtin or a type name of a signature has no
+    # target in an offline book (no intersphinx): not a defect of the reference. One that
+    # names a tmd object in full (tmd.x.y) must resolve: the build fails where it does not
+    # (a module without a page of its own, tmd.ebox.stop, is named as text)
+    "nitpick_ignore_regex": [[r"py:.*", r"(?!tmd\.).*"], [r"py:mod", r".*"]],
 }
 
 
@@ -105,8 +107,23 @@ def module_page(module: str) -> str:
     return f"# `tmd.{module}`\n\n```{{eval-rst}}\n" + "\n".join(body) + "```\n"
 
 
+def entry_points() -> str:
+    """The table of ``import tmd``'s entry points (:data:`tmd.ENTRY_POINTS`), each linked to
+    its documentation on its module's page, for the reference's front page."""
+    rows = []
+    for name, module in tmd.ENTRY_POINTS.items():
+        obj = getattr(tmd, name)
+        rows.append(f"   * - :py:obj:`tmd.{name} <tmd.{module}.{name}>`\n"
+                    f"     - {_summary(_doc(module, name, obj))}\n")
+    return ("```{eval-rst}\n.. list-table::\n   :widths: 30 70\n\n" + "".join(rows)
+            + "```\n")
+
+
 def write_pages(folder: Path) -> list[str]:
-    """Write every module's page under `folder`/api; returns their toc entries."""
+    """Write every module's page under `folder`/api, and the front page's table of entry
+    points (api/entry-points.md, which api/index.md includes); returns the pages' toc
+    entries."""
+    atomic_write(folder / FOLDER / "entry-points.md", entry_points())
     entries = []
     for module in tmd.MODULES:
         atomic_write(folder / FOLDER / f"tmd.{module}.md", module_page(module))

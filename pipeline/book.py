@@ -11,6 +11,7 @@ the build has succeeded.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import re
@@ -32,11 +33,27 @@ ASSEMBLED = BUILD / "book-src"
 #: and building one never rewrites what the other's build or a reader of it is using.
 ASSEMBLED_PDF = BUILD / "book-src-pdf"
 OUTPUT = BUILD / "book"
-#: The notebooks' execution cache: outside the sources, which every build rewrites, so a
-#: second ``make book`` with the notebooks unchanged runs none of them.
-NOTEBOOK_CACHE = BUILD / ".jupyter_cache"
+#: The notebooks' execution caches: outside the sources, which every build rewrites, so a
+#: second ``make book`` with nothing changed runs no notebook (:func:`notebook_cache`).
+NOTEBOOK_CACHES = BUILD / ".jupyter_cache"
 #: Files a notebook opens, copied beside it (book/notebooks/): the run it reads.
 NOTEBOOK_FILES = {"notebooks/frf-tmd.h5": ROOT / "data" / "runs" / "frf-tmd.h5"}
+
+
+def notebook_cache() -> Path:
+    """The cache of this build's notebooks: one per state of the package's sources and of
+    the files the notebooks open. jupyter-cache keys a notebook on its cells alone, so a
+    changed ``tmd`` (or run file) must not find the outputs of the old one: it gets a
+    cache of its own, and the others are removed."""
+    digest = hashlib.sha256()
+    for path in [*sorted((ROOT / "tmd").rglob("*.py")), *NOTEBOOK_FILES.values()]:
+        digest.update(str(path.relative_to(ROOT)).encode() + b"\0" + path.read_bytes())
+    cache = NOTEBOOK_CACHES / digest.hexdigest()[:16]
+    if NOTEBOOK_CACHES.exists():
+        for old in NOTEBOOK_CACHES.iterdir():
+            if old != cache:
+                shutil.rmtree(old) if old.is_dir() else old.unlink()
+    return cache
 
 # Which ledger rows each generated table shows: name -> predicate on a record.
 TABLES = {
@@ -837,7 +854,7 @@ def assemble(pdf: bool = False) -> Path:
     parse = config.setdefault("parse", {})
     parse.setdefault("myst_enable_extensions", []).append("substitution")
     parse["myst_substitutions"] = substitutions()
-    config.setdefault("execute", {})["cache"] = str(NOTEBOOK_CACHE)
+    config.setdefault("execute", {})["cache"] = str(notebook_cache())
     sphinx = config.setdefault("sphinx", {})
     sphinx["extra_extensions"] = [*sphinx.get("extra_extensions", []), *api_pages.EXTENSIONS]
     sphinx.setdefault("config", {}).update(api_pages.SPHINX_CONFIG)
@@ -894,12 +911,17 @@ def key_breaks(html: str) -> str:
         html)
 
 
+#: How the HTML is built: every warning an error (a broken reference, a notebook whose
+#: cell raised), all of them reported before it stops.
+HTML_BUILD = ["--builder", "html", "-W", "-n", "--keep-going"]
+
+
 def build(sources: Path = ASSEMBLED) -> None:
     work = BUILD / ".book-build"
     if work.exists():
         shutil.rmtree(work)
     cmd = [str(Path(sys.executable).parent / "jupyter-book"), "build", str(sources),
-           "--path-output", str(work), "--builder", "html", "-W", "-n", "--keep-going"]
+           "--path-output", str(work), *HTML_BUILD]
     subprocess.run(cmd, check=True)
     html = work / "_build" / "html"
     for page in html.glob("*.html"):

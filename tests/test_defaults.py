@@ -12,9 +12,10 @@ from pathlib import Path
 
 import pytest
 
+import tmd
 from tmd import study
 from tmd.cli import build_parser
-from tmd.tuning import RIG_UNCERTAINTY, TuneRequest
+from tmd.tuning import RIG_UNCERTAINTY, Safety, TuneRequest, plan_tuning
 from tmd.vocabulary import DEFAULT_PROTOCOL
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -99,6 +100,13 @@ def _text(name: str) -> str:
     return " ".join((ROOT / name).read_text().split())  # one line: a claim may wrap
 
 
+def _disturbance_share() -> str:
+    """The default disturbance as a share of the drive limit, in words."""
+    params = tmd.load_params()
+    share = plan_tuning(TuneRequest(freq=30.0), params).disturbance / params.drive_limit_V
+    return {0.5: "half"}.get(round(share, 6), f"{share:g}")
+
+
 #: What the README and the book say a default is, and the code's value: (file, pattern
 #: whose group 1 is the stated value, the value in the code as the prose writes it).
 STATED = [
@@ -112,6 +120,14 @@ STATED = [
     ("book/guide.md", r"default on a rig `([0-9. ]+)`", " ".join(f"{v:g}" for v in RIG_UNCERTAINTY)),
     ("book/notebooks/energy-grid.md", r"the default protocol \(from rest, a (\d+) s run",
      re.fullmatch(r"rest-(\d+)s", DEFAULT_PROTOCOL).group(1)),
+    ("book/api/index.md", r"DEFAULT_PROTOCOL` \(`([\w-]+)`\)", DEFAULT_PROTOCOL),
+    ("README.md", r"\(`--disturbance V`, default (\w+) their range\)", _disturbance_share()),
+    ("README.md", r"effective stiffness above ([0-9.]+) I2 \(2 pi F\)\^2",
+     inspect.signature(Safety).parameters["stiffness_margin"].default),
+    ("book/chapter-4.md", r"on a rig by default \$I_2\$ and \$K_\{rod\}\$ within ±(\d+) %",
+     f"{100 * RIG_UNCERTAINTY[0]:g}"),
+    ("book/chapter-4.md", r"within ±(\d+) %, and one more sample of delay",
+     f"{100 * RIG_UNCERTAINTY[2]:g}"),
 ]
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import ast
 import importlib
+import importlib.util
 import inspect
 import re
 import subprocess
@@ -91,6 +92,20 @@ def test_every_public_name_is_documented():
     assert not defects, "\n".join(f"{k}: {'; '.join(v)}" for k, v in sorted(defects.items()))
 
 
+def test_every_modules_docstring_is_its_index():
+    """Each public module's docstring names every name of its __all__ (as a role or a
+    literal: :func:`name`, ``NAME``), so that help(module) is its index."""
+    missing = {}
+    for m in tmd.MODULES:
+        mod = importlib.import_module(f"tmd.{m}")
+        doc = mod.__doc__ or ""
+        lacking = [n for n in mod.__all__
+                   if not re.search(r"[`~.]" + re.escape(n) + r"(`|\()", doc)]
+        if lacking:
+            missing[m] = lacking
+    assert not missing
+
+
 def test_the_entry_points_load_lazily_and_resolve():
     code = ("import sys, tmd; before = set(sys.modules); "
             "assert not {'numpy', 'scipy', 'control', 'numba'} & before, before; "
@@ -113,35 +128,65 @@ def test_modelling_imports_leave_python_control_numba_and_scipy_signal_out():
     assert out.stdout.strip() == "[]"
 
 
-def _private_imports(path: Path) -> list[str]:
-    """The names starting with '_' that a file imports from tmd, or reaches as tmd._x."""
-    found = []
-    for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("tmd"):
-            if any(p.startswith("_") for p in node.module.split(".")):
-                found.append(f"{path.name}:{node.lineno} from {node.module}")
-            found += [f"{path.name}:{node.lineno} {a.name}" for a in node.names
-                      if a.name.startswith("_")]
-        if isinstance(node, ast.Import):
-            found += [f"{path.name}:{node.lineno} {a.name}" for a in node.names
-                      if a.name.startswith("tmd") and any(p.startswith("_")
-                                                           for p in a.name.split("."))]
+def _is_module(name: str) -> bool:
+    parent = importlib.import_module(name.rpartition(".")[0])
+    return hasattr(parent, "__path__") and importlib.util.find_spec(name) is not None
+
+
+def non_public_uses(path: Path) -> list[str]:
+    """What a file takes from tmd that its module does not publish: a name imported from a
+    tmd module (``from tmd.x import y``, ``from ..x import y`` in the CLI) or reached as an
+    attribute of one (``x.y``) that is neither in the module's ``__all__`` nor a submodule.
+    The CLI's own modules (tmd.cli) are its business."""
+    package = ".".join(path.relative_to(ROOT).with_suffix("").parts[:-1])
+    tree = ast.parse(path.read_text())
+    found, modules = [], {}
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            base = (importlib.util.resolve_name("." * node.level + (node.module or ""), package)
+                    if node.level else node.module)
+            if not (base or "").startswith("tmd") or base.startswith("tmd.cli"):
+                continue
+            exported = set(getattr(importlib.import_module(base), "__all__", ()))
+            for alias in node.names:
+                if _is_module(f"{base}.{alias.name}"):
+                    modules[alias.asname or alias.name] = f"{base}.{alias.name}"
+                elif alias.name not in exported:
+                    found.append(f"{path.name}:{node.lineno} {base}.{alias.name}")
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if not alias.name.startswith("tmd"):
+                    continue
+                modules[alias.asname or alias.name] = alias.name
+                if any(part.startswith("_") for part in alias.name.split(".")):
+                    found.append(f"{path.name}:{node.lineno} {alias.name}")
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name)
+                and node.value.id in modules and not node.attr.startswith("__")):
+            module = modules[node.value.id]
+            if not (_is_module(f"{module}.{node.attr}") or node.attr in getattr(
+                    importlib.import_module(module), "__all__", ())):
+                found.append(f"{path.name}:{node.lineno} {module}.{node.attr}")
     return found
 
 
-def test_the_pipeline_imports_only_public_names():
-    found = [f for p in sorted((ROOT / "pipeline").glob("*.py")) for f in _private_imports(p)]
+def test_the_pipeline_and_the_command_line_use_only_public_names():
+    files = sorted((ROOT / "pipeline").glob("*.py")) + sorted((ROOT / "tmd" / "cli").glob("*.py"))
+    found = [f for p in files for f in non_public_uses(p)]
     assert found == []
 
 
-def test_the_private_import_check_finds_one():
-    bad = ROOT / "build" / "private_import_probe.py"
-    bad.parent.mkdir(exist_ok=True)
-    bad.write_text("from tmd.tuning import _scales\nimport tmd._jit\n")
+def test_the_public_name_check_finds_what_is_not_published():
+    bad = ROOT / "pipeline" / "_probe_public_names.py"
+    bad.write_text("from tmd.tuning import _scales, tune\nimport tmd._jit\nimport tmd\n"
+                   "from tmd import identify\nx = tmd._x\ny = identify._noise_plan\n"
+                   "z = identify.frf_h1\n")
     try:
-        assert len(_private_imports(bad)) == 2
+        found = non_public_uses(bad)
     finally:
         bad.unlink()
+    assert [f.split(" ", 1)[1] for f in found] == [
+        "tmd.tuning._scales", "tmd._jit", "tmd._x", "tmd.identify._noise_plan"], found
 
 
 def test_lookups_name_what_is_valid():
@@ -167,6 +212,28 @@ def test_results_print_as_plain_numbers():
 
     text = repr(modes(setup_system(tmd.load_params(), "tmd")))
     assert "np.float64" not in text and re.search(r"poles_hz=\[9\.0\d+, 55\.\d+\]", text)
+
+
+def test_a_study_samples_at_the_rigs_own_rate(tmp_path):
+    """A protocol given by name is held at the rig's E-box rate, as tmd study --params makes
+    it: a 4096 Hz rig is studied at 1500 Hz (beyond 2048 Hz's Nyquist frequency)."""
+    import json
+    import shutil
+
+    folder = tmp_path / "rig"
+    shutil.copytree(ROOT / "data" / "params", folder, ignore=shutil.ignore_patterns("*.py"))
+    text = (folder / "ebox.toml").read_text()
+    (folder / "ebox.toml").write_text(re.sub(r"value = 2048(\.0)?\b", "value = 4096.0", text,
+                                             count=1))
+    params = tmd.load_params(folder)
+    assert params.ebox.sample_rate == 4096.0
+    st = tmd.passive_study(params, 1500.0, "rest-1s", grid=3)
+    assert st.protocol.sample_rate == 4096.0
+    out = subprocess.run([sys.executable, "-m", "tmd", "study", "passive", "--freq", "40",
+                          "--grid", "3", "--params", str(folder), "--json", "-"],
+                         capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout)["protocol"] == tmd.passive_study(params, 40.0,
+                                                                   grid=3).protocol.as_dict()
 
 
 def test_the_readmes_python_runs(tmp_path):

@@ -41,7 +41,7 @@ docstring is its index. The command line ``tmd`` calls the same functions.
 import importlib
 
 #: Each entry point and the module it lives in.
-_ENTRY_POINTS = {
+ENTRY_POINTS = {
     "load_params": "params", "RigParams": "params", "ParamsError": "params",
     "draw_plant": "plant",
     "setup_system": "modes",
@@ -56,15 +56,15 @@ _ENTRY_POINTS = {
 
 #: The modules a user imports, the book's API reference: one page each.
 MODULES = ("params", "plant", "models", "modes", "simulate", "energy", "study", "identify",
-           "fit", "tuning", "virtual", "ebox", "runs", "rerun_log", "recording", "files",
-           "limits", "errors", "vocabulary")
+           "fit", "tuning", "tuning_rig", "tuning_bias", "virtual", "ebox", "runs", "rerun_log",
+           "recording", "files", "limits", "errors", "vocabulary")
 
-__all__ = [*_ENTRY_POINTS, "__version__"]
+__all__ = [*ENTRY_POINTS, "ENTRY_POINTS", "MODULES", "__version__"]
 
 
 def __getattr__(name):
-    if name in _ENTRY_POINTS:
-        module = importlib.import_module(f".{_ENTRY_POINTS[name]}", __name__)
+    if name in ENTRY_POINTS:
+        module = importlib.import_module(f".{ENTRY_POINTS[name]}", __name__)
         return getattr(module, name)
     if name == "__version__":
         from importlib.metadata import PackageNotFoundError, version

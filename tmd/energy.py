@@ -4,6 +4,29 @@ Sign conventions: angles theta1 (payload) and theta2 (TMD) [rad], velocities
 omega = theta' [rad/s], the disturbance torque T on the payload [N m], and the
 TMD motor's torque ``tau`` on I2 [N m] (positive in the direction of theta2).
 
+Sample by sample:
+
+- :func:`input_power` -- the instantaneous power [W] put in by the disturbance torque,
+  ``T omega1``;
+- :func:`dissipation_d2` -- the power [W] dissipated in the rod's damper d2 (3.1);
+- :func:`controller_power` -- the controller's power [W] as the thesis books it,
+  ``tau (omega1 - omega2)`` (3.4.1);
+- :func:`torque_from_shunt` -- the motor's torque [N m] from its shunt voltage (3.5);
+- :func:`velocity` -- angular velocity [rad/s] from sampled angles, by central
+  differences.
+
+Their means and ratios over a window:
+
+- :func:`mean_power`, :func:`rms_power` -- the mean and the rms of a power [W]
+  (the 'mean' and 'rms' forms, 3.14b/a);
+- :func:`energy_ratio` -- J, a power's sum over the input power's (3.2, 4.1) [-];
+- :func:`e_partial` -- the mean power the controller dissipates [W];
+- :func:`e_total` -- the mean power the controller and the damper d2 dissipate
+  together (5.2) [W];
+- :func:`power_balance` -- where the input energy went, as a :class:`PowerBalance`;
+- :class:`PowerBalance` -- energies over a window [J]: put in, stored, dissipated in d1
+  and d2, taken out by the grounded motor, and the controller's as booked.
+
 Normalization
 -------------
 The thesis normalizes the dissipated energy by the input energy (3.2, 3.3;

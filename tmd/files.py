@@ -19,11 +19,13 @@ regular file; this module never renames over anything but a regular file.
 
 Functions
 ---------
-atomic_path -- a temporary path to write, published over the target on success
-atomic_write -- write bytes or text to a target
-write_json -- write an object as strict JSON ('-': standard output)
-plain -- numpy values as plain numbers and lists, non-finite values as None
-check_output -- refuse an output that cannot be written, before the work is done
+
+- :func:`atomic_path` -- a temporary path to write, published over the target on success;
+- :func:`atomic_write` -- write bytes or text to a target;
+- :func:`write_json` -- write an object as strict JSON ('-': standard output);
+- :func:`plain` -- numpy values as plain numbers and lists, non-finite values as None;
+- :func:`check_output` -- refuse an output that cannot be written, before the work is done;
+- :exc:`OutputError` -- an output path that cannot be written, named as the user gave it.
 """
 
 from __future__ import annotations

@@ -21,12 +21,24 @@ fitted as well, the run's k_rod a residual of its line fit's standard error; wit
 one, Ke is the files' and every fitted inertia, stiffness and damping is relative to
 it (off by the factor the files' Ke is off). A quantity whose relative standard error exceeds
 :data:`MAX_RELATIVE_SIGMA` is not identified by the runs and is refused by name.
+
+- :func:`fit_frf_runs` -- the model fitted to FRF runs (and stiffness runs), as a
+  :class:`Fit`;
+- :class:`Fit` -- a fitted twin: each quantity's value and standard error, the files'
+  values, the runs, the bins used and the residual;
+- :func:`write_fit` -- a parameter folder of the files with the fitted values in place;
+- :func:`model_frfs` -- theta1/u and theta2/u [rad/V] of a rig's files as the E-box sees
+  them;
+- :data:`FIT_QUANTITIES` -- what the fit determines: name -> the (file, key) its value is
+  read from;
+- :exc:`FitError` -- the runs cannot be fitted, or do not identify a quantity.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import re
 from pathlib import Path
 
@@ -170,8 +182,9 @@ def fit_frf_runs(paths, params: RigParams, *, f_band=(2.0, None), delay: int = 1
 
     Parameters
     ----------
-    paths : list of path
-        Run files (.h5) of white-noise FRF runs of the TMD configuration with the TMD's
+    paths : path, RecordedRun or a list of them
+        Run files (.h5), or the runs :func:`tmd.runs.load_run` read from them, of
+        white-noise FRF runs of the TMD configuration with the TMD's
         controller off (``tmd identify frf``), and optionally stiffness runs (``tmd
         identify stiffness``), which add Ke to the fit.
     params : RigParams
@@ -193,6 +206,11 @@ def fit_frf_runs(paths, params: RigParams, *, f_band=(2.0, None), delay: int = 1
     """
     from scipy.optimize import least_squares
 
+    from .runs import RecordedRun
+
+    if isinstance(paths, (str, os.PathLike, RecordedRun)):
+        paths = [paths]
+    paths = [p.path if isinstance(p, RecordedRun) else p for p in paths]
     if not paths:
         raise FitError("name at least one FRF run (tmd identify frf --json ...; its .h5)")
     fs = float(params.ebox.sample_rate)

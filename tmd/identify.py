@@ -8,7 +8,33 @@
   sensitivity, as in Figs 2.17-2.18), theta2/theta1, and the plant theta1/u,
   theta2/u by the two-point method (over the excitation-to-DAC response);
 - :func:`sampled_model_frfs` -- the same transfers of the exactly sampled,
-  ideal rig, to compare with.
+  ideal rig, to compare with;
+- :class:`FRF` -- a frequency response: frequencies [Hz], H and the coherence;
+- :data:`FRF_NAMES` -- the transfers :func:`frfs_from_run` gives, by name;
+- :func:`nperseg_for` -- the Welch segment [samples] for a frequency resolution;
+- :func:`coherence_limit` -- the frequency [Hz] where the coherence falls below a level.
+
+White noise through the TMD motor (3.5.2):
+
+- :func:`torque_experiment` -- band-limited white noise on DAC 2, the payload PD on;
+- :func:`torque_frfs` -- the force sensor's torque over the current's, and the amplifier's
+  and the encoder's FRFs (3.19-3.21);
+- :func:`band_limit` -- the highest frequency [Hz] up to which an FRF stays within a
+  tolerance of 0 dB.
+
+Static tests, the TMD mass held (2.1.3, 3.5.1):
+
+- :func:`static_ramp_experiment` -- a slow triangle of current through one motor;
+- :func:`static_ramp_rig` -- how the virtual rig is set up for it;
+- :func:`check_ramp_period` -- refuse a triangle period [s] too fast to be static;
+- :func:`min_stiffness_current` -- the smallest peak current [A] of the angle-torque test;
+- :data:`MIN_FIT_COUNTS` -- the encoder counts the angle-torque test turns the rod by, at
+  least;
+- :func:`stiffness_fit` -- the rod's stiffness [N m/rad] by a line fit through the
+  angle-torque test;
+- :func:`static_torque_fit` -- the force sensor's torque over the current's by a line fit;
+- :func:`force_torque` -- a run's torque [N m] from the force sensor;
+- :func:`current_torque` -- a run's torque [N m] from the TMD motor's current.
 """
 
 from __future__ import annotations
@@ -28,7 +54,7 @@ from .virtual import random_streams
 __all__ = ["FRF", "frf_h1", "frf_experiment", "frfs_from_run", "sampled_model_frfs",
            "FRF_NAMES", "torque_experiment", "torque_frfs", "band_limit", "static_ramp_experiment",
            "static_ramp_rig", "stiffness_fit", "static_torque_fit", "force_torque", "current_torque",
-           "coherence_limit"]
+           "coherence_limit", "nperseg_for", "check_ramp_period", "MIN_FIT_COUNTS", "min_stiffness_current"]
 
 #: The transfers :func:`frfs_from_run` gives, by name: theta1 and theta2 over the excitation U,
 #: theta2 over theta1, and the plant theta1/u, theta2/u (u the payload's DAC output).
@@ -43,6 +69,12 @@ class FRF:
     f_hz: np.ndarray
     H: np.ndarray
     coherence: np.ndarray
+
+    def __repr__(self) -> str:
+        f = np.asarray(self.f_hz)
+        span = f"{f[0]:g} to {f[-1]:g} Hz" if f.size else "empty"
+        return (f"FRF({f.size} bins, {span}, median coherence "
+                f"{float(np.nanmedian(self.coherence)) if f.size else float('nan'):.3g})")
 
     @property
     def mag_db(self):
@@ -100,7 +132,30 @@ MIN_NPERSEG = 16
 
 
 def nperseg_for(resolution_hz: float, fs: float) -> int:
-    """The Welch segment, a power of 2, for a resolution of at most `resolution_hz`."""
+    """The Welch segment, a power of 2, for a resolution of at most `resolution_hz`.
+
+    Parameters
+    ----------
+    resolution_hz : float
+        The coarsest frequency resolution wanted [Hz]; at most fs / :data:`MIN_NPERSEG`.
+    fs : float
+        Sample rate [Hz].
+
+    Returns
+    -------
+    int
+        Samples per segment: the smallest power of 2 at least ``fs / resolution_hz``.
+
+    Raises
+    ------
+    RigLimitError
+        If `resolution_hz` is not positive and finite, or too coarse for an FRF.
+
+    Examples
+    --------
+    >>> nperseg_for(0.25, 2048.0)
+    8192
+    """
     if not (math.isfinite(resolution_hz) and resolution_hz > 0):
         raise RigLimitError(f"the frequency resolution must be positive and finite, got "
                             f"{resolution_hz!r} Hz")
@@ -173,7 +228,8 @@ def frf_experiment(params: RigParams, backend, *, duration: float = 120.0, rms: 
                    seed: int = 0, Kp2: float = 0.0, D2: float = 0.0, resolution_hz: float = 0.25,
                    clip: float = 4.0, payload_controller: str = "pd", realtime: bool = False,
                    bandwidth: float | None = None, max_saturation: float = MAX_SATURATION):
-    """White noise on DAC 1 with the payload PD (payload.toml) and the TMD PD on.
+    """White noise on DAC 1, in closed loop with the payload's controller (payload.toml)
+    and the TMD's PD (off unless `Kp2` or `D2` is given).
 
     `bandwidth` [Hz] band-limits the noise (5.4 used 250 Hz); by default it is
     white to the Nyquist frequency. The noise draws from the excitation's
@@ -489,7 +545,20 @@ MIN_FIT_COUNTS = 10
 
 def min_stiffness_current(params: RigParams) -> float:
     """The smallest peak current [A] of the angle-torque test: the payload motor's torque
-    Ke I must turn the rod (k_rod, tmd.toml) by :data:`MIN_FIT_COUNTS` encoder counts."""
+    Ke I must turn the rod (k_rod, tmd.toml) by :data:`MIN_FIT_COUNTS` encoder counts.
+
+    Parameters
+    ----------
+    params : RigParams
+        The rig: its encoder's counts per turn, the rod's stiffness k_rod [N m/rad] and
+        the motors' torque constant Ke [N m/A].
+
+    Returns
+    -------
+    float
+        The peak current [A] below which :func:`static_ramp_experiment` with ``dac=1``
+        is refused.
+    """
     count = 2 * math.pi / params.rig.encoder_counts
     return MIN_FIT_COUNTS * count * params.tmd.k_rod / params.actuators.Ke
 
@@ -511,7 +580,21 @@ def min_ramp_period(params: RigParams) -> float:
 
 
 def check_ramp_period(params: RigParams, period: float) -> None:
-    """Refuse a triangle period that is not finite or too fast to be static."""
+    """Refuse a triangle period that is not finite or too fast to be static.
+
+    Parameters
+    ----------
+    params : RigParams
+        The rig, whose held resonance sqrt(k_rod / I1) (tmd.toml) sets the shortest
+        period (:func:`min_ramp_period`).
+    period : float
+        Period of the static test's triangle [s].
+
+    Raises
+    ------
+    RigLimitError
+        If `period` is not positive and finite, or shorter than :func:`min_ramp_period`.
+    """
     if not (math.isfinite(period) and period > 0):
         raise RigLimitError(f"the period of the triangle must be positive, got {period!r} s")
     low = min_ramp_period(params)

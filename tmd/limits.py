@@ -4,6 +4,21 @@ a record or an array will need.
 Everything here raises :class:`LimitError` (a ``ValueError``) with a message that
 names the quantity, the value and the range it must lie in, so that a command can
 refuse bad input before any measurement is spent on it.
+
+- :func:`check_number` -- a value as a float if it is a finite number within its range;
+- :func:`check_seed` -- a seed: an integer from 0 to :data:`MAX_SEED`;
+- :func:`check_record` -- the samples of a record of a duration at a sample rate, refused
+  if it is empty, longer than a run file holds or too large for the memory;
+- :func:`check_memory` -- refuse an allocation larger than :data:`MAX_BYTES` or half the
+  memory available now;
+- :func:`memory_available` -- the memory available to a new allocation [bytes];
+- :data:`MAX_SEED` -- the largest seed, as run files store it (int64);
+- :data:`MAX_BYTES` -- the most memory any one record or array may take [bytes];
+- :data:`BYTES_PER_SAMPLE` -- the memory a recorded sample takes, up to the saved file and
+  its FRFs [bytes];
+- :data:`MAX_RUN_SAMPLES` -- the longest record a command makes, and a run file may hold
+  [samples];
+- :exc:`LimitError` -- a value outside its range, or a size that will not fit in memory.
 """
 
 from __future__ import annotations
@@ -174,8 +189,9 @@ def check_memory(nbytes: float, what: str) -> None:
 def check_record(duration: float, fs: float, what: str = "the record") -> int:
     """The samples of a record of `duration` seconds at `fs` [Hz], refused before
     anything is allocated if it is not positive, holds no sample, is longer than a
-    run file holds (:data:`MAX_RUN_SAMPLES`) or will not fit in memory (:data:`BYTES_PER_SAMPLE` a sample, :func:`check_memory`); `what` names it
-    in the message.
+    run file holds (:data:`MAX_RUN_SAMPLES`) or will not fit in memory
+    (:data:`BYTES_PER_SAMPLE` a sample, :func:`check_memory`); `what` names it in the
+    message.
 
     Parameters
     ----------

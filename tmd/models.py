@@ -22,6 +22,9 @@ Controllers: :func:`pd` (2.24), :func:`leadlag` (2.28) and
 Conversions between controller gains and mechanical coefficients (3.4, 4.3):
 :func:`effective_stiffness`, :func:`kp_for_stiffness`, :func:`active_damping`,
 :func:`d_for_damping`, :func:`kp_lower_bound`.
+
+Reference tunings: :func:`classic_tunings` -- the classic absorber tunings (Den Hartog,
+the H2 optima of displacement and velocity) of a mass ratio on an undamped primary.
 """
 
 from __future__ import annotations
@@ -169,8 +172,8 @@ def active_tmd_system(params: RigParams, Kp2: float, D2: float, *, k_rod=None, d
     """The active TMD of Fig. 3.13.
 
     The TMD motor applies ``gain * U2`` to I2 alone; its stator is grounded, so
-    nothing reacts on I1 (book, Findings: the grounded motor's bookkeeping). The controller mimics a spring and
-    damper from the measured relative motion::
+    nothing reacts on I1 (book, Findings: the grounded motor's bookkeeping). The
+    controller mimics a spring and damper from the measured relative motion::
 
         U2 = Kp2 (theta1 - theta2) + D2 (omega1 - omega2)
 

@@ -1,4 +1,13 @@
-"""Poles, zeros, resonances and anti-resonances of a SISO system, in Hz."""
+"""Poles, zeros, resonances and anti-resonances of a SISO system, in Hz.
+
+- :func:`modes` -- the poles, zeros and modal frequencies [Hz] and damping of a SISO
+  system, as :class:`Modes`;
+- :class:`Modes` -- modal data: natural frequencies, damping ratios, resonances and
+  anti-resonances;
+- :func:`setup_system` -- the transfer theta1/U of one of the rig's configurations;
+- :data:`SETUPS` -- the configurations :func:`setup_system` knows, with the transfer it
+  returns.
+"""
 
 from __future__ import annotations
 
@@ -9,6 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import models
+from .errors import InputError
 from .params import RigParams
 from .vocabulary import SETUPS
 
@@ -66,7 +76,7 @@ def modes(sys: ct.LTI) -> Modes:
     Modes
     """
     if not sys.issiso():
-        raise ValueError(f"modes needs a SISO system, got {sys.ninputs} inputs and {sys.noutputs} outputs")
+        raise InputError(f"modes needs a SISO system, got {sys.ninputs} inputs and {sys.noutputs} outputs")
     import control as ct  # at first use: python-control takes ~1 s to import
 
     poles = np.asarray(ct.poles(sys), dtype=complex)
@@ -123,4 +133,4 @@ def setup_system(params: RigParams, setup: str) -> ct.LTI:
         return models.payload_process_sensitivity(params)
     if setup == "tmd":
         return models.tmd_system(params)[0, 0]
-    raise ValueError(f"unknown setup {setup!r}; expected one of {', '.join(SETUPS)}")
+    raise InputError(f"unknown setup {setup!r}; expected one of {', '.join(SETUPS)}")

@@ -33,6 +33,29 @@ The values must also make a rig this toolkit can serve: each mechanical mode
 between :data:`MODE_BAND` [0] and the E-box's Nyquist frequency. A value in another
 unit is caught there, and the message names the units it may have been typed in: I2 =
 25.1 puts the TMD's anti-resonance at 0.0162 Hz; read as g cm^2 (2.51e-6 kg m^2) at 51.2 Hz.
+
+Loading:
+
+- :func:`load_params` -- load and validate every parameter file of a folder (default
+  :data:`DEFAULT_DIR`) as a :class:`RigParams`;
+- :data:`DEFAULT_DIR` -- the PATO rig's parameter folder, shipped with the package;
+- :class:`RigParams` -- all parameter files of one folder, one :class:`ParamSet` per file;
+- :class:`ParamSet` -- the validated contents of one file, a :class:`Quantity` per key;
+- :class:`Quantity` -- one parameter: its value [SI], unit, the thesis section and a note;
+- :exc:`ParamsError` -- a parameter file is missing, unreadable or fails validation.
+
+The rules a rig's files are checked against:
+
+- :data:`SCHEMA` -- the required keys of each file: key -> (unit, constraint, type);
+- :data:`OPTIONAL` -- the keys a file may hold besides: what a value was derived from;
+- :data:`PLAUSIBLE` -- the plausible range [lo, hi] of a value, by unit;
+- :data:`PLAUSIBLE_KEYS` -- narrower ranges for single keys, (file, key) -> [lo, hi];
+- :func:`plausible_range` -- the plausible [lo, hi] of a value of a unit (of a key in a
+  file), or None;
+- :data:`MODE_BAND` -- the band the rig's mechanical modes must lie in [Hz];
+- :func:`check_modes` -- refuse a rig whose modes do not all lie in that band, up to the
+  E-box's Nyquist frequency;
+- :data:`MAX_FILE_BYTES` -- the largest parameter file read [bytes].
 """
 
 from __future__ import annotations
@@ -47,7 +70,7 @@ from .errors import TmdError
 
 __all__ = ["ParamsError", "Quantity", "ParamSet", "RigParams", "SCHEMA", "OPTIONAL",
            "PLAUSIBLE", "PLAUSIBLE_KEYS", "MODE_BAND", "MAX_FILE_BYTES", "plausible_range",
-           "check_modes", "load_params"]
+           "check_modes", "load_params", "DEFAULT_DIR"]
 
 def _packaged_params() -> Path:
     """The PATO rig's parameter files shipped with the package (``tmd.pato_params``, the
@@ -222,7 +245,8 @@ class ParamSet(Mapping[str, Quantity]):
         quantities = dict(self._q)
         for key, value in values.items():
             if key not in quantities:
-                raise ParamsError(f"{self.path}: no parameter {key!r} to replace")
+                raise ParamsError(f"{self.path}: no parameter {key!r} to replace; it has "
+                              f"{', '.join(quantities)}")
             quantities[key] = dataclasses.replace(quantities[key], value=value)
             rule = {**SCHEMA[self.name], **OPTIONAL[self.name]}.get(key)
             _check_value(self.path, key, quantities[key], rule, self.name)
@@ -235,7 +259,33 @@ class ParamSet(Mapping[str, Quantity]):
 
 @dataclasses.dataclass(frozen=True)
 class RigParams:
-    """All parameter files of one directory."""
+    """All parameter files of one directory, one :class:`ParamSet` per file.
+
+    Each configuration of the rig reads its own file, so a quantity can sit in two with
+    different values, each right for its configuration. The inertia I2 is the PATO
+    setup's second mass in ``pato`` (3.65e-6 kg m^2 in the PATO files) and the TMD's
+    lighter cylinder in ``tmd`` (2.51e-6): a change to the TMD, its studies, its tuning
+    and the virtual rig's ``"tmd"`` configuration goes into ``tmd``.
+
+    Attributes
+    ----------
+    directory : Path
+        The folder the files were read from.
+    pato : ParamSet
+        The PATO setup (two masses on the rod, chapter 2.1): I1, I2, k_rod, d2.
+    payload : ParamSet
+        The payload alone and its PD controller (2.2): I1, K1, D1, ...
+    tmd : ParamSet
+        The TMD configuration (2.3): the payload I1, k1, d1 and the TMD's I2, k_rod, d2;
+        what the studies, the tuner and the virtual rig's ``"tmd"`` configuration read.
+    actuators : ParamSet
+        The amplifiers' gain ampl [A/V] and the motors' torque constant Ke [N m/A].
+    ebox : ParamSet
+        The E-box: sample rate [Hz], converter ranges.
+    rig : ParamSet
+        The real rig's imperfections the virtual rig simulates (encoder counts, current
+        limit, noise, the payload motor's lead, the encoders' resonance).
+    """
 
     directory: Path
     pato: ParamSet

@@ -7,6 +7,17 @@ from the files as a rig may: every physical quantity off by a random factor, the
 damping (the least known) over a decade. :func:`resolve_plant` turns the options every
 rig command takes (``--plant DIR``, ``--plant-spread S``, ``--plant-seed N``) into the
 plant and the description a run file and a JSON record of it.
+
+- :func:`draw_plant` -- a plant drawn about the files: each quantity of
+  :data:`SPREAD_QUANTITIES` times a random factor, and the factors drawn;
+- :func:`resolve_plant` -- the plant of the options ``--plant``, ``--plant-spread`` and
+  ``--plant-seed``, and its description (or the files, and None);
+- :func:`describe_plant` -- what a run file and a JSON record of a plant: how it was
+  made and every value where it differs from the files';
+- :data:`SPREAD_QUANTITIES` -- what a drawn plant varies: one factor per physical
+  quantity, applied to every (file, key) that holds it;
+- :data:`MAX_SPREAD` -- the largest spread: a drawn value stays within a factor 2 of
+  the files'.
 """
 
 from __future__ import annotations

@@ -20,6 +20,20 @@ check``) gets one guarantee from here:
 - **The exit status** (:func:`tmd.ebox.exit_status`): 0 for a complete, valid run; 1
   when it was aborted or is not valid; 128 + n after signal n (130 Ctrl-C, 143
   SIGTERM, 129 SIGHUP).
+
+The names:
+
+- :class:`RigOptions` -- where a run is recorded and how (the options every recording
+  command shares);
+- :class:`Recording` -- the span of one recording, in which signals only request a stop;
+- :func:`open_ebox` -- the E/BOX backend, connected (real, or emulated);
+- :func:`closed_after` -- an E/BOX backend closed when the ``with`` block's experiment is
+  done;
+- :func:`save` -- save a run to its run file, then its viewing copy beside it;
+- :func:`check_json` -- refuse a command's JSON output that cannot be written or would
+  replace a run file;
+- :data:`RUN_BYTES_PER_SAMPLE` -- what a run takes on disk per sample, the .h5 and the
+  .rrd together at most [bytes].
 """
 
 from __future__ import annotations
@@ -36,7 +50,7 @@ from .ebox.stop import STOP, exit_status, stop_on_signals
 from .files import write_json
 from .limits import LimitError, check_seed
 
-__all__ = ["RigOptions", "Recording", "save", "open_ebox", "check_json", "RUN_BYTES_PER_SAMPLE"]
+__all__ = ["RigOptions", "Recording", "save", "open_ebox", "check_json", "RUN_BYTES_PER_SAMPLE", "closed_after"]
 
 #: What a run takes on disk per sample, the .h5 and the .rrd together at most [bytes]:
 #: ten channels of 8 bytes in the .h5 before compression and a viewing copy of at most
@@ -288,7 +302,20 @@ def open_ebox(options: RigOptions, params, rig=None):
 def closed_after(backend):
     """An E/BOX backend is closed (the box stepped down to INIT, the keep-alive ended)
     when the experiment is done, not only when the process exits; a box that does not
-    step down is a warning, the run is kept."""
+    step down is a warning, the run is kept.
+
+    Parameters
+    ----------
+    backend : object
+        The rig the experiment runs on (:meth:`Recording.open_rig`); only an
+        :class:`tmd.ebox.EtherCATBackend` is closed, any other (a virtual rig) is
+        left as it is.
+
+    Yields
+    ------
+    object
+        `backend` itself, for the ``with`` block's experiment.
+    """
     from .ebox import EtherCATBackend, EtherCATError
 
     try:

@@ -24,6 +24,25 @@ A run of more than `max_points` samples is down-sampled for viewing: each
 block of samples is shown by its smallest and its largest sample, at their
 own times, so that the envelope, the peaks and the limits stay visible (a
 2-minute run at 2048 Hz: blocks of 8, 512 points per second and series).
+
+Writing:
+
+- :func:`write_rrd` -- log a recorded run to an .rrd file, atomically;
+- :func:`view_copy` -- write the viewing copy of a run file, beside it;
+- :func:`envelope` -- the smallest and the largest sample of each block, for
+  down-sampling;
+- :data:`MAX_POINTS` -- samples per series beyond which a run is down-sampled;
+- :class:`TuningLog` -- a tuning in the Rerun viewer: its iterations, experiments and,
+  on a rig, each experiment's window of the angles.
+
+Reading and viewing:
+
+- :func:`check_rrd` -- an .rrd path, refused unless the file begins like a Rerun
+  recording;
+- :func:`read_rrd_scalars` -- the scalar series of an .rrd, by entity path;
+- :func:`viewer_command` -- the command that opens an .rrd in the Rerun viewer;
+- :func:`rerun_executable` -- the Rerun viewer of this environment, else the first on
+  PATH.
 """
 
 from __future__ import annotations

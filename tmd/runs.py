@@ -24,6 +24,13 @@ Files are written to a temporary name and renamed; with ``timestamp=False``
 (the pipeline's copies) they hold no time, and the same run gives the same
 bytes. Reading checks the schema: a truncated, corrupt, foreign or older file
 raises :class:`RunFileError` naming it.
+
+- :func:`save_run` -- write a run and its settings to a run file, atomically;
+- :func:`load_run` -- read a run file, checking its schema, as a :class:`RecordedRun`;
+- :class:`RecordedRun` -- a run read back from its file, with its metadata;
+- :func:`param_hashes` -- the SHA-256 of each parameter file, by file name;
+- :exc:`RunFileError` -- a run file cannot be read or written, or is not a run of this
+  schema.
 """
 
 from __future__ import annotations
@@ -82,6 +89,11 @@ class RecordedRun:
     params_sha256: dict
     tmd_version: str
     recorded_at: str | None = None  # ISO 8601, UTC; None when left out
+
+    def __repr__(self) -> str:
+        return (f"RecordedRun({self.path.name}: {self.experiment.get('name', '?')} on "
+                f"{self.backend}, seed {self.seed}, {self.run!r}"
+                f"{', recorded ' + self.recorded_at if self.recorded_at else ''})")
 
 
 def param_hashes(params) -> dict:
@@ -527,8 +539,9 @@ def load_run(path) -> RecordedRun:
         schema or version, or lacks a channel or attribute; if an attribute is not a
         single value of its type, or the metadata is not strict JSON objects of
         bounded depth; if a channel is not a 1-D numeric dataset of this file, if the
-        run holds no sample but is not marked aborted, if a channel claims more samples than :data:`MAX_RUN_SAMPLES` or than its stored
-        bytes can hold (:data:`MAX_PACKING`), declares chunks above
+        run holds no sample but is not marked aborted, if a channel claims more samples
+        than :data:`MAX_RUN_SAMPLES` or than its stored bytes can hold
+        (:data:`MAX_PACKING`), declares chunks above
         :data:`MAX_CHUNK_BYTES`, or would not fit in memory; if the sample rate is not
         a number within :data:`SAMPLE_RATES`. Sizes are checked before any channel is
         read.

@@ -9,10 +9,13 @@ call. The discretization is exact for an input held over each sample
 - :func:`tmd_matrices` -- continuous-time A and B, batched;
 - :func:`discretize` -- exact zero-order-hold Ad and Bd, batched;
 - :func:`simulate` -- the response to a sampled input, batched;
+- :func:`is_stable` -- which of the batched systems ``x' = A x`` are stable;
 - :func:`steady_state` -- the closed-form response to one harmonic;
 - :class:`Protocol` and :func:`harmonic_moments` -- the window statistics of
   the response to ``T = amplitude sin(omega t)`` under a stated protocol
-  (steady state, or from rest over a given run), batched and streaming.
+  (steady state, or from rest over a given run), batched and streaming;
+- :class:`Moments` -- those statistics: the mean of ``z z^T`` over the window, the
+  states at its ends, and the mean and rms of a product of two outputs.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import re
 import numpy as np
 
 from ._jit import njit
+from .errors import InputError
 
 __all__ = ["tmd_matrices", "is_stable", "discretize", "simulate", "steady_state", "Protocol",
            "Moments", "harmonic_moments"]
@@ -123,7 +127,7 @@ def discretize(A, B, dt: float):
         If `dt` is not positive.
     """
     if not dt > 0:
-        raise ValueError(f"the sample time must be positive, got {dt!r}")
+        raise InputError(f"the sample time must be positive, got {dt!r}")
     A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
     n, m = A.shape[-1], B.shape[-1]
     M = np.zeros(A.shape[:-2] + (n + m, n + m))
@@ -153,7 +157,7 @@ def simulate(Ad, Bd, u, x0=None):
     Ad, Bd = np.asarray(Ad), np.asarray(Bd)
     u = np.asarray(u, dtype=float)
     if u.ndim != 1:
-        raise ValueError(f"u must be one-dimensional, got shape {u.shape}")
+        raise InputError(f"u must be one-dimensional, got shape {u.shape}")
     batch, n = Ad.shape[:-2], Ad.shape[-1]
     x = np.zeros(batch + (n,)) if x0 is None else np.broadcast_to(x0, batch + (n,)).astype(float)
     out = np.empty(batch + (u.size, n))
@@ -187,7 +191,7 @@ def steady_state(A, B, omega: float, amplitude: float = 1.0):
     X : ndarray, shape (..., n), complex
     """
     if not omega > 0:
-        raise ValueError(f"omega must be positive, got {omega!r}")
+        raise InputError(f"omega must be positive, got {omega!r}")
     A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
     n = A.shape[-1]
     M = 1j * omega * np.eye(n) - A
@@ -240,19 +244,19 @@ class Protocol:
     def parse(cls, name: str, *, amplitude: float = 1.0, sample_rate: float = 2048.0) -> "Protocol":
         """A protocol from its name: ``steady``, ``rest-5s`` or ``rest-5s-last-1s``."""
         if not (amplitude > 0 and np.isfinite(amplitude)):
-            raise ValueError(f"the disturbance amplitude must be positive, got {amplitude!r}")
+            raise InputError(f"the disturbance amplitude must be positive, got {amplitude!r}")
         if name == "steady":
             return cls("steady", "steady", amplitude=amplitude)
         m = _PROTOCOL_RE.match(name)
         if not m:
-            raise ValueError(f"unknown protocol {name!r}; use 'steady', 'rest-<T>s' or "
+            raise InputError(f"unknown protocol {name!r}; use 'steady', 'rest-<T>s' or "
                              f"'rest-<T>s-last-<W>s' (e.g. rest-5s, rest-10s-last-2s)")
         T = float(m["T"])
         W = float(m["W"]) if m["W"] else None
         if not T > 0 or (W is not None and not 0 < W <= T):
-            raise ValueError(f"protocol {name!r}: need a positive run and 0 < window <= run")
+            raise InputError(f"protocol {name!r}: need a positive run and 0 < window <= run")
         if not sample_rate > 0:
-            raise ValueError(f"the sample rate must be positive, got {sample_rate!r}")
+            raise InputError(f"the sample rate must be positive, got {sample_rate!r}")
         return cls(name, "rest", T, W, amplitude, float(sample_rate))
 
     def as_dict(self) -> dict:
@@ -329,7 +333,7 @@ def harmonic_moments(A, B, omega: float, protocol: Protocol, product=None,
     """
     A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
     if not omega > 0:
-        raise ValueError(f"omega must be positive, got {omega!r}")
+        raise InputError(f"omega must be positive, got {omega!r}")
     batch = A.shape[:-2]
     a = protocol.amplitude
     c1 = c2 = None
@@ -355,7 +359,7 @@ def harmonic_moments(A, B, omega: float, protocol: Protocol, product=None,
     n_w = n if protocol.window is None else int(round(protocol.window * fs))
     k0 = n - n_w
     if omega * h >= np.pi:
-        raise ValueError(f"the disturbance ({omega / 2 / np.pi:g} Hz) is at or above the "
+        raise InputError(f"the disturbance ({omega / 2 / np.pi:g} Hz) is at or above the "
                          f"Nyquist frequency of the protocol's rate {fs:g} Hz")
     u_all = a * np.sin(omega * (np.arange(n) + 0.5) * h)
     P = int(np.prod(batch, dtype=np.int64))

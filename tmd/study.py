@@ -25,6 +25,37 @@ continuous-time closed loop in the right half-plane, for example where the
 effective stiffness ``k_rod + Kp2 ampl Ke`` is negative); the ``stable`` map
 says where. An optimum is only ever taken over stable points, and a grid with
 none is an error.
+
+Studies:
+
+- :func:`passive_study` -- J and rms theta1 over a grid of the rod, k_rod x d2, of the
+  passive TMD;
+- :func:`active_study` -- the controller's criteria and rms theta1 over a grid of its
+  gains, Kp2 x D2, on a fixed rod;
+- :class:`Study` -- a grid study's axes, maps and optima;
+- :func:`default_passive_axes`, :func:`default_active_axes` -- the axes ``tmd study``
+  uses, about the tuned stiffness I2 omega^2;
+- :func:`log_axis`, :func:`lin_axis` -- n log-spaced or evenly spaced values, checked;
+- :func:`evaluate` -- every criterion for each parameter set (arrays broadcast);
+- :func:`rms_without_tmd` -- rms theta1 [rad] of the payload alone, the TMD removed;
+- :func:`perturbation_sweep` -- a criterion along one parameter, with its perturbation
+  gradient (3.5, 3.8);
+- :func:`white_noise_response` -- the stationary response to white-noise torque on the
+  payload.
+
+Names and checks:
+
+- :data:`CRITERIA` -- the criteria by the names the commands take: (map key, what it
+  is);
+- :func:`criterion_key` -- the map key of a criterion given by its name;
+- :data:`DEFAULT_PROTOCOL` -- the protocol a study uses unless told otherwise;
+- :func:`as_protocol` -- a :class:`~tmd.simulate.Protocol`, or one from its name;
+- :func:`check_frequency` -- refuse a disturbance frequency below the lowest mode a rig
+  may have or, under a sampled protocol, at or above the Nyquist frequency;
+- :func:`check_grid` -- refuse a grid whose maps would need more than
+  :data:`MAX_GRID_BYTES`;
+- :data:`MAX_GRID_BYTES` -- the memory a grid may take [bytes];
+- :exc:`StudyError` -- bad input to a study: a frequency, a range or a grid size.
 """
 
 from __future__ import annotations
@@ -57,8 +88,7 @@ __all__ = [
     "CRITERIA",
     "DEFAULT_PROTOCOL",
     "criterion_key",
-    "as_protocol",
-]
+    "as_protocol", "check_grid"]
 
 
 
@@ -97,14 +127,17 @@ def criterion_key(name: str) -> str:
                          f"{', '.join(CRITERIA)}") from None
 
 
-def as_protocol(protocol) -> Protocol:
+def as_protocol(protocol, params: RigParams | None = None) -> Protocol:
     """A :class:`~tmd.simulate.Protocol`, or one from its name (``"steady"``,
-    ``"rest-5s"``, ``"rest-10s-last-2s"``; unit disturbance amplitude, 2048 Hz).
+    ``"rest-5s"``, ``"rest-10s-last-2s"``) with a unit disturbance amplitude, held at the
+    E-box rate of `params` (2048 Hz without), as ``tmd study --params`` makes it.
 
     Parameters
     ----------
     protocol : Protocol or str
         A protocol, returned as it is, or its name (:meth:`Protocol.parse`).
+    params : RigParams, optional
+        The rig whose ``ebox.sample_rate`` [Hz] a protocol given by name is sampled at.
 
     Returns
     -------
@@ -124,7 +157,9 @@ def as_protocol(protocol) -> Protocol:
         return protocol
     if isinstance(protocol, str):
         try:
-            return Protocol.parse(protocol)
+            if params is None:
+                return Protocol.parse(protocol)
+            return Protocol.parse(protocol, sample_rate=params.ebox.sample_rate)
         except ValueError as exc:
             raise StudyError(str(exc)) from None
     raise StudyError(f"a protocol is a tmd.simulate.Protocol or its name, got {protocol!r}")
@@ -243,7 +278,23 @@ def _check_rod(k_rod, d2) -> None:
 
 def check_grid(shape) -> None:
     """Refuse a grid of `shape` whose maps would need more than MAX_GRID_BYTES, before
-    anything of it is made (Python integers: no overflow however large)."""
+    anything of it is made (Python integers: no overflow however large).
+
+    Parameters
+    ----------
+    shape : sequence of int
+        Points along each axis of the grid (as ``(k_rod.size, d2.size)``).
+
+    Raises
+    ------
+    StudyError
+        If the grid's maps and work space would need more than
+        :data:`MAX_GRID_BYTES`.
+
+    Examples
+    --------
+    >>> check_grid((61, 61))
+    """
     points = 1
     for k in shape:
         points *= int(k)
@@ -301,7 +352,8 @@ def evaluate(params: RigParams, freq: float, protocol: Protocol, *, k_rod, d2, k
         I1, k1, d1 (and I2 unless given) from ``params.tmd``.
     freq : float
         Disturbance frequency [Hz].
-    protocol : Protocol
+    protocol : Protocol or str
+        How a response becomes numbers, or its name (:func:`as_protocol`).
     k_rod, d2 : array_like
         Rod stiffness [N m/rad] and damping [N m s/rad].
     k_act, d_act : array_like, optional
@@ -320,6 +372,7 @@ def evaluate(params: RigParams, freq: float, protocol: Protocol, *, k_rod, d2, k
         ``rms_theta1`` [rad], ``p_in`` [W], ``balance_residual`` (relative),
         each NaN where the set is unstable, and ``stable`` (bool).
     """
+    protocol = as_protocol(protocol, params)
     check_frequency(freq, protocol)
     _check_rod(k_rod, d2)
     t = params.tmd
@@ -374,7 +427,8 @@ def perturbation_sweep(params: RigParams, freq: float, protocol: Protocol, name:
         The rig; k_rod and d2 default to ``params.tmd``'s.
     freq : float
         Disturbance frequency [Hz].
-    protocol : Protocol
+    protocol : Protocol or str
+        How a response becomes numbers, or its name (:func:`as_protocol`).
     name : {"k_rod", "d2", "k_act", "d_act"}
         The parameter that varies; `fixed` gives the others.
     values : array_like
@@ -416,13 +470,15 @@ def rms_without_tmd(params: RigParams, freq: float, protocol: Protocol) -> float
         I1, I2, k1, d1 from ``params.tmd``.
     freq : float
         Disturbance frequency [Hz].
-    protocol : Protocol
+    protocol : Protocol or str
+        How a response becomes numbers, or its name (:func:`as_protocol`).
 
     Returns
     -------
     float
         rms theta1 [rad].
     """
+    protocol = as_protocol(protocol, params)
     check_frequency(freq, protocol)
     t = params.tmd
     A, B = tmd_matrices(t.I1, t.I2, t.k1, t.d1, 0.0, 0.0)
@@ -583,7 +639,7 @@ def passive_study(params: RigParams, freq: float, protocol=DEFAULT_PROTOCOL, k_r
     Parameters
     ----------
     params : RigParams
-        The rig (:func:`tmd.load_params`).
+        The rig (:func:`tmd.params.load_params`).
     freq : float
         Disturbance frequency [Hz].
     protocol : Protocol or str, optional
@@ -612,7 +668,7 @@ def passive_study(params: RigParams, freq: float, protocol=DEFAULT_PROTOCOL, k_r
     >>> round(k / (tmd.load_params().tmd.I2 * (2 * 3.14159265 * 40) ** 2), 2)
     1.0
     """
-    protocol = as_protocol(protocol)
+    protocol = as_protocol(protocol, params)
     if criterion != "d2":
         raise StudyError(f"criterion {criterion!r}: a passive study has no controller; its "
                          f"criterion is d2")
@@ -664,7 +720,7 @@ def active_study(params: RigParams, freq: float, protocol=DEFAULT_PROTOCOL, Kp2=
         Its maps also hold ``k_eff`` and ``d_eff``, the effective stiffness
         k_rod + Kp2 ampl Ke and the added damping D2 ampl Ke of each point.
     """
-    protocol = as_protocol(protocol)
+    protocol = as_protocol(protocol, params)
     criterion_key(criterion)
     if Kp2 is None or D2 is None:
         kp_default, d_default = default_active_axes(params, freq, grid, I2)
@@ -687,7 +743,8 @@ def active_study(params: RigParams, freq: float, protocol=DEFAULT_PROTOCOL, Kp2=
 
 def white_noise_response(params: RigParams, *, k_rod, d2, k_act=0.0, d_act=0.0, I2=None,
                          intensity: float = 1.0) -> dict:
-    """Stationary response to white-noise torque on the payload (book, Findings: white noise and the classic tunings).
+    """Stationary response to white-noise torque on the payload (book, Findings: white
+    noise and the classic tunings).
 
     Solves the Lyapunov equation ``A P + P A^T + B W B^T = 0`` for every
     parameter set at once. The mean input power is ``W / (2 I1)`` whatever the

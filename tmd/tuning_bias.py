@@ -10,6 +10,25 @@ motors really put on the inertias (through the payload motor's lead), the true
 angles and velocities. Where the two differ is the measuring chain's bias; the
 ``*-corrected`` criteria of :mod:`tmd.tuning_rig` remove the part the identified
 dynamics explain (:func:`tmd.tuning_rig.rig_dynamics`).
+
+On the virtual rig's runs:
+
+- :class:`RecordingRig` -- a virtual rig that records its true states and the currents
+  it applied;
+- :func:`true_criteria` -- the criteria of one measuring window from those true states;
+- :func:`bias_sweep` -- gain sets measured in one run, each window's criteria as the rig
+  measures them and from its true states;
+- :data:`TRUE_KEYS` -- the criteria :func:`true_criteria` gives;
+- :data:`MEASURED_KEYS` -- the measured criteria :func:`bias_sweep` keeps beside them.
+
+Without a run:
+
+- :func:`true_steady_state` -- the true criteria of the virtual rig's linear part in its
+  steady state, for many gain sets at once;
+- :func:`true_optimum` -- the virtual rig's true optimum over Kp2 and D2, among the safe
+  sets;
+- :func:`peak` -- where a criterion over a grid peaks, by a parabola through its largest
+  sample.
 """
 
 from __future__ import annotations
@@ -164,6 +183,10 @@ def true_steady_state(params, freq: float, points, *, disturbance_V: float,
 
     Parameters
     ----------
+    params : RigParams
+        The rig (as the virtual rig's).
+    freq : float
+        Disturbance frequency [Hz].
     points : sequence of Point
         The TMD controller's gains.
     disturbance_V : float
@@ -279,12 +302,40 @@ def true_optimum(params, freq: float, *, disturbance_V: float, key: str = "J_ctr
     out, refined by a Nelder-Mead search from it (held to the grid's box and the safe
     sets).
 
+    Parameters
+    ----------
+    params : RigParams
+        The rig (as the virtual rig's).
+    freq : float
+        Disturbance frequency [Hz].
+    disturbance_V : float
+        The disturbance's amplitude on DAC 1 [V].
+    key : str, optional
+        The criterion maximized: a key of :func:`true_steady_state`'s result, as a rule
+        one of :data:`TRUE_KEYS`.
+    safety : Safety, optional
+        The safe sets of gains (:class:`tmd.tuning.Safety`); default: every stable set.
+    nonideal : Nonidealities, optional
+        The virtual rig's (default all on).
+    stiffness : (float, float), optional
+        The grid's range of the effective stiffness's share of the tuned one
+        ``I2 (2 pi freq)^2`` [-], linear.
+    d2 : (float, float), optional
+        The grid's range of D2 [V s/rad], logarithmic.
+    n : int, optional
+        Points per axis of the grid.
+
     Returns
     -------
     dict
         ``Kp2``, ``D2``, ``stiffness`` (k_eff over I2 omega^2), `key` and the other
         criteria at the optimum, ``on_edge`` (the grid's best on the grid's border: the
         box is too small).
+
+    Raises
+    ------
+    ValueError
+        If no set of the grid is stable and safe.
     """
     from scipy.optimize import minimize
 
@@ -370,6 +421,21 @@ def bias_sweep(params, rig: RecordingRig, freq: float, points, *, disturbance_V:
     and compute each window's criteria twice: as :class:`RigExperiment` measures them and
     from the rig's true states (:func:`true_criteria`).
 
+    Parameters
+    ----------
+    params : RigParams
+        The rig (as `rig`'s).
+    rig : RecordingRig
+        The virtual rig the sweep runs on (in one run).
+    freq : float
+        Disturbance frequency [Hz].
+    points : sequence of Point
+        The TMD controller's gains, Kp2 [V/rad] and D2 [V s/rad], in the order measured.
+    disturbance_V : float
+        The disturbance's amplitude on DAC 1 [V].
+    max_seconds : float, optional
+        The run's length at most [s] (:class:`tmd.tuning_rig.RigExperiment`).
+
     Returns
     -------
     dict of ndarray
@@ -377,6 +443,11 @@ def bias_sweep(params, rig: RecordingRig, freq: float, points, *, disturbance_V:
         ``measured.rms_theta1`` (the encoder's); ``true.<key>`` for :data:`TRUE_KEYS`
         and ``true.rms_theta1``; ``off.measured_rms``, ``off.true_rms`` (floats), the
         controller off.
+
+    Raises
+    ------
+    RuntimeError
+        If the run ends before every point is measured (its planned length, a fault).
     """
     from .tuning import Point
     from .tuning_rig import RigExperiment
@@ -411,7 +482,29 @@ def bias_sweep(params, rig: RecordingRig, freq: float, points, *, disturbance_V:
 def peak(x, y) -> tuple[float, int]:
     """Where `y` over the grid `x` peaks: the vertex of the parabola through the largest
     sample and its two neighbours (the sample itself on the grid's edge), and that
-    sample's index."""
+    sample's index.
+
+    Parameters
+    ----------
+    x : array_like
+        The grid, increasing.
+    y : array_like
+        The values over it; NaN are passed over in finding the largest.
+
+    Returns
+    -------
+    x_peak : float
+        Where the parabola peaks, within the largest sample's neighbours (the sample's
+        own x where the parabola opens upward or the sample lies on the edge).
+    i : int
+        The index of the largest sample.
+
+    Examples
+    --------
+    >>> x_peak, i = peak([0.0, 1.0, 2.0, 3.0], [0.0, 3.0, 4.0, 3.0])
+    >>> round(x_peak, 9), i
+    (2.0, 2)
+    """
     x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
     i = int(np.nanargmax(y))
     if 0 < i < len(x) - 1:

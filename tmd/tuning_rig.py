@@ -18,23 +18,58 @@ The criteria from measured signals (each signal's component at the
 disturbance by a lock-in on its phase, velocities ``j omega Theta``, the
 disturbance torque ``T = ampl Ke U1`` from the commanded disturbance):
 
-``mean``, ``rms``   the PD output's booked power ``tau_cmd (omega1 - omega2)``
-                    (4.1; ``tau_cmd = ampl Ke U2``), mean or rms;
-``partial``         the same with the torque from the shunt current (5.1);
-``total``           ``partial`` plus ``d2 (omega1 - omega2)^2`` with the
-                    identified rod damping d2 (5.2);
-``extracted``       ``-tau_shunt omega2``, the power the grounded motor takes out;
-``d2``              ``d2 (omega1 - omega2)^2`` alone;
+``mean``, ``rms``
+    the PD output's booked power ``tau_cmd (omega1 - omega2)``
+    (4.1; ``tau_cmd = ampl Ke U2``), mean or rms;
+``partial``
+    the same with the torque from the shunt current (5.1);
+``total``
+    ``partial`` plus ``d2 (omega1 - omega2)^2`` with the
+    identified rod damping d2 (5.2);
+``extracted``
+    ``-tau_shunt omega2``, the power the grounded motor takes out;
+``d2``
+    ``d2 (omega1 - omega2)^2`` alone;
 
 each over the window's mean input power ``T omega1``; and
-``isolation``       ``|T| / (I1 omega^2 |Theta1|)``, the payload's motion from the
-                    encoder against a free payload's (larger: it moves less);
+
+``isolation``
+    ``|T| / (I1 omega^2 |Theta1|)``, the payload's motion from the
+    encoder against a free payload's (larger: it moves less);
 ``mean-corrected``, ``extracted-corrected``
-                    ``mean`` and ``extracted`` with the disturbance torque passed through
-                    the identified actuator lead of the payload motor and the angles
-                    through the encoders' decoupling resonance (:func:`rig_dynamics`,
-                    rig.toml): what the measured ones are biased by (the book's
-                    fig-tuning-bias).
+    ``mean`` and ``extracted`` with the disturbance torque passed through
+    the identified actuator lead of the payload motor and the angles
+    through the encoders' decoupling resonance (:func:`rig_dynamics`,
+    rig.toml): what the measured ones are biased by (the book's
+    fig-tuning-bias).
+
+Experiments:
+
+- :class:`RigExperiment` -- experiments on an E-box backend with the loop running;
+- :class:`SampledModelExperiment` -- the rig's digital twin: the steady state of the
+  sampled closed loop, measured as :class:`RigExperiment` measures;
+- :func:`harmonic_disturbance` -- the harmonic disturbance [V] on DAC 1, sample by sample;
+- :func:`disturbance_phase` -- its phase [rad], of a fixed or a drifting frequency;
+- :func:`stationarity` -- whether the harmonic in a window is the same over its two
+  halves, against the sensors' noise.
+
+Criteria:
+
+- :data:`RIG_CRITERIA` -- criterion names (as ``tmd tune --criterion``) -> the key of
+  the rig's measurement;
+- :func:`rig_criterion_key` -- that key for a name, refused where a corrected criterion
+  has nothing to correct;
+- :func:`phasor_criteria` -- every criterion from the complex amplitudes at the
+  disturbance of the sampled signals;
+- :func:`rig_dynamics` -- the identified actuator lead and encoder resonance at a
+  frequency;
+- :data:`CORRECTED_DYNAMICS` -- the non-idealities the ``-corrected`` criteria undo.
+
+Extremum seeking, for comparison:
+
+- :func:`esc_tune` -- classic extremum-seeking control of (Kp2, D2) on a running E-box;
+- :class:`ESCSettings` -- its dither, filters, gain and run length;
+- :class:`ESCResult` -- its estimate at the end, the trajectory and the run.
 """
 
 from __future__ import annotations
@@ -54,7 +89,7 @@ from .tuning.safety import ACTUATOR_POLE_RATIO
 
 __all__ = ["RigExperiment", "SampledModelExperiment", "RIG_CRITERIA", "phasor_criteria",
            "rig_dynamics", "rig_criterion_key", "CORRECTED_DYNAMICS",
-           "harmonic_disturbance", "disturbance_phase", "stationarity"]
+           "harmonic_disturbance", "disturbance_phase", "stationarity", "ESCSettings", "ESCResult", "esc_tune"]
 
 #: Criterion names (as ``tmd tune --criterion``) -> the key of the rig's measurement.
 RIG_CRITERIA = {"d2": "J", "mean": "J_ctrl_mean", "rms": "J_ctrl_rms", "partial": "J_partial",
@@ -76,6 +111,20 @@ def rig_criterion_key(criterion: str, nonideal=None) -> str:
     on a rig whose `nonideal` (:class:`tmd.virtual.Nonidealities`, a virtual rig's) switches
     either off, as ``--ideal`` does, it would correct for dynamics that are not there (by
     a fifth or more at 30 Hz, the book's bias section), so it is refused there.
+
+    Parameters
+    ----------
+    criterion : str
+        A criterion's name, as ``tmd tune --criterion`` takes it (``"mean"``,
+        ``"extracted-corrected"``...).
+    nonideal : Nonidealities, optional
+        The rig's non-idealities (a virtual rig's ``nonideal``); default: a rig with
+        every dynamics of rig.toml (an E/BOX).
+
+    Returns
+    -------
+    str
+        The key of the measurement's criteria (``"J_ctrl_mean"``...).
 
     Raises
     ------
@@ -100,14 +149,53 @@ _STOP = object()
 
 def disturbance_phase(n: int, sample_rate: float, freq) -> np.ndarray:
     """The phase [rad] of a disturbance over n samples: ``2 pi f t``, or for a callable
-    `freq(t)` [Hz] (a drifting disturbance) the integral of ``2 pi f``."""
+    `freq(t)` [Hz] (a drifting disturbance) the integral of ``2 pi f``.
+
+    Parameters
+    ----------
+    n : int
+        Samples.
+    sample_rate : float
+        Sample rate [Hz].
+    freq : float or callable
+        The disturbance's frequency [Hz], or ``freq(t)`` of the samples' times t [s]
+        (an array) for a drifting one.
+
+    Returns
+    -------
+    ndarray
+        The phase at each of the n samples [rad], 0 at the first (the frequency held
+        over each sample).
+
+    Examples
+    --------
+    >>> disturbance_phase(3, 4.0, 1.0) / np.pi
+    array([0. , 0.5, 1. ])
+    """
     t = np.arange(n) / sample_rate
     f = np.full(n, float(freq)) if not callable(freq) else np.asarray(freq(t), dtype=float)
     return 2 * np.pi * np.concatenate([[0.0], np.cumsum(f[:-1]) / sample_rate])
 
 
 def harmonic_disturbance(n: int, sample_rate: float, amplitude: float, freq) -> np.ndarray:
-    """``amplitude sin(phase)`` [V] over n samples (:func:`disturbance_phase`)."""
+    """``amplitude sin(phase)`` [V] over n samples (:func:`disturbance_phase`).
+
+    Parameters
+    ----------
+    n : int
+        Samples.
+    sample_rate : float
+        Sample rate [Hz].
+    amplitude : float
+        The disturbance's amplitude on DAC 1 [V].
+    freq : float or callable
+        The disturbance's frequency [Hz], or ``freq(t)`` [Hz] for a drifting one.
+
+    Returns
+    -------
+    ndarray
+        The disturbance at each of the n samples [V].
+    """
     return amplitude * np.sin(disturbance_phase(n, sample_rate, freq))
 
 
@@ -121,13 +209,22 @@ def stationarity(x, phase) -> tuple[float, float]:
     (each a whole number of the disturbance's periods, so neither leaks), against their
     noise.
 
+    Parameters
+    ----------
+    x : array_like
+        The signal over the window, sample by sample (theta1 [rad] in
+        :class:`RigExperiment`).
+    phase : array_like
+        The disturbance's phase at each sample [rad] (:func:`disturbance_phase`).
+
     Returns
     -------
     change, noise : float
         ``|X_a - X_b| / |X|``, the relative change of the complex amplitude between
         the halves, and its standard deviation from the sensors' noise alone (from
         the first differences of the fit's residual over the whole window); a settled
-        window has ``change`` within a few ``noise``. NaN when the window holds fewer than two whole periods.
+        window has ``change`` within a few ``noise``. NaN when the window holds fewer
+        than two whole periods.
     """
     x, phase = np.asarray(x, dtype=float), np.unwrap(np.asarray(phase, dtype=float))
     rel = phase - phase[0]
@@ -167,6 +264,14 @@ def rig_dynamics(params: RigParams, w: float) -> tuple[complex, complex]:
     resonance ``we^2 / (s^2 + 2 ze we s + we^2)`` (encoder_resonance, encoder_damping),
     by which a measured angle differs from the true one.
 
+    Parameters
+    ----------
+    params : RigParams
+        The rig: rig.toml's actuator_zero [Hz], encoder_resonance [Hz] and
+        encoder_damping [-].
+    w : float
+        Angular frequency [rad/s].
+
     Returns
     -------
     actuator, encoder : complex
@@ -196,6 +301,36 @@ def phasor_criteria(params: RigParams, w: float, Th1, Th2, U2, Ush, Exc, *, dela
     `dynamics` (:func:`rig_dynamics`: the actuator's and the encoders' responses) gives
     the ``*_corrected`` keys: the disturbance torque times the actuator's response, the
     angles over the encoders'. Without it (a twin that has neither) they are the plain ones.
+
+    Parameters
+    ----------
+    params : RigParams
+        The rig: the torque per volt ``ampl Ke`` [N m/V], the shunt, the E-box's sample
+        rate [Hz] and I1 [kg m^2].
+    w : float
+        The disturbance's angular frequency [rad/s].
+    Th1, Th2 : complex
+        Complex amplitudes of theta1 and theta2 [rad].
+    U2 : complex
+        Complex amplitude of the TMD's PD output [V].
+    Ush : complex
+        Complex amplitude of the shunt voltage [V].
+    Exc : complex
+        Complex amplitude of the disturbance on DAC 1 [V].
+    delay : int
+        Samples from computing an output to its acting.
+    d2 : float
+        The identified rod damping [N m s/rad], for ``J`` and ``J_total``.
+    dynamics : tuple of complex, optional
+        The actuator's and the encoders' responses at `w` (:func:`rig_dynamics`).
+
+    Returns
+    -------
+    dict
+        The criteria keyed as the values of :data:`RIG_CRITERIA` (``J``,
+        ``J_ctrl_mean``, ``J_ctrl_rms``, ``J_partial``, ``J_total``, ``J_extracted``,
+        ``J_isolation``, ``J_ctrl_mean_corrected``, ``J_extracted_corrected``) [-],
+        and the mean input powers ``p_in`` and ``p_in_corrected`` [W].
     """
     a, g, fs = params.actuators, params.gain, float(params.ebox.sample_rate)
     W1, W2 = 1j * w * Th1, 1j * w * Th2
@@ -246,7 +381,7 @@ class SampledModelExperiment:
     (:func:`phasor_criteria`). It predicts what the ideal rig gives, where the
     continuous model of chapter 4 does not: where the motor cancels most of the rod
     (Kp2 near -K_rod/(Ke ampl), the low frequencies) the held stiffness alone adds damping
-    of the order of |Kp2| Ke ampl / (2 fs).
+    of the order of abs(Kp2) Ke ampl / (2 fs).
 
     Parameters as :class:`RigExperiment`; `delay` in samples (the E-box's 1). With
     `dynamics` the rig's own dynamics of rig.toml are in the twin's loop (the payload
@@ -431,7 +566,7 @@ class RigExperiment:
     params : RigParams
     backend : object
         An E-box backend (:class:`tmd.virtual.VirtualRig`,
-        :class:`tmd.ethercat.EtherCATBackend`).
+        :class:`tmd.ebox.EtherCATBackend`).
     freq : float or callable
         Disturbance frequency [Hz], or ``freq(t)`` for a drifting one (then
         `nominal_freq` is the one the settling and the window are sized for).
@@ -679,6 +814,12 @@ class ESCSettings:
 
 @dataclasses.dataclass
 class ESCResult:
+    """What :func:`esc_tune` returns: the estimate at the end (`point`) and the
+    criterion's last lock-in estimate there (`J`), the `trajectory` of the estimate (t
+    [s], Kp2, D2, J at each update), the updates the safety check held back
+    (`refused`), why the run ended (`stop_reason`), the `run` itself, and the `start`
+    (set by :func:`tmd.tuning.run_tuning`)."""
+
     point: Point
     J: float
     trajectory: dict  # t [s], Kp2, D2, J (the estimate, at each update)
@@ -823,6 +964,45 @@ def esc_tune(params: RigParams, backend, freq: float, criterion: str, safety, *,
     Every dithered set is checked by `safety` before it is commanded (an update
     it refuses is held back). Returns the estimate at the end, the trajectory of
     the estimate and of the criterion's lock-in estimate, and the run.
+
+    Parameters
+    ----------
+    params : RigParams
+    backend : object
+        An E-box backend (:class:`tmd.virtual.VirtualRig`,
+        :class:`tmd.ebox.EtherCATBackend`).
+    freq : float
+        Disturbance frequency [Hz].
+    criterion : str
+        A name of :data:`RIG_CRITERIA` (:func:`rig_criterion_key`).
+    safety : Safety
+        The safe sets of gains (:class:`tmd.tuning.Safety`); the start must be one.
+    disturbance_V : float
+        Amplitude of the disturbance on DAC 1 [V].
+    start : Point
+        The gains Kp2 [V/rad] and D2 [V s/rad] the estimate starts from.
+    settings : ESCSettings, optional
+        The dither, the filters, the integrator's gain and the run's length.
+    d2 : float, optional
+        The identified rod damping [N m s/rad] for the ``total`` and ``d2`` criteria
+        (default from tmd.toml).
+    realtime : bool, optional
+        Pace the loop to the sample rate (always on a real E/BOX).
+
+    Returns
+    -------
+    ESCResult
+        ``point`` the estimate at the end, ``J`` the criterion's last lock-in estimate
+        (NaN without an update), ``trajectory``, ``refused`` the updates held back,
+        ``stop_reason`` (``"seconds"`` when the run lasted ``settings.seconds``,
+        ``"ended"`` when the criterion was not finite, ``"aborted"``) and ``run``;
+        ``start`` is left None.
+
+    Raises
+    ------
+    TuningError
+        A frequency the E-box cannot sample, an unknown criterion, or a start that
+        `safety` refuses.
     """
     check_frequency(freq, float(params.ebox.sample_rate))
     key = rig_criterion_key(criterion, getattr(backend, "nonideal", None))

@@ -25,6 +25,14 @@ independent of the excitation, as the H1 estimator assumes.
 Configurations: ``"tmd"`` (tmd.toml), ``"pato"`` (pato.toml), ``"clamped"``
 (the TMD configuration with the TMD mass held, for the static tests) and
 ``"payload"`` (the payload of payload.toml alone, 2.2).
+
+- :class:`VirtualRig` -- the linear mechanics and sensors, exactly discretized, with the
+  static non-idealities: an E-box backend;
+- :class:`Nonidealities` -- which of the real rig's imperfections the virtual rig has
+  (all on by default);
+- :data:`CONFIGS` -- the configurations a :class:`VirtualRig` simulates;
+- :func:`random_streams` -- the independent random streams of one seed;
+- :data:`STREAMS` -- their names, in the order they are spawned.
 """
 
 from __future__ import annotations
@@ -35,6 +43,7 @@ import numpy as np
 
 from ._jit import njit
 from .ebox.image import ADC_FULL_SCALE, DAC_FULL_SCALE
+from .errors import InputError
 from .params import RigParams
 from .simulate import discretize
 
@@ -104,9 +113,10 @@ class VirtualRig:
                  nonideal: Nonidealities | None = None, seed: int = 0, *, force_on: int = 2,
                  static_force_sensor: bool = False):
         if config not in CONFIGS:
-            raise ValueError(f"unknown configuration {config!r}; expected one of {CONFIGS}")
+            raise InputError(f"unknown configuration {config!r}; expected one of "
+                             f"{', '.join(CONFIGS)}")
         if force_on not in (1, 2):
-            raise ValueError(f"the force sensor measures motor 1 or 2, got {force_on!r}")
+            raise InputError(f"the force sensor measures motor 1 or 2, got {force_on!r}")
         self.params, self.config, self.seed = params, config, int(seed)
         self.force_on, self.static_force_sensor = force_on, static_force_sensor
         self.nonideal = nonideal or Nonidealities()
@@ -240,7 +250,7 @@ class VirtualRig:
         """
         exc = np.ascontiguousarray(excitation, dtype=float)
         if exc.ndim != 2 or exc.shape[1] != 2:
-            raise ValueError(f"excitation must have shape (N, 2), got {exc.shape}")
+            raise InputError(f"excitation must have shape (N, 2), got {exc.shape}")
         Ac, Bc, Cc, Dc = controller.matrices(self.sample_rate)
         s = self._static()
         n = exc.shape[0]

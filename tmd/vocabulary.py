@@ -4,6 +4,18 @@ criteria, the tuner's methods and rigs, the default saturation share.
 They live here, apart from the modules that use them, so that ``tmd --help`` lists
 them without importing python-control, scipy or numba (the modules that compute with
 them import them from here).
+
+- :data:`SETUPS` -- the configurations :func:`tmd.modes.setup_system` knows, with the
+  transfer it returns;
+- :data:`CRITERIA` -- the energy criteria by the names the commands take: (map key,
+  what it is);
+- :data:`TUNE_CRITERIA` -- the criteria the tuner maximizes: those and ``isolation``;
+- :data:`RUNNERS` -- the update laws ``tmd tune --method`` names;
+- :data:`RIGS` -- where ``tmd tune --rig`` runs its experiments;
+- :data:`MAX_SATURATION` -- the default share of a run's samples at the current limit
+  beyond which the run is invalid;
+- :data:`DEFAULT_PROTOCOL` -- the simulation protocol a study or a model tuning uses
+  unless told otherwise.
 """
 
 from __future__ import annotations
@@ -46,7 +58,7 @@ CRITERIA = {
 
 #: The criteria the tuner maximizes, by command-line name: (key, description).
 TUNE_CRITERIA = {**CRITERIA, "isolation": (
-    "J_isolation", "isolation: the disturbance torque over the payload's motion at the "
+    "J_isolation", "the disturbance torque over the payload's motion at the "
     "disturbance, |T| / (I1 w^2 |theta1|) (the encoder's lock-in on a rig): the least payload "
     "motion, not the most dissipation")}
 
@@ -63,9 +75,10 @@ RIGS = ("model", "virtual", "ebox")
 MAX_SATURATION = 0.02
 
 #: The simulation protocol a study or a model tuning uses unless told otherwise, in Python
-#: and on the command line alike: from rest, a 5 s run, the means over all of it. The
-#: thesis states no protocol of its own (its finite optimal dampings depend on one); the
-#: reproduction fits a run length to the thesis's optima and says which (the book,
-#: chapter 3), and ``steady`` is the closed-form steady state, whose J has no finite
-#: optimal damping.
+#: and on the command line alike: from rest, a 5 s run, the means over all of it. It is
+#: this package's convention, not the thesis's: the thesis states no protocol (its finite
+#: optimal dampings depend on one). The book's chapters use the run length the
+#: reproduction fits to the thesis's published optima, named in its chapter 3; pass that
+#: protocol to reproduce them. ``steady`` is the closed-form steady state, whose J has no
+#: finite optimal damping.
 DEFAULT_PROTOCOL = "rest-5s"

@@ -36,10 +36,11 @@ def register(sub, shared) -> None:
                    help="TMD controller gain D2 [V s/rad] (default 0: off)")
     q.add_argument("--duration", type=float, default=120.0, help="record length [s] (120)")
     q.add_argument("--rms", type=float, default=1.0, help="excitation rms [V] (1)")
-    q.add_argument("--resolution", type=float, default=0.25, help="frequency resolution [Hz]")
+    q.add_argument("--resolution", type=float, default=0.25, help="frequency resolution [Hz] (default 0.25)")
     q.add_argument("--bandwidth", type=float, help="band-limit the noise [Hz] (default: white)")
     q.add_argument("--payload-controller", choices=["pd", "leadlag"], default="pd",
-                   help="the payload's controller: its PD or the lead-lag filter (2.14)")
+                   help="the payload's controller: its PD (default pd) or the lead-lag "
+                   "filter (2.28-2.29)")
     q.set_defaults(func=run_frf)
     ramp = argparse.ArgumentParser(add_help=False)
     ramp.add_argument("--current", type=float, help="peak current [A] (default 90 %% of the limit)")

@@ -17,7 +17,7 @@ def register(sub, shared) -> None:
         "experiments on the model (chapter 4: each a simulation under --protocol) or on a rig. "
         "Every set is checked before it is commanded, at every corner of the model's "
         "uncertainty (--uncertainty): the effective stiffness stays above 0.2 I2 (2 pi F)^2, "
-        "the sampled closed loop with the E-box's delay lets a transient decay to 1 %% within "
+        "the sampled closed loop with the E-box's delay lets a transient decay to 1 % within "
         "--decay-time; and the amplifiers stay below their current limit at the disturbance.",
         epilog="methods: prior (the default: the identified model as the prior; the first "
         "set is the model's best safe one, the rig corrects only the model's offset and "

@@ -108,8 +108,15 @@ class Run:
     saturation: dict = dataclasses.field(default_factory=dict)
     recorded_at: str = ""
 
+    def __repr__(self) -> str:
+        n = self.y.shape[0]
+        state = ("aborted: " + self.reason if self.aborted else
+                 "valid" if self.valid else "not valid: " + self.reason)
+        return f"Run({n} samples at {self.sample_rate:g} Hz, {n / self.sample_rate:g} s, {state})"
+
     @property
     def t(self) -> np.ndarray:
+        """The samples' times from the run's start [s]."""
         return np.arange(self.y.shape[0]) / self.sample_rate
 
     #: The channels :meth:`channel` gives, as a run file names them (:mod:`tmd.runs`).
@@ -237,7 +244,7 @@ def apply_realtime(rt: RealTime) -> str:
 
 class _Stops:
     """The stop requests one run obeys: its own (a KeyboardInterrupt in the caller)
-    and the process's (:data:`tmd.ebox.stop.STOP`, set by signals)."""
+    and the process's (:data:`tmd.ebox.STOP`, set by signals)."""
 
     def __init__(self, *requests: StopRequest):
         self.requests = requests
@@ -268,7 +275,7 @@ class EBox:
         For the limits (DAC range, current limit, Nyquist).
     stop : StopRequest, optional
         A stop request this box's runs obey besides the process's
-        (:data:`tmd.ebox.stop.STOP`).
+        (:data:`tmd.ebox.STOP`).
 
     Notes
     -----
@@ -411,7 +418,7 @@ class EBox:
         excitation that alone exceeds it is refused before running
         (:meth:`check`). The run stops early, aborted, on a stop request: `stop`,
         the box's own, or the process's (Ctrl-C and SIGTERM under
-        :func:`tmd.ebox.stop.stop_on_signals`).
+        :func:`tmd.ebox.stop_on_signals`).
         """
         n = self.check(duration, excitation, max_saturation)
         exc = np.ascontiguousarray(excitation, dtype=float)

@@ -29,7 +29,8 @@ class Measurement:
     ----------
     point : Point
     J : float
-        The criterion being maximized (NaN if the experiment was refused or failed).
+        The criterion being maximized (NaN if the experiment was refused or failed);
+        ``criteria["J"]`` is another quantity, the share dissipated in d2.
     rms_theta1 : float
         rms of the payload angle over the window [rad].
     seconds : float

@@ -247,6 +247,11 @@ class Tuning:
     controller_off: object = None
     summary: dict = dataclasses.field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        r = self.plan.request
+        return (f"Tuning({r.method}, {r.criterion} at {r.freq:g} Hz on the {r.rig}: "
+                f"{self.result!r}{'' if self.run is None else '; its run ' + repr(self.run)})")
+
     @property
     def exit_code(self) -> int:
         """The stop reason's exit status (:data:`EXIT_CODES`); extremum seeking never
@@ -350,8 +355,8 @@ def run_tuning(request: TuneRequest | TunePlan, params: RigParams | None = None,
     backend : object, optional
         For ``rig != "model"``: the E-box backend to run on (the virtual rig, the
         emulated or the real E/BOX), already connected; the caller closes it. A stop
-        request (:data:`tmd.ebox.stop.STOP`, set by a signal under
-        :func:`tmd.ebox.stop.stop_on_signals`) ends the run, ramped to 0 V and kept,
+        request (:data:`tmd.ebox.STOP`, set by a signal under
+        :func:`tmd.ebox.stop_on_signals`) ends the run, ramped to 0 V and kept,
         marked aborted.
     progress : callable, optional
         Called with each iteration's record.

@@ -30,7 +30,31 @@ EXIT_CODES = {
 
 @dataclasses.dataclass
 class TuneResult:
-    """The tuner's result: where it ended, why, and everything it measured."""
+    """The tuner's result: where it ended, why, and everything it measured.
+
+    Attributes
+    ----------
+    method : str
+        The update law (:data:`METHODS`).
+    start, point : Point
+        The first set and the set it ended on: Kp2 [V/rad], D2 [V s/rad].
+    J : float
+        The tuning's own criterion at `point` (the one it maximized, e.g. ``mean``):
+        not the map ``J`` of a study or of ``Measurement.criteria``, which is the share
+        dissipated in the rod's damper d2.
+    rms_theta1 : float
+        rms of the payload angle at `point` [rad].
+    stop_reason : str
+        Why it stopped (a key of :data:`EXIT_CODES`).
+    iterations : list of dict
+        Each iteration's set, criterion, trust radius and step.
+    experiments : list of Measurement
+        Every experiment, in order.
+    k_eff, d_eff : float
+        The effective stiffness [N m/rad] and added damping [N m s/rad] at `point`.
+    active_constraint : str
+        The safety constraint a "boundary" or "refused" stop ran into ("" otherwise).
+    """
 
     method: str
     start: Point
