@@ -98,7 +98,7 @@ def module_page(module: str) -> str:
     """The reference page of ``tmd.<module>`` (MyST with one reST block)."""
     mod = importlib.import_module(f"tmd.{module}")
     names = list(mod.__all__)
-    table = ".. list-table::\n   :widths: 25 75\n\n" + "".join(
+    table = ".. list-table::\n   :widths: 25 75\n   :class: api-names\n\n" + "".join(
         f"   * - :py:obj:`{n}`\n     - {_summary(_doc(module, n, getattr(mod, n)))}\n"
         for n in names)
     body = [f".. automodule:: tmd.{module}\n", f".. currentmodule:: tmd.{module}\n",
@@ -115,7 +115,8 @@ def entry_points() -> str:
         obj = getattr(tmd, name)
         rows.append(f"   * - :py:obj:`tmd.{name} <tmd.{module}.{name}>`\n"
                     f"     - {_summary(_doc(module, name, obj))}\n")
-    return ("```{eval-rst}\n.. list-table::\n   :widths: 30 70\n\n" + "".join(rows)
+    return ("```{eval-rst}\n.. list-table::\n   :widths: 30 70\n   :class: api-names\n\n"
+            + "".join(rows)
             + "```\n")
 
 

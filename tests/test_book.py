@@ -112,17 +112,22 @@ def test_every_page_in_a_real_browser(html):
 
     from pipeline.screens import CHROMIUM_ARGS, VIEWPORT, chromium
 
-    pages = sorted(p for p in html.glob("*.html") if p.name not in ("genindex.html",
-                                                                   "search.html"))
+    pages = sorted(p for p in [*html.glob("*.html"), *html.glob("api/*.html"),
+                               *html.glob("notebooks/*.html")]
+                   if p.name not in ("genindex.html", "search.html"))
     # a redirect (index.html to the root page) only names its target, itself a page here
     redirects = {p: re.search(r'http-equiv="Refresh" content="0; url=([^"]+)"', p.read_text())
                  for p in pages}
     for page, to in redirects.items():
         if to:
-            assert (html / to.group(1)).exists(), (page.name, to.group(1))
+            assert (page.parent / to.group(1)).exists(), (page.name, to.group(1))
     pages = [p for p in pages if not redirects[p]]
     assert len(pages) >= 7
     root = html.resolve()
+
+    def key(path: Path) -> str:  # a page by its place in the book (api/index, not index)
+        return str(path.resolve().relative_to(root).with_suffix(""))
+
     shots = root.parent / "book-screens" / "first-screen"
     shots.mkdir(parents=True, exist_ok=True)
     results, requested = {}, {}
@@ -131,12 +136,13 @@ def test_every_page_in_a_real_browser(html):
         tab = browser.new_page(viewport=VIEWPORT)
         tab.on("request", lambda req: requested.setdefault(current, []).append(req.url))
         for page in pages:
-            current = page.name
+            current = key(page)
             tab.goto(page.as_uri(), wait_until="load")
             results[page] = tab.evaluate(PAGE_CHECKS)
-            tab.screenshot(path=shots / f"{page.stem}.png", animations="disabled")
+            tab.screenshot(path=shots / f"{key(page).replace('/', '-')}.png",
+                           animations="disabled")
         browser.close()
-    anchors = {page.name: set(r["anchors"]) for page, r in results.items()}
+    anchors = {key(page): set(r["anchors"]) for page, r in results.items()}
     for page, r in results.items():
         bad = [src for src, ok in r["imgs"] if not ok]
         assert not bad, (page.name, bad)
@@ -144,23 +150,24 @@ def test_every_page_in_a_real_browser(html):
             if re.match(r"^[a-z]+:", href) or href == "#":
                 continue  # an external link is not fetched; requests are checked below
             target, _, frag = href.partition("#")
-            name = Path(target).name if target else page.name
+            to = page.parent / target if target else page
             if target:
-                assert (page.parent / target).exists(), (page.name, href)
-            if frag and name in anchors:
-                assert frag in anchors[name], (page.name, href)
+                assert to.exists(), (page.name, href)
+            if frag and to.suffix == ".html" and key(to) in anchors:
+                assert frag in anchors[key(to)], (page.name, href)
         assert r["merror"] == 0, page.name
         assert not r["wide"], (page.name, "a table wider than the column", r["wide"])
         assert not r["broken"], (page.name, "numbers broken over lines", r["broken"][:5])
         assert not r["midword"], (page.name, "keys broken mid-word", r["midword"][:5])
         if "math notranslate" in page.read_text():
             assert r["mjx"] > 0, f"{page.name}: the math was not typeset"
-        for res in [*r["resources"], *requested.get(page.name, [])]:
+        for res in [*r["resources"], *requested.get(key(page), [])]:
             if res.startswith("data:"):
                 continue  # inline, fetched from nowhere
             where = Path(unquote(urlparse(res).path)).resolve()
             assert res.startswith("file://") and root in where.parents, (page.name, res)
-        assert (shots / f"{page.stem}.png").stat().st_size > 10_000, page.name
+        assert (shots / f"{key(page).replace('/', '-')}.png").stat().st_size > 10_000, \
+            page.name
 
 
 DIAGRAMS = ["dia-1-3", "dia-2-3", "dia-2-10", "dia-2-11", "dia-2-16", "dia-3-1", "dia-3-13",

@@ -16,8 +16,9 @@ measured with them (and rms theta1, and the time it took). Two kinds:
 The update laws are generators (:func:`thesis_law`, :func:`newton_law`): they
 yield the gain sets they want measured and receive the measurements, so the
 same law runs on any experiment. :class:`Safety` checks every set before it
-is commanded, at every corner of a box of model error (:class:`Uncertainty`:
-I2 and k_rod +-10 %, the gain +-5 %, one more sample of delay): the effective
+is commanded, at every corner of a box of model error (:class:`Uncertainty`; on a
+rig by default :data:`RIG_UNCERTAINTY`, I2 and k_rod +-10 %, the gain +-5 %, one more
+sample of delay; on the model, which is its own twin, none): the effective
 stiffness must stay positive (above a margin at the files' values), the
 sampled closed loop with the E-box's delay must let a transient decay to 1 %
 within 2 s, and the amplifiers stay out of their current limit at the present
