@@ -212,6 +212,13 @@ def test_results_print_as_plain_numbers():
 
     text = repr(modes(setup_system(tmd.load_params(), "tmd")))
     assert "np.float64" not in text and re.search(r"poles_hz=\[9\.0\d+, 55\.\d+\]", text)
+    tuning = tmd.run_tuning(tmd.TuneRequest(freq=30.0), tmd.load_params())
+    assert re.fullmatch(r"Tuning\(prior, mean-corrected at 30 Hz on the model: TuneResult\("
+                        r"prior: converged after \d+ experiments.*\)\)", repr(tuning))
+    assert "np.float64" not in repr(tuning.result.experiments)
+    run = tmd.load_run(ROOT / "data" / "runs" / "frf-tmd.h5")
+    assert repr(run) == ("RecordedRun(frf-tmd.h5: frf on virtual:tmd, seed 1, Run(245760 "
+                         "samples at 2048 Hz, 120 s, valid))")
 
 
 def test_a_study_samples_at_the_rigs_own_rate(tmp_path):

@@ -55,11 +55,11 @@ def installed(tmp_path_factory):
                     str(wheel)], check=True)
     work = tmp / "elsewhere"
     work.mkdir()
-    return py, work
+    return py, work, wheel
 
 
 def test_the_wheel_runs_the_energy_grid_notebook_outside_the_checkout(installed):
-    py, work = installed
+    py, work, _ = installed
     script = work / "energy_grid.py"
     script.write_text(notebook_code(ROOT / "book" / "notebooks" / "energy-grid.md"))
     env = {**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": ""}
@@ -81,7 +81,26 @@ def test_the_wheel_runs_the_energy_grid_notebook_outside_the_checkout(installed)
 
 
 def test_the_installed_command_finds_its_parameters(installed):
-    py, work = installed
+    py, work, _ = installed
     out = subprocess.run([str(py.parent / "tmd"), "modes", "--setup", "tmd"], cwd=work,
                          capture_output=True, text=True, check=True).stdout
     assert re.search(r"51\.2\d", out), out  # the anti-resonance sqrt(k_rod / I2) / 2 pi
+
+
+def test_the_wheel_declares_its_dependencies_and_extras(installed):
+    """What pip installs with the wheel on a machine of its own: the libraries the package
+    imports, and the optional ones as extras (the Rerun viewer, the real E/BOX's pysoem,
+    the book's tools)."""
+    import zipfile
+
+    *_, wheel = installed
+    with zipfile.ZipFile(wheel) as z:
+        meta = z.read(next(n for n in z.namelist() if n.endswith(".dist-info/METADATA")))
+    lines = meta.decode().splitlines()
+    requires = [ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("Requires-Dist:")]
+    plain = {re.split(r"[<>=;\[ ]", r, maxsplit=1)[0] for r in requires if "extra ==" not in r}
+    assert {"numpy", "scipy", "control", "matplotlib", "numba", "h5py"} <= plain
+    assert "pysoem" not in plain  # only the real E/BOX needs it
+    extras = {ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("Provides-Extra:")}
+    assert {"rerun", "ebox", "book", "test"} <= extras
+    assert any(r.startswith("pysoem") and 'extra == "ebox"' in r for r in requires)

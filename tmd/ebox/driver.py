@@ -107,9 +107,9 @@ def open_master(ifname: str):
     try:
         import pysoem
     except ImportError:
-        raise EtherCATError("pysoem is not installed, though tmd depends on it: make venv (or "
-                            "pip install -r requirements.lock); a real E/BOX also needs root or "
-                            "CAP_NET_RAW") from None
+        raise EtherCATError("pysoem is not installed: a real E/BOX needs it (pip install "
+                            "'tmd[ebox]', or make venv, which installs requirements.lock), and "
+                            "root or CAP_NET_RAW") from None
     try:
         return _PysoemMaster(pysoem, ifname)
     except Exception as exc:  # pysoem raises ConnectionError and others

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 
 from ..errors import TmdError
 from ..params import MODE_BAND, RigParams
@@ -53,6 +54,12 @@ class Measurement:
     refused: str = ""
     limit_fraction: float = 0.0
     aborted: str = ""
+
+    def __post_init__(self):
+        # plain numbers (a criterion computed with numpy printed as np.float64(0.25))
+        self.J, self.rms_theta1 = float(self.J), float(self.rms_theta1)
+        self.criteria = {k: float(v) if isinstance(v, numbers.Real) and not isinstance(v, bool)
+                         else v for k, v in self.criteria.items()}
 
     def as_dict(self) -> dict:
         return {"Kp2": self.point.Kp2, "D2": self.point.D2, "J": self.J,

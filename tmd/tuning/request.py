@@ -381,7 +381,9 @@ def run_tuning(request: TuneRequest | TunePlan, params: RigParams | None = None,
         out = Tuning(plan, res, experiment.key, summary=summary)
     else:
         if backend is None:
-            raise TuningError(f"--rig {r.rig}: a tuning on a rig needs its backend")
+            raise TuningError(f"rig {r.rig!r} (--rig {r.rig}): a tuning on a rig needs its "
+                              f"backend, run_tuning(..., backend=VirtualRig(...)) or an E/BOX "
+                              f"backend")
         from ..tuning_rig import rig_has_dynamics
 
         safety.delay = int(getattr(backend, "delay_samples", 1))
