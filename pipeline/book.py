@@ -268,8 +268,22 @@ def scenario_sentence(r) -> str:
 
 
 def status_cell(r, reasons: Reasons | None) -> str:
+    """The row's status (linked to its reason); for a row with a null model, that model's
+    value and error, the tier in which it makes the row forced, and for a gain the error
+    of the stiffness it sets."""
     link = reasons.link(r, "why") if reasons else ""
-    return f"{r['status']}, {link}" if link else r["status"]
+    text = f"{r['status']}, {link}" if link else r["status"]
+    if r.get("null") is not None:
+        digits = max(sig_digits(r["published"]), 2)
+        text += (f"; null model {with_unit(r['null'], r['unit'], digits)} "
+                 f"({percent(r['null_rel_error'])})")
+        if r.get("null_sets_rel_error") is not None:
+            text += f", its {r['sets']} {percent(r['null_sets_rel_error'])}"
+        if r["status_engineering"] == "forced":
+            text += ", forced within engineering tolerance"
+    if r.get("sets_rel_error") is not None:
+        text += f"; the {r['sets']} it sets {percent(r['sets_rel_error'])}"
+    return text
 
 
 def source_cell(r) -> str:

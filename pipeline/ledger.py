@@ -10,12 +10,12 @@ from pathlib import Path
 
 import tmd
 
-from . import scenarios
+from . import null_model, scenarios
 from .stage import NUMBERS, ROOT, stage_record
 
 LEDGER = ROOT / "data" / "published.toml"
-STATUSES = ("reproduced", "fitted", "arithmetic", "round-trip", "deviates", "input", "open",
-            "not-reproducible")
+STATUSES = ("reproduced", "forced", "fitted", "arithmetic", "round-trip", "deviates", "input",
+            "open", "not-reproducible")
 #: The two tiers every row is judged in. *As printed*: within the row's ``rtol``, one
 #: unit in the last printed digit. *Within engineering tolerance*: within
 #: max(rtol, ENGINEERING_FLOOR, step), where ``step`` is one grid step (relative) of the
@@ -29,6 +29,9 @@ SCENARIO_CHAPTERS = ("3", "4", "5", "A", "B")
 BASES = {"simulation": "reproduced", "arithmetic": "arithmetic", "round-trip": "round-trip",
          "setting": "input"}
 _REQUIRED = ("id", "section", "where", "quantity", "value", "unit")
+#: The quantities a gain row sets (``sets``), judged beside the gain itself: a 1 % band on
+#: a Kp2 near -K_rod/(ampl Ke) admits almost any effective stiffness.
+SETS = ("k_eff",)
 
 
 class LedgerError(ValueError):
@@ -54,6 +57,9 @@ class Entry:
     step: float | None = None
     identity: str | None = None
     fitted: str | None = None
+    null: str | None = None
+    null_hz: float | None = None
+    sets: str | None = None
 
     @property
     def kind(self) -> str:
@@ -118,6 +124,15 @@ def _parse_ledger(path: Path, raw: dict) -> list[Entry]:
             raise LedgerError(f"{where}: an identity (an input read back) is a round-trip")
         if e.fitted and e.basis != "simulation":
             raise LedgerError(f"{where}: only a simulation can be fitted to its row")
+        if e.null and (e.basis != "simulation" or e.null not in null_model.FORMULAS
+                       or not (isinstance(e.null_hz, (int, float)) and e.null_hz > 0)):
+            raise LedgerError(f"{where}: a null model belongs to a simulated row and needs one "
+                              f"of {', '.join(null_model.FORMULAS)} and its null_hz > 0")
+        if e.null_hz is not None and not e.null:
+            raise LedgerError(f"{where}: null_hz without a null model")
+        if e.sets and (e.sets not in SETS or e.unit != "V/rad"):
+            raise LedgerError(f"{where}: sets names what a gain [V/rad] sets, one of "
+                              f"{', '.join(SETS)}")
         entries.append(e)
     return entries
 
@@ -205,14 +220,18 @@ def verdict(rec: dict) -> str:
     return f"contradicts every scenario tried: {tried}" + seen
 
 
-def _status(e: Entry, ok: bool) -> str:
+def _status(e: Entry, ok: bool, null_ok: bool = False) -> str:
     """The row's status within a tolerance (`ok`): a simulation whose study was fitted to
-    this very row (``fitted``, the choice that was) matches in sample: "fitted"."""
+    this very row (``fitted``, the choice that was) matches in sample: "fitted"; one that
+    the row's null model matches within the same tolerance (`null_ok`) is "forced": the
+    closed form gets it too, and the simulation adds nothing."""
     if e.param:
         return "input" if ok else "deviates"
     if not ok:
         return "deviates"
-    return "fitted" if e.fitted else BASES[e.basis]
+    if e.fitted:
+        return "fitted"
+    return "forced" if null_ok else BASES[e.basis]
 
 
 def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
@@ -222,6 +241,7 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
     on it (`scenarios`, `best_scenario`)."""
     cache: dict = {}
     tried = scenarios.judged()
+    published = {e.id: e.value for e in entries}
     records = []
     for e in entries:
         rec = {"id": e.id, "section": e.section, "where": e.where, "quantity": e.quantity,
@@ -229,7 +249,10 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
                "tolerance": e.rtol, "tolerance_engineering": None, "step": e.step,
                "status": e.status, "status_printed": e.status, "status_engineering": e.status,
                "expected": None, "source": e.output or e.param, "basis": e.basis,
-               "identity": e.identity, "fitted": e.fitted, "note": e.reason or e.note}
+               "identity": e.identity, "fitted": e.fitted, "note": e.reason or e.note,
+               "null": None, "null_formula": e.null, "null_rel_error": None,
+               "null_sets_rel_error": None, "sets": e.sets,
+               "sets_published": None, "sets_reproduced": None, "sets_rel_error": None}
         if e.output or e.param:
             if e.output:
                 value = stage_number(e.output, cache)
@@ -238,14 +261,30 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
                 value = getattr(params, group)[key].value
             rel = abs(value - e.value) / abs(e.value)
             tol = engineering_tolerance(e.rtol, e.step)
+            judged = rel  # the stricter of the gain's error and that of what it sets
+            if e.sets:
+                pub, rep = (null_model.effective_stiffness(v, params) for v in (e.value, value))
+                rec.update(sets_published=pub, sets_reproduced=rep,
+                           sets_rel_error=abs(rep - pub) / abs(pub))
+                judged = max(rel, rec["sets_rel_error"])
+            null_rel = math.inf  # the null model's error, judged as the row's is
+            if e.null:
+                rec["null"] = null_model.value(e.null, e.null_hz, params, published)
+                rec["null_rel_error"] = null_rel = abs(rec["null"] - e.value) / abs(e.value)
+                if e.sets:
+                    pub = rec["sets_published"]
+                    rec["null_sets_rel_error"] = abs(null_model.effective_stiffness(
+                        rec["null"], params) - pub) / abs(pub)
+                    null_rel = max(null_rel, rec["null_sets_rel_error"])
             rec.update(reproduced=value, rel_error=rel, tolerance_engineering=tol,
-                       status_printed=_status(e, rel <= e.rtol),
-                       status_engineering=_status(e, rel <= tol))
+                       status_printed=_status(e, judged <= e.rtol, null_rel <= e.rtol),
+                       status_engineering=_status(e, judged <= tol, null_rel <= tol))
             rec["status"] = rec["status_printed"]
             if e.param:
                 rec["expected"] = "input"
             else:
-                rec["expected"] = (_status(e, True) if e.expect == "reproduced" else e.expect)
+                rec["expected"] = (_status(e, True, null_rel <= e.rtol)
+                                   if e.expect == "reproduced" else e.expect)
         _scenarios(rec, e, tried, cache)
         records.append(rec)
     return records

@@ -41,13 +41,15 @@ def counts_lines(records: list[dict]) -> list[str]:
 def table(records: list[dict], out=sys.stdout) -> None:
     width = max(len(r["id"]) for r in records)
     print(f"{'id':<{width}}  {'section':<7} {'published':>10} {'reproduced':>11} "
-          f"{'rel.err':>8} {'tol':>7} {'eng.tol':>7}  status as printed / engineering", file=out)
+          f"{'rel.err':>8} {'null.err':>8} {'tol':>7} {'eng.tol':>7}  "
+          f"status as printed / engineering", file=out)
     for r in records:
         flag = "" if r["expected"] in (None, r["status"]) else f"  (expected {r['expected']})"
         eng = "" if r["status_engineering"] == r["status_printed"] else \
             f" / {r['status_engineering']}"
         print(f"{r['id']:<{width}}  {r['section']:<7} {_fmt(r['published']):>10} "
-              f"{_fmt(r['reproduced']):>11} {_fmt(r['rel_error']):>8} {_fmt(r['tolerance']):>7} "
+              f"{_fmt(r['reproduced']):>11} {_fmt(r['rel_error']):>8} "
+              f"{_fmt(r.get('null_rel_error')):>8} {_fmt(r['tolerance']):>7} "
               f"{_fmt(r['tolerance_engineering']):>7}  {r['status']}{eng}{flag}", file=out)
     for line in counts_lines(records):
         print(line, file=out)

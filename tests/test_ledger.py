@@ -69,6 +69,23 @@ def test_numbers_json_has_every_entry(records):
 CHECKED = [e for e in ENTRIES if e.output or e.param]
 
 
+def _within(entry, r, tol: float) -> str:
+    """The status a row within `tol` has: an input, fitted, forced where its null model is
+    within `tol` too, else what its basis makes it."""
+    if entry.param:
+        return "input"
+    if entry.fitted:
+        return "fitted"
+    if entry.null and max(r["null_rel_error"], r["null_sets_rel_error"] or 0.0) <= tol:
+        return "forced"
+    return BASES[entry.basis]
+
+
+def _judged(r) -> float:
+    """The error a row is judged on: the gain's, or what it sets where that is worse."""
+    return max(r["rel_error"], r["sets_rel_error"] or 0.0)
+
+
 @pytest.mark.parametrize("entry", CHECKED, ids=lambda e: e.id)
 def test_row(entry, records):
     """Each reproduced, deviating or input row has the status the ledger expects,
@@ -81,10 +98,10 @@ def test_row(entry, records):
         assert rel <= entry.rtol, f"{entry.id}: parameter file {entry.param} differs from the thesis"
         assert r["status"] == "input"
     elif entry.expect == "reproduced":
-        assert rel <= entry.rtol, f"{entry.id}: {r['reproduced']} vs published {entry.value}"
-        assert r["status"] == BASES[entry.basis]
+        assert _judged(r) <= entry.rtol, f"{entry.id}: {r['reproduced']} vs {entry.value}"
+        assert r["status"] == _within(entry, r, entry.rtol)
     else:
-        assert rel > entry.rtol, f"{entry.id}: expected to deviate but reproduces ({entry.reason})"
+        assert _judged(r) > entry.rtol, f"{entry.id}: expected to deviate ({entry.reason})"
         assert r["status"] == "deviates"
 
 
@@ -131,10 +148,10 @@ def test_both_tiers(entry, records):
     r = records[entry.id]
     tol = max(entry.rtol, 0.01, entry.step or 0.0)
     assert r["tolerance_engineering"] == pytest.approx(tol, rel=1e-12)
-    ok = {"printed": r["rel_error"] <= entry.rtol, "engineering": r["rel_error"] <= tol}
-    within = "input" if entry.param else "fitted" if entry.fitted else BASES[entry.basis]
+    tols = {"printed": entry.rtol, "engineering": tol}
+    ok = {tier: _judged(r) <= t for tier, t in tols.items()}
     for tier, good in ok.items():
-        assert r[f"status_{tier}"] == (within if good else "deviates"), tier
+        assert r[f"status_{tier}"] == (_within(entry, r, tols[tier]) if good else "deviates"), tier
     assert r["status"] == r["status_printed"]
     assert ok["engineering"] or not ok["printed"]
 
@@ -201,9 +218,6 @@ def test_each_step_is_one_step_of_the_grid_that_made_the_number():
         want[rid] = (kp[1] - kp[0]) / (ea.GRID_N - 1) / abs(BY_ID[rid].value)
     for rid in ("ch3.active_D2_mean_30hz", "B.active_D2_mean_70hz"):
         want[rid] = _log_step(*ea.D2_RANGE, ea.GRID_N)
-    from pipeline import rig_tuning
-
-    want["ch5.d2_opt"] = rig_tuning.D2_SWEEP[1] / rig_tuning.D2_SWEEP[0] - 1  # the 5.5 sweep
     want["ch4.iterations_5hz"] = 1 / BY_ID["ch4.iterations_5hz"].value  # one iteration
     want["ch5.iterations_total"] = 1 / BY_ID["ch5.iterations_total"].value
     stated = {e.id: e.step for e in ENTRIES if e.step}
@@ -271,12 +285,17 @@ def test_every_identity_is_found_by_perturbing_the_inputs(records):
 
 def test_rows_the_protocol_was_fitted_to_are_fitted_not_reproduced(records):
     """The main reproduction's run length is the one that best reproduces energy_passive's
-    TARGETS: those rows, and only those, match in sample."""
+    TARGETS: those rows match in sample, and so does a row that measures the same maximum
+    as one of them (the 30 Hz sweep finds the 30 Hz grid's optimum, to 0.03 %)."""
     from pipeline import energy_passive
 
     targets = {rid for rows in energy_passive.TARGETS.values() for rid in rows}
-    assert {e.id for e in ENTRIES if e.fitted} == targets
-    for rid in targets:
+    same_maximum = {"ch3.k_rod_opt_30hz": "ch3.grid_k_opt_30hz"}
+    assert {e.id for e in ENTRIES if e.fitted} == targets | set(same_maximum)
+    for rid, target in same_maximum.items():
+        assert records[rid]["reproduced"] == pytest.approx(records[target]["reproduced"],
+                                                           rel=1e-3)
+    for rid in targets | set(same_maximum):
         assert BY_ID[rid].fitted == "energy_passive.protocol"
         for tier in ("printed", "engineering"):
             assert records[rid][f"status_{tier}"] in ("fitted", "deviates"), rid
@@ -291,3 +310,63 @@ def test_the_torque_accuracy_in_db_is_5_percent_not_half_a_db(records):
     assert BY_ID["ch3.torque_accuracy_db"].rtol == 0.1
     assert r["status_printed"] == r["status_engineering"] == "deviates"
     assert round(r["reproduced"], 1) != r["published"]
+
+
+# ---- the null model -----------------------------------------------------------------------
+
+def test_the_null_model_is_the_closed_form_from_printed_numbers(records):
+    """K = I2 omega^2 with I2 = 0.26 / (2 pi 52.4)^2 (3.3.2's printed eigenfrequency for the
+    rod), and the Kp2 that sets it, (K - K_rod) / (ampl Ke): computed here by hand."""
+    I2 = 0.26 / (2 * math.pi * 52.4) ** 2
+    gain = 0.5 * 0.0439  # ampl [A/V] x Ke [N m/A] of actuators.toml
+    for rid, f in (("ch3.k_rod_opt_5hz", 5.0), ("ch3.k_rod_opt_30hz", 30.0),
+                   ("A.k_rod_opt_70hz", 70.0)):
+        assert records[rid]["null"] == pytest.approx(I2 * (2 * math.pi * f) ** 2, rel=1e-9)
+    for rid, f in (("ch4.kp_5hz", 5.0), ("ch4.kp_30hz", 30.0), ("B.active_kp_70hz", 70.0)):
+        kp = (I2 * (2 * math.pi * f) ** 2 - 0.26) / gain
+        assert records[rid]["null"] == pytest.approx(kp, rel=1e-9)
+
+
+def test_a_row_the_closed_form_also_gets_is_forced_not_reproduced(records):
+    """The 5 Hz stiffness optimum: the simulation within 1 % (0.6 %), and I2 omega^2 too
+    (0.01 %): forced. No row with a null model within its tolerance counts as reproduced."""
+    r = records["ch3.k_rod_opt_5hz"]
+    assert r["null_rel_error"] < 0.001 and r["rel_error"] <= r["tolerance_engineering"]
+    assert r["status_engineering"] == "forced"
+    for rec in records.values():
+        if rec["null"] is not None and rec["status_engineering"] == "reproduced":
+            worst = max(rec["null_rel_error"], rec["null_sets_rel_error"] or 0.0)
+            assert worst > rec["tolerance_engineering"], rec["id"]
+
+
+def test_a_gain_is_judged_on_the_stiffness_it_sets(records):
+    """At 5 Hz a Kp2 0.28 % from the printed -11.73 V/rad sets a k_eff 29 % from the
+    printed one (K_rod + Kp2 ampl Ke is a small difference of large terms): it deviates,
+    in both tiers, and so does the row of that k_eff."""
+    r = records["ch4.kp_5hz"]
+    assert r["rel_error"] < 0.01 < r["sets_rel_error"]
+    assert r["sets_published"] == pytest.approx(0.26 - 11.73 * 0.5 * 0.0439, rel=1e-9)
+    assert r["status_engineering"] == "deviates"
+    t = records["ch4.tuned_k_eff_5hz"]
+    assert t["reproduced"] == pytest.approx(r["sets_reproduced"], rel=1e-9)
+    assert t["status_engineering"] == "deviates"
+
+
+def test_rows_the_audit_reassigned():
+    assert BY_ID["ch5.d2_opt"].status == "not-reproducible"  # measured on the rig, as its siblings
+    assert BY_ID["ch3.k_rod_opt_30hz"].fitted  # the same maximum as the fitted grid row
+
+
+@pytest.mark.parametrize("extra, message", [
+    ('null = "den-hartog"\nnull_hz = 5.0\n', "a null model belongs"),
+    ('null = "tuned-stiffness"\n', "a null model belongs"),
+    ('null_hz = 5.0\n', "null_hz without"),
+    ('sets = "k_eff"\n', "sets names what a gain"),
+])
+def test_the_ledger_refuses_a_bad_null_model(tmp_path, extra, message):
+    path = tmp_path / "ledger.toml"
+    path.write_text('[[entry]]\nid = "x"\nsection = "3.1"\nwhere = "text"\nquantity = "q"\n'
+                    'value = 1.0\nunit = "N m/rad"\noutput = "s.x"\nbasis = "simulation"\n'
+                    'rtol = 0.01\n' + extra)
+    with pytest.raises(LedgerError, match=message):
+        load_ledger(path)
