@@ -351,14 +351,14 @@ def _pdf_table(records: list[dict], reasons: Reasons | None) -> str:
 def summary_table(records: list[dict]) -> str:
     """Counts of each status per chapter of the thesis, in both tiers: as printed / within
     engineering tolerance (statuses no row has in either tier are left out)."""
-    from .ledger import ENGINEERING_FLOOR, STATUSES
+    from .ledger import ENGINEERING_FLOOR, STATUSES, STEP_CAP
 
     present = [s for s in STATUSES
                if any(s in (r["status_printed"], r["status_engineering"]) for r in records)]
     chapters = _chapters(records)
     lines = [f"Each cell: as printed (within one unit of the last printed digit) / within "
              f"engineering tolerance (max(that, {100 * ENGINEERING_FLOOR:g}{NBSP}%, one grid "
-             "step of the study that made the number)).\n",
+             f"step of the study that made the number up to {100 * STEP_CAP:g}{NBSP}%)).\n",
              "| chapter | " + " | ".join(present) + " | all |",
              "|---|" + "--:|" * (len(present) + 1)]
     for c in chapters + ["all"]:

@@ -18,10 +18,13 @@ STATUSES = ("reproduced", "forced", "fitted", "arithmetic", "round-trip", "devia
             "open", "not-reproducible")
 #: The two tiers every row is judged in. *As printed*: within the row's ``rtol``, one
 #: unit in the last printed digit. *Within engineering tolerance*: within
-#: max(rtol, ENGINEERING_FLOOR, step), where ``step`` is one grid step (relative) of the
-#: study that made the number, stated per row in the ledger where there is one.
+#: max(rtol, ENGINEERING_FLOOR, min(step, STEP_CAP)), where ``step`` is one grid step
+#: (relative) of the study that made the number, stated per row in the ledger where there
+#: is one. A coarser grid is the reproduction's own resolution, not the thesis's: it never
+#: widens the tolerance beyond STEP_CAP (a 40 % step once passed a row).
 TIERS = ("printed", "engineering")
 ENGINEERING_FLOOR = 0.01
+STEP_CAP = 0.02
 #: The chapters whose deviating rows get a verdict against the scenarios (the others
 #: are the rig's and the models' arithmetic, which no scenario is about).
 SCENARIO_CHAPTERS = ("3", "4", "5", "A", "B")
@@ -138,8 +141,8 @@ def _parse_ledger(path: Path, raw: dict) -> list[Entry]:
 
 
 def engineering_tolerance(rtol: float | None, step: float | None = None) -> float:
-    """The engineering tier's tolerance: max(rtol, 1 %, one grid step)."""
-    return max(rtol or 0.0, ENGINEERING_FLOOR, step or 0.0)
+    """The engineering tier's tolerance: max(rtol, 1 %, one grid step up to 2 %)."""
+    return max(rtol or 0.0, ENGINEERING_FLOOR, min(step or 0.0, STEP_CAP))
 
 
 def stage_number(key: str, cache: dict, default=LedgerError):

@@ -14,7 +14,7 @@ import sys
 import tmd
 
 from . import claims
-from .ledger import ENGINEERING_FLOOR, STATUSES, TIERS, compare, load_ledger
+from .ledger import ENGINEERING_FLOOR, STATUSES, STEP_CAP, TIERS, compare, load_ledger
 from .stage import BUILD, PARAMS_DIR, atomic_write
 
 NUMBERS = BUILD / "numbers.json"
@@ -33,7 +33,8 @@ def counts_lines(records: list[dict]) -> list[str]:
     """One line per tier: the count of each status."""
     names = {"printed": "as printed (one unit of the last digit)",
              "engineering": "within engineering tolerance "
-                            f"(max(rtol, {100 * ENGINEERING_FLOOR:g} %, one grid step))"}
+                            f"(max(rtol, {100 * ENGINEERING_FLOOR:g} %, one grid step up to "
+                            f"{100 * STEP_CAP:g} %))"}
     return [f"{names[tier]}: " + ", ".join(f"{c.get(s, 0)} {s}" for s in STATUSES)
             + f" of {len(records)}" for tier, c in tier_counts(records).items()]
 

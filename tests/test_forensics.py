@@ -48,7 +48,8 @@ def _scen(name):
 def test_every_row_has_a_role_and_only_predictions_explain(records):
     """Each scenario entry is fitted (its scenario saw the row, or the same computed value)
     or predicted; an explanation is a prediction of a scenario with enough rows held out,
-    within the row's engineering tolerance (max(rtol, 1 %, the scenario's grid step))."""
+    within the row's engineering tolerance (max(rtol, 1 %, the scenario's grid step up to
+    2 %))."""
     tried = 0
     for r in records.values():
         for sc in r["scenarios"]:
@@ -57,7 +58,7 @@ def test_every_row_has_a_role_and_only_predictions_explain(records):
             assert sc["role"] == scenarios.roles(s)[r["id"]]
             assert sc["kind"] == scenarios.kind(s)
             rtol = ENTRIES[r["id"]].rtol or 0.0
-            tol = max(rtol, 0.01, sc["step"] or 0.0)
+            tol = max(rtol, 0.01, min(sc["step"] or 0.0, 0.02))
             assert sc["tolerance_engineering"] == pytest.approx(tol, rel=1e-12)
             rel = abs(sc["value"] / r["published"] - 1)
             assert sc["rel_error"] == pytest.approx(rel, rel=1e-9, abs=1e-15)

@@ -146,7 +146,7 @@ def test_both_tiers(entry, records):
     """As printed: within rtol. Within engineering tolerance: within max(rtol, 1 %, one
     grid step); a row within the first is within the second."""
     r = records[entry.id]
-    tol = max(entry.rtol, 0.01, entry.step or 0.0)
+    tol = max(entry.rtol, 0.01, min(entry.step or 0.0, 0.02))  # a step counts up to 2 %
     assert r["tolerance_engineering"] == pytest.approx(tol, rel=1e-12)
     tols = {"printed": entry.rtol, "engineering": tol}
     ok = {tier: _judged(r) <= t for tier, t in tols.items()}
@@ -160,7 +160,8 @@ def test_the_engineering_tolerance_is_stated_once():
     assert ENGINEERING_FLOOR == 0.01
     assert engineering_tolerance(1e-4) == 0.01
     assert engineering_tolerance(0.05) == 0.05
-    assert engineering_tolerance(1e-4, 0.09) == 0.09
+    assert engineering_tolerance(1e-4, 0.015) == 0.015
+    assert engineering_tolerance(1e-4, 0.09) == 0.02  # a coarse step counts up to 2 %
 
 
 def test_tiers_counted(records):
@@ -370,3 +371,11 @@ def test_the_ledger_refuses_a_bad_null_model(tmp_path, extra, message):
                     'rtol = 0.01\n' + extra)
     with pytest.raises(LedgerError, match=message):
         load_ledger(path)
+
+
+def test_no_row_passes_on_a_grid_step_above_2_percent(records):
+    """A 40 % step once made a row 'reproduced': a step counts up to 2 % at most."""
+    assert engineering_tolerance(0.001, 0.4) == 0.02
+    for r in records.values():
+        if r["status_engineering"] in ("reproduced", "forced", "fitted") and r["rel_error"]:
+            assert r["rel_error"] <= max(r["tolerance"], 0.02), r["id"]
