@@ -351,18 +351,21 @@ def _pdf_table(records: list[dict], reasons: Reasons | None) -> str:
 def summary_table(records: list[dict]) -> str:
     """Counts of each status per chapter of the thesis, in both tiers: as printed / within
     engineering tolerance (statuses no row has in either tier are left out)."""
-    from .ledger import ENGINEERING_FLOOR, STATUSES, STEP_CAP
+    from .ledger import ENGINEERING_FLOOR, STATUSES, STEP_CAP, counted
 
+    copies = len(records) - len(counted(records))
     present = [s for s in STATUSES
                if any(s in (r["status_printed"], r["status_engineering"]) for r in records)]
     chapters = _chapters(records)
     lines = [f"Each cell: as printed (within one unit of the last printed digit) / within "
              f"engineering tolerance (max(that, {100 * ENGINEERING_FLOOR:g}{NBSP}%, one grid "
-             f"step of the study that made the number up to {100 * STEP_CAP:g}{NBSP}%)).\n",
+             f"step of the study that made the number up to {100 * STEP_CAP:g}{NBSP}%)). "
+             f"A number the thesis prints once and the ledger books twice counts once "
+             f"({copies} such rows are left out of the counts).\n",
              "| chapter | " + " | ".join(present) + " | all |",
              "|---|" + "--:|" * (len(present) + 1)]
     for c in chapters + ["all"]:
-        rows = [r for r in records if c == "all" or _chapter(r) == c]
+        rows = [r for r in counted(records) if c == "all" or _chapter(r) == c]
         counts = [f"{sum(r['status_printed'] == s for r in rows)} / "
                   f"{sum(r['status_engineering'] == s for r in rows)}" for s in present]
         name = "**all**" if c == "all" else c
@@ -591,8 +594,10 @@ def scenarios_section(records: list[dict]) -> str:
 def chapter_verdict(records: list[dict], chapters: tuple, name: str) -> str:
     """The rows of `chapters` off the thesis as printed: which a scenario predicts (held
     out), which only a fitted scenario describes, which contradict every scenario tried,
-    which no scenario computes."""
-    rows = [r for r in records if _chapter(r) in chapters
+    which no scenario computes. A number booked twice counts once."""
+    from .ledger import counted
+
+    rows = [r for r in counted(records) if _chapter(r) in chapters
             and r["status"] in ("deviates", "not-reproducible")]
     explained = [r for r in rows if r.get("best_scenario")]
     rest = [r for r in rows if not r.get("best_scenario")]

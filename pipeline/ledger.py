@@ -63,6 +63,7 @@ class Entry:
     null: str | None = None
     null_hz: float | None = None
     sets: str | None = None
+    copies: str | None = None
 
     @property
     def kind(self) -> str:
@@ -137,7 +138,23 @@ def _parse_ledger(path: Path, raw: dict) -> list[Entry]:
             raise LedgerError(f"{where}: sets names what a gain [V/rad] sets, one of "
                               f"{', '.join(SETS)}")
         entries.append(e)
+    by_id = {e.id: e for e in entries}
+    for e in entries:
+        if e.copies is None:
+            continue
+        src = by_id.get(e.copies)
+        where = f"{path}: entry {e.id}"
+        if src is None or src.copies or (src.value, src.unit) != (e.value, e.unit):
+            raise LedgerError(f"{where}: copies names the row it books again, which must exist, "
+                              f"copy none itself and have the same value and unit")
     return entries
+
+
+def counted(records: list[dict]) -> list[dict]:
+    """The rows that count: a row that books again a number the thesis prints once
+    (``copies``, the same quantity computed by a second stage) counts once, as the row
+    it copies. Every count of the ledger (make numbers, the book's tables) takes these."""
+    return [r for r in records if not r.get("copies")]
 
 
 def engineering_tolerance(rtol: float | None, step: float | None = None) -> float:
@@ -254,7 +271,7 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
                "expected": None, "source": e.output or e.param, "basis": e.basis,
                "identity": e.identity, "fitted": e.fitted, "note": e.reason or e.note,
                "null": None, "null_formula": e.null, "null_rel_error": None,
-               "null_sets_rel_error": None, "sets": e.sets,
+               "null_sets_rel_error": None, "sets": e.sets, "copies": e.copies,
                "sets_published": None, "sets_reproduced": None, "sets_rel_error": None}
         if e.output or e.param:
             if e.output:

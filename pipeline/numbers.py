@@ -14,7 +14,8 @@ import sys
 import tmd
 
 from . import claims
-from .ledger import ENGINEERING_FLOOR, STATUSES, STEP_CAP, TIERS, compare, load_ledger
+from .ledger import (ENGINEERING_FLOOR, STATUSES, STEP_CAP, TIERS, compare, counted,
+                     load_ledger)
 from .stage import BUILD, PARAMS_DIR, atomic_write
 
 NUMBERS = BUILD / "numbers.json"
@@ -25,8 +26,10 @@ def _fmt(x) -> str:
 
 
 def tier_counts(records: list[dict]) -> dict[str, collections.Counter]:
-    """How many rows have each status, in each tier."""
-    return {tier: collections.Counter(r[f"status_{tier}"] for r in records) for tier in TIERS}
+    """How many rows have each status, in each tier, a number booked twice counted once
+    (:func:`pipeline.ledger.counted`)."""
+    return {tier: collections.Counter(r[f"status_{tier}"] for r in counted(records))
+            for tier in TIERS}
 
 
 def counts_lines(records: list[dict]) -> list[str]:
@@ -36,7 +39,8 @@ def counts_lines(records: list[dict]) -> list[str]:
                             f"(max(rtol, {100 * ENGINEERING_FLOOR:g} %, one grid step up to "
                             f"{100 * STEP_CAP:g} %))"}
     return [f"{names[tier]}: " + ", ".join(f"{c.get(s, 0)} {s}" for s in STATUSES)
-            + f" of {len(records)}" for tier, c in tier_counts(records).items()]
+            + f" of {len(counted(records))} printed numbers"
+            for tier, c in tier_counts(records).items()]
 
 
 def table(records: list[dict], out=sys.stdout) -> None:

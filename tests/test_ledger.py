@@ -170,7 +170,10 @@ def test_tiers_counted(records):
 
     rows = list(records.values())
     c = numbers.tier_counts(rows)
-    assert sum(c["printed"].values()) == sum(c["engineering"].values()) == len(ENTRIES)
+    copies = [e.id for e in ENTRIES if e.copies]
+    assert len(copies) >= 2  # a number booked twice counts once, here and in the book
+    assert sum(c["printed"].values()) == sum(c["engineering"].values()) == \
+        len(ENTRIES) - len(copies)
     # the engineering tier can only move rows out of "deviates"
     for s in ("reproduced", "arithmetic", "round-trip", "input"):
         assert c["engineering"][s] >= c["printed"][s], s
@@ -379,3 +382,26 @@ def test_no_row_passes_on_a_grid_step_above_2_percent(records):
     for r in records.values():
         if r["status_engineering"] in ("reproduced", "forced", "fitted") and r["rel_error"]:
             assert r["rel_error"] <= max(r["tolerance"], 0.02), r["id"]
+
+
+def test_a_row_that_books_a_number_again_points_to_its_row(records):
+    """The rms without the TMD at 30 and at 70 Hz: the active studies compute the passive
+    studies' quantity again, one printed number each. The copy keeps its row (and its
+    value), the counts take the number once."""
+    for rid, src in (("ch3.active_rms_none_30hz", "ch3.rms_none_30hz"),
+                     ("B.active_rms_none_70hz", "A.rms_none_70hz")):
+        assert BY_ID[rid].copies == src
+        assert records[rid]["reproduced"] == pytest.approx(records[src]["reproduced"], rel=1e-6)
+    from pipeline.ledger import counted
+
+    assert {r["id"] for r in counted(list(records.values()))} == {
+        e.id for e in ENTRIES if not e.copies}
+
+
+def test_the_ledger_refuses_a_copy_of_another_number(tmp_path):
+    path = tmp_path / "ledger.toml"
+    row = ('[[entry]]\nid = "{id}"\nsection = "3.1"\nwhere = "text"\nquantity = "q"\n'
+           'value = {v}\nunit = "rad"\nstatus = "open"\n')
+    path.write_text(row.format(id="a", v=1.0) + row.format(id="b", v=2.0) + 'copies = "a"\n')
+    with pytest.raises(LedgerError, match="copies names the row"):
+        load_ledger(path)
