@@ -547,14 +547,17 @@ def scenarios_section(records: list[dict]) -> str:
         kind = scenario_files.kind(s)
         out += [f"### {s['name']}\n", f"*Hypothesis:* {readable(s['hypothesis'])}\n",
                 f"*Source in the thesis:* {readable(s['source'])}\n"]
+        if scenario_files.kind(s) == "consistency":  # the others' history is in their file
+            out.append(f"*When its values were set:* {readable(s['history'])}\n")
         if fitted:
             what = (f"the {param_words(s['fit']['param'])} fitted by least squares"
                     if "fit" in s else "choices made")
             out.append(f"*Fitted to* ({what}; these rows are no evidence): "
                        f"{_signed_list(fitted)}.\n")
-        verdict = ("tested as an **explanation**" if kind == "explanation" else
-                   f"a **description**, not an explanation: fewer than "
-                   f"{scenario_files.MIN_HELD_OUT} rows are held out")
+        verdict = {"explanation": "tested as an **explanation**",
+                   "consistency": "a **consistency check**, not an explanation",
+                   "description": f"a **description**, not an explanation: fewer than "
+                                  f"{scenario_files.MIN_HELD_OUT} rows are held out"}[kind]
         def values(group):  # a value compared with several printed copies counts once
             return len({s["claims"][r["id"]] for r, _ in group})
 

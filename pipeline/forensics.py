@@ -628,7 +628,9 @@ def _scenario_figure(ctx, s, got, as_printed, tol):
     name = s["name"].replace("-", " ")
     held = int((~fitted).sum())
     good = int((within & ~fitted).sum()) if explanation else 0
-    what = "" if explanation else " (a description: too few rows held out)"
+    what = {"explanation": "", "description": " (a description: too few rows held out)",
+            "consistency": " (a consistency check: its values were set after its rows were "
+                           "seen)"}[scenario_files.kind(s)]
     stems = scenario_figure_stems(s["name"], len(ids))
     size = -(-len(ids) // len(stems))
     for k, stem in enumerate(stems):

@@ -13,6 +13,12 @@ row computed as the same value as one of them, are the scenario's training
 rows, ``fitted``; the rest are held out, ``predicted``. Only predictions can
 explain a row, and a scenario with fewer than MIN_HELD_OUT rows held out is a
 *description*, not an *explanation*.
+
+A role is what the scenario's author knew when its values were set. Each file says so
+in ``history``: when, and on what, each value was set (the commit order shows it). A
+value chosen by hand after the rows were listed, or a fit whose hold-out split came
+after the value, makes the scenario a *consistency check* (``consistency = true``): its
+held-out rows were seen when it was made, so they predict nothing and explain nothing.
 """
 
 from __future__ import annotations
@@ -23,7 +29,9 @@ from pathlib import Path
 from .stage import ROOT
 
 SCENARIOS = ROOT / "data" / "scenarios"
-KEYS = ("name", "hypothesis", "source", "criterion", "protocol", "claims")
+KEYS = ("name", "hypothesis", "source", "history", "criterion", "protocol", "claims")
+#: The kinds of scenario: only an explanation's predictions explain a row.
+KINDS = ("explanation", "description", "consistency")
 MIN_HELD_OUT = 2
 ROLES = ("fitted", "predicted")
 
@@ -56,6 +64,10 @@ def load_scenarios(folder: Path | None = None) -> list[dict]:
                 raise ScenarioError(f"{path}: [fit] rows must be rows the scenario claims")
             if not fit["rows"]:
                 raise ScenarioError(f"{path}: [fit] needs at least one row to fit to")
+        if not isinstance(s["history"], str) or not s["history"].strip():
+            raise ScenarioError(f"{path}: history says when and on what its values were set")
+        if not isinstance(s.get("consistency", False), bool):
+            raise ScenarioError(f"{path}: consistency is true or false")
         fitted_to = s.get("fitted_to", [])
         if not (isinstance(fitted_to, list) and all(isinstance(r, str) for r in fitted_to)):
             raise ScenarioError(f"{path}: fitted_to must be a list of ledger ids")
@@ -79,7 +91,11 @@ def roles(s: dict) -> dict[str, str]:
 
 
 def kind(s: dict) -> str:
-    """"explanation" if at least MIN_HELD_OUT of its rows are held out, else "description"."""
+    """"consistency" where its values were set after its rows were seen (``consistency``);
+    else "explanation" if at least MIN_HELD_OUT of its rows are held out, else
+    "description"."""
+    if s.get("consistency"):
+        return "consistency"
     held = sum(role == "predicted" for role in roles(s).values())
     return "explanation" if held >= MIN_HELD_OUT else "description"
 
@@ -87,7 +103,8 @@ def kind(s: dict) -> str:
 def judged(folder: Path | None = None) -> dict[str, dict]:
     """Each scenario's name -> its rows (`claims`), their `roles` and its `kind`."""
     return {s["name"]: {"name": s["name"], "claims": dict(s["claims"]), "roles": roles(s),
-                        "kind": kind(s)} for s in load_scenarios(folder)}
+                        "kind": kind(s), "history": s["history"]}
+            for s in load_scenarios(folder)}
 
 
 def claims() -> dict[str, list[str]]:

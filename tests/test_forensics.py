@@ -96,7 +96,8 @@ def test_training_rows_are_the_fit_rows_the_grid_row_and_their_duplicates():
 
 
 def test_too_few_held_out_rows_make_a_description(tmp_path):
-    body = ('name = "x"\nhypothesis = "h"\nsource = "s"\ncriterion = "rms_payload_alone"\n'
+    body = ('name = "x"\nhypothesis = "h"\nsource = "s"\nhistory = "set in advance"\n'
+            'criterion = "rms_payload_alone"\n'
             'protocol = "steady"\n[fit]\nparam = "tmd.d1"\nlog10_range = [-2, 0, 5]\n'
             'rows = ["ch3.rms_none_5hz"]\n[claims]\n"ch3.rms_none_5hz" = "rms_none_5hz"\n'
             '"ch4.rms_none_5hz" = "rms_none_5hz"\n"ch3.rms_none_30hz" = "rms_none_30hz"\n')
@@ -107,6 +108,14 @@ def test_too_few_held_out_rows_make_a_description(tmp_path):
     assert scenarios.MIN_HELD_OUT == 2 and scenarios.kind(s) == "description"
     (tmp_path / "x.toml").write_text(body + '"A.rms_none_70hz" = "rms_none_70hz"\n')
     assert scenarios.kind(scenarios.load_scenarios(tmp_path)[0]) == "explanation"
+    # set after its rows were seen: a consistency check, however many are held out
+    (tmp_path / "x.toml").write_text(body.replace('history = "set in advance"\n',
+                                                  'history = "set by hand"\nconsistency = true\n')
+                                     + '"A.rms_none_70hz" = "rms_none_70hz"\n')
+    assert scenarios.kind(scenarios.load_scenarios(tmp_path)[0]) == "consistency"
+    (tmp_path / "x.toml").write_text(body.replace('history = "set in advance"\n', ''))
+    with pytest.raises(scenarios.ScenarioError, match="needs 'history'"):
+        scenarios.load_scenarios(tmp_path)
 
 
 def test_unnormalized_power_predicts_what_it_did_not_see(records, evidence):
@@ -146,9 +155,13 @@ def test_the_payload_alone_is_the_closed_form_and_predicts_the_1_over_f_law(reco
         assert _scenario(records, rid, name)["value"] == pytest.approx(closed, rel=1e-6), rid
     # the fit solves the 5 Hz row exactly
     assert _err(records, "ch3.rms_none_5hz", name) == pytest.approx(0.0, abs=1e-6)
+    # held out, and within tolerance, but d1 = 0.18 was set with them in view: a
+    # consistency check, which explains nothing
+    assert _scen(name)["consistency"] and scenarios.kind(_scen(name)) == "consistency"
     for rid in ("ch3.rms_none_30hz", "A.rms_none_70hz", "ch3.active_rms_none_30hz"):
         sc = _scenario(records, rid, name)
-        assert sc["role"] == "predicted" and sc["explains"], rid
+        assert sc["role"] == "predicted" and sc["within_engineering"], rid
+        assert not sc["explains"] and sc["kind"] == "consistency", rid
     # chapter 4's 0.0092 is 3 % above the law: outside its 1.1 % tolerance
     assert not _scenario(records, "ch4.rms_none_70hz", name)["explains"]
     # in the steady state the tuned undamped absorber holds the payload still
@@ -168,8 +181,9 @@ def test_one_I2_fitted_to_52_4_hz_predicts_the_other_antiresonances(records, evi
     assert _scenario(records, "ch3.tmd_eigenfrequency", "inferred-I2")["role"] == "fitted"
     for rid in ("ch3.active_fa_30hz", "B.active_fa_70hz", "ch3.k_rod_opt_5hz"):
         sc = _scenario(records, rid, "inferred-I2")
-        assert sc["role"] == "predicted" and sc["explains"], rid
-        assert sc["rel_error"] < 0.001, rid
+        # agrees, but I2 was read off all the anti-resonances together: no prediction
+        assert sc["role"] == "predicted" and not sc["explains"], rid
+        assert sc["kind"] == "consistency" and sc["rel_error"] < 0.001, rid
 
 
 def test_no_simulated_row_is_left_without_a_verdict(records):
@@ -290,7 +304,7 @@ def test_a_bad_scenario_is_refused(tmp_path):
     (tmp_path / "x.toml").write_text('name = "x"\n')
     with pytest.raises(scenarios.ScenarioError, match="needs 'hypothesis'"):
         forensics.load_scenarios(tmp_path)
-    good = ('name = "x"\nhypothesis = "h"\nsource = "s"\nprotocol = "steady"\n'
+    good = ('name = "x"\nhypothesis = "h"\nsource = "s"\nhistory = "h"\nprotocol = "steady"\n'
             '[claims]\n"ch3.rms_none_5hz" = "rms_none_5hz"\n')
     (tmp_path / "x.toml").write_text('criterion = "nope"\n' + good)
     with pytest.raises(scenarios.ScenarioError, match="unknown criterion 'nope'"):
