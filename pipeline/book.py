@@ -11,6 +11,7 @@ the build has succeeded.
 
 from __future__ import annotations
 
+import collections
 import hashlib
 import json
 import math
@@ -371,6 +372,58 @@ def summary_table(records: list[dict]) -> str:
         name = "**all**" if c == "all" else c
         lines.append(f"| {name} | " + " | ".join(counts) + f" | {len(rows)} |")
     return "\n".join(lines) + "\n"
+
+
+#: The simulated quantities by kind, for the first screen: unit -> (name, why the kind
+#: fails, in one sentence). Thesis knowledge: what the ledger's reasons say of each kind.
+KINDS = {
+    "N m/rad": ("optimal stiffnesses", "they follow the tuned absorber's I2 omega^2, which "
+                "the closed form gives as well (forced); at 70 Hz the printed 0.44 is 5 % below "
+                "it, and the stiffness tuned at 5 Hz, a small difference of large terms, misses "
+                "most"),
+    "V/rad": ("tuned gains Kp2", "near -K_rod/(ampl Ke) any tuned absorber gives them; judged "
+              "on the stiffness they set, most miss"),
+    "N m s/rad": ("optimal dampings", "the steady state has no finite optimum, and no "
+                  "simulation protocol tried here reproduces the printed ones"),
+    "V s/rad": ("tuned gains D2", "they follow the dampings' fate"),
+    "1": ("energy fractions J", "no protocol tried gives the printed values"),
+    "%": ("disturbance reductions", "they depend on the unstated protocol; no one run length "
+          "gives the printed 41-43 % at every frequency"),
+    "rad": ("rms angles", "absolute angles depend on the disturbance's amplitude and the "
+            "protocol; with the printed 1 N m they are far larger"),
+}
+
+
+def first_screen(records: list[dict]) -> str:
+    """What the ledger says in numbers, for the first screen of the landing page and the
+    report: how many printed numbers reproduce as printed, how many are forced, fitted,
+    arithmetic, read back or inputs, how many deviate, and per kind of simulated quantity
+    the median and worst error with one sentence on why."""
+    from .ledger import counted
+
+    rows = counted(records)
+    c = {tier: collections.Counter(r[f"status_{tier}"] for r in rows)
+         for tier in ("printed", "engineering")}
+    e = c["engineering"]
+    out = [f"**{c['printed']['reproduced']} of the thesis's {len(rows)} printed numbers "
+           f"reproduce as printed.** Within engineering tolerance {e['reproduced']} are "
+           f"reproduced by a simulation, {e['forced']} forced (the closed form gets it "
+           f"too) and {e['fitted']} fitted (the study was chosen to match it); "
+           f"{e['arithmetic']} are the thesis's own arithmetic, {e['round-trip']} read "
+           f"back, {e['input']} inputs; {e['deviates']} deviate and "
+           f"{e['not-reproducible']} need the physical rig.\n",
+           "| simulated | numbers | deviate as printed | median error | worst | why |",
+           "|---|--:|--:|--:|--:|---|"]
+    for unit, (name, why) in KINDS.items():
+        sim = [r for r in rows if r["unit"] == unit and r["basis"] == "simulation"]
+        dev = [r["rel_error"] for r in sim if r["status_printed"] == "deviates"
+               and r["rel_error"] is not None]
+        if not sim:
+            continue
+        median = percent(sorted(dev)[len(dev) // 2]) if dev else ""
+        out.append(f"| {name} | {len(sim)} | {len(dev)} | {median} | "
+                   f"{percent(max(dev)) if dev else ''} | {why} |")
+    return "\n".join(out) + "\n"
 
 
 def _signed(r) -> str:
@@ -855,6 +908,7 @@ def assemble(pdf: bool = False) -> Path:
         body = ledger_table(rows, name, reasons) or "Every row of it is shown under its figure above.\n"
         atomic_write(folder / "tables" / f"{name}.md", body)
     atomic_write(folder / "tables" / "ledger-summary.md", summary_table(records))
+    atomic_write(folder / "tables" / "first-screen.md", first_screen(records))
     claims = data.get("claims", [])
     for name, body in (("report-claims", claims_list(claims)),
                        ("report-deviations", deviations_list(records, reasons)),

@@ -405,3 +405,24 @@ def test_the_ledger_refuses_a_copy_of_another_number(tmp_path):
     path.write_text(row.format(id="a", v=1.0) + row.format(id="b", v=2.0) + 'copies = "a"\n')
     with pytest.raises(LedgerError, match="copies names the row"):
         load_ledger(path)
+
+
+def test_the_first_screen_counts_what_make_numbers_counts(records):
+    """The landing page's and the report's first screen: the counts of make numbers (a
+    number booked twice once), and a line per kind of simulated quantity."""
+    import re
+
+    from pipeline import book, numbers
+
+    rows = list(records.values())
+    c = numbers.tier_counts(rows)
+    text = book.first_screen(rows)
+    total = len(ENTRIES) - sum(1 for e in ENTRIES if e.copies)
+    assert text.startswith(f"**{c['printed']['reproduced']} of the thesis's {total} printed "
+                           "numbers reproduce as printed.**")
+    e = c["engineering"]
+    for n, what in ((e["reproduced"], "are reproduced by a simulation"), (e["forced"], "forced"),
+                    (e["fitted"], "fitted"), (e["deviates"], "deviate")):
+        assert re.search(rf"\b{n} {what}", text), what
+    kinds = [ln for ln in text.splitlines() if ln.startswith("| ") and "simulated" not in ln]
+    assert len(kinds) == len(book.KINDS)
