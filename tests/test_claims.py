@@ -97,8 +97,18 @@ def test_the_claims_test_what_the_quoted_sentences_say(judged):
     of = [k["of"] for k in judged["6.1-4"]["lines"][0]["checks"]]
     assert "rig_tuning.noise_k_eff_mean / rig_tuning.twin_k_eff" in of
     assert "rig_tuning.noise_d_eff_mean / rig_tuning.twin_d_eff" in of
-    assert [line["name"] for line in judged["6.1-1"]["lines"]] == [
+    assert [line["name"] for line in judged["6.1-1b"]["lines"]] == [
         "in the steady state (no run length to fit), on the same grids"]
+
+
+def test_the_stiffness_part_of_6_1_1_holds_and_its_damping_part_fails(judged):
+    """6.1-1 is two claims: the stiffness of maximal dissipation is the stiffness of least
+    payload motion, within 2 % at 5, 30 and 70 Hz; the damping of maximal dissipation is
+    not the damping of least payload motion (the payload moves 6 % to 39 % more there)."""
+    assert judged["6.1-1a"]["verdict"].startswith("reproduced")
+    assert all(k["ok"] for k in judged["6.1-1a"]["checks"])
+    assert judged["6.1-1b"]["verdict"] == "not reproduced"
+    assert not any(k["ok"] for k in judged["6.1-1b"]["checks"])
 
 
 def test_the_tuned_damping_is_not_the_passive_one(judged, pipeline_built):
@@ -126,7 +136,9 @@ def test_the_quotes_are_the_thesis_verbatim():
     from pathlib import Path
 
     path = os.environ.get("TMD_THESIS_TEXT")
-    quotes = [c["quote"] for c in claims.load_claims()]
+    # one quote per claim; a claim split into parts (6.1-1a, 6.1-1b) shares its quote
+    parts = {re.sub(r"[a-z]$", "", c["id"]): c["quote"] for c in claims.load_claims()}
+    quotes = list(parts.values())
     assert len(set(quotes)) == len(quotes)
     if not path or not Path(path).exists():
         pytest.skip("the thesis's text is not here (set TMD_THESIS_TEXT)")
