@@ -9,8 +9,9 @@ computes for it). The forensics stage computes them; the ledger judges them.
 A scenario is judged out of sample. Every choice made to match a published
 number is a fit: the ``[fit]`` rows, and ``fitted_to``, the rows any other
 choice (a grid, a hand-picked value) was made to match. Those rows, and every
-row computed as the same value as one of them, are the scenario's training
-rows, ``fitted``; the rest are held out, ``predicted``. Only predictions can
+row computed as the same value as one of them or measuring the same quantity
+(``same_quantity``: the 70 Hz sweep's optimal damping is the 70 Hz grid's maximum), are
+the scenario's training rows, ``fitted``; the rest are held out, ``predicted``. Only predictions can
 explain a row, and a scenario with fewer than MIN_HELD_OUT rows held out is a
 *description*, not an *explanation*.
 
@@ -68,6 +69,10 @@ def load_scenarios(folder: Path | None = None) -> list[dict]:
             raise ScenarioError(f"{path}: history says when and on what its values were set")
         if not isinstance(s.get("consistency", False), bool):
             raise ScenarioError(f"{path}: consistency is true or false")
+        same = s.get("same_quantity", {})
+        if not (isinstance(same, dict) and set(same) | set(same.values()) <= set(s["claims"])):
+            raise ScenarioError(f"{path}: same_quantity maps rows the scenario claims to rows "
+                                f"it claims that measure the same quantity")
         fitted_to = s.get("fitted_to", [])
         if not (isinstance(fitted_to, list) and all(isinstance(r, str) for r in fitted_to)):
             raise ScenarioError(f"{path}: fitted_to must be a list of ledger ids")
@@ -81,7 +86,8 @@ def training_rows(s: dict) -> set[str]:
     (``fitted_to``), and the rows it computes as the same value as one of them."""
     seen = set(s.get("fit", {}).get("rows", [])) | set(s.get("fitted_to", []))
     keys = {s["claims"][r] for r in seen if r in s["claims"]}
-    return {r for r, key in s["claims"].items() if r in seen or key in keys}
+    train = {r for r, key in s["claims"].items() if r in seen or key in keys}
+    return train | {r for r, twin in s.get("same_quantity", {}).items() if twin in train}
 
 
 def roles(s: dict) -> dict[str, str]:

@@ -119,12 +119,12 @@ def test_too_few_held_out_rows_make_a_description(tmp_path):
 
 
 def test_unnormalized_power_predicts_what_it_did_not_see(records, evidence):
-    """Held out from the fit: the 70 Hz sweep's damping within its tier; the 30 Hz grid
-    damping, which the hypothesis says stays high, outside by far; the printed fractions
-    contradicted."""
+    """Held out from the fit: the 30 Hz grid damping, which the hypothesis says stays high,
+    outside by far; the printed fractions contradicted. (The 70 Hz sweep's damping is the
+    fitted 70 Hz grid's maximum: no held-out row.)"""
     name = "unnormalized-power"
     sc = _scenario(records, "ch3.d2_opt_70hz", name)
-    assert sc["role"] == "predicted" and sc["rel_error"] <= sc["tolerance_engineering"]
+    assert sc["role"] == "fitted"
     sc = _scenario(records, "ch3.grid_d_opt_30hz", name)
     assert sc["role"] == "predicted" and _err(records, "ch3.grid_d_opt_30hz", name) > 0.3
     for rid in ("ch3.J_krod_5hz", "ch3.J_d2_30hz", "ch3.grid_J_max_5hz"):
@@ -372,3 +372,12 @@ def test_the_printed_law_from_each_start(evidence, records):
     # tenth iteration) and at neither 30 nor 70 Hz
     assert evidence["trajectory.holds_5hz"] and not evidence["trajectory.holds_30hz"]
     assert not evidence["trajectory.holds_70hz"]
+
+
+def test_a_row_that_measures_a_fit_rows_quantity_is_fitted(records):
+    """The 70 Hz sweep's optimal damping and the 70 Hz grid's are one maximum: with the grid
+    row fitted, the sweep row is no prediction (its name differs, its quantity does not)."""
+    s = _scen("unnormalized-power")
+    assert "A.d2_opt_70hz" in s["fit"]["rows"]
+    assert scenarios.roles(s)["ch3.d2_opt_70hz"] == "fitted"
+    assert _scenario(records, "ch3.d2_opt_70hz", "unnormalized-power")["role"] == "fitted"
