@@ -381,3 +381,15 @@ def test_a_row_that_measures_a_fit_rows_quantity_is_fitted(records):
     assert "A.d2_opt_70hz" in s["fit"]["rows"]
     assert scenarios.roles(s)["ch3.d2_opt_70hz"] == "fitted"
     assert _scenario(records, "ch3.d2_opt_70hz", "unnormalized-power")["role"] == "fitted"
+
+
+def test_same_quantity_names_rows_the_scenario_claims(tmp_path):
+    body = ('name = "x"\nhypothesis = "h"\nsource = "s"\nhistory = "h"\n'
+            'criterion = "rms_payload_alone"\nprotocol = "steady"\n'
+            'same_quantity = {"ch3.rms_none_30hz" = "ch3.rms_none_5hz"}\n'
+            '[claims]\n"ch3.rms_none_30hz" = "rms_none_30hz"\n')
+    (tmp_path / "x.toml").write_text(body)
+    with pytest.raises(scenarios.ScenarioError, match="same_quantity maps rows"):
+        scenarios.load_scenarios(tmp_path)
+    (tmp_path / "x.toml").write_text(body + '"ch3.rms_none_5hz" = "rms_none_5hz"\n')
+    assert scenarios.load_scenarios(tmp_path)[0]["same_quantity"]
