@@ -180,13 +180,14 @@ def stage_number(key: str, cache: dict, default=LedgerError):
         raise LedgerError(f"stage {stage} wrote no number {name!r}") from None
 
 
-def _scenarios(rec: dict, e: Entry, tried: dict, cache: dict) -> None:
+def _scenarios(rec: dict, e: Entry, tried: dict, cache: dict, params=None) -> None:
     """Each scenario tried on the row: its value, error and `role` (``fitted`` if the row,
     or the same computed value, was among what the scenario was fitted to, else
     ``predicted``), and whether it lies within each tier (the scenario's own grid step
     stands in for the row's). Only a prediction of a scenario that is an explanation
     (pipeline/scenarios.py: enough rows held out) explains a row; the best one that
-    does, in the engineering tier."""
+    does, in the engineering tier. A gain is judged as the row is: on the stiffness it
+    sets as well (``sets_rel_error``), the stricter deciding."""
     found = []
     for name, sc in tried.items():
         if e.id not in sc["claims"]:
@@ -194,14 +195,20 @@ def _scenarios(rec: dict, e: Entry, tried: dict, cache: dict) -> None:
         value = stage_number(f"forensics.{sc['name']}.{e.id}", cache)
         step = stage_number(f"forensics.{sc['name']}.step.{e.id}", cache, default=None)
         rel = abs(value - e.value) / abs(e.value)
+        judged, sets_rel = rel, None
+        if e.sets and params is not None:
+            pub = null_model.effective_stiffness(e.value, params)
+            sets_rel = abs(null_model.effective_stiffness(value, params) - pub) / abs(pub)
+            judged = max(rel, sets_rel)
         tol = engineering_tolerance(e.rtol, step)
         role = sc["roles"][e.id]
         counts = role == "predicted" and sc["kind"] == "explanation"
-        found.append({"name": name, "value": value, "rel_error": rel, "role": role,
-                      "kind": sc["kind"], "step": step, "tolerance_engineering": tol,
-                      "within_printed": rel <= (e.rtol or 0.0), "within_engineering": rel <= tol,
-                      "explains_printed": counts and rel <= (e.rtol or 0.0),
-                      "explains": counts and rel <= tol})
+        found.append({"name": name, "value": value, "rel_error": rel, "sets_rel_error": sets_rel,
+                      "role": role, "kind": sc["kind"], "step": step,
+                      "tolerance_engineering": tol, "within_printed": judged <= (e.rtol or 0.0),
+                      "within_engineering": judged <= tol,
+                      "explains_printed": counts and judged <= (e.rtol or 0.0),
+                      "explains": counts and judged <= tol})
     rec["scenarios"] = found
     good = [f for f in found if f["explains"]]
     rec["best_scenario"] = min(good, key=lambda f: f["rel_error"])["name"] if good else None
@@ -305,6 +312,6 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
             else:
                 rec["expected"] = (_status(e, True, null_rel <= e.rtol)
                                    if e.expect == "reproduced" else e.expect)
-        _scenarios(rec, e, tried, cache)
+        _scenarios(rec, e, tried, cache, params)
         records.append(rec)
     return records

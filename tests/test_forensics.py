@@ -62,9 +62,11 @@ def test_every_row_has_a_role_and_only_predictions_explain(records):
             assert sc["tolerance_engineering"] == pytest.approx(tol, rel=1e-12)
             rel = abs(sc["value"] / r["published"] - 1)
             assert sc["rel_error"] == pytest.approx(rel, rel=1e-9, abs=1e-15)
+            judged = max(rel, sc["sets_rel_error"] or 0.0)  # a gain: what it sets, too
+            assert (sc["sets_rel_error"] is not None) == bool(ENTRIES[r["id"]].sets)
             counts = sc["role"] == "predicted" and sc["kind"] == "explanation"
-            assert sc["explains"] == (counts and rel <= tol)
-            assert sc["explains_printed"] == (counts and rel <= rtol)
+            assert sc["explains"] == (counts and judged <= tol)
+            assert sc["explains_printed"] == (counts and judged <= rtol)
     assert tried > 80
     for r in records.values():
         if r["best_scenario"]:
