@@ -11,7 +11,6 @@ the build has succeeded.
 
 from __future__ import annotations
 
-import collections
 import hashlib
 import json
 import math
@@ -400,10 +399,10 @@ def first_screen(records: list[dict]) -> str:
     arithmetic, read back or inputs, how many deviate, and per kind of simulated quantity
     the median and worst error with one sentence on why."""
     from .ledger import counted
+    from .numbers import tier_counts
 
     rows = counted(records)
-    c = {tier: collections.Counter(r[f"status_{tier}"] for r in rows)
-         for tier in ("printed", "engineering")}
+    c = tier_counts(records)
     e = c["engineering"]
     out = [f"**{c['printed']['reproduced']} of the thesis's {len(rows)} printed numbers "
            f"reproduce as printed.** Within engineering tolerance {e['reproduced']} are "

@@ -180,7 +180,17 @@ def stage_number(key: str, cache: dict, default=LedgerError):
         raise LedgerError(f"stage {stage} wrote no number {name!r}") from None
 
 
-def _scenarios(rec: dict, e: Entry, tried: dict, cache: dict, params=None) -> None:
+def _errors(e: Entry, value: float, params: tmd.RigParams) -> tuple[float, float | None]:
+    """The relative error of `value` against the row, and for a gain row (``sets``) the
+    relative error of the stiffness it sets (None otherwise); the larger judges the row."""
+    rel = abs(value - e.value) / abs(e.value)
+    if not e.sets:
+        return rel, None
+    pub = null_model.effective_stiffness(e.value, params)
+    return rel, abs(null_model.effective_stiffness(value, params) - pub) / abs(pub)
+
+
+def _scenarios(rec: dict, e: Entry, tried: dict, cache: dict, params: tmd.RigParams) -> None:
     """Each scenario tried on the row: its value, error and `role` (``fitted`` if the row,
     or the same computed value, was among what the scenario was fitted to, else
     ``predicted``), and whether it lies within each tier (the scenario's own grid step
@@ -194,12 +204,8 @@ def _scenarios(rec: dict, e: Entry, tried: dict, cache: dict, params=None) -> No
             continue
         value = stage_number(f"forensics.{sc['name']}.{e.id}", cache)
         step = stage_number(f"forensics.{sc['name']}.step.{e.id}", cache, default=None)
-        rel = abs(value - e.value) / abs(e.value)
-        judged, sets_rel = rel, None
-        if e.sets and params is not None:
-            pub = null_model.effective_stiffness(e.value, params)
-            sets_rel = abs(null_model.effective_stiffness(value, params) - pub) / abs(pub)
-            judged = max(rel, sets_rel)
+        rel, sets_rel = _errors(e, value, params)
+        judged = max(rel, sets_rel or 0.0)
         tol = engineering_tolerance(e.rtol, step)
         role = sc["roles"][e.id]
         counts = role == "predicted" and sc["kind"] == "explanation"
@@ -286,23 +292,18 @@ def compare(entries: list[Entry], params: tmd.RigParams) -> list[dict]:
             else:
                 group, _, key = e.param.partition(".")
                 value = getattr(params, group)[key].value
-            rel = abs(value - e.value) / abs(e.value)
             tol = engineering_tolerance(e.rtol, e.step)
-            judged = rel  # the stricter of the gain's error and that of what it sets
+            rel, rec["sets_rel_error"] = _errors(e, value, params)
+            judged = max(rel, rec["sets_rel_error"] or 0.0)  # the stricter of the two
             if e.sets:
-                pub, rep = (null_model.effective_stiffness(v, params) for v in (e.value, value))
-                rec.update(sets_published=pub, sets_reproduced=rep,
-                           sets_rel_error=abs(rep - pub) / abs(pub))
-                judged = max(rel, rec["sets_rel_error"])
+                rec.update(sets_published=null_model.effective_stiffness(e.value, params),
+                           sets_reproduced=null_model.effective_stiffness(value, params))
             null_rel = math.inf  # the null model's error, judged as the row's is
             if e.null:
                 rec["null"] = null_model.value(e.null, e.null_hz, params, published)
-                rec["null_rel_error"] = null_rel = abs(rec["null"] - e.value) / abs(e.value)
-                if e.sets:
-                    pub = rec["sets_published"]
-                    rec["null_sets_rel_error"] = abs(null_model.effective_stiffness(
-                        rec["null"], params) - pub) / abs(pub)
-                    null_rel = max(null_rel, rec["null_sets_rel_error"])
+                rec["null_rel_error"], rec["null_sets_rel_error"] = _errors(e, rec["null"],
+                                                                           params)
+                null_rel = max(rec["null_rel_error"], rec["null_sets_rel_error"] or 0.0)
             rec.update(reproduced=value, rel_error=rel, tolerance_engineering=tol,
                        status_printed=_status(e, judged <= e.rtol, null_rel <= e.rtol),
                        status_engineering=_status(e, judged <= tol, null_rel <= tol))
