@@ -56,14 +56,11 @@ __all__ = ["RunFileError", "RecordedRun", "save_run", "load_run", "param_hashes"
 
 SCHEMA = "tmd-run"
 SCHEMA_VERSION = 2
-# name -> (Run field, column, unit, converter whose counts it may hold)
-_CHANNELS = {
-    "theta1": ("y", 0, "rad", "encoder"), "theta2": ("y", 1, "rad", "encoder"),
-    "u_shunt": ("y", 2, "V", "adc"), "force": ("y", 3, "V", "adc"),
-    "dac1": ("dac", 0, "V", "dac"), "dac2": ("dac", 1, "V", "dac"),
-    "exc1": ("excitation", 0, "V", None), "exc2": ("excitation", 1, "V", None),
-    "current1": ("current", 0, "A", None), "current2": ("current", 1, "A", None),
-}
+# the converter whose whole counts a channel may hold (stored as integers), by channel
+_CONVERTERS = {"theta1": "encoder", "theta2": "encoder", "u_shunt": "adc", "force": "adc",
+               "dac1": "dac", "dac2": "dac"}
+# name -> (Run field, column, unit, converter whose counts it may hold): Run's channels
+_CHANNELS = {name: (*where, _CONVERTERS.get(name)) for name, where in Run.CHANNELS.items()}
 _ATTRS = ("schema", "schema_version", "tmd_version", "backend", "recorded_at", "seed",
           "sample_rate", "aborted", "reason", "valid", "timing", "saturation", "experiment",
           "controller", "nonidealities", "params_sha256")

@@ -119,21 +119,24 @@ class Run:
         """The samples' times from the run's start [s]."""
         return np.arange(self.y.shape[0]) / self.sample_rate
 
-    #: The channels :meth:`channel` gives, as a run file names them (:mod:`tmd.runs`).
-    CHANNELS = (*(c for c, _ in INPUTS), "dac1", "dac2", "exc1", "exc2", "current1", "current2")
+    #: Each channel by the name a run file gives it (:mod:`tmd.runs`): the field of the
+    #: run that holds it, its column there, its unit.
+    CHANNELS = {
+        **{name: ("y", k, unit) for k, (name, unit) in enumerate(INPUTS)},
+        **{name: ("dac", k, unit) for k, (name, unit) in enumerate(OUTPUTS)},
+        "exc1": ("excitation", 0, "V"), "exc2": ("excitation", 1, "V"),
+        "current1": ("current", 0, "A"), "current2": ("current", 1, "A"),
+    }
 
     def channel(self, name: str) -> np.ndarray:
         """One channel's samples by its name in :attr:`CHANNELS`: the inputs ``theta1``,
         ``theta2`` [rad], ``u_shunt``, ``force`` [V]; the outputs ``dac1``, ``dac2`` [V];
         the excitation ``exc1``, ``exc2`` [V]; the currents ``current1``, ``current2``
         [A]. A name not among them raises a KeyError that lists them."""
-        inputs = [c for c, _ in INPUTS]
-        if name in inputs:
-            return self.y[:, inputs.index(name)]
-        arrays = {"dac": self.dac, "exc": self.excitation, "current": self.current}
-        if name in self.CHANNELS:
-            return arrays[name[:-1]][:, int(name[-1]) - 1]
-        raise KeyError(f"no channel {name!r}; a run has {', '.join(self.CHANNELS)}")
+        if name not in self.CHANNELS:
+            raise KeyError(f"no channel {name!r}; a run has {', '.join(self.CHANNELS)}")
+        field, column, _ = self.CHANNELS[name]
+        return getattr(self, field)[:, column]
 
 
 #: How long a stop takes the outputs to 0 V [s], paced at the cycle rate.
